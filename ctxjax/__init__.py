@@ -1,0 +1,1 @@
+"""ctxjax: context-based people motion prediction in JAX (library package)."""

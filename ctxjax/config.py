@@ -1,0 +1,136 @@
+"""The one config object: frozen dataclasses, never mutated after start."""
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Tuple
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Seeded crowd simulator (the embedded default data)."""
+
+    n_scenes: int = 36  # scenes, split evenly over the kinds chaotic / mixed / structured
+    duration_s: float = 60.0  # length of each scene [s]
+    rate_hz: float = 2.5  # rate of the written tracks [Hz]
+    sim_dt_s: float = 0.1  # integration step of the social-force model [s]
+    area_m: float = 16.0  # side of the square walking area [m]
+    n_people: int = 14  # people present at any time (others enter as people leave)
+    seed: int = 0  # simulator seed
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Raw tracks -> padded context tensors."""
+
+    source: str = "sim"  # "sim" (simulate), "tracks_csv" (raw-track table), "prepared" (dir of .npz)
+    path: str = ""  # raw-track CSV for "tracks_csv", prepared dir for "prepared"
+    rate_hz: float = 2.5  # model rate [Hz]; 2.5 Hz = 0.4 s per step
+    t_obs: int = 8  # observed steps (8 = 3.2 s at 2.5 Hz)
+    t_pred: int = 12  # predicted steps (12 = 4.8 s at 2.5 Hz)
+    min_obs: int = 2  # fewest observed steps an agent needs (>= 2: one velocity)
+    stride: int = 1  # window stride [steps]
+    split: Tuple[float, float, float] = (0.6, 0.2, 0.2)  # train / val / test fractions of scenes
+    dbscan_eps: float = 1.0  # DBSCAN radius in clustering space [m]
+    dbscan_min_samples: int = 2  # DBSCAN core-point count (the point itself included)
+    cluster_vel_weight_s: float = 1.0  # velocity weight in clustering space [s]; 0 = positions only
+    seed: int = 0  # split seed
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Two-headed LSTM (context-based) or its context-free twin."""
+
+    kind: str = "context"  # "context" (trajectory + context heads) or "free" (no context)
+    lstm_hidden: int = 64  # units per LSTM layer
+    lstm_layers: int = 3  # stacked LSTM layers
+    dropout: float = 0.2  # dropout after each LSTM layer (training only)
+    ctx_hidden: int = 32  # units of the dense layer on the context features
+    dense_hidden: Tuple[int, ...] = (128, 128, 64)  # the dense layers after concatenation
+    residual_cv: bool = True  # predict an offset from the constant-velocity extrapolation
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation, checkpoints, logging."""
+
+    lr: float = 1e-3  # Adam learning rate
+    batch_size: int = 128  # agent-windows per step
+    epochs: int = 25  # passes over the training split
+    ce_weight: float = 0.1  # weight of the context cross-entropy against the trajectory RMSE [1/m]
+    checkpoint_every: int = 200  # steps between checkpoints (and at every epoch end)
+    seed: int = 0  # parameter init, dropout and shuffling all derive from this key
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Metrics."""
+
+    miss_threshold_m: float = 2.0  # final error above this is a miss [m]
+    iou_box_m: float = 0.5  # side of the square box around every predicted / true point [m]
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything one run needs; written to the work dir as config.json."""
+
+    sim: SimConfig = field(default_factory=SimConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    models: Tuple[str, ...] = ("context", "free")  # model kinds the main job trains
+
+
+_SECTIONS = {"sim": SimConfig, "data": DataConfig, "model": ModelConfig, "train": TrainConfig, "eval": EvalConfig}
+
+
+def to_dict(cfg: Config) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(d: dict) -> Config:
+    """Inverse of to_dict; lists become tuples, unknown keys are an error."""
+    kwargs = {}
+    for name, value in d.items():
+        if name in _SECTIONS:
+            cls = _SECTIONS[name]
+            known = {f.name for f in dataclasses.fields(cls)}
+            unknown = set(value) - known
+            if unknown:
+                raise ValueError(f"unknown config keys in [{name}]: {sorted(unknown)}")
+            kwargs[name] = cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
+        elif name == "models":
+            kwargs[name] = tuple(value)
+        else:
+            raise ValueError(f"unknown config section: {name}")
+    return Config(**kwargs)
+
+
+def to_json(cfg: Config) -> str:
+    return json.dumps(to_dict(cfg), indent=2, sort_keys=True)
+
+
+def from_json(text: str) -> Config:
+    return from_dict(json.loads(text))
+
+
+def load(path: str | Path) -> Config:
+    """Load a config: a Python file defining get_config(), or a config.json."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: config file not found")
+    if path.suffix == ".json":
+        return from_json(path.read_text())
+    spec = importlib.util.spec_from_file_location(f"_ctxjax_config_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    if not hasattr(module, "get_config"):
+        raise ValueError(f"{path}: a config file must define get_config()")
+    cfg = module.get_config()
+    if not isinstance(cfg, Config):
+        raise ValueError(f"{path}: get_config() must return ctxjax.config.Config")
+    return cfg

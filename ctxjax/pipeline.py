@@ -1,0 +1,98 @@
+"""The main job: data (simulate or read) -> prepare -> train each model -> evaluate -> export."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ctxjax.config import Config, to_json
+from ctxjax.train import Trainer, train
+from data_prep import prepare as prep
+from data_prep.tracks import read_tracks_csv, write_tracks_csv
+from eval import baselines, evaluate
+from export.writer import export_model
+
+
+def _data_key(cfg: Config) -> str:
+    """What the prepared data depends on; prepared files are reused only when it is unchanged."""
+    parts = {"data": dataclasses.asdict(cfg.data)}
+    if cfg.data.source == "sim":
+        parts["sim"] = dataclasses.asdict(cfg.sim)
+    return json.dumps(parts, sort_keys=True)
+
+
+def load_data(cfg: Config, workdir: Path, log=print) -> tuple[dict, str]:
+    """{split: (arrays, meta)} and a description of the training data."""
+    if cfg.data.source == "prepared":
+        return prep.load_prepared(cfg.data.path), str(Path(cfg.data.path).resolve())
+    data_dir = workdir / "data"
+    key_path = data_dir / "prep_key.json"
+    if key_path.exists() and key_path.read_text() == _data_key(cfg) and all(
+        (data_dir / f"{s}.npz").exists() for s in prep.SPLITS
+    ):
+        log(f"data: reusing {data_dir}")
+        source = "simulated" if cfg.data.source == "sim" else cfg.data.path
+        return prep.load_prepared(data_dir), source
+    kinds = None
+    if cfg.data.source == "sim":
+        from data_prep.simulate import simulate
+
+        t0 = time.time()
+        tracks, kinds = simulate(cfg.sim)
+        write_tracks_csv(tracks, data_dir / "raw_tracks.csv")
+        (data_dir / "kinds.json").write_text(prep.kinds_to_json(kinds))
+        source = "simulated"
+        log(f"data: simulated {tracks['scene'].nunique()} scenes, {tracks.groupby('scene')['id'].nunique().sum()} tracks "
+            f"in {time.time() - t0:.1f} s -> {data_dir / 'raw_tracks.csv'}")
+    elif cfg.data.source == "tracks_csv":
+        tracks = read_tracks_csv(cfg.data.path)
+        source = str(Path(cfg.data.path).resolve())
+    else:
+        raise ValueError(f"data.source must be 'sim', 'tracks_csv' or 'prepared', got {cfg.data.source!r}")
+    t0 = time.time()
+    splits = prep.prepare(tracks, cfg.data, source, kinds)
+    prep.write_prepared(data_dir, splits)
+    key_path.write_text(_data_key(cfg))
+    log(f"data: prepared in {time.time() - t0:.1f} s -> {data_dir}\n" + prep.summary(splits))
+    return splits, source
+
+
+def run(cfg: Config, workdir: str | Path, progress: bool = True, log=print) -> dict:
+    """Run the whole job in workdir (resumable); returns {"table", "exports", "agreement"}."""
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    (workdir / "config.json").write_text(to_json(cfg))
+    splits, source = load_data(cfg, workdir, log)
+    (tr, meta), (va, _), (te, _) = splits["train"], splits["val"], splits["test"]
+    t_pred = meta["t_pred"]
+
+    predictions = {"constant velocity": (baselines.constant_velocity(te["obs_xy"], te["obs_mask"], t_pred), None)}
+    exports = {}
+    for kind in cfg.models:
+        kcfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, kind=kind))
+        t0 = time.time()
+        state = train(kcfg, tr, va, workdir / "models" / kind, progress=progress)
+        log(f"train {kind}: best val ADE {float(state['best_val_ade']):.3f} m at step {int(state['best_step'])} "
+            f"({time.time() - t0:.1f} s)")
+        trainer = Trainer(kcfg, meta["t_obs"], t_pred, te["ctx"].shape[2])
+        pred, logits = trainer.predict(state["best_params"], state["norm"], te)
+        name = "context-based" if kind == "context" else "context-free"
+        predictions[name] = (pred, logits if kind == "context" else None)
+        exports[kind] = export_model(workdir / "export" / f"{kind}.npz", kcfg, state["best_params"], state["norm"],
+                                     meta, training_data=source)
+
+    table = evaluate.evaluate(te, predictions, cfg.eval)
+    out = workdir / "eval"
+    evaluate.write_table(table, out / "results")
+    result = {"table": table, "exports": exports, "agreement": None}
+    if (te["kind"] >= 0).any():
+        classes = meta["context_classes"]
+        ok = te["kind"] >= 0
+        agree = evaluate.confusion_table(te["kind"][ok], np.maximum(te["label"][ok], 0), meta["kinds"], classes,
+                                         "true", "label")
+        evaluate.write_table(agree, out / "label_vs_true_kind", index=True)
+        result["agreement"] = agree
+    return result

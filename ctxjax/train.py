@@ -1,0 +1,214 @@
+"""Training: jit-compiled pure train step, orbax checkpoints with automatic resume, JSON-lines metrics."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import orbax.checkpoint as ocp
+from tqdm.auto import tqdm
+
+from ctxjax import loss as loss_lib
+from ctxjax import normalize
+from ctxjax.config import Config
+from ctxjax.model import init_params, make_model
+
+BATCH_KEYS = ("obs_xy", "obs_mask", "ctx", "fut_xy", "fut_mask", "label")
+
+
+class NonFiniteLossError(FloatingPointError):
+    pass
+
+
+def make_optimizer(cfg: Config):
+    return optax.adam(cfg.train.lr)
+
+
+def batch_slice(arrays: dict, idx: np.ndarray, size: int) -> dict:
+    """Rows idx padded to `size` rows (pad rows have weight 0 and all-False masks except the present step)."""
+    n = idx.shape[0]
+    pad = size - n
+    out = {}
+    for k in BATCH_KEYS:
+        a = arrays[k][idx]
+        if pad:
+            fill = np.zeros((pad,) + a.shape[1:], a.dtype)
+            if k == "obs_mask":
+                fill[:, -1] = True  # keeps the "present step is valid" invariant; weight 0 hides the row
+            a = np.concatenate([a, fill])
+        out[k] = a
+    out["weight"] = np.concatenate([np.ones(n, np.float32), np.zeros(pad, np.float32)])
+    return out
+
+
+def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
+    """The shuffled order of one epoch: a function of (seed, epoch) only, so a resumed run sees the same batches."""
+    return np.random.default_rng([seed, epoch]).permutation(n)
+
+
+class Trainer:
+    """Holds the jitted functions of one model; all state lives in the `state` pytree."""
+
+    def __init__(self, cfg: Config, t_obs: int, t_pred: int, n_features: int):
+        self.cfg = cfg
+        self.t_obs, self.t_pred, self.n_features = t_obs, t_pred, n_features
+        self.model = make_model(cfg.model, t_pred)
+        self.tx = make_optimizer(cfg)
+        use_ctx = cfg.model.kind == "context"
+        ce_weight = cfg.train.ce_weight
+
+        def loss_fn(params, norm, batch, key):
+            pred, logits = self.model.apply(
+                {"params": params}, norm, batch["obs_xy"], batch["obs_mask"], batch["ctx"], train=True,
+                rngs={"dropout": key},
+            )
+            return loss_lib.total_loss(pred, logits, batch, ce_weight, use_ctx)
+
+        def train_step(state, batch, key):
+            """Pure: (state, batch, key) -> (state, metrics)."""
+            (loss, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(state["params"], state["norm"], batch, key)
+            updates, opt_state = self.tx.update(grads, state["opt_state"], state["params"])
+            params = optax.apply_updates(state["params"], updates)
+            new = dict(state, params=params, opt_state=opt_state, step=state["step"] + 1)
+            return new, {"loss": loss, **parts}
+
+        def predict(params, norm, obs_xy, obs_mask, ctx):
+            return self.model.apply({"params": params}, norm, obs_xy, obs_mask, ctx, train=False)
+
+        self.train_step = jax.jit(train_step, donate_argnums=0)
+        self.predict_fn = jax.jit(predict)
+
+    def init_state(self, norm: dict) -> dict:
+        key = jax.random.PRNGKey(self.cfg.train.seed)
+        norm = jax.tree.map(jnp.asarray, norm)
+        params = init_params(self.model, jax.random.fold_in(key, 0), norm, self.t_obs, self.n_features)
+        return {
+            "params": params,
+            "opt_state": self.tx.init(params),
+            "step": jnp.zeros((), jnp.int32),
+            "norm": norm,
+            "best_params": jax.tree.map(jnp.copy, params),  # own buffers: the step donates "params"
+            "best_val_ade": jnp.asarray(np.inf, jnp.float32),
+            "best_step": jnp.asarray(-1, jnp.int32),
+        }
+
+    def predict(self, params, norm, arrays: dict, batch_size: int = 1024):
+        """(pred (N,P,2), logits (N,3)) as numpy, in fixed-size batches (one compilation)."""
+        n = arrays["label"].shape[0]
+        preds, logits = [], []
+        for lo in range(0, n, batch_size):
+            b = batch_slice(arrays, np.arange(lo, min(lo + batch_size, n)), batch_size)
+            p, lg = self.predict_fn(params, norm, b["obs_xy"], b["obs_mask"], b["ctx"])
+            k = min(batch_size, n - lo)
+            preds.append(np.asarray(p)[:k])
+            logits.append(np.asarray(lg)[:k])
+        if not preds:
+            return np.zeros((0, self.t_pred, 2), np.float32), np.zeros((0, 3), np.float32)
+        return np.concatenate(preds), np.concatenate(logits)
+
+
+def _val_metrics(trainer: Trainer, state, val: dict) -> dict:
+    pred, logits = trainer.predict(state["params"], state["norm"], val)
+    err = np.linalg.norm(pred - val["fut_xy"], axis=-1)
+    m = val["fut_mask"]
+    out = {"val_ade": float(np.sum(err * m) / max(m.sum(), 1))}
+    final = m[:, -1]
+    out["val_fde"] = float(np.sum(err[:, -1] * final) / max(final.sum(), 1))
+    if trainer.cfg.model.kind == "context":
+        ok = val["label"] >= 0
+        out["val_ctx_acc"] = float(np.mean(np.argmax(logits[ok], -1) == val["label"][ok])) if ok.any() else float("nan")
+    return out
+
+
+def _trim_metrics(path: Path, max_step: int) -> None:
+    """Drop log lines written after the checkpoint we resume from (they will be written again)."""
+    if not path.exists():
+        return
+    keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= max_step]
+    path.write_text("".join(ln + "\n" for ln in keep))
+
+
+def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path, stop_at_step: int | None = None,
+          progress: bool = True) -> dict:
+    """Train one model (cfg.model.kind) in workdir, resuming from its latest checkpoint if there is one.
+
+    Returns the final state (with best_params selected on val ADE). stop_at_step ends the run early
+    after writing a checkpoint there, exactly as an interrupted run would leave it.
+    """
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    t_obs, t_pred, n_feat = train_arrays["obs_xy"].shape[1], train_arrays["fut_xy"].shape[1], train_arrays["ctx"].shape[2]
+    trainer = Trainer(cfg, t_obs, t_pred, n_feat)
+    norm = normalize.fit(train_arrays, cfg.model.residual_cv)
+    state = trainer.init_state(norm)
+
+    n = train_arrays["label"].shape[0]
+    bs = cfg.train.batch_size
+    steps_per_epoch = n // bs
+    if steps_per_epoch == 0:
+        raise ValueError(f"training split has {n} agent-windows, fewer than one batch of {bs}")
+    total = steps_per_epoch * cfg.train.epochs
+
+    mngr = ocp.CheckpointManager(
+        (workdir / "ckpt").absolute(), options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True)
+    )
+    metrics_path = workdir / "metrics.jsonl"
+    start = 0
+    if mngr.latest_step() is not None:
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, state)
+        state = mngr.restore(mngr.latest_step(), args=ocp.args.StandardRestore(abstract))
+        start = int(state["step"])
+        _trim_metrics(metrics_path, start)
+    else:
+        metrics_path.write_text("")
+    (workdir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2, sort_keys=True))
+
+    dropout_key = jax.random.fold_in(jax.random.PRNGKey(cfg.train.seed), 1)
+    t0 = time.time()
+    run_sums = {"loss": 0.0, "rmse": 0.0, "ce": 0.0, "n": 0}
+    bar = tqdm(total=total, initial=start, desc=f"train {cfg.model.kind}", unit="step", disable=not progress, leave=False)
+    step = start
+    try:
+        while step < total:
+            epoch, pos = divmod(step, steps_per_epoch)
+            order = epoch_order(n, cfg.train.seed, epoch)
+            idx = order[pos * bs:(pos + 1) * bs]
+            batch = batch_slice(train_arrays, idx, bs)
+            state, m = trainer.train_step(state, batch, jax.random.fold_in(dropout_key, step))
+            loss = float(m["loss"])
+            if not np.isfinite(loss):
+                raise NonFiniteLossError(
+                    f"non-finite loss ({loss}) at step {step} (epoch {epoch}) of the {cfg.model.kind} model in {workdir}; "
+                    f"last checkpoint: step {mngr.latest_step()}"
+                )
+            for k in ("loss", "rmse", "ce"):
+                run_sums[k] += float(m[k])
+            run_sums["n"] += 1
+            step += 1
+            bar.update(1)
+            epoch_end = step % steps_per_epoch == 0
+            if epoch_end:
+                record = {"step": step, "epoch": step // steps_per_epoch, **_val_metrics(trainer, state, val_arrays)}
+                record.update({f"train_{k}": run_sums[k] / max(run_sums["n"], 1) for k in ("loss", "rmse", "ce")})
+                record["time_s"] = round(time.time() - t0, 2)
+                run_sums = {"loss": 0.0, "rmse": 0.0, "ce": 0.0, "n": 0}
+                if record["val_ade"] < float(state["best_val_ade"]):
+                    state = dict(state, best_params=jax.tree.map(jnp.copy, state["params"]), best_val_ade=jnp.asarray(record["val_ade"], jnp.float32),
+                                 best_step=jnp.asarray(step, jnp.int32))
+                with metrics_path.open("a") as f:
+                    f.write(json.dumps(record) + "\n")
+                bar.set_postfix(val_ade=f"{record['val_ade']:.3f}")
+            if epoch_end or step % cfg.train.checkpoint_every == 0 or step == total or step == stop_at_step:
+                mngr.save(step, args=ocp.args.StandardSave(state), force=True)
+            if stop_at_step is not None and step >= stop_at_step:
+                break
+    finally:
+        bar.close()
+        mngr.wait_until_finished()
+        mngr.close()
+    return state

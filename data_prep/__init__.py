@@ -1,0 +1,1 @@
+"""Dataset conversion and preparation: raw tracks -> padded context tensors."""

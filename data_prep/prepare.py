@@ -1,0 +1,199 @@
+"""Raw-track table -> per-scene time grid -> context features -> agent-windows -> splits on disk."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ctxjax.config import DataConfig
+from data_prep import tensors
+from data_prep.tracks import TrackFileError, validate_tracks
+from export import features, runtime
+
+SPLITS = ("train", "val", "test")
+KINDS = ("chaotic", "mixed", "structured")  # true scene kinds of simulated data, same order as the classes
+
+
+def scene_grid(df: pd.DataFrame, rate_hz: float, source: str):
+    """One scene's tracks on the common grid: (xy (F, A, 2) with NaN where absent, mask (F, A), ids (A,), times (F,))."""
+    try:
+        return runtime.grid_from_tracks(
+            df["t"].to_numpy(), df["id"].to_numpy(), df["x"].to_numpy(), df["y"].to_numpy(), rate_hz,
+            source=f"{source}: scene {df['scene'].iloc[0]}",
+        )
+    except ValueError as e:
+        raise TrackFileError(str(e)) from None
+
+
+def scene_windows(xy, mask, ids, times, cfg: DataConfig, frame_lo: int = 0, frame_hi: int | None = None):
+    """All agent-windows of one scene whose frames lie in [frame_lo, frame_hi).
+
+    A window starting at frame s observes frames s .. s+T_obs-1 and predicts the next T_pred.
+    An agent enters a window if it is present at the present frame s+T_obs-1, has at least
+    cfg.min_obs observed steps and at least one known future step.
+    """
+    n_frames = xy.shape[0]
+    frame_hi = n_frames if frame_hi is None else frame_hi
+    t_obs, t_pred = cfg.t_obs, cfg.t_pred
+    dt = 1.0 / cfg.rate_hz
+    clus = dict(eps=cfg.dbscan_eps, min_samples=cfg.dbscan_min_samples, vel_weight_s=cfg.cluster_vel_weight_s)
+    feats = features.grid_features(xy, mask, dt, **clus)  # (F, A, n_features)
+    score_sum, score_n = features.structure_scores(xy, mask, dt, **clus)  # (F,), (F,)
+    starts = np.arange(frame_lo, frame_hi - (t_obs + t_pred) + 1, max(cfg.stride, 1))
+    empty = _empty_windows(t_obs, t_pred, feats.shape[-1])
+    if starts.size == 0:
+        return empty
+    obs_f = starts[:, None] + np.arange(t_obs)  # (S, T_obs)
+    fut_f = starts[:, None] + t_obs + np.arange(t_pred)  # (S, T_pred)
+    obs_m = mask[obs_f]  # (S, T_obs, A)
+    fut_m = mask[fut_f]  # (S, T_pred, A)
+    keep = obs_m[:, -1] & (obs_m.sum(1) >= cfg.min_obs) & fut_m.any(1)  # (S, A)
+    s_idx, a_idx = np.nonzero(keep)
+    if s_idx.size == 0:
+        return empty
+    # window label: structure score of everyone present over the future frames
+    csum = np.concatenate([[0.0], np.cumsum(score_sum)])
+    cn = np.concatenate([[0], np.cumsum(score_n)])
+    lo, hi = starts + t_obs, starts + t_obs + t_pred
+    n_people = cn[hi] - cn[lo]
+    score = np.where(n_people > 0, (csum[hi] - csum[lo]) / np.maximum(n_people, 1), 0.0)
+    label = np.where(n_people > 0, features.context_class(score), -1)
+    o = obs_f[s_idx]  # (N, T_obs)
+    p = fut_f[s_idx]
+    a = a_idx[:, None]
+    return {
+        "obs_xy": np.nan_to_num(xy[o, a]).astype(np.float32),
+        "obs_mask": mask[o, a],
+        "ctx": feats[o, a].astype(np.float32),
+        "fut_xy": np.nan_to_num(xy[p, a]).astype(np.float32),
+        "fut_mask": mask[p, a],
+        "label": label[s_idx].astype(np.int32),
+        "label_score": score[s_idx].astype(np.float32),
+        "agent_id": ids[a_idx].astype(np.int64),
+        "t_last": times[starts[s_idx] + t_obs - 1].astype(np.float64),
+    }
+
+
+def _empty_windows(t_obs, t_pred, n_feat):
+    return {
+        "obs_xy": np.zeros((0, t_obs, 2), np.float32),
+        "obs_mask": np.zeros((0, t_obs), bool),
+        "ctx": np.zeros((0, t_obs, n_feat), np.float32),
+        "fut_xy": np.zeros((0, t_pred, 2), np.float32),
+        "fut_mask": np.zeros((0, t_pred), bool),
+        "label": np.zeros((0,), np.int32),
+        "label_score": np.zeros((0,), np.float32),
+        "agent_id": np.zeros((0,), np.int64),
+        "t_last": np.zeros((0,), np.float64),
+    }
+
+
+def split_scenes(scenes, kinds: dict, fractions, seed: int) -> dict:
+    """Scene -> split, stratified by true kind (one group when kinds are unknown); seeded."""
+    rng = np.random.default_rng(seed)
+    groups = {}
+    for s in sorted(scenes):
+        groups.setdefault(kinds.get(s, "unknown"), []).append(s)
+    out = {}
+    for _, members in sorted(groups.items()):
+        members = [members[i] for i in rng.permutation(len(members))]
+        n = len(members)
+        n_val = int(round(n * fractions[1]))
+        n_test = int(round(n * fractions[2]))
+        n_train = n - n_val - n_test
+        for i, s in enumerate(members):
+            out[s] = "train" if i < n_train else ("val" if i < n_train + n_val else "test")
+    return out
+
+
+def prepare(tracks: pd.DataFrame, cfg: DataConfig, source: str, kinds: dict | None = None) -> dict:
+    """Build every split: {split: (arrays, meta)}.
+
+    Scenes are assigned whole to train / val / test (stratified by kind). If that leaves a split
+    empty (e.g. one long recording), every scene is instead cut in time into three consecutive
+    blocks by the same fractions, and windows never straddle two blocks.
+    """
+    tracks = validate_tracks(tracks, source)
+    kinds = kinds or {}
+    scenes = sorted(tracks["scene"].unique())
+    assign = split_scenes(scenes, kinds, cfg.split, cfg.seed)
+    by_time = len(set(assign.values())) < 3
+    parts = {s: [] for s in SPLITS}
+    for si, (name, df) in enumerate(tracks.groupby("scene", sort=True)):
+        xy, mask, ids, times = scene_grid(df, cfg.rate_hz, source)
+        if by_time:
+            edges = np.round(np.cumsum([0.0, *cfg.split]) / sum(cfg.split) * xy.shape[0]).astype(int)
+            blocks = [(split, edges[i], edges[i + 1]) for i, split in enumerate(SPLITS)]
+        else:
+            blocks = [(assign[name], 0, xy.shape[0])]
+        for split, lo, hi in blocks:
+            w = scene_windows(xy, mask, ids, times, cfg, lo, hi)
+            n = w["label"].shape[0]
+            w["scene"] = np.full(n, si, np.int32)
+            w["kind"] = np.full(n, KINDS.index(kinds[name]) if name in kinds else -1, np.int32)
+            parts[split].append(w)
+    out = {}
+    for split in SPLITS:
+        if not parts[split]:
+            raise TrackFileError(f"{source}: split '{split}' has no scenes")
+        arrays = {k: np.concatenate([w[k] for w in parts[split]]) for k in parts[split][0]}
+        if arrays["label"].shape[0] == 0:
+            raise TrackFileError(
+                f"{source}: split '{split}' has no agent-window of {cfg.t_obs}+{cfg.t_pred} steps at {cfg.rate_hz} Hz"
+            )
+        meta = {
+            "rate_hz": cfg.rate_hz,
+            "t_obs": cfg.t_obs,
+            "t_pred": cfg.t_pred,
+            "feature_names": list(features.FEATURE_NAMES),
+            "context_classes": list(features.CONTEXT_CLASSES),
+            "kinds": list(KINDS),
+            "scenes": scenes,
+            "source": source,
+            "split": split,
+            "split_by": "time" if by_time else "scene",
+            "prep": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
+        }
+        out[split] = (arrays, meta)
+    return out
+
+
+def write_prepared(out_dir: str | Path, splits: dict) -> dict:
+    """Write {split}.npz for every split into out_dir; returns {split: path}."""
+    out_dir = Path(out_dir)
+    paths = {}
+    for split, (arrays, meta) in splits.items():
+        paths[split] = out_dir / f"{split}.npz"
+        tensors.save(paths[split], arrays, meta)
+    return paths
+
+
+def load_prepared(data_dir: str | Path) -> dict:
+    """{split: (arrays, meta)} from a prepared dir; all splits must agree on rate, horizons and features."""
+    data_dir = Path(data_dir)
+    out = {s: tensors.load(data_dir / f"{s}.npz") for s in SPLITS}
+    ref = out["train"][1]
+    for split, (_, meta) in out.items():
+        for key in ("rate_hz", "t_obs", "t_pred", "feature_names"):
+            if meta[key] != ref[key]:
+                raise tensors.TensorFileError(f"{data_dir / (split + '.npz')}: {key}={meta[key]} differs from train's {ref[key]}")
+    return out
+
+
+def summary(splits: dict) -> str:
+    """One line per split: windows, agents, scenes, label counts."""
+    lines = []
+    for split, (a, meta) in splits.items():
+        counts = np.bincount(a["label"][a["label"] >= 0], minlength=3)
+        labels = ", ".join(f"{c} {n}" for c, n in zip(meta["context_classes"], counts))
+        lines.append(
+            f"{split:5s}: {a['label'].shape[0]:6d} agent-windows, {len(np.unique(a['scene']))} scenes, "
+            f"labels: {labels}"
+        )
+    return "\n".join(lines)
+
+
+def kinds_to_json(kinds: dict) -> str:
+    return json.dumps(kinds, indent=1, sort_keys=True)

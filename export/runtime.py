@@ -1,0 +1,212 @@
+"""Numpy-only runtime for the robot: loads an exported model file and predicts from raw tracks.
+
+Imports numpy and the standard library only; Python 3.8 syntax, numpy >= 1.17 APIs.
+Copy `export/runtime.py` and `export/features.py` to the robot; nothing else is needed.
+
+Exported file format (the one definition; `export/writer.py` writes it)
+----------------------------------------------------------------------
+One `.npz` (a zip of `.npy` arrays, read with allow_pickle=False) holding:
+  header                uint8 (bytes,)  UTF-8 JSON, below
+  params/<path>         float32         network weights, flax parameter paths joined by "/",
+                                        e.g. params/lstm_0/cell/ii/kernel (D, H), params/dense_0/bias (W,)
+  norm/<name>           float32         standardisation fitted on the training split:
+                                        traj_mean, traj_std (4,); ctx_mean, ctx_std (F,); tgt_mean, tgt_std (T_pred, 2)
+header keys: magic ("CTXJAX-MODEL"), format_version (1), model_kind ("context" | "free"),
+  rate_hz, t_obs, t_pred, feature_names, context_classes, clustering {eps, min_samples, vel_weight_s},
+  model {lstm_hidden, lstm_layers, ctx_hidden, dense_hidden, residual_cv}, config (the full training
+  config), normalisation (the norm/ names), tensors {name: shape}, training_data, git_revision.
+A file with another magic, an unknown format version, missing tensors or a truncated zip is refused
+with ModelFileError naming the file.
+"""
+from __future__ import print_function
+
+import json
+import zipfile
+
+import numpy as np
+
+try:  # the runtime works as `export.runtime` in the project and as a lone `runtime.py` on the robot
+    from export import features
+except ImportError:  # pragma: no cover - exercised on the robot only
+    import features  # type: ignore
+
+MAGIC = "CTXJAX-MODEL"
+FORMAT_VERSION = 1
+GRID_TOLERANCE = 1e-3  # largest allowed |t * rate - round(t * rate)| [steps]
+
+
+class ModelFileError(ValueError):
+    """An exported model file that cannot be used; the message names the file and the problem."""
+
+
+def _sigmoid(x):
+    return 0.5 * (np.tanh(0.5 * x) + 1.0)  # overflow-free logistic
+
+
+def lstm_layer(p, x_BxTxD, mask_BxT):
+    """Flax LSTMCell over time; the carry is held at masked steps. Returns h (B, T, H)."""
+    b, t, _ = x_BxTxD.shape
+    hidden = p["hi/kernel"].shape[0]
+    # the four input projections for every step at once: (B, T, H) each
+    xi = {g: x_BxTxD @ p["i" + g + "/kernel"] for g in "ifgo"}
+    c = np.zeros((b, hidden), x_BxTxD.dtype)
+    h = np.zeros((b, hidden), x_BxTxD.dtype)
+    out = np.zeros((b, t, hidden), x_BxTxD.dtype)
+    for s in range(t):
+        gate = {g: xi[g][:, s] + h @ p["h" + g + "/kernel"] + p["h" + g + "/bias"] for g in "ifgo"}
+        new_c = _sigmoid(gate["f"]) * c + _sigmoid(gate["i"]) * np.tanh(gate["g"])
+        new_h = _sigmoid(gate["o"]) * np.tanh(new_c)
+        m = mask_BxT[:, s, None]
+        c = np.where(m, new_c, c)
+        h = np.where(m, new_h, h)
+        out[:, s] = h
+    return out
+
+
+def _dense(p, name, x):
+    return x @ p[name + "/kernel"] + p[name + "/bias"]
+
+
+def _scope(params, prefix):
+    n = len(prefix) + 1
+    return {k[n:]: v for k, v in params.items() if k.startswith(prefix + "/")}
+
+
+def grid_from_tracks(t, ids, x, y, rate_hz, source="tracks"):
+    """Tracks on the rate grid -> (xy (F, A, 2) NaN where absent, mask (F, A), unique ids (A,), times (F,)).
+
+    t [s], ids, x, y [m] are 1-D arrays of equal length; every t must lie on the k / rate_hz grid.
+    """
+    t = np.asarray(t, np.float64)
+    k_float = t * rate_hz
+    k = np.round(k_float).astype(np.int64)
+    off = np.abs(k_float - k)
+    if off.size and (off > GRID_TOLERANCE).any():
+        row = int(np.argmax(off))
+        raise ValueError("{}: t={} is not on the {} Hz grid; resample the tracks to {} Hz first".format(
+            source, t[row], rate_hz, rate_hz))
+    uid, agent = np.unique(np.asarray(ids), return_inverse=True)
+    agent = agent.reshape(-1)
+    k0 = k.min() if k.size else 0
+    n_frames = int(k.max() - k0 + 1) if k.size else 0
+    if np.unique((k - k0) * max(len(uid), 1) + agent).size != k.size:
+        raise ValueError("{}: two rows of one id fall on the same {} Hz step".format(source, rate_hz))
+    xy = np.full((n_frames, len(uid), 2), np.nan)
+    mask = np.zeros((n_frames, len(uid)), dtype=bool)
+    xy[k - k0, agent, 0] = np.asarray(x, np.float64)
+    xy[k - k0, agent, 1] = np.asarray(y, np.float64)
+    mask[k - k0, agent] = True
+    return xy, mask, uid, (k0 + np.arange(n_frames)) / rate_hz
+
+
+class Model(object):
+    """An exported predictor: `Model.load(path)`, then `predict(...)` or `predict_tracks(...)`."""
+
+    def __init__(self, header, params, norm, source="<memory>"):
+        self.header = header
+        self.params = params
+        self.norm = norm
+        self.source = source
+        self.kind = header["model_kind"]
+        self.t_obs = int(header["t_obs"])
+        self.t_pred = int(header["t_pred"])
+        self.rate_hz = float(header["rate_hz"])
+        self.clustering = header["clustering"]
+        self.context_classes = list(header["context_classes"])
+        self.dtype = np.float64
+
+    @classmethod
+    def load(cls, path):
+        path = str(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except (IOError, OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
+            raise ModelFileError("{}: not a readable model file ({}: {})".format(path, type(e).__name__, e))
+        if "header" not in data:
+            raise ModelFileError("{}: no header; not a ctxjax model file".format(path))
+        try:
+            header = json.loads(bytes(bytearray(data.pop("header"))).decode("utf-8"))
+        except ValueError as e:
+            raise ModelFileError("{}: header is not valid JSON ({})".format(path, e))
+        if header.get("magic") != MAGIC:
+            raise ModelFileError("{}: magic {!r}, expected {!r}".format(path, header.get("magic"), MAGIC))
+        if header.get("format_version") != FORMAT_VERSION:
+            raise ModelFileError("{}: format version {!r} is not supported (this runtime reads {})".format(
+                path, header.get("format_version"), FORMAT_VERSION))
+        missing = [n for n in header.get("tensors", {}) if n not in data]
+        if missing:
+            raise ModelFileError("{}: tensors missing: {}".format(path, missing[:5]))
+        for name, shape in header["tensors"].items():
+            if list(data[name].shape) != list(shape):
+                raise ModelFileError("{}: tensor {} has shape {}, header says {}".format(
+                    path, name, data[name].shape, shape))
+        params = {k[len("params/"):]: v.astype(np.float64) for k, v in data.items() if k.startswith("params/")}
+        norm = {k[len("norm/"):]: v.astype(np.float64) for k, v in data.items() if k.startswith("norm/")}
+        return cls(header, params, norm, source=path)
+
+    def predict(self, obs_xy, obs_mask, ctx):
+        """Windows -> (pred (B, T_pred, 2) [m], logits (B, 3); zeros for a context-free model).
+
+        obs_xy (B, T_obs, 2), obs_mask (B, T_obs) bool (True at the present step T_obs-1), ctx (B, T_obs, F).
+        """
+        p, nm, mcfg = self.params, self.norm, self.header["model"]
+        obs_mask = np.asarray(obs_mask, bool)
+        mk = obs_mask[..., None]
+        obs_xy = np.where(mk, np.asarray(obs_xy, self.dtype), 0.0)
+        ctx = np.where(mk, np.asarray(ctx, self.dtype), 0.0)
+        last = obs_xy[:, -1, :]  # (B, 2)
+        traj = np.concatenate([(obs_xy - last[:, None, :]) * mk, ctx[..., 0:2] * mk], axis=-1)  # (B, T, 4)
+        h = (traj - nm["traj_mean"]) / nm["traj_std"] * mk
+        for i in range(int(mcfg["lstm_layers"])):
+            h = lstm_layer(_scope(p, "lstm_{}/cell".format(i)), h, obs_mask) * mk  # (B, T, H)
+        z = h[:, -1, :]
+        if self.kind == "context":
+            c = (ctx - nm["ctx_mean"]) / nm["ctx_std"] * mk  # (B, T, F)
+            c = np.concatenate([c.reshape(c.shape[0], -1), obs_mask.astype(self.dtype)], axis=-1)
+            z = np.concatenate([z, np.maximum(_dense(p, "ctx_dense", c), 0.0)], axis=-1)
+        for i in range(len(mcfg["dense_hidden"])):
+            z = np.maximum(_dense(p, "dense_{}".format(i), z), 0.0)
+        out = _dense(p, "traj_head", z).reshape(-1, self.t_pred, 2)
+        steps = np.arange(1, self.t_pred + 1, dtype=self.dtype)[None, :, None]
+        base = last[:, None, :] + (steps * ctx[:, -1, None, 0:2] if mcfg["residual_cv"] else 0.0)
+        pred = base + out * nm["tgt_std"] + nm["tgt_mean"]
+        logits = _dense(p, "ctx_head", z) if self.kind == "context" else np.zeros((pred.shape[0], 3))
+        return pred, logits
+
+    def windows_from_tracks(self, t, ids, x, y, min_obs=2):
+        """Windows ending at the latest time in the tracks, for every agent present then with >= min_obs steps.
+
+        Returns (ids (B,), obs_xy, obs_mask, ctx, t_last). Uses T_obs + 1 frames of history: the extra
+        frame gives the displacement at the first observed step, as in the offline preparation.
+        """
+        t = np.asarray(t, np.float64)
+        t_last = float(np.max(t))
+        keep = t >= t_last - (self.t_obs + 0.5) / self.rate_hz
+        xy, mask, uid, _ = grid_from_tracks(t[keep], np.asarray(ids)[keep], np.asarray(x)[keep],
+                                            np.asarray(y)[keep], self.rate_hz)
+        feats = features.grid_features(xy, mask, 1.0 / self.rate_hz, eps=self.clustering["eps"],
+                                       min_samples=self.clustering["min_samples"],
+                                       vel_weight_s=self.clustering["vel_weight_s"])
+        xy, mask, feats = xy[-self.t_obs:], mask[-self.t_obs:], feats[-self.t_obs:]  # (T, A, ...)
+        if xy.shape[0] < self.t_obs:  # shorter history than one window: pad at the front, masked
+            pad = self.t_obs - xy.shape[0]
+            xy = np.concatenate([np.full((pad,) + xy.shape[1:], np.nan), xy])
+            mask = np.concatenate([np.zeros((pad, mask.shape[1]), bool), mask])
+            feats = np.concatenate([np.zeros((pad,) + feats.shape[1:], feats.dtype), feats])
+        sel = mask[-1] & (mask.sum(0) >= min_obs)
+        obs_xy = np.nan_to_num(np.transpose(xy[:, sel], (1, 0, 2)))
+        return uid[sel], obs_xy, mask[:, sel].T, np.transpose(feats[:, sel], (1, 0, 2)), t_last
+
+    def predict_tracks(self, t, ids, x, y, min_obs=2):
+        """Raw tracks (on the model's rate grid) -> {id: {"t": (T_pred,), "xy": (T_pred, 2), "context": str}}."""
+        uid, obs_xy, obs_mask, ctx, t_last = self.windows_from_tracks(t, ids, x, y, min_obs)
+        if uid.size == 0:
+            return {}
+        pred, logits = self.predict(obs_xy, obs_mask, ctx)
+        times = t_last + np.arange(1, self.t_pred + 1) / self.rate_hz
+        out = {}
+        for i, a in enumerate(uid.tolist()):
+            context = self.context_classes[int(np.argmax(logits[i]))] if self.kind == "context" else None
+            out[a] = {"t": times, "xy": pred[i], "context": context}
+        return out

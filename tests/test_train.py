@@ -1,0 +1,106 @@
+"""Model, loss and training: masking, one step, checkpoint round trip, exact resume."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ctxjax import loss as loss_lib
+from ctxjax import normalize
+from ctxjax.model import init_params, make_model
+from ctxjax.train import NonFiniteLossError, Trainer, batch_slice, train
+
+
+def _batch(arrays, n=16):
+    return batch_slice(arrays, np.arange(n), n)
+
+
+@pytest.mark.parametrize("kind", ["context", "free"])
+def test_padded_values_change_neither_output_nor_loss(smoke_cfg, smoke_splits, kind):
+    arrays, _ = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg.model, kind=kind)
+    model = make_model(cfg, arrays["fut_xy"].shape[1])
+    norm = jax.tree.map(jnp.asarray, normalize.fit(arrays, cfg.residual_cv))
+    params = init_params(model, jax.random.PRNGKey(0), norm, arrays["obs_xy"].shape[1], arrays["ctx"].shape[2])
+    b = _batch(arrays, 64)
+    assert (~b["obs_mask"]).any() and (~b["fut_mask"]).any(), "need padded steps in the batch"
+    garbage = dict(b)
+    garbage["obs_xy"] = np.where(b["obs_mask"][..., None], b["obs_xy"], np.nan).astype(np.float32)
+    garbage["ctx"] = np.where(b["obs_mask"][..., None], b["ctx"], 1e6).astype(np.float32)
+    garbage["fut_xy"] = np.where(b["fut_mask"][..., None], b["fut_xy"], -1e6).astype(np.float32)
+
+    def out(batch):
+        pred, logits = model.apply({"params": params}, norm, batch["obs_xy"], batch["obs_mask"], batch["ctx"])
+        total, _ = loss_lib.total_loss(pred, logits, batch, 0.1, kind == "context")
+        grads = jax.grad(lambda p: loss_lib.total_loss(
+            *model.apply({"params": p}, norm, batch["obs_xy"], batch["obs_mask"], batch["ctx"]), batch, 0.1,
+            kind == "context")[0])(params)
+        return pred, logits, total, grads
+
+    p1, l1, t1, g1 = out(b)
+    p2, l2, t2, g2 = out(garbage)
+    np.testing.assert_array_equal(p1, p2)
+    np.testing.assert_array_equal(l1, l2)
+    assert float(t1) == float(t2) and np.isfinite(float(t1))
+    jax.tree.map(np.testing.assert_array_equal, g1, g2)
+
+
+def test_masked_rmse_by_hand():
+    pred = jnp.array([[[3.0, 4.0], [1.0, 0.0]]])
+    fut = jnp.zeros((1, 2, 2))
+    # valid steps: errors^2 = 25 and 1 -> sqrt(13)
+    assert float(loss_lib.masked_rmse(pred, fut, jnp.array([[True, True]]))) == pytest.approx(np.sqrt(13.0), rel=1e-6)
+    assert float(loss_lib.masked_rmse(pred, fut, jnp.array([[True, False]]))) == pytest.approx(5.0, rel=1e-6)
+
+
+def test_one_train_step_lowers_loss_on_its_batch(smoke_cfg, smoke_splits):
+    arrays, _ = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg, train=dataclasses.replace(smoke_cfg.train, lr=3e-3))
+    tr = Trainer(cfg, arrays["obs_xy"].shape[1], arrays["fut_xy"].shape[1], arrays["ctx"].shape[2])
+    state = tr.init_state(normalize.fit(arrays, cfg.model.residual_cv))
+    b = _batch(arrays, cfg.train.batch_size)
+    key = jax.random.PRNGKey(1)
+    losses = []
+    for _ in range(5):
+        state, m = tr.train_step(state, b, key)
+        losses.append(float(m["loss"]))
+    assert int(state["step"]) == 5
+    assert all(np.isfinite(losses)) and losses[-1] < losses[0]
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+
+
+def test_checkpoint_restore_gives_identical_parameters(tmp_path, smoke_cfg, smoke_splits):
+    (tr, _), (va, _) = smoke_splits["train"], smoke_splits["val"]
+    s1 = train(smoke_cfg, tr, va, tmp_path / "m", progress=False)
+    # a second call finds the finished run and restores it from the checkpoint without training
+    s2 = train(smoke_cfg, tr, va, tmp_path / "m", progress=False)
+    assert int(s1["step"]) == int(s2["step"]) > 0
+    for a, b in zip(_leaves(s1), _leaves(s2)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_interrupted_then_resumed_equals_uninterrupted(tmp_path, smoke_cfg, smoke_splits):
+    (tr, _), (va, _) = smoke_splits["train"], smoke_splits["val"]
+    full = train(smoke_cfg, tr, va, tmp_path / "full", progress=False)
+    total = int(full["step"])
+    stop = total // 2 + 1  # mid-epoch, not on a checkpoint interval
+    part = train(smoke_cfg, tr, va, tmp_path / "resumed", stop_at_step=stop, progress=False)
+    assert int(part["step"]) == stop
+    resumed = train(smoke_cfg, tr, va, tmp_path / "resumed", progress=False)
+    assert int(resumed["step"]) == total
+    for a, b in zip(_leaves(full), _leaves(resumed)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)
+    lines_full = (tmp_path / "full" / "metrics.jsonl").read_text().splitlines()
+    lines_res = (tmp_path / "resumed" / "metrics.jsonl").read_text().splitlines()
+    assert len(lines_full) == len(lines_res) == smoke_cfg.train.epochs
+
+
+def test_non_finite_loss_is_a_clear_error(tmp_path, smoke_cfg, smoke_splits):
+    (tr, _), (va, _) = smoke_splits["train"], smoke_splits["val"]
+    cfg = dataclasses.replace(smoke_cfg, train=dataclasses.replace(smoke_cfg.train, lr=float("nan")))
+    with pytest.raises(NonFiniteLossError, match=r"non-finite loss .* at step 1 .*context model"):
+        train(cfg, tr, va, tmp_path / "nan", progress=False)

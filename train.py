@@ -1,0 +1,43 @@
+"""Main job: simulate (or read) data, prepare, train both models, evaluate, export.
+
+    python train.py                                   # default config, work dir runs/default
+    python train.py --config configs/smoke.py --workdir /tmp/smoke
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", default="configs/default.py", help="config file (Python with get_config(), or config.json)")
+    parser.add_argument("--workdir", default="runs/default", help="work dir: data, checkpoints, metrics, tables, exports; "
+                        "an interrupted run resumes from it")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    args = parser.parse_args(argv)
+
+    from ctxjax import config as config_lib
+    from ctxjax.pipeline import run
+    from ctxjax.train import NonFiniteLossError
+    from data_prep.tensors import TensorFileError
+    from data_prep.tracks import TrackFileError
+    from eval.evaluate import to_markdown
+
+    try:
+        cfg = config_lib.load(args.config)
+        result = run(cfg, args.workdir, progress=not args.no_progress)
+    except (TrackFileError, TensorFileError, NonFiniteLossError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print("\nTest split:\n" + to_markdown(result["table"]))
+    if result["agreement"] is not None:
+        print("\nContext label rule vs true scene kind (test split, agent-windows):\n"
+              + to_markdown(result["agreement"].reset_index().rename(columns={"index": ""}), ".0f"))
+    for kind, path in result["exports"].items():
+        print(f"exported {kind} model: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
