@@ -155,7 +155,11 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
     total = steps_per_epoch * cfg.train.epochs
 
     mngr = ocp.CheckpointManager(
-        (workdir / "ckpt").absolute(), options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True)
+        (workdir / "ckpt").absolute(), options=ocp.CheckpointManagerOptions(
+            max_to_keep=2, create=True,
+            # synchronous: a checkpoint is on disk before the next step, so a killed run loses at most
+            # checkpoint_every steps (async saves were lost by a SIGKILL right after them)
+            enable_async_checkpointing=False),
     )
     metrics_path = workdir / "metrics.jsonl"
     start = 0

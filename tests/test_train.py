@@ -104,3 +104,55 @@ def test_non_finite_loss_is_a_clear_error(tmp_path, smoke_cfg, smoke_splits):
     cfg = dataclasses.replace(smoke_cfg, train=dataclasses.replace(smoke_cfg.train, lr=float("nan")))
     with pytest.raises(NonFiniteLossError, match=r"non-finite loss .* at step 1 .*context model"):
         train(cfg, tr, va, tmp_path / "nan", progress=False)
+
+
+KILL_SCRIPT = """
+import os, signal, sys
+from pathlib import Path
+sys.path.insert(0, {root!r})
+import numpy as np
+from ctxjax import config as config_lib, train as train_lib
+from data_prep.prepare import load_prepared
+
+cfg = config_lib.load({cfg!r})
+splits = load_prepared({data!r})
+real_step = train_lib.Trainer.__init__
+
+def init(self, *a, **k):
+    real_step(self, *a, **k)
+    step_fn = self.train_step
+    def killing_step(state, batch, key):
+        if int(state["step"]) == {kill_at}:
+            os.kill(os.getpid(), signal.SIGKILL)  # no cleanup, no final checkpoint
+        return step_fn(state, batch, key)
+    self.train_step = killing_step
+
+train_lib.Trainer.__init__ = init
+train_lib.train(cfg, splits["train"][0], splits["val"][0], {work!r}, progress=False)
+"""
+
+
+def test_killed_process_resumes_to_the_same_parameters(tmp_path, smoke_cfg, smoke_splits):
+    """A training process killed with SIGKILL between checkpoints resumes from its last checkpoint exactly."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from data_prep.prepare import write_prepared
+
+    root = Path(__file__).resolve().parents[1]
+    write_prepared(tmp_path / "data", smoke_splits)
+    (tr, _), (va, _) = smoke_splits["train"], smoke_splits["val"]
+    full = train(smoke_cfg, tr, va, tmp_path / "full", progress=False)
+    every = smoke_cfg.train.checkpoint_every
+    kill_at = every + 2  # two steps past a checkpoint: those two are lost and redone
+    assert kill_at < int(full["step"])
+    script = KILL_SCRIPT.format(root=str(root), cfg=str(root / "configs" / "smoke.py"), data=str(tmp_path / "data"),
+                                kill_at=kill_at, work=str(tmp_path / "killed"))
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert r.returncode == -9, r.stderr[-2000:]
+    steps = sorted(int(p.name) for p in (tmp_path / "killed" / "ckpt").iterdir() if p.name.isdigit())
+    assert steps and max(steps) == every
+    resumed = train(smoke_cfg, tr, va, tmp_path / "killed", progress=False)
+    for a, b in zip(_leaves(full), _leaves(resumed)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)

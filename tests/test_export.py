@@ -1,0 +1,152 @@
+"""Export and the numpy runtime: parity with JAX (windows and raw tracks), refusal of bad files."""
+import ast
+import dataclasses
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from ctxjax import normalize
+from ctxjax.train import Trainer, batch_slice
+from export import runtime
+from export.writer import export_model
+
+ROOT = Path(__file__).resolve().parents[1]
+TOL = 1e-5
+
+
+@pytest.fixture(scope="module", params=["context", "free"])
+def exported(request, tmp_path_factory, smoke_cfg, smoke_splits):
+    """A model of each kind after a few Adam steps (weights away from their init), exported."""
+    kind = request.param
+    tr_arrays, meta = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind))
+    trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
+    state = trainer.init_state(normalize.fit(tr_arrays, cfg.model.residual_cv))
+    for i in range(5):
+        b = batch_slice(tr_arrays, np.arange(i * 16, (i + 1) * 16), 16)
+        state, _ = trainer.train_step(state, b, jax.random.PRNGKey(i))
+    path = export_model(tmp_path_factory.mktemp(kind) / f"{kind}.npz", cfg, state["params"], state["norm"], meta,
+                        training_data="smoke")
+    return kind, trainer, state, path
+
+
+def test_runtime_matches_jax_on_windows(exported, smoke_splits):
+    kind, trainer, state, path = exported
+    model = runtime.Model.load(path)
+    assert model.kind == kind
+    arrays, _ = smoke_splits["train"]  # parity needs any windows; train has short (padded) histories
+    pred_j, logits_j = trainer.predict(state["params"], state["norm"], arrays)
+    pred_n, logits_n = model.predict(arrays["obs_xy"], arrays["obs_mask"], arrays["ctx"])
+    assert (~arrays["obs_mask"]).any(), "parity must cover padded histories"
+    assert np.max(np.abs(pred_n - pred_j)) <= TOL
+    assert np.max(np.abs(logits_n - logits_j)) <= TOL
+    if kind == "context":
+        assert np.abs(logits_j).max() > 0
+
+
+def test_runtime_from_raw_tracks_matches_offline_pipeline(exported, smoke_tracks, smoke_splits):
+    """The runtime computes the context features itself from raw tracks; predictions equal the offline path."""
+    kind, trainer, state, path = exported
+    model = runtime.Model.load(path)
+    tracks, _ = smoke_tracks
+    arrays, meta = smoke_splits["train"]
+    pred_j, logits_j = trainer.predict(state["params"], state["norm"], arrays)
+    checked = 0
+    short = 0
+    for si in np.unique(arrays["scene"])[:2]:
+        scene = meta["scenes"][si]
+        df = tracks[tracks["scene"] == scene]
+        in_scene = np.flatnonzero(arrays["scene"] == si)
+        for t_last in np.unique(arrays["t_last"][in_scene])[::3]:
+            past = df[df["t"] <= t_last + 1e-9]
+            out = model.predict_tracks(past["t"].to_numpy(), past["id"].to_numpy(), past["x"].to_numpy(),
+                                       past["y"].to_numpy())
+            for w in in_scene[np.isclose(arrays["t_last"][in_scene], t_last)]:
+                got = out[int(arrays["agent_id"][w])]
+                assert np.max(np.abs(got["xy"] - pred_j[w])) <= TOL
+                if kind == "context":
+                    assert got["context"] == meta["context_classes"][int(np.argmax(logits_j[w]))]
+                np.testing.assert_allclose(got["t"], t_last + np.arange(1, meta["t_pred"] + 1) / meta["rate_hz"])
+                checked += 1
+                short += int(not arrays["obs_mask"][w].all())
+    assert checked > 20 and short > 0
+
+
+def test_header_describes_the_model(exported):
+    kind, _, state, path = exported
+    with np.load(path, allow_pickle=False) as z:
+        header = json.loads(bytes(z["header"]).decode())
+        names = set(z.files)
+    assert header["magic"] == runtime.MAGIC and header["format_version"] == runtime.FORMAT_VERSION
+    assert header["model_kind"] == kind and header["training_data"] == "smoke"
+    assert set(header["tensors"]) | {"header"} == names
+    assert {"norm/traj_mean", "norm/tgt_std", "norm/ctx_mean"} <= names
+    assert header["config"]["model"]["kind"] == kind
+    assert len(header["feature_names"]) == 10
+
+
+def _rewrite_header(src, dst, **changes):
+    with np.load(src, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    h = json.loads(bytes(data["header"]).decode())
+    h.update(changes)
+    data["header"] = np.frombuffer(json.dumps(h).encode(), np.uint8)
+    np.savez(dst, **data)
+
+
+def test_runtime_refuses_bad_files(exported, tmp_path):
+    _, _, _, path = exported
+    _rewrite_header(path, tmp_path / "v2.npz", format_version=2)
+    with pytest.raises(runtime.ModelFileError, match=r"v2\.npz: format version 2 is not supported"):
+        runtime.Model.load(tmp_path / "v2.npz")
+    _rewrite_header(path, tmp_path / "magic.npz", magic="SOMETHING")
+    with pytest.raises(runtime.ModelFileError, match=r"magic\.npz: magic 'SOMETHING'"):
+        runtime.Model.load(tmp_path / "magic.npz")
+    (tmp_path / "trunc.npz").write_bytes(path.read_bytes()[:-200])
+    with pytest.raises(runtime.ModelFileError, match=r"trunc\.npz: not a readable model file"):
+        runtime.Model.load(tmp_path / "trunc.npz")
+
+
+def test_runtime_imports_only_numpy_and_stdlib():
+    allowed = {"numpy", "json", "zipfile", "__future__", "export", "features"}
+    for name in ("runtime.py", "features.py"):
+        tree = ast.parse((ROOT / "export" / name).read_text())
+        roots = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                roots.update(a.name.split(".")[0] for a in node.names)
+            elif isinstance(node, ast.ImportFrom):
+                roots.add((node.module or "").split(".")[0])
+        assert roots <= allowed, (name, roots - allowed)
+
+
+def test_runtime_is_python38_syntax():
+    vermin = shutil.which("vermin")
+    assert vermin, "vermin is in the dev extra: pip install -e '.[dev]'"
+    r = subprocess.run([vermin, "-t=3.8-", "--no-tips", "--violations", "export/runtime.py", "export/features.py"],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_runtime_runs_as_lone_files(exported, tmp_path, smoke_splits):
+    """On the robot only runtime.py and features.py are copied; they must work without the project."""
+    _, _, _, path = exported
+    for name in ("runtime.py", "features.py"):
+        shutil.copy(ROOT / "export" / name, tmp_path / name)
+    arrays, _ = smoke_splits["test"]
+    np.savez(tmp_path / "win.npz", obs_xy=arrays["obs_xy"][:5], obs_mask=arrays["obs_mask"][:5], ctx=arrays["ctx"][:5])
+    # the project's own `export` package is made unimportable, as on the robot
+    code = ("import sys; sys.path.insert(0, ''); sys.modules['export'] = None; import numpy as np, runtime; "
+            "assert runtime.features.__file__.startswith(sys.path[0] or '.') or 'export' not in runtime.features.__file__; m = runtime.Model.load(%r); w = np.load('win.npz'); "
+            "p, _ = m.predict(w['obs_xy'], w['obs_mask'], w['ctx']); np.save('p.npy', p)") % str(path)
+    import sys
+
+    r = subprocess.run([sys.executable, "-I", "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    ref, _ = runtime.Model.load(path).predict(arrays["obs_xy"][:5], arrays["obs_mask"][:5], arrays["ctx"][:5])
+    np.testing.assert_array_equal(np.load(tmp_path / "p.npy"), ref)
