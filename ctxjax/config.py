@@ -57,9 +57,12 @@ class ModelConfig:
 class TrainConfig:
     """Optimisation, checkpoints, logging."""
 
-    lr: float = 1e-3  # Adam learning rate
+    lr: float = 1e-3  # Adam learning rate (peak, with a schedule)
+    lr_schedule: str = "cosine"  # "constant", or "cosine": decay from lr to lr_final * lr over the run
+    lr_final: float = 0.01  # final learning rate as a fraction of lr (cosine only)
     batch_size: int = 128  # agent-windows per step
     epochs: int = 25  # passes over the training split
+    loss_space: str = "metres"  # trajectory RMSE in "metres", or "standardised" per-step target units
     ce_weight: float = 0.1  # weight of the context cross-entropy against the trajectory RMSE [1/m]
     checkpoint_every: int = 200  # steps between checkpoints (and at every epoch end)
     seed: int = 0  # parameter init, dropout and shuffling all derive from this key

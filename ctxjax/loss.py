@@ -20,9 +20,18 @@ def masked_cross_entropy(logits_Bx3, label_B, weight_B):
     return jnp.sum(jnp.where(valid, ce, 0.0)) / jnp.maximum(jnp.sum(valid), 1)
 
 
-def total_loss(pred, logits, batch, ce_weight: float, use_context_head: bool):
-    """(loss, parts). batch["weight"] is 0 for rows that pad a batch; their steps are masked out too."""
+def total_loss(pred, logits, batch, ce_weight: float, use_context_head: bool, step_scale=None):
+    """(loss, parts). batch["weight"] is 0 for rows that pad a batch; their steps are masked out too.
+
+    step_scale (P, 2), if given, divides the error of every step and coordinate before the RMSE
+    (the loss is then an RMSE in standardised target units, which weights the near horizon as
+    much as the far one); without it the RMSE is in metres.
+    """
     fut_mask = batch["fut_mask"] & (batch["weight"][:, None] > 0)
-    rmse = masked_rmse(pred, batch["fut_xy"], fut_mask)
+    if step_scale is None:
+        rmse = masked_rmse(pred, batch["fut_xy"], fut_mask)
+    else:
+        fut = jnp.where(fut_mask[..., None], batch["fut_xy"], 0.0)
+        rmse = masked_rmse(pred / step_scale, fut / step_scale, fut_mask)
     ce = masked_cross_entropy(logits, batch["label"], batch["weight"]) if use_context_head else jnp.zeros(())
     return rmse + ce_weight * ce, {"rmse": rmse, "ce": ce}

@@ -24,7 +24,7 @@ def _data_key(cfg: Config) -> str:
     return json.dumps(parts, sort_keys=True)
 
 
-def load_data(cfg: Config, workdir: Path, log=print) -> tuple[dict, str]:
+def load_data(cfg: Config, workdir: Path, log=print, progress: bool = False) -> tuple[dict, str]:
     """{split: (arrays, meta)} and a description of the training data."""
     if cfg.data.source == "prepared":
         return prep.load_prepared(cfg.data.path), str(Path(cfg.data.path).resolve())
@@ -41,7 +41,7 @@ def load_data(cfg: Config, workdir: Path, log=print) -> tuple[dict, str]:
         from data_prep.simulate import simulate
 
         t0 = time.time()
-        tracks, kinds = simulate(cfg.sim)
+        tracks, kinds = simulate(cfg.sim, progress=progress)
         write_tracks_csv(tracks, data_dir / "raw_tracks.csv")
         (data_dir / "kinds.json").write_text(prep.kinds_to_json(kinds))
         source = "simulated"
@@ -53,7 +53,7 @@ def load_data(cfg: Config, workdir: Path, log=print) -> tuple[dict, str]:
     else:
         raise ValueError(f"data.source must be 'sim', 'tracks_csv' or 'prepared', got {cfg.data.source!r}")
     t0 = time.time()
-    splits = prep.prepare(tracks, cfg.data, source, kinds)
+    splits = prep.prepare(tracks, cfg.data, source, kinds, progress=progress)
     prep.write_prepared(data_dir, splits)
     key_path.write_text(_data_key(cfg))
     log(f"data: prepared in {time.time() - t0:.1f} s -> {data_dir}\n" + prep.summary(splits))
@@ -65,7 +65,7 @@ def run(cfg: Config, workdir: str | Path, progress: bool = True, log=print) -> d
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     (workdir / "config.json").write_text(to_json(cfg))
-    splits, source = load_data(cfg, workdir, log)
+    splits, source = load_data(cfg, workdir, log, progress)
     (tr, meta), (va, _), (te, _) = splits["train"], splits["val"], splits["test"]
     t_pred = meta["t_pred"]
 

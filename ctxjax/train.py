@@ -25,8 +25,18 @@ class NonFiniteLossError(FloatingPointError):
     pass
 
 
-def make_optimizer(cfg: Config):
-    return optax.adam(cfg.train.lr)
+def make_optimizer(cfg: Config, total_steps: int):
+    """Adam at cfg.train.lr; with the cosine schedule the rate decays to lr_final * lr at total_steps.
+
+    The decay matters: at a constant 1e-3 the validation error wanders by +-5 % from epoch to epoch
+    and the short horizons stay noisier than constant velocity.
+    """
+    t = cfg.train
+    if t.lr_schedule == "constant":
+        return optax.adam(t.lr)
+    if t.lr_schedule == "cosine":
+        return optax.adam(optax.cosine_decay_schedule(t.lr, max(total_steps, 1), alpha=t.lr_final))
+    raise ValueError(f"train.lr_schedule must be 'constant' or 'cosine', got {t.lr_schedule!r}")
 
 
 def batch_slice(arrays: dict, idx: np.ndarray, size: int) -> dict:
@@ -54,20 +64,24 @@ def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
 class Trainer:
     """Holds the jitted functions of one model; all state lives in the `state` pytree."""
 
-    def __init__(self, cfg: Config, t_obs: int, t_pred: int, n_features: int):
+    def __init__(self, cfg: Config, t_obs: int, t_pred: int, n_features: int, total_steps: int = 1):
         self.cfg = cfg
         self.t_obs, self.t_pred, self.n_features = t_obs, t_pred, n_features
         self.model = make_model(cfg.model, t_pred)
-        self.tx = make_optimizer(cfg)
+        self.tx = make_optimizer(cfg, total_steps)
         use_ctx = cfg.model.kind == "context"
         ce_weight = cfg.train.ce_weight
+        loss_space = cfg.train.loss_space
+        if loss_space not in ("metres", "standardised"):
+            raise ValueError(f"train.loss_space must be 'metres' or 'standardised', got {loss_space!r}")
 
         def loss_fn(params, norm, batch, key):
             pred, logits = self.model.apply(
                 {"params": params}, norm, batch["obs_xy"], batch["obs_mask"], batch["ctx"], train=True,
                 rngs={"dropout": key},
             )
-            return loss_lib.total_loss(pred, logits, batch, ce_weight, use_ctx)
+            scale = norm["tgt_std"] if loss_space == "standardised" else None
+            return loss_lib.total_loss(pred, logits, batch, ce_weight, use_ctx, step_scale=scale)
 
         def train_step(state, batch, key):
             """Pure: (state, batch, key) -> (state, metrics)."""
@@ -143,16 +157,15 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     t_obs, t_pred, n_feat = train_arrays["obs_xy"].shape[1], train_arrays["fut_xy"].shape[1], train_arrays["ctx"].shape[2]
-    trainer = Trainer(cfg, t_obs, t_pred, n_feat)
-    norm = normalize.fit(train_arrays, cfg.model.residual_cv)
-    state = trainer.init_state(norm)
-
     n = train_arrays["label"].shape[0]
     bs = cfg.train.batch_size
     steps_per_epoch = n // bs
     if steps_per_epoch == 0:
         raise ValueError(f"training split has {n} agent-windows, fewer than one batch of {bs}")
     total = steps_per_epoch * cfg.train.epochs
+    trainer = Trainer(cfg, t_obs, t_pred, n_feat, total_steps=total)
+    norm = normalize.fit(train_arrays, cfg.model.residual_cv)
+    state = trainer.init_state(norm)
 
     mngr = ocp.CheckpointManager(
         (workdir / "ckpt").absolute(), options=ocp.CheckpointManagerOptions(
@@ -202,7 +215,8 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
                 record["time_s"] = round(time.time() - t0, 2)
                 run_sums = {"loss": 0.0, "rmse": 0.0, "ce": 0.0, "n": 0}
                 if record["val_ade"] < float(state["best_val_ade"]):
-                    state = dict(state, best_params=jax.tree.map(jnp.copy, state["params"]), best_val_ade=jnp.asarray(record["val_ade"], jnp.float32),
+                    state = dict(state, best_params=jax.tree.map(jnp.copy, state["params"]),
+                                 best_val_ade=jnp.asarray(record["val_ade"], jnp.float32),
                                  best_step=jnp.asarray(step, jnp.int32))
                 with metrics_path.open("a") as f:
                     f.write(json.dumps(record) + "\n")

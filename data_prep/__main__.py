@@ -23,7 +23,7 @@ def cmd_simulate(args) -> None:
     from data_prep.tracks import atomic_write, write_tracks_csv
 
     cfg = _cfg(args.config)
-    tracks, kinds = simulate(cfg.sim)
+    tracks, kinds = simulate(cfg.sim, progress=True)
     out = Path(args.out)
     write_tracks_csv(tracks, out)
     kinds_path = out.with_suffix(".kinds.json")
@@ -39,7 +39,7 @@ def cmd_prepare(args) -> None:
     cfg = _cfg(args.config)
     tracks = read_tracks_csv(args.input)
     kinds = json.loads(Path(args.kinds).read_text()) if args.kinds else None
-    splits = prep.prepare(tracks, cfg.data, str(Path(args.input).resolve()), kinds)
+    splits = prep.prepare(tracks, cfg.data, str(Path(args.input).resolve()), kinds, progress=True)
     paths = prep.write_prepared(args.out, splits)
     t = tracks["t"]
     print(f"{args.input}: {tracks['scene'].nunique()} scenes, {tracks.groupby('scene')['id'].nunique().sum()} tracks, "

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from tqdm.auto import tqdm
 
 from ctxjax.config import DataConfig
 from data_prep import tensors
@@ -108,7 +109,8 @@ def split_scenes(scenes, kinds: dict, fractions, seed: int) -> dict:
     return out
 
 
-def prepare(tracks: pd.DataFrame, cfg: DataConfig, source: str, kinds: dict | None = None) -> dict:
+def prepare(tracks: pd.DataFrame, cfg: DataConfig, source: str, kinds: dict | None = None,
+            progress: bool = False) -> dict:
     """Build every split: {split: (arrays, meta)}.
 
     Scenes are assigned whole to train / val / test (stratified by kind). If that leaves a split
@@ -121,7 +123,9 @@ def prepare(tracks: pd.DataFrame, cfg: DataConfig, source: str, kinds: dict | No
     assign = split_scenes(scenes, kinds, cfg.split, cfg.seed)
     by_time = len(set(assign.values())) < 3
     parts = {s: [] for s in SPLITS}
-    for si, (name, df) in enumerate(tracks.groupby("scene", sort=True)):
+    groups = tracks.groupby("scene", sort=True)
+    for si, (name, df) in enumerate(tqdm(groups, total=len(scenes), desc="prepare", unit="scene", disable=not progress,
+                                         leave=False)):
         xy, mask, ids, times = scene_grid(df, cfg.rate_hz, source)
         if by_time:
             edges = np.round(np.cumsum([0.0, *cfg.split]) / sum(cfg.split) * xy.shape[0]).astype(int)

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from tqdm.auto import tqdm
 
 from ctxjax.config import SimConfig
 
@@ -376,7 +377,7 @@ def simulate_scene(kind: str, cfg: SimConfig, rng: np.random.Generator, scene: s
     return df.sort_values(["t", "id"], kind="mergesort").reset_index(drop=True)
 
 
-def simulate(cfg: SimConfig) -> tuple[pd.DataFrame, dict]:
+def simulate(cfg: SimConfig, progress: bool = False) -> tuple[pd.DataFrame, dict]:
     """Simulate ``cfg.n_scenes`` scenes; returns (tracks, kinds).
 
     tracks: the raw-track table, columns exactly ["scene", "t", "id", "x", "y"]: scene str ("sim_000"),
@@ -387,7 +388,7 @@ def simulate(cfg: SimConfig) -> tuple[pd.DataFrame, dict]:
     """
     width = max(3, len(str(max(cfg.n_scenes - 1, 0))))
     frames, kinds = [], {}
-    for i in range(int(cfg.n_scenes)):
+    for i in tqdm(range(int(cfg.n_scenes)), desc="simulate", unit="scene", disable=not progress, leave=False):
         name = f"sim_{i:0{width}d}"
         kind = KINDS[i % len(KINDS)]
         kinds[name] = kind

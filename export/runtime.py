@@ -122,13 +122,13 @@ class Model(object):
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
         except (IOError, OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
-            raise ModelFileError("{}: not a readable model file ({}: {})".format(path, type(e).__name__, e))
+            raise ModelFileError("{}: not a readable model file ({}: {})".format(path, type(e).__name__, e)) from None
         if "header" not in data:
             raise ModelFileError("{}: no header; not a ctxjax model file".format(path))
         try:
             header = json.loads(bytes(bytearray(data.pop("header"))).decode("utf-8"))
         except ValueError as e:
-            raise ModelFileError("{}: header is not valid JSON ({})".format(path, e))
+            raise ModelFileError("{}: header is not valid JSON ({})".format(path, e)) from None
         if header.get("magic") != MAGIC:
             raise ModelFileError("{}: magic {!r}, expected {!r}".format(path, header.get("magic"), MAGIC))
         if header.get("format_version") != FORMAT_VERSION:

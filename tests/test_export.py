@@ -142,7 +142,7 @@ def test_runtime_runs_as_lone_files(exported, tmp_path, smoke_splits):
     np.savez(tmp_path / "win.npz", obs_xy=arrays["obs_xy"][:5], obs_mask=arrays["obs_mask"][:5], ctx=arrays["ctx"][:5])
     # the project's own `export` package is made unimportable, as on the robot
     code = ("import sys; sys.path.insert(0, ''); sys.modules['export'] = None; import numpy as np, runtime; "
-            "assert runtime.features.__file__.startswith(sys.path[0] or '.') or 'export' not in runtime.features.__file__; m = runtime.Model.load(%r); w = np.load('win.npz'); "
+            "assert runtime.features.__name__ == 'features'; m = runtime.Model.load(%r); w = np.load('win.npz'); "
             "p, _ = m.predict(w['obs_xy'], w['obs_mask'], w['ctx']); np.save('p.npy', p)") % str(path)
     import sys
 

@@ -6,8 +6,8 @@ import os
 
 import numpy as np
 import pytest
-from sklearn.cluster import DBSCAN
 from sklearn import metrics
+from sklearn.cluster import DBSCAN
 
 from export import features as ft
 
@@ -66,7 +66,7 @@ def test_dbscan_matches_sklearn_random(dim):
     rng = np.random.RandomState(1234 + dim)
     n_compared = 0
     for n in [1, 2, 3, 5, 8, 13, 21, 40, 70, 100]:
-        for rep in range(3):
+        for _ in range(3):
             X = _random_points(rng, n, dim)
             for eps in [0.05, 0.3, 0.7, 1.5]:
                 for min_samples in [1, 2, 3, 5]:

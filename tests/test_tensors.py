@@ -5,9 +5,9 @@ import zipfile
 import numpy as np
 import pytest
 
+from ctxjax.config import DataConfig
 from data_prep import tensors
 from data_prep.prepare import load_prepared, scene_windows, write_prepared
-from ctxjax.config import DataConfig
 
 
 def test_round_trip_is_exact(tmp_path, smoke_splits):

@@ -78,7 +78,8 @@ def test_train_cli_one_line_error_on_bad_tracks(tmp_path):
     work = tmp_path / "work"
     r = _run("train.py", "--config", str(cfg), "--workdir", str(work), "--no-progress")
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert r.stderr.strip().splitlines() == [f"error: {p}: 1 non-finite or non-numeric values in column 'x' (first at data row 1: 'nan')"]
+    want = f"error: {p}: 1 non-finite or non-numeric values in column 'x' (first at data row 1: 'nan')"
+    assert r.stderr.strip().splitlines() == [want]
     assert not (work / "data").exists()
 
 
