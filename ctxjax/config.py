@@ -6,14 +6,14 @@ import importlib.util
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Tuple
+from typing import Any, Dict, Tuple
 
 
 @dataclass(frozen=True)
 class SimConfig:
     """Seeded crowd simulator (the embedded default data)."""
 
-    n_scenes: int = 36  # scenes, split evenly over the kinds chaotic / mixed / structured
+    n_scenes: int = 90  # scenes, split evenly over the kinds chaotic / mixed / structured
     duration_s: float = 60.0  # length of each scene [s]
     rate_hz: float = 2.5  # rate of the written tracks [Hz]
     sim_dt_s: float = 0.1  # integration step of the social-force model [s]
@@ -26,8 +26,13 @@ class SimConfig:
 class DataConfig:
     """Raw tracks -> padded context tensors."""
 
-    source: str = "sim"  # "sim" (simulate), "tracks_csv" (raw-track table), "prepared" (dir of .npz)
-    path: str = ""  # raw-track CSV for "tracks_csv", prepared dir for "prepared"
+    # "sim" (simulate), "prepared" (dir of .npz), "tracks_csv" (raw-track table), or a converter name
+    # (python -m data_prep --help lists them: eth_ucy, thor, magni, trajnetpp, generic, jrdb, atc, mcap)
+    source: str = "sim"
+    path: str = ""  # input file or folder for "tracks_csv" / a converter; the dir for "prepared"
+    options: Dict[str, Any] = field(default_factory=dict)  # converter options by name, e.g. {"fold": "eth"}
+    max_gap_s: float = 1.0  # resampling: a track is split where samples are further apart than this [s]
+    test_windows: str = "train"  # test-split windows: "train" rules, or "standard" (Social-GAN ETH/UCY loader)
     rate_hz: float = 2.5  # model rate [Hz]; 2.5 Hz = 0.4 s per step
     t_obs: int = 8  # observed steps (8 = 3.2 s at 2.5 Hz)
     t_pred: int = 12  # predicted steps (12 = 4.8 s at 2.5 Hz)
@@ -61,8 +66,9 @@ class TrainConfig:
     lr_schedule: str = "cosine"  # "constant", or "cosine": decay from lr to lr_final * lr over the run
     lr_final: float = 0.01  # final learning rate as a fraction of lr (cosine only)
     batch_size: int = 128  # agent-windows per step
-    epochs: int = 25  # passes over the training split
-    loss_space: str = "metres"  # trajectory RMSE in "metres", or "standardised" per-step target units
+    epochs: int = 6  # passes over the training split
+    # trajectory RMSE in "standardised" per-step target units (near and far horizon weigh alike), or in "metres"
+    loss_space: str = "standardised"
     ce_weight: float = 0.1  # weight of the context cross-entropy against the trajectory RMSE [1/m]
     checkpoint_every: int = 200  # steps between checkpoints (and at every epoch end)
     seed: int = 0  # parameter init, dropout and shuffling all derive from this key

@@ -10,8 +10,10 @@ import numpy as np
 
 from ctxjax.config import Config, to_json
 from ctxjax.train import Trainer, train
+from data_prep import formats
 from data_prep import prepare as prep
-from data_prep.tracks import read_tracks_csv, write_tracks_csv
+from data_prep.load import prepare_raw
+from data_prep.tracks import write_tracks_csv
 from eval import baselines, evaluate
 from export.writer import export_model
 
@@ -47,13 +49,15 @@ def load_data(cfg: Config, workdir: Path, log=print, progress: bool = False) -> 
         source = "simulated"
         log(f"data: simulated {tracks['scene'].nunique()} scenes, {tracks.groupby('scene')['id'].nunique().sum()} tracks "
             f"in {time.time() - t0:.1f} s -> {data_dir / 'raw_tracks.csv'}")
-    elif cfg.data.source == "tracks_csv":
-        tracks = read_tracks_csv(cfg.data.path)
-        source = str(Path(cfg.data.path).resolve())
+        t0 = time.time()
+        splits = prep.prepare(tracks, cfg.data, source, kinds, progress=progress)
     else:
-        raise ValueError(f"data.source must be 'sim', 'tracks_csv' or 'prepared', got {cfg.data.source!r}")
-    t0 = time.time()
-    splits = prep.prepare(tracks, cfg.data, source, kinds, progress=progress)
+        known = ["sim", "prepared", "tracks_csv", *formats.available()]
+        if cfg.data.source not in known:
+            raise ValueError(f"data.source must be one of {known}, got {cfg.data.source!r}")
+        source = str(Path(cfg.data.path).resolve())
+        t0 = time.time()
+        splits = prepare_raw(cfg.data, progress=progress, log=log)
     prep.write_prepared(data_dir, splits)
     key_path.write_text(_data_key(cfg))
     log(f"data: prepared in {time.time() - t0:.1f} s -> {data_dir}\n" + prep.summary(splits))

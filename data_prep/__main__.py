@@ -1,14 +1,18 @@
-"""Command line: python -m data_prep {simulate,prepare,info} ...
+"""Command line: python -m data_prep COMMAND ...
 
+  <format>  convert a dataset (eth_ucy, thor, magni, trajnetpp, generic, jrdb, atc, mcap), resample it
+            to the model rate and write DIR/{train,val,test}.npz; `python -m data_prep <format> --help`
+  prepare   raw-track CSV (scene,t,id,x,y) -> DIR/{train,val,test}.npz
   simulate  write the embedded crowd simulation as a raw-track CSV (+ kinds JSON)
-  prepare   raw-track CSV -> DIR/{train,val,test}.npz (context features, windows, labels)
   info      print the metadata and array shapes of a prepared .npz
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
+import time
 from pathlib import Path
 
 
@@ -32,19 +36,28 @@ def cmd_simulate(args) -> None:
           f"{tracks.groupby('scene')['id'].nunique().sum()} tracks at {cfg.sim.rate_hz} Hz; kinds in {kinds_path}")
 
 
+def _summary(splits, data_cfg, seconds) -> None:
+    from data_prep import prepare as prep
+
+    print(f"rate {data_cfg.rate_hz} Hz, windows {data_cfg.t_obs}+{data_cfg.t_pred} steps "
+          f"({data_cfg.t_obs / data_cfg.rate_hz:.1f} s + {data_cfg.t_pred / data_cfg.rate_hz:.1f} s), {seconds:.1f} s")
+    print(prep.summary(splits))
+
+
 def cmd_prepare(args) -> None:
     from data_prep import prepare as prep
     from data_prep.tracks import read_tracks_csv
 
     cfg = _cfg(args.config)
+    t0 = time.time()
     tracks = read_tracks_csv(args.input)
     kinds = json.loads(Path(args.kinds).read_text()) if args.kinds else None
     splits = prep.prepare(tracks, cfg.data, str(Path(args.input).resolve()), kinds, progress=True)
     paths = prep.write_prepared(args.out, splits)
     t = tracks["t"]
     print(f"{args.input}: {tracks['scene'].nunique()} scenes, {tracks.groupby('scene')['id'].nunique().sum()} tracks, "
-          f"{t.max() - t.min():.1f} s span, {cfg.data.rate_hz} Hz, windows {cfg.data.t_obs}+{cfg.data.t_pred} steps")
-    print(prep.summary(splits))
+          f"{t.max() - t.min():.1f} s span")
+    _summary(splits, cfg.data, time.time() - t0)
     print("wrote " + ", ".join(str(p) for p in paths.values()))
 
 
@@ -57,24 +70,73 @@ def cmd_info(args) -> None:
         print(f"{k:12s} {str(a.dtype):8s} {a.shape}")
 
 
-def main(argv=None) -> int:
+COMMON = ("input", "out", "config", "rate_hz", "t_obs", "t_pred", "stride", "min_obs", "max_gap_s", "test_windows", "fn",
+          "cmd", "format_module", "format_dests")
+
+
+def cmd_format(args) -> None:
+    from data_prep import prepare as prep
+    from data_prep.load import prepare_raw
+
+    cfg = _cfg(args.config).data
+    overrides = {k: getattr(args, k) for k in ("rate_hz", "t_obs", "t_pred", "stride", "min_obs", "max_gap_s",
+                                                "test_windows") if getattr(args, k) is not None}
+    options = {d: getattr(args, d) for d in args.format_dests if d not in COMMON}
+    data_cfg = dataclasses.replace(cfg, source=args.format_module.NAME, path=str(args.input), options=options, **overrides)
+    t0 = time.time()
+    splits = prepare_raw(data_cfg, progress=True, log=lambda m: print(f"{args.input}: {m}"))
+    paths = prep.write_prepared(args.out, splits)
+    _summary(splits, data_cfg, time.time() - t0)
+    print("wrote " + ", ".join(str(p) for p in paths.values()))
+
+
+def _add_window_options(p) -> None:
+    g = p.add_argument_group("windows (default: the config's [data] section)")
+    g.add_argument("--rate-hz", dest="rate_hz", type=float, help="model rate the tracks are resampled to [Hz]")
+    g.add_argument("--t-obs", dest="t_obs", type=int, help="observed steps per window")
+    g.add_argument("--t-pred", dest="t_pred", type=int, help="predicted steps per window")
+    g.add_argument("--stride", type=int, help="window stride [steps]")
+    g.add_argument("--min-obs", dest="min_obs", type=int, help="fewest observed steps an agent needs")
+    g.add_argument("--max-gap-s", dest="max_gap_s", type=float, help="split a track where samples are further apart [s]")
+    g.add_argument("--test-windows", dest="test_windows", choices=("train", "standard"),
+                   help="test-split windows: the training rules, or 'standard' (Social-GAN ETH/UCY loader; eth_ucy with "
+                        "--fold on the leave-one-out root)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from data_prep import formats
+
     parser = argparse.ArgumentParser(prog="python -m data_prep", description=__doc__.splitlines()[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     sub = parser.add_subparsers(dest="cmd", required=True)
-    p = sub.add_parser("simulate", help="write the simulated default data as a raw-track CSV")
-    p.add_argument("--out", required=True, help="output CSV (columns scene,t,id,x,y); kinds go to OUT.kinds.json")
-    p.add_argument("--config", help="config file (its [sim] section is used); default: the default config")
-    p.set_defaults(fn=cmd_simulate)
-    p = sub.add_parser("prepare", help="raw-track CSV -> prepared train/val/test .npz")
+    for name, module in formats.available().items():
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP, conflict_handler="resolve")
+        p.add_argument("--input", required=True, help="input file or folder")
+        p.add_argument("--out", required=True, help="output directory for train.npz, val.npz, test.npz")
+        p.add_argument("--config", help="config file whose [data] section gives the defaults; default: the default config")
+        before = {a.dest for a in p._actions}
+        module.add_arguments(p)
+        dests = [a.dest for a in p._actions if a.dest not in before]
+        _add_window_options(p)  # after the format's own, so a shared name (e.g. atc's --rate-hz) means the model rate
+        p.set_defaults(fn=cmd_format, format_module=module, format_dests=dests)
+    p = sub.add_parser("prepare", help="raw-track CSV (scene,t,id,x,y) -> prepared train/val/test .npz")
     p.add_argument("--input", required=True, help="raw-track CSV with header scene,t,id,x,y (t in s, x/y in m)")
     p.add_argument("--out", required=True, help="output directory for train.npz, val.npz, test.npz")
     p.add_argument("--kinds", help="optional JSON {scene: kind} with the true scene kinds (simulated data)")
     p.add_argument("--config", help="config file (its [data] section is used); default: the default config")
     p.set_defaults(fn=cmd_prepare)
+    p = sub.add_parser("simulate", help="write the simulated default data as a raw-track CSV")
+    p.add_argument("--out", required=True, help="output CSV (columns scene,t,id,x,y); kinds go to OUT.kinds.json")
+    p.add_argument("--config", help="config file (its [sim] section is used); default: the default config")
+    p.set_defaults(fn=cmd_simulate)
     p = sub.add_parser("info", help="describe a prepared .npz")
     p.add_argument("file")
     p.set_defaults(fn=cmd_info)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
 
     from data_prep.tensors import TensorFileError
     from data_prep.tracks import TrackFileError

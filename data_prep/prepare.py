@@ -109,6 +109,50 @@ def split_scenes(scenes, kinds: dict, fractions, seed: int) -> dict:
     return out
 
 
+def split_meta(cfg: DataConfig, source: str, split: str, scenes, split_by: str) -> dict:
+    """The metadata of one prepared split."""
+    return {
+        "rate_hz": cfg.rate_hz,
+        "t_obs": cfg.t_obs,
+        "t_pred": cfg.t_pred,
+        "feature_names": list(features.FEATURE_NAMES),
+        "context_classes": list(features.CONTEXT_CLASSES),
+        "kinds": list(KINDS),
+        "scenes": list(scenes),
+        "source": source,
+        "split": split,
+        "split_by": split_by,
+        "window_mode": "train",
+        "prep": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
+    }
+
+
+def _concat(parts: list, cfg: DataConfig, source: str, split: str) -> dict:
+    if not parts:
+        raise TrackFileError(f"{source}: split '{split}' has no scenes")
+    arrays = {k: np.concatenate([w[k] for w in parts]) for k in parts[0]}
+    if arrays["label"].shape[0] == 0:
+        raise TrackFileError(
+            f"{source}: split '{split}' has no agent-window of {cfg.t_obs}+{cfg.t_pred} steps at {cfg.rate_hz} Hz"
+        )
+    return arrays
+
+
+def _scene_blocks(tracks, cfg, source, progress, blocks_of):
+    """Windows of every scene: {split: [window dicts]}; blocks_of(name, n_frames) -> [(split, lo, hi)]."""
+    parts = {s: [] for s in SPLITS}
+    scenes = sorted(tracks["scene"].unique())
+    groups = tracks.groupby("scene", sort=True)
+    for si, (name, df) in enumerate(tqdm(groups, total=len(scenes), desc="prepare", unit="scene", disable=not progress,
+                                         leave=False)):
+        xy, mask, ids, times = scene_grid(df, cfg.rate_hz, source)
+        for split, lo, hi in blocks_of(name, xy.shape[0]):
+            w = scene_windows(xy, mask, ids, times, cfg, lo, hi)
+            w["scene"] = np.full(w["label"].shape[0], si, np.int32)
+            parts[split].append(w)
+    return parts, scenes
+
+
 def prepare(tracks: pd.DataFrame, cfg: DataConfig, source: str, kinds: dict | None = None,
             progress: bool = False) -> dict:
     """Build every split: {split: (arrays, meta)}.
@@ -119,48 +163,34 @@ def prepare(tracks: pd.DataFrame, cfg: DataConfig, source: str, kinds: dict | No
     """
     tracks = validate_tracks(tracks, source)
     kinds = kinds or {}
-    scenes = sorted(tracks["scene"].unique())
-    assign = split_scenes(scenes, kinds, cfg.split, cfg.seed)
+    assign = split_scenes(sorted(tracks["scene"].unique()), kinds, cfg.split, cfg.seed)
     by_time = len(set(assign.values())) < 3
-    parts = {s: [] for s in SPLITS}
-    groups = tracks.groupby("scene", sort=True)
-    for si, (name, df) in enumerate(tqdm(groups, total=len(scenes), desc="prepare", unit="scene", disable=not progress,
-                                         leave=False)):
-        xy, mask, ids, times = scene_grid(df, cfg.rate_hz, source)
-        if by_time:
-            edges = np.round(np.cumsum([0.0, *cfg.split]) / sum(cfg.split) * xy.shape[0]).astype(int)
-            blocks = [(split, edges[i], edges[i + 1]) for i, split in enumerate(SPLITS)]
-        else:
-            blocks = [(assign[name], 0, xy.shape[0])]
-        for split, lo, hi in blocks:
-            w = scene_windows(xy, mask, ids, times, cfg, lo, hi)
-            n = w["label"].shape[0]
-            w["scene"] = np.full(n, si, np.int32)
-            w["kind"] = np.full(n, KINDS.index(kinds[name]) if name in kinds else -1, np.int32)
-            parts[split].append(w)
+
+    def blocks_of(name, n_frames):
+        if not by_time:
+            return [(assign[name], 0, n_frames)]
+        edges = np.round(np.cumsum([0.0, *cfg.split]) / sum(cfg.split) * n_frames).astype(int)
+        return [(split, edges[i], edges[i + 1]) for i, split in enumerate(SPLITS)]
+
+    parts, scenes = _scene_blocks(tracks, cfg, source, progress, blocks_of)
     out = {}
     for split in SPLITS:
-        if not parts[split]:
-            raise TrackFileError(f"{source}: split '{split}' has no scenes")
-        arrays = {k: np.concatenate([w[k] for w in parts[split]]) for k in parts[split][0]}
-        if arrays["label"].shape[0] == 0:
-            raise TrackFileError(
-                f"{source}: split '{split}' has no agent-window of {cfg.t_obs}+{cfg.t_pred} steps at {cfg.rate_hz} Hz"
-            )
-        meta = {
-            "rate_hz": cfg.rate_hz,
-            "t_obs": cfg.t_obs,
-            "t_pred": cfg.t_pred,
-            "feature_names": list(features.FEATURE_NAMES),
-            "context_classes": list(features.CONTEXT_CLASSES),
-            "kinds": list(KINDS),
-            "scenes": scenes,
-            "source": source,
-            "split": split,
-            "split_by": "time" if by_time else "scene",
-            "prep": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
-        }
-        out[split] = (arrays, meta)
+        arrays = _concat(parts[split], cfg, source, split)
+        arrays["kind"] = np.array([KINDS.index(kinds[scenes[i]]) if scenes[i] in kinds else -1 for i in arrays["scene"]],
+                                  np.int32)
+        out[split] = (arrays, split_meta(cfg, source, split, scenes, "time" if by_time else "scene"))
+    return out
+
+
+def prepare_presplit(tracks_by_split: dict, cfg: DataConfig, source: str, progress: bool = False) -> dict:
+    """Like prepare(), for data that comes already split (e.g. the ETH/UCY leave-one-out folders)."""
+    out = {}
+    for split in SPLITS:
+        tracks = validate_tracks(tracks_by_split[split], f"{source} [{split}]")
+        parts, scenes = _scene_blocks(tracks, cfg, source, progress, lambda name, n, split=split: [(split, 0, n)])
+        arrays = _concat(parts[split], cfg, source, split)
+        arrays["kind"] = np.full(arrays["label"].shape[0], -1, np.int32)
+        out[split] = (arrays, split_meta(cfg, source, split, scenes, "given"))
     return out
 
 

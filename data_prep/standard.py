@@ -7,7 +7,10 @@ min_ped 1) file by file:
   that list (``frames[idx: idx + 20]``, idx = 0, 1, ...), not 20 steps of a time grid: a window may
   span a frame at which nobody was annotated.
 * a person enters the window only if it has a row at every one of its 20 frames;
-* a window is kept only if more than min_ped = 1 (i.e. >= 2) people enter it.
+* a window is kept only if more than min_ped = 1 (i.e. >= 2) people enter it;
+* positions are rounded to 4 decimals (sgan's ``np.around(curr_ped_seq, decimals=4)``; the UCY files
+  carry up to ~15 digits, so this moves points by up to 5e-5 m). The rounding is applied to the
+  table before anything else, so ctx and labels are computed from the same rounded positions.
 
 Agent-windows come out in Social-GAN's order: by window start, then by person id. On the shared
 leave-one-out test files this gives eth 181, hotel 1053, univ 24334 (students001 + students003),
@@ -68,16 +71,21 @@ def sgan_select(mask, seq_len: int, min_agents: int = MIN_AGENTS):
 
 def standard_windows(tracks: pd.DataFrame, t_obs: int = 8, t_pred: int = 12, rate_hz: float = 2.5,
                      data_cfg: DataConfig | None = None, features: bool = True, *,
-                     scene_index: int = 0, min_agents: int = MIN_AGENTS, source: str = "eth_ucy") -> dict:
+                     scene_index: int = 0, min_agents: int = MIN_AGENTS, decimals: int | None = 4,
+                     source: str = "eth_ucy") -> dict:
     """Social-GAN agent-windows of one scene (one file's raw-track table) as scene_windows' dict + scene, kind.
 
     data_cfg gives the clustering parameters (dbscan_eps, dbscan_min_samples, cluster_vel_weight_s);
-    t_obs, t_pred, rate_hz are the window and grid; features=False leaves ctx 0 and label -1.
+    t_obs, t_pred, rate_hz are the window and grid; features=False leaves ctx 0 and label -1;
+    decimals: Social-GAN's rounding of positions (None: none).
     """
     cfg = data_cfg or DataConfig()
     if tracks["scene"].nunique() != 1:
         raise TrackFileError(f"{source}: standard_windows takes one scene, got {tracks['scene'].nunique()}")
     seq_len = t_obs + t_pred
+    if decimals is not None:
+        tracks = tracks.assign(x=np.around(tracks["x"].to_numpy(np.float64), decimals),
+                               y=np.around(tracks["y"].to_numpy(np.float64), decimals))
     times, ids, xy, mask = sgan_presence(tracks)
     starts, agents = sgan_select(mask, seq_len, min_agents)
     n_feat = len(feat.FEATURE_NAMES)
