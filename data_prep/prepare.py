@@ -222,8 +222,9 @@ def summary(splits: dict) -> str:
     for split, (a, meta) in splits.items():
         counts = np.bincount(a["label"][a["label"] >= 0], minlength=3)
         labels = ", ".join(f"{c} {n}" for c, n in zip(meta["context_classes"], counts))
+        agents = len(np.unique(a["scene"].astype(np.int64) * (1 << 40) + a["agent_id"]))
         lines.append(
-            f"{split:5s}: {a['label'].shape[0]:6d} agent-windows, {len(np.unique(a['scene']))} scenes, "
+            f"{split:5s}: {a['label'].shape[0]:6d} agent-windows of {agents} agents in {len(np.unique(a['scene']))} scenes, "
             f"labels: {labels}"
         )
     return "\n".join(lines)

@@ -174,12 +174,13 @@ class Model(object):
         logits = _dense(p, "ctx_head", z) if self.kind == "context" else np.zeros((pred.shape[0], 3))
         return pred, logits
 
-    def windows_from_tracks(self, t, ids, x, y, min_obs=2):
+    def windows_from_tracks(self, t, ids, x, y, min_obs=None):
         """Windows ending at the latest time in the tracks, for every agent present then with >= min_obs steps.
 
         Returns (ids (B,), obs_xy, obs_mask, ctx, t_last). Uses T_obs + 1 frames of history: the extra
         frame gives the displacement at the first observed step, as in the offline preparation.
         """
+        min_obs = int(self.header.get("min_obs", 2)) if min_obs is None else min_obs
         t = np.asarray(t, np.float64)
         t_last = float(np.max(t))
         keep = t >= t_last - (self.t_obs + 0.5) / self.rate_hz
@@ -198,7 +199,7 @@ class Model(object):
         obs_xy = np.nan_to_num(np.transpose(xy[:, sel], (1, 0, 2)))
         return uid[sel], obs_xy, mask[:, sel].T, np.transpose(feats[:, sel], (1, 0, 2)), t_last
 
-    def predict_tracks(self, t, ids, x, y, min_obs=2):
+    def predict_tracks(self, t, ids, x, y, min_obs=None):
         """Raw tracks (on the model's rate grid) -> {id: {"t": (T_pred,), "xy": (T_pred, 2), "context": str}}."""
         uid, obs_xy, obs_mask, ctx, t_last = self.windows_from_tracks(t, ids, x, y, min_obs)
         if uid.size == 0:
