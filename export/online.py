@@ -1,0 +1,287 @@
+"""Online predictor for the robot: feed the tracker's tracks as they come, ask for predictions at any tick.
+
+Imports numpy and the standard library only; Python 3.8 syntax, numpy >= 1.17 APIs. Copy
+`export/online.py` next to `export/runtime.py` and `export/features.py` on the robot.
+
+    import online
+    pred = online.Predictor.load("context.npz")
+    pred.update(msg.header.stamp.to_sec(), [(p.track_id, p.pose.x, p.pose.y) for p in msg.tracks])
+    for track_id, p in pred.predict().items():
+        p.t, p.xy, p.source, p.context  # (T_pred,) stamps, (T_pred, 2) [m], "model" | "constant_velocity", str | None
+
+Rules (rate, t_obs, t_pred, min_obs and the clustering parameters come from the model file's header)
+----------------------------------------------------------------------------------------------------
+update(stamp, tracks)
+    stamp is the tracker's header stamp [s] (float); tracks is an iterable of (id, x, y) or
+    (id, x, y, heading): every track the tracker holds at that stamp, at whatever rate and however
+    irregularly it publishes. ids are any hashable values (compared with ==). heading is accepted and
+    ignored (the model derives headings from displacements). A row of another length is a ValueError
+    and leaves the predictor unchanged. Rows with a non-finite x or y are skipped; if an id appears
+    twice in one update, its last row wins.
+    A stamp older than the latest one is ignored (counted in `n_ignored`); so is a non-finite stamp.
+    A clock that jumps back (a bag replayed again, a simulator restart) therefore needs reset().
+    A stamp equal to the latest one replaces that stamp's data: the samples of the earlier update at
+    that stamp are removed (a track then left without samples is dropped) and the new ones taken.
+Bounded state (nothing grows without bound however long it runs)
+    History: after each update, only samples newer than latest - ((t_obs + 1) / rate + history_margin_s)
+    are kept (strictly newer), and at most MAX_SAMPLES_PER_TRACK per track (the oldest go first; only
+    matters above ~400 Hz). A track left without samples is dropped.
+    Stale: a track whose last sample is more than stale_after_s older than the latest stamp is dropped.
+    Count: at most max_tracks tracks are held; beyond that the least recently seen (oldest last sample)
+    are dropped, ties (one update with more than max_tracks tracks) broken by keeping the later rows.
+    Tracks absent from an update are kept until stale, so an occluded track that re-appears continues
+    its history.
+predict() -> {track_id: TrackPrediction}
+    At the latest stamp, for every track of the latest update (that is still held), in update order;
+    {} before the first update and after an empty update.
+Resampling to the model rate
+    The model grid is the T_obs + 1 times g_k = latest - (t_obs - k) / rate, k = 0..t_obs (the extra
+    first frame gives the displacement of the first observed step, as in the offline preparation).
+    Every held track (also those absent from the latest update: the clustering is over everyone
+    present in a frame) is resampled at the grid times: a sample within SNAP_S (1e-6 s, float rounding
+    of the stamps; 1 ulp of a 1.7e9 s ROS stamp is 2.4e-7 s) of g_k is taken as is (so updates at the
+    grid times give the grid exactly the samples, as offline); otherwise the position is linearly
+    interpolated between the samples just before and just after g_k, if they are at most max_gap_s
+    apart. A grid frame before the track's first (kept) sample, after its last sample, or inside a gap
+    longer than max_gap_s is masked (absent) -- no extrapolation; so a track that re-appears after a
+    gap > max_gap_s starts a fresh history segment. (This is the offline resampling rule of
+    data_prep/resample.py: interpolate within a track, never across a gap longer than max_gap_s.)
+    Interpolation needs the sample before g_0: it is kept when it is less than 1 / rate +
+    history_margin_s older than g_0, so with max_gap_s > 1 / rate + history_margin_s a long gap just
+    before g_0 can mask g_0 rather than be interpolated.
+    The grid goes through runtime.Model.windows_from_tracks (the offline path: context features of
+    export.features.grid_features with the model's clustering parameters, then the last t_obs frames
+    form the windows) and runtime.Model.predict.
+Model or constant velocity
+    A track of the latest update with at least min_obs observed frames among the last t_obs grid
+    frames is predicted by the model (source "model"; context = the argmax class of the context head,
+    None for a context-free model). A track of the latest update with fewer is extrapolated at constant
+    velocity from its last two samples (source "constant_velocity", context None): v = (p_n - p_{n-1}) /
+    (t_n - t_{n-1}), zero if it has one sample only or the two are more than max_gap_s apart (a fresh
+    segment). Both give positions at t = latest + j / rate, j = 1..t_pred.
+Parity with the offline pipeline
+    With updates exactly at the grid times k / rate, predict() equals runtime.Model.predict_tracks on
+    the same rows (the grid values are the samples themselves), provided stale_after_s > (t_obs - 1) / rate
+    (else a track that vanished more than stale_after_s ago is dropped here but still counts in the
+    clustering features of the earlier window frames offline; the default 3.0 s meets this up to
+    t_obs = 8 at 2.5 Hz, the default model's 2.8 s) and max_gap_s < 2 / rate where the rows have
+    holes (offline, a missing grid row is absent; here a hole of one frame would be interpolated, as
+    data_prep's resampling does).
+Threads
+    update() and predict() may be called from different threads (a rospy subscriber and a timer): the
+    state is guarded by a lock; predict() takes a snapshot under it and runs the model outside it.
+Also: reset() forgets everything; grid() returns the resampled grid (times, ids, xy, mask) predict()
+uses; n_samples (samples held), n_ignored (updates ignored), latest_stamp.
+"""
+from __future__ import print_function
+
+import collections
+import math
+import threading
+
+import numpy as np
+
+try:  # works as `export.online` in the project and as a lone `online.py` next to `runtime.py` on the robot
+    from export import runtime
+except ImportError:  # pragma: no cover - exercised on the robot only
+    import runtime  # type: ignore
+
+MAX_SAMPLES_PER_TRACK = 2048  # hard cap per track, whatever the tracker's rate
+SNAP_S = 1e-6  # a sample this close to a grid time [s] is taken as is (float rounding of stamps ~1.7e9 s: 2.4e-7 s)
+
+TrackPrediction = collections.namedtuple("TrackPrediction", ["track_id", "t", "xy", "source", "context"])
+TrackPrediction.__doc__ = """One track's prediction: t (T_pred,) absolute stamps [s], xy (T_pred, 2) [m],
+source "model" or "constant_velocity", context (scene context class; None for a context-free model or CV)."""
+
+
+class _Track(object):
+    __slots__ = ("samples", "seq")
+
+    def __init__(self):
+        self.samples = collections.deque(maxlen=MAX_SAMPLES_PER_TRACK)  # (stamp, x, y), stamps increasing
+        self.seq = 0  # order of the last sample over all tracks (ties of last_seen)
+
+    @property
+    def last_seen(self):
+        return self.samples[-1][0]
+
+
+class Predictor(object):
+    """Online people-motion predictor over a stream of tracker updates (rules: module docstring)."""
+
+    @classmethod
+    def load(cls, path, max_gap_s=1.0, stale_after_s=3.0, max_tracks=200, history_margin_s=1.0):
+        return cls(runtime.Model.load(path), max_gap_s=max_gap_s, stale_after_s=stale_after_s,
+                   max_tracks=max_tracks, history_margin_s=history_margin_s)
+
+    def __init__(self, model, max_gap_s=1.0, stale_after_s=3.0, max_tracks=200, history_margin_s=1.0):
+        if not max_gap_s > 0:
+            raise ValueError("max_gap_s must be > 0, got {!r}".format(max_gap_s))
+        if not stale_after_s >= 0:
+            raise ValueError("stale_after_s must be >= 0, got {!r}".format(stale_after_s))
+        if int(max_tracks) < 1:
+            raise ValueError("max_tracks must be >= 1, got {!r}".format(max_tracks))
+        if not history_margin_s >= 0:
+            raise ValueError("history_margin_s must be >= 0, got {!r}".format(history_margin_s))
+        self.model = model
+        self.max_gap_s = float(max_gap_s)
+        self.stale_after_s = float(stale_after_s)
+        self.max_tracks = int(max_tracks)
+        self.history_margin_s = float(history_margin_s)
+        self.rate_hz = model.rate_hz
+        self.t_obs = model.t_obs
+        self.t_pred = model.t_pred
+        self.min_obs = int(model.header.get("min_obs", 2))
+        self.history_s = (self.t_obs + 1) / self.rate_hz + self.history_margin_s
+        self.snap_s = SNAP_S
+        self._lock = threading.RLock()
+        self.reset()
+
+    def reset(self):
+        """Forget every track and the latest stamp (e.g. after the clock jumped back)."""
+        with self._lock:
+            self._tracks = {}  # id -> _Track
+            self._latest = None
+            self._present = []  # ids of the latest update, in its order
+            self._seq = 0
+            self.n_ignored = 0
+
+    @property
+    def n_tracks(self):
+        """Tracks currently held."""
+        return len(self._tracks)
+
+    @property
+    def n_samples(self):
+        """Samples currently held, over all tracks."""
+        with self._lock:
+            return sum(len(tr.samples) for tr in self._tracks.values())
+
+    @property
+    def latest_stamp(self):
+        return self._latest
+
+    # ------------------------------------------------------------------ update
+
+    def update(self, stamp, tracks):
+        """Take the tracker's tracks at `stamp` (see the module docstring for the rules)."""
+        stamp = float(stamp)
+        rows = collections.OrderedDict()
+        for row in tracks:
+            row = tuple(row)
+            if len(row) not in (3, 4):
+                raise ValueError("a track must be (id, x, y) or (id, x, y, heading), got {!r}".format(row))
+            x, y = float(row[1]), float(row[2])
+            if math.isfinite(x) and math.isfinite(y):
+                rows.pop(row[0], None)  # the last row of an id wins, at its position
+                rows[row[0]] = (x, y)
+        with self._lock:
+            if not math.isfinite(stamp) or (self._latest is not None and stamp < self._latest):
+                self.n_ignored += 1
+                return
+            if self._latest is not None and stamp == self._latest:  # replace this stamp's data
+                for tid in self._present:
+                    tr = self._tracks.get(tid)
+                    if tr is not None and tr.samples and tr.samples[-1][0] == stamp:
+                        tr.samples.pop()
+                        if not tr.samples:
+                            del self._tracks[tid]
+            for tid, (x, y) in rows.items():
+                tr = self._tracks.get(tid)
+                if tr is None:
+                    tr = self._tracks[tid] = _Track()
+                tr.samples.append((stamp, x, y))
+                self._seq += 1
+                tr.seq = self._seq
+            self._latest = stamp
+            self._prune()
+            self._present = [tid for tid in rows if tid in self._tracks]
+
+    def _prune(self):
+        cutoff = self._latest - self.history_s
+        stale = self._latest - self.stale_after_s
+        for tid in list(self._tracks):
+            samples = self._tracks[tid].samples
+            while samples and samples[0][0] <= cutoff:
+                samples.popleft()
+            if not samples or samples[-1][0] < stale:
+                del self._tracks[tid]
+        excess = len(self._tracks) - self.max_tracks
+        if excess > 0:
+            order = sorted(self._tracks, key=lambda t: (self._tracks[t].last_seen, self._tracks[t].seq))
+            for tid in order[:excess]:
+                del self._tracks[tid]
+
+    # ------------------------------------------------------------------ grid
+
+    def grid(self):
+        """The model grid at the latest stamp: (times (T_obs+1,), ids [A], xy (T_obs+1, A, 2) NaN where
+        absent, mask (T_obs+1, A)) over every held track."""
+        with self._lock:
+            latest = self._latest if self._latest is not None else 0.0
+            ids = list(self._tracks)
+            samples = [np.array(self._tracks[tid].samples, np.float64).reshape(-1, 3) for tid in ids]
+        times = latest - (self.t_obs - np.arange(self.t_obs + 1)) / self.rate_hz
+        xy = np.full((len(times), len(ids), 2), np.nan)
+        mask = np.zeros((len(times), len(ids)), bool)
+        for a, s in enumerate(samples):
+            xy[:, a], mask[:, a] = self._resample(s[:, 0], s[:, 1:], times)
+        return times, ids, xy, mask
+
+    def _resample(self, ts, pos, times):
+        """Positions (G, 2) and mask (G,) of one track at `times` (rules: module docstring)."""
+        n = ts.shape[0]
+        hi = np.searchsorted(ts, times - self.snap_s, side="left")  # first sample >= g - snap
+        hi_c = np.minimum(hi, n - 1)
+        snap = (hi < n) & (ts[hi_c] <= times + self.snap_s)
+        lo = hi - 1
+        lo_c = np.maximum(lo, 0)
+        span = ts[hi_c] - ts[lo_c]
+        interp = ~snap & (lo >= 0) & (hi < n) & (span <= self.max_gap_s)
+        w = np.where(interp, (times - ts[lo_c]) / np.where(span > 0, span, 1.0), 0.0)[:, None]
+        out = np.where(snap[:, None], pos[hi_c], pos[lo_c] + w * (pos[hi_c] - pos[lo_c]))
+        mask = snap | interp
+        out[~mask] = np.nan
+        return out, mask
+
+    # ------------------------------------------------------------------ predict
+
+    def predict(self):
+        """{track_id: TrackPrediction} at the latest stamp for every track of the latest update."""
+        with self._lock:  # a consistent snapshot; the model runs outside the lock (update() may come meanwhile)
+            latest, present = self._latest, list(self._present)
+            last_two = {tid: list(self._tracks[tid].samples)[-2:] for tid in present}
+            times, ids, xy, mask = self.grid()
+        out = {}
+        if not present:
+            return out
+        model_pred = {}
+        f, a = np.nonzero(mask)  # the grid as rows on the k / rate grid (k <= 0), agents by index
+        if f.size:
+            t_rows = (f - self.t_obs) / self.rate_hz
+            sel, obs_xy, obs_mask, ctx, _ = self.model.windows_from_tracks(
+                t_rows, a, xy[f, a, 0], xy[f, a, 1], self.min_obs)
+            if sel.size:
+                pred, logits = self.model.predict(obs_xy, obs_mask, ctx)
+                for i, ai in enumerate(sel.tolist()):
+                    context = None
+                    if self.model.kind == "context":
+                        context = self.model.context_classes[int(np.argmax(logits[i]))]
+                    model_pred[ids[ai]] = (pred[i], context)
+        t_future = latest + np.arange(1, self.t_pred + 1) / self.rate_hz
+        steps = np.arange(1, self.t_pred + 1, dtype=np.float64)[:, None] / self.rate_hz
+        for tid in present:
+            if tid in model_pred:
+                p, context = model_pred[tid]
+                out[tid] = TrackPrediction(tid, t_future.copy(), p, "model", context)
+                continue
+            samples = last_two[tid]
+            t1, x1, y1 = samples[-1]
+            vel = np.zeros(2)
+            if len(samples) >= 2:
+                t0, x0, y0 = samples[-2]
+                if 0 < t1 - t0 <= self.max_gap_s:
+                    vel = np.array([x1 - x0, y1 - y0]) / (t1 - t0)
+            xy_cv = np.array([x1, y1])[None, :] + steps * vel[None, :]
+            out[tid] = TrackPrediction(tid, t_future.copy(), xy_cv, "constant_velocity", None)
+        return out
