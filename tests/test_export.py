@@ -1,38 +1,23 @@
 """Export and the numpy runtime: parity with JAX (windows and raw tracks), refusal of bad files."""
 import ast
-import dataclasses
 import json
 import shutil
 import subprocess
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
 
-from ctxjax import normalize
-from ctxjax.train import Trainer, batch_slice
 from export import runtime
-from export.writer import export_model
 
 ROOT = Path(__file__).resolve().parents[1]
 TOL = 1e-5
 
 
-@pytest.fixture(scope="module", params=["context", "free"])
-def exported(request, tmp_path_factory, smoke_cfg, smoke_splits):
-    """A model of each kind after a few Adam steps (weights away from their init), exported."""
-    kind = request.param
-    tr_arrays, meta = smoke_splits["train"]
-    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind))
-    trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
-    state = trainer.init_state(normalize.fit(tr_arrays, cfg.model.residual_cv))
-    for i in range(5):
-        b = batch_slice(tr_arrays, np.arange(i * 16, (i + 1) * 16), 16)
-        state, _ = trainer.train_step(state, b, jax.random.PRNGKey(i))
-    path = export_model(tmp_path_factory.mktemp(kind) / f"{kind}.npz", cfg, state["params"], state["norm"], meta,
-                        training_data="smoke")
-    return kind, trainer, state, path
+@pytest.fixture(params=["context", "free"])
+def exported(request, smoke_models):
+    """(kind, trainer, state, path) of the smoke model of each kind (tests/conftest.py)."""
+    return (request.param, *smoke_models[request.param])
 
 
 def test_runtime_matches_jax_on_windows(exported, smoke_splits):

@@ -1,17 +1,15 @@
 """export/online.py: the streaming predictor against the offline runtime, and its bookkeeping rules."""
 import ast
-import dataclasses
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
 
 from ctxjax import normalize
-from ctxjax.train import Trainer, batch_slice
+from ctxjax.train import Trainer
 from export import online, runtime
 from export.writer import export_model
 
@@ -19,22 +17,13 @@ ROOT = Path(__file__).resolve().parents[1]
 TOL = 1e-9
 
 
-@pytest.fixture(scope="module", params=["context", "free"])
-def exported(request, tmp_path_factory, smoke_cfg, smoke_splits):
-    """A smoke model of each kind after a few Adam steps, exported (as in tests/test_export.py)."""
-    kind = request.param
-    tr_arrays, meta = smoke_splits["train"]
-    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind))
-    trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
-    state = trainer.init_state(normalize.fit(tr_arrays, cfg.model.residual_cv))
-    for i in range(5):
-        b = batch_slice(tr_arrays, np.arange(i * 16, (i + 1) * 16), 16)
-        state, _ = trainer.train_step(state, b, jax.random.PRNGKey(i))
-    return export_model(tmp_path_factory.mktemp(kind) / f"{kind}.npz", cfg, state["params"], state["norm"], meta,
-                        training_data="smoke")
+@pytest.fixture(params=["context", "free"])
+def exported(request, smoke_models):
+    """The exported smoke model of each kind (tests/conftest.py)."""
+    return smoke_models[request.param][2]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def model(exported):
     return runtime.Model.load(exported)
 
