@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from eval.baselines import constant_velocity
+from eval.baselines import constant_velocity, cv_mean, ls_line
 
 FOLDS = ("eth", "hotel", "univ", "zara1", "zara2")
 # REFERENCE.md §3: (ADE, FDE) per fold, then AVG
@@ -42,26 +42,6 @@ def default_data() -> Path:
     env = os.environ.get("CTXJAX_SHARED_DATA")
     base = Path(env) if env else Path(__file__).resolve().parents[1].parent / "shared" / "data"
     return base / "eth_ucy"
-
-
-def cv_mean(obs_xy, t_pred: int):
-    """Mean of the T_obs - 1 observed displacements, extrapolated from the last point. (N, T_pred, 2)."""
-    obs = np.asarray(obs_xy, np.float64)
-    vel = (obs[:, -1] - obs[:, 0]) / (obs.shape[1] - 1)
-    steps = np.arange(1, t_pred + 1)[None, :, None]
-    return obs[:, -1][:, None, :] + steps * vel[:, None, :]
-
-
-def ls_line(obs_xy, t_pred: int):
-    """OLS line of x(t) and y(t) on t = 0..T_obs-1, evaluated at T_obs-1+k. (N, T_pred, 2)."""
-    obs = np.asarray(obs_xy, np.float64)
-    t_obs = obs.shape[1]
-    t = np.arange(t_obs, dtype=np.float64)
-    tc = t - t.mean()
-    mean = obs.mean(axis=1)  # (N, 2)
-    slope = np.einsum("t,ntd->nd", tc, obs) / np.sum(tc * tc)
-    tf = np.arange(t_obs, t_obs + t_pred, dtype=np.float64) - t.mean()
-    return mean[:, None, :] + tf[None, :, None] * slope[:, None, :]
 
 
 def predict(name, arrays, t_pred):
