@@ -1,0 +1,355 @@
+"""Pure conversions between ROS messages and the online predictor (export/online.py); no ROS import.
+
+Imports numpy and the standard library only; Python 3.8 syntax. The same functions serve the rospy
+node on the robot (export/ros/ctxjax_ros/scripts/ctxjax_node.py: ROS 1 message objects in, dicts
+filled into rospy classes by `to_ros_message` out) and the MCAP replay (export/replay.py: messages
+decoded by mcap's ROS 1 / ROS 2 decoders in, dicts written by the ROS 1 or ROS 2 MCAP writers out).
+
+Input (attribute or dict access, ROS 1 or ROS 2):
+  spencer_tracking_msgs/TrackedPersons: header (stamp: secs/nsecs in ROS 1, sec/nanosec in ROS 2;
+  frame_id), tracks[] (track_id, is_occluded, pose.pose.position, pose.pose.orientation, ...).
+  `tracked_persons_to_update` -> (stamp [s] float, [(track_id int, x, y, heading)]), heading = yaw
+  of the pose quaternion, atan2(2(wz + xy), 1 - 2(y^2 + z^2)) (0 for an all-zero quaternion), as
+  data_prep/formats/mcap_tracks.py reads them. Rows with a non-finite x or y are dropped.
+
+Output dicts (plain dicts, lists, ints, floats and strings; the field names of the ROS messages):
+  every header is {"stamp": {"sec", "nanosec"}, "frame_id"} in the tracker's frame (header.frame_id
+  of the input) at the input's header stamp; a ROS 1 Header's seq is left to its default (0).
+  Stamps are written in the ROS 2 layout {"sec", "nanosec"}: the ROS 2 MCAP writer takes them as
+  they are, and `to_ros_message` turns them into secs/nsecs for ROS 1 time fields.
+
+  predictions_to_predicted_trajectories -> ctxjax_ros/PredictedTrajectories (the thesis's message):
+    {"pred_trajs": [{"track_id", "trajectory": geometry_msgs/PoseArray {"header", "poses": [pose]},
+                     "context": "chaotic" | "mixed" | "structured" | "" (None: context-free or CV)}]}
+  predictions_to_agent_path_array -> cohan_msgs/AgentPathArray (CoHAN's external prediction input):
+    {"header", "paths": [{"header", "id": track_id, "path": nav_msgs/Path {"header",
+                          "poses": [geometry_msgs/PoseStamped {"header": {stamp = that step's
+                          prediction time, frame_id}, "pose"}]}}]}
+  predictions_to_marker_array -> visualization_msgs/MarkerArray:
+    {"markers": [DELETEALL, then one LINE_STRIP per track through its predicted positions,
+                 ns "ctxjax", id = track_id mod 2^31 (Marker.id is int32), 5 cm wide, coloured by
+                 context (CONTEXT_COLOURS; grey for None)]}; the DELETEALL first removes the lines of
+                 tracks that vanished since the last tick.
+  pose: {"position": {"x", "y", "z": 0}, "orientation": {"x": 0, "y": 0, "z": sin(yaw/2), "w": cos(yaw/2)}},
+    yaw along the direction of motion: step k >= 1 faces from point k-1 to point k, step 0 faces as
+    step 1; a step that does not move (< 1e-6 m) keeps the heading of the step before it (the first
+    moving step's heading for leading ones; 0 when the prediction stands still throughout).
+  Prediction stamps: the header stamp plus each step's offset from it rounded to the microsecond
+    (float64 seconds near 1.7e9 resolve only ~0.24 us; the rounding gives exact stamps on the grid).
+
+Predictions are TrackPrediction namedtuples from online.Predictor.predict() (or any objects or
+dicts with t (T,) absolute stamps [s], xy (T, 2) [m], context str | None), as a mapping
+{track_id: prediction} in its order (the tracker's order).
+
+`process_tracked_persons` is one tick of the node and the replay: message -> predictor update +
+predict -> the three output dicts, with the tick's latency.
+"""
+from __future__ import print_function
+
+import collections
+import math
+import time
+from collections.abc import Mapping
+
+import numpy as np
+
+NS = "ctxjax"
+LINE_WIDTH_M = 0.05
+MARKER_ID_MOD = 2 ** 31  # visualization_msgs/Marker.id is int32
+LINE_STRIP, ADD, DELETEALL = 4, 0, 3  # visualization_msgs/Marker constants
+CONTEXT_COLOURS = {  # (r, g, b, a) per context class; None: context-free model or constant velocity
+    "chaotic": (0.90, 0.15, 0.15, 1.0),
+    "mixed": (1.00, 0.65, 0.00, 1.0),
+    "structured": (0.15, 0.70, 0.25, 1.0),
+    None: (0.60, 0.60, 0.60, 1.0),
+}
+STILL_M = 1e-6  # a predicted step shorter than this has no direction of its own
+PRIMITIVES = frozenset(["bool", "byte", "char", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64",
+                        "uint64", "float32", "float64", "string"])
+
+
+def _get(obj, name):
+    """Field of a message: dict key or attribute."""
+    if isinstance(obj, Mapping):
+        return obj[name]
+    return getattr(obj, name)
+
+
+# ------------------------------------------------------------------------------------------ stamps
+
+def stamp_to_sec_nanosec(stamp):
+    """A stamp -> (sec, nanosec) ints.
+
+    Accepts float seconds, a ROS 1 time (secs, nsecs: rospy/genpy Time), a ROS 2 time (sec, nanosec),
+    a dict with either pair of keys, or a (sec, nanosec) tuple; time objects are copied exactly, float
+    seconds rounded to the microsecond (all that float64 holds of a unix time).
+    """
+    if isinstance(stamp, tuple) and len(stamp) == 2:
+        sec, nsec = stamp
+    elif isinstance(stamp, Mapping):
+        sec, nsec = (stamp["secs"], stamp["nsecs"]) if "secs" in stamp else (stamp["sec"], stamp["nanosec"])
+    elif hasattr(stamp, "secs"):
+        sec, nsec = stamp.secs, stamp.nsecs
+    elif hasattr(stamp, "sec"):
+        sec, nsec = stamp.sec, stamp.nanosec
+    else:
+        s = float(stamp)
+        if not math.isfinite(s):
+            raise ValueError("stamp {!r} is not finite".format(stamp))
+        sec = math.floor(s)
+        nsec = int(round((s - sec) * 1e6)) * 1000  # s - sec is exact; float64 near 1.7e9 s holds ~0.24 us
+        if nsec >= 1000000000:
+            sec, nsec = sec + 1, nsec - 1000000000
+        return int(sec), nsec
+    return int(sec), int(nsec)
+
+
+def stamp_to_float(stamp):
+    """A stamp (any form stamp_to_sec_nanosec takes) -> seconds as float."""
+    sec, nsec = stamp_to_sec_nanosec(stamp)
+    return sec + nsec * 1e-9
+
+
+def _stamp_dict(sec, nsec):
+    return {"sec": int(sec), "nanosec": int(nsec)}
+
+
+def _header(frame_id, sec, nsec):
+    return {"stamp": _stamp_dict(sec, nsec), "frame_id": str(frame_id)}
+
+
+def _offset_stamp(sec, nsec, offset_s):
+    """(sec, nsec) + offset_s rounded to the microsecond -> (sec, nsec)."""
+    total = sec * 1000000000 + nsec + int(round(offset_s * 1e6)) * 1000
+    return total // 1000000000, total % 1000000000
+
+
+# ------------------------------------------------------------------------------------------- input
+
+def yaw_from_quaternion(x, y, z, w):
+    """Yaw [rad] of a quaternion: atan2(2(wz + xy), 1 - 2(y^2 + z^2)); 0 for an all-zero quaternion."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def quaternion_from_yaw(yaw):
+    """A rotation by yaw about z as {"x", "y", "z", "w"}."""
+    return {"x": 0.0, "y": 0.0, "z": math.sin(0.5 * yaw), "w": math.cos(0.5 * yaw)}
+
+
+def frame_id_of(msg):
+    """header.frame_id of a message (the tracker's frame, normally odom)."""
+    return str(_get(_get(msg, "header"), "frame_id"))
+
+
+def tracked_persons_to_update(msg, skip_occluded=False):
+    """spencer_tracking_msgs/TrackedPersons -> (stamp [s], [(track_id, x, y, heading)]) for Predictor.update.
+
+    Rows with a non-finite x or y are dropped; occluded tracks (predicted by the tracker without a
+    detection) are kept unless skip_occluded.
+    """
+    stamp = stamp_to_float(_get(_get(msg, "header"), "stamp"))
+    rows = []
+    for track in _get(msg, "tracks"):
+        if skip_occluded and _get(track, "is_occluded"):
+            continue
+        pose = _get(_get(track, "pose"), "pose")
+        pos, q = _get(pose, "position"), _get(pose, "orientation")
+        x, y = float(_get(pos, "x")), float(_get(pos, "y"))
+        if not (math.isfinite(x) and math.isfinite(y)):
+            continue
+        heading = yaw_from_quaternion(float(_get(q, "x")), float(_get(q, "y")), float(_get(q, "z")), float(_get(q, "w")))
+        rows.append((int(_get(track, "track_id")), x, y, heading))
+    return stamp, rows
+
+
+# ------------------------------------------------------------------------------------------ output
+
+def _items(preds):
+    """Predictions as (track_id, prediction) pairs: a mapping in its order, or an iterable of predictions."""
+    if isinstance(preds, Mapping):
+        return list(preds.items())
+    return [(_get(p, "track_id"), p) for p in preds]
+
+
+def _xy(pred):
+    xy = np.asarray(_get(pred, "xy"), np.float64).reshape(-1, 2)
+    return xy
+
+
+def headings_along_path(xy):
+    """Yaw (T,) facing the direction of motion along predicted positions xy (T, 2) (rules: module docstring)."""
+    xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    n = xy.shape[0]
+    out = np.zeros(n)
+    if n < 2:
+        return out
+    d = np.diff(xy, axis=0)  # (T-1, 2): step k+1 from point k to k+1
+    moving = np.hypot(d[:, 0], d[:, 1]) >= STILL_M
+    if not moving.any():
+        return out
+    seg = np.arctan2(d[:, 1], d[:, 0])
+    idx = np.where(moving, np.arange(n - 1), -1)
+    idx = np.maximum.accumulate(idx)  # the last moving step at or before each step
+    idx[idx < 0] = int(np.argmax(moving))  # leading still steps: the first moving step
+    out[1:] = seg[idx]
+    out[0] = out[1]
+    return out
+
+
+def _pose(x, y, yaw):
+    return {"position": {"x": float(x), "y": float(y), "z": 0.0}, "orientation": quaternion_from_yaw(float(yaw))}
+
+
+def _poses(xy):
+    return [_pose(p[0], p[1], h) for p, h in zip(xy.tolist(), headings_along_path(xy).tolist())]
+
+
+def predictions_to_predicted_trajectories(preds, frame_id, stamp):
+    """Predictions -> ctxjax_ros/PredictedTrajectories dict (layout: module docstring)."""
+    sec, nsec = stamp_to_sec_nanosec(stamp)
+    out = []
+    for tid, p in _items(preds):
+        context = _get(p, "context")
+        out.append({"track_id": int(tid),
+                    "trajectory": {"header": _header(frame_id, sec, nsec), "poses": _poses(_xy(p))},
+                    "context": "" if context is None else str(context)})
+    return {"pred_trajs": out}
+
+
+def predictions_to_agent_path_array(preds, frame_id, stamp):
+    """Predictions -> cohan_msgs/AgentPathArray dict; each PoseStamped carries its prediction time."""
+    sec, nsec = stamp_to_sec_nanosec(stamp)
+    t0 = sec + nsec * 1e-9
+    paths = []
+    for tid, p in _items(preds):
+        t = np.asarray(_get(p, "t"), np.float64).reshape(-1)
+        poses = []
+        for tk, pose in zip(t.tolist(), _poses(_xy(p))):
+            poses.append({"header": _header(frame_id, *_offset_stamp(sec, nsec, tk - t0)), "pose": pose})
+        paths.append({"header": _header(frame_id, sec, nsec), "id": int(tid),
+                      "path": {"header": _header(frame_id, sec, nsec), "poses": poses}})
+    return {"header": _header(frame_id, sec, nsec), "paths": paths}
+
+
+def marker_colour(context):
+    r, g, b, a = CONTEXT_COLOURS.get(context, CONTEXT_COLOURS[None])
+    return {"r": r, "g": g, "b": b, "a": a}
+
+
+def predictions_to_marker_array(preds, frame_id, stamp):
+    """Predictions -> visualization_msgs/MarkerArray dict: DELETEALL, then a LINE_STRIP per track."""
+    sec, nsec = stamp_to_sec_nanosec(stamp)
+    markers = [{"header": _header(frame_id, sec, nsec), "ns": NS, "id": 0, "action": DELETEALL}]
+    for tid, p in _items(preds):
+        markers.append({
+            "header": _header(frame_id, sec, nsec), "ns": NS, "id": int(tid) % MARKER_ID_MOD,
+            "type": LINE_STRIP, "action": ADD,
+            "pose": _pose(0.0, 0.0, 0.0), "scale": {"x": LINE_WIDTH_M, "y": 0.0, "z": 0.0},
+            "color": marker_colour(_get(p, "context")),
+            "points": [{"x": float(x), "y": float(y), "z": 0.0} for x, y in _xy(p).tolist()],
+        })
+    return {"markers": markers}
+
+
+# ------------------------------------------------------------------------------- ROS 1 message trees
+
+def _lookup(classes, name):
+    if callable(classes) and not isinstance(classes, Mapping):
+        cls = classes(name)
+    else:
+        cls = classes.get(name)
+    if cls is None:
+        raise KeyError("no message class for {}".format(name))
+    return cls
+
+
+def _fill(msg, d, classes):
+    types = dict(zip(msg.__slots__, msg._slot_types))
+    for key, value in d.items():
+        typ = types.get(key)
+        if typ is None:
+            raise KeyError("{} has no field {!r} (fields: {})".format(msg._type, key, ", ".join(msg.__slots__)))
+        if typ in ("time", "duration"):
+            sec, nsec = stamp_to_sec_nanosec(value)
+            t = getattr(msg, key, None)
+            if t is None:
+                t = _lookup(classes, typ)()
+                setattr(msg, key, t)
+            t.secs, t.nsecs = sec, nsec
+        elif typ.endswith("]"):
+            base = typ[:typ.index("[")]
+            if base in PRIMITIVES:
+                setattr(msg, key, list(value))
+            else:
+                cls = _lookup(classes, base)
+                setattr(msg, key, [_fill(cls(), v, classes) for v in value])
+        elif typ in PRIMITIVES:
+            setattr(msg, key, value)
+        else:
+            sub = getattr(msg, key, None)
+            if sub is None:
+                sub = _lookup(classes, typ)()
+                setattr(msg, key, sub)
+            _fill(sub, value, classes)
+    return msg
+
+
+def to_ros_message(d, msg_type, classes):
+    """Fill a ROS 1 message (rospy / genpy class tree) from a dict made here.
+
+    msg_type: the message class, or its type name ("visualization_msgs/MarkerArray"); classes: a
+    mapping {type name: class} (or a callable name -> class) with at least the element types of
+    arrays of messages ("geometry_msgs/Pose", ...): nested single messages are the instances the
+    class constructors make. Fields not in the dict keep their defaults; a key that is not a field
+    of the message is a KeyError.
+    """
+    cls = _lookup(classes, msg_type) if isinstance(msg_type, str) else msg_type
+    return _fill(cls(), d, classes)
+
+
+# ------------------------------------------------------------------------------------------ a tick
+
+OUTPUTS = ("predicted_trajectories", "agent_paths", "markers")
+CONVERTERS = {"predicted_trajectories": predictions_to_predicted_trajectories,
+              "agent_paths": predictions_to_agent_path_array,
+              "markers": predictions_to_marker_array}
+
+Tick = collections.namedtuple("Tick", ["stamp", "frame_id", "n_tracks", "predictions", "outputs", "reset", "ignored",
+                                       "latency_s"])
+Tick.__doc__ = """One tracker message through the predictor: stamp [s], frame_id, n_tracks (rows given to
+update), predictions ({id: TrackPrediction}), outputs ({name in OUTPUTS: message dict}; {} when ignored),
+reset (the predictor was reset first: the clock jumped back), ignored (an out-of-order stamp the
+predictor ignored: nothing to publish), latency_s (update + predict + conversion)."""
+
+
+def process_tracked_persons(predictor, msg, jump_back_s=1.0, skip_occluded=False, clock=time.perf_counter):
+    """One tick: TrackedPersons -> predictor.update + predict -> the three output dicts.
+
+    A stamp more than jump_back_s older than the predictor's latest (a bag replayed again, a
+    simulator restart) resets the predictor first; a slightly older one (out of order) is ignored by
+    the predictor, and the tick has no outputs. The outputs carry the input's header stamp and frame.
+    """
+    t0 = clock()
+    header = _get(msg, "header")
+    stamp_obj = _get(header, "stamp")
+    stamp, rows = tracked_persons_to_update(msg, skip_occluded)
+    frame_id = frame_id_of(msg)
+    latest = predictor.latest_stamp
+    reset = latest is not None and stamp < latest - jump_back_s
+    if reset:
+        predictor.reset()
+    n_ignored = predictor.n_ignored
+    predictor.update(stamp, rows)
+    ignored = predictor.n_ignored != n_ignored
+    preds = {} if ignored else predictor.predict()
+    outputs = {} if ignored else {name: CONVERTERS[name](preds, frame_id, stamp_obj) for name in OUTPUTS}
+    return Tick(stamp, frame_id, len(rows), preds, outputs, reset, ignored, clock() - t0)
+
+
+def latency_summary(latencies_s):
+    """Per-tick latencies [s] -> {"n", "p50_ms", "p95_ms", "max_ms"} (zeros for none)."""
+    a = np.asarray(list(latencies_s), np.float64) * 1e3
+    if a.size == 0:
+        return {"n": 0, "p50_ms": 0.0, "p95_ms": 0.0, "max_ms": 0.0}
+    return {"n": int(a.size), "p50_ms": float(np.percentile(a, 50)), "p95_ms": float(np.percentile(a, 95)),
+            "max_ms": float(a.max())}
