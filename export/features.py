@@ -112,12 +112,18 @@ Velocities (grid_features, structure_scores, window_structure_score)
     the first frame of the given block); vel = (dx, dy) / dt.  Positions
     where mask is False never enter any arithmetic (NaN there cannot leak).
 
-grid_features(xy, mask, dt, eps, min_samples, vel_weight_s)
+grid_features(xy, mask, dt, eps, min_samples, vel_weight_s, cache=None,
+              from_frame=0)
     (F, A, 10) float32 in FEATURE_NAMES order, zeros where mask is False.
     speed = |(dx, dy)| / dt; (cos_heading, sin_heading) = (dx, dy) /
     |(dx, dy)| (the cos and sin of atan2(dy, dx)) when |(dx, dy)| > 1e-9 m,
     else (0, 0).  Columns 5..9 are frame_indices over the agents present in
-    that frame, with log1p applied to calinski_harabasz.
+    that frame, with log1p applied to calinski_harabasz; only for frames
+    >= from_frame (earlier frames keep 0 there).  cache: an optional dict
+    the caller keeps between calls; a frame whose present agents' positions
+    and velocities are bitwise those of a cached frame reuses its indices
+    (so identical results), and the dict is left in least-recently-used
+    order (the caller trims it from the front).
 
 structure_scores(xy, mask, dt, eps, min_samples, vel_weight_s)
     Two (F,) arrays: frame_structure's score_sum (float64) and n_people
@@ -415,10 +421,13 @@ def _backward_displacements(xy, mask):
     return disp, safe, mask
 
 
-def grid_features(xy, mask, dt, eps, min_samples, vel_weight_s):
+def grid_features(xy, mask, dt, eps, min_samples, vel_weight_s, cache=None,
+                  from_frame=0):
     """(F, A, 10) float32 features (columns FEATURE_NAMES) of every agent at
     every frame of one scene; zeros where mask is False; backward
-    differences only."""
+    differences only.  Cluster indices for frames >= from_frame, reused
+    from `cache` (a dict kept by the caller) where a frame's inputs are
+    bitwise those of a cached frame."""
     disp, safe, mask = _backward_displacements(xy, mask)
     F, A = mask.shape
     out = np.zeros((F, A, len(FEATURE_NAMES)), np.float64)
@@ -431,13 +440,20 @@ def grid_features(xy, mask, dt, eps, min_samples, vel_weight_s):
     out[..., 3] = np.where(moving, disp[..., 0] / safe_norm, 0.0)
     out[..., 4] = np.where(moving, disp[..., 1] / safe_norm, 0.0)
     vel = disp / dt
-    for f in range(F):
+    for f in range(max(int(from_frame), 0), F):
         present = mask[f]
         if not np.any(present):
             continue
-        idx = frame_indices(safe[f][present], vel[f][present],
-                            eps, min_samples, vel_weight_s)
-        idx[3] = np.log1p(idx[3])  # unbounded index -> log scale (see FEATURE_NAMES)
+        pts, pvel = safe[f][present], vel[f][present]
+        key = idx = None
+        if cache is not None:
+            key = (pts.tobytes(), pvel.tobytes())
+            idx = cache.pop(key, None)
+        if idx is None:
+            idx = frame_indices(pts, pvel, eps, min_samples, vel_weight_s)
+            idx[3] = np.log1p(idx[3])  # unbounded index -> log scale (see FEATURE_NAMES)
+        if cache is not None:
+            cache[key] = idx  # (re)inserted last: least recently used first
         out[f, present, 5:] = idx[None, :]
     out[~mask] = 0.0
     return out.astype(np.float32)

@@ -39,28 +39,54 @@ class ModelFileError(ValueError):
     """An exported model file that cannot be used; the message names the file and the problem."""
 
 
-def _sigmoid(x):
-    return 0.5 * (np.tanh(0.5 * x) + 1.0)  # overflow-free logistic
+def fuse_lstm(p, dtype=np.float64):
+    """One flax LSTMCell's weights with the gates side by side in the order i, f, o, g: (W (D, 4H), U (H, 4H),
+    b (4H,)), the sigmoid gates' columns pre-scaled by 0.5 (exact) for sigmoid(x) = 0.5 * (tanh(x / 2) + 1)."""
+    order = "ifog"
+    hidden = p["hi/kernel"].shape[0]
+    scale = np.full(4 * hidden, 0.5)
+    scale[3 * hidden:] = 1.0
+    w = np.concatenate([p["i" + g + "/kernel"] for g in order], axis=1) * scale
+    u = np.concatenate([p["h" + g + "/kernel"] for g in order], axis=1) * scale
+    b = np.concatenate([p["h" + g + "/bias"] for g in order]) * scale
+    return w.astype(dtype), u.astype(dtype), b.astype(dtype)
+
+
+def lstm_layer_fused(fused, x_BxTxD, mask_BxT):
+    """lstm_layer with fuse_lstm's weights: per step one matmul and one tanh for the four gates."""
+    w, u, b = fused
+    bsz, t, d = x_BxTxD.shape
+    hidden = u.shape[0]
+    xw = (x_BxTxD.reshape(bsz * t, d) @ w + b).reshape(bsz, t, 4 * hidden)  # input projections, every step
+    c = np.zeros((bsz, hidden), x_BxTxD.dtype)
+    h = np.zeros((bsz, hidden), x_BxTxD.dtype)
+    out = np.zeros((bsz, t, hidden), x_BxTxD.dtype)
+    z = np.empty((bsz, 4 * hidden), x_BxTxD.dtype)
+    full = np.asarray(mask_BxT, bool).all(axis=0)
+    for s in range(t):
+        np.matmul(h, u, out=z)
+        z += xw[:, s]
+        np.tanh(z, out=z)  # i, f, o: tanh(x / 2); g: tanh(x)
+        sig = z[:, :3 * hidden]
+        sig *= 0.5
+        sig += 0.5  # i, f, o: sigmoid(x)
+        new_c = sig[:, hidden:2 * hidden] * c
+        new_c += sig[:, :hidden] * z[:, 3 * hidden:]
+        new_h = np.tanh(new_c)
+        new_h *= sig[:, 2 * hidden:]
+        if full[s]:
+            c, h = new_c, new_h
+        else:  # the carry is held at masked steps
+            m = mask_BxT[:, s, None]
+            c = np.where(m, new_c, c)
+            h = np.where(m, new_h, h)
+        out[:, s] = h
+    return out
 
 
 def lstm_layer(p, x_BxTxD, mask_BxT):
     """Flax LSTMCell over time; the carry is held at masked steps. Returns h (B, T, H)."""
-    b, t, _ = x_BxTxD.shape
-    hidden = p["hi/kernel"].shape[0]
-    # the four input projections for every step at once: (B, T, H) each
-    xi = {g: x_BxTxD @ p["i" + g + "/kernel"] for g in "ifgo"}
-    c = np.zeros((b, hidden), x_BxTxD.dtype)
-    h = np.zeros((b, hidden), x_BxTxD.dtype)
-    out = np.zeros((b, t, hidden), x_BxTxD.dtype)
-    for s in range(t):
-        gate = {g: xi[g][:, s] + h @ p["h" + g + "/kernel"] + p["h" + g + "/bias"] for g in "ifgo"}
-        new_c = _sigmoid(gate["f"]) * c + _sigmoid(gate["i"]) * np.tanh(gate["g"])
-        new_h = _sigmoid(gate["o"]) * np.tanh(new_c)
-        m = mask_BxT[:, s, None]
-        c = np.where(m, new_c, c)
-        h = np.where(m, new_h, h)
-        out[:, s] = h
-    return out
+    return lstm_layer_fused(fuse_lstm(p, x_BxTxD.dtype), x_BxTxD, mask_BxT)
 
 
 def _dense(p, name, x):
@@ -113,7 +139,12 @@ class Model(object):
         self.rate_hz = float(header["rate_hz"])
         self.clustering = header["clustering"]
         self.context_classes = list(header["context_classes"])
-        self.dtype = np.float64
+        self.dtype = np.float64  # inputs, positions and outputs
+        self.net_dtype = np.float32  # LSTM and dense arithmetic, as trained in JAX
+        self._lstm = [fuse_lstm(_scope(params, "lstm_{}/cell".format(i)), self.net_dtype)
+                      for i in range(int(header["model"]["lstm_layers"]))]
+        self._net = {k: v.astype(self.net_dtype) for k, v in params.items()}
+        self._frame_cache = {}  # cluster indices of recent frames (features.grid_features' cache)
 
     @classmethod
     def load(cls, path):
@@ -150,28 +181,28 @@ class Model(object):
 
         obs_xy (B, T_obs, 2), obs_mask (B, T_obs) bool (True at the present step T_obs-1), ctx (B, T_obs, F).
         """
-        p, nm, mcfg = self.params, self.norm, self.header["model"]
+        p, nm, mcfg, nd = self._net, self.norm, self.header["model"], self.net_dtype
         obs_mask = np.asarray(obs_mask, bool)
         mk = obs_mask[..., None]
         obs_xy = np.where(mk, np.asarray(obs_xy, self.dtype), 0.0)
         ctx = np.where(mk, np.asarray(ctx, self.dtype), 0.0)
         last = obs_xy[:, -1, :]  # (B, 2)
         traj = np.concatenate([(obs_xy - last[:, None, :]) * mk, ctx[..., 0:2] * mk], axis=-1)  # (B, T, 4)
-        h = (traj - nm["traj_mean"]) / nm["traj_std"] * mk
-        for i in range(int(mcfg["lstm_layers"])):
-            h = lstm_layer(_scope(p, "lstm_{}/cell".format(i)), h, obs_mask) * mk  # (B, T, H)
+        h = ((traj - nm["traj_mean"]) / nm["traj_std"] * mk).astype(nd)
+        for fused in self._lstm:
+            h = lstm_layer_fused(fused, h, obs_mask) * mk  # (B, T, H)
         z = h[:, -1, :]
         if self.kind == "context":
             c = (ctx - nm["ctx_mean"]) / nm["ctx_std"] * mk  # (B, T, F)
-            c = np.concatenate([c.reshape(c.shape[0], -1), obs_mask.astype(self.dtype)], axis=-1)
+            c = np.concatenate([c.reshape(c.shape[0], -1), obs_mask.astype(self.dtype)], axis=-1).astype(nd)
             z = np.concatenate([z, np.maximum(_dense(p, "ctx_dense", c), 0.0)], axis=-1)
         for i in range(len(mcfg["dense_hidden"])):
             z = np.maximum(_dense(p, "dense_{}".format(i), z), 0.0)
-        out = _dense(p, "traj_head", z).reshape(-1, self.t_pred, 2)
+        out = _dense(p, "traj_head", z).astype(self.dtype).reshape(-1, self.t_pred, 2)
         steps = np.arange(1, self.t_pred + 1, dtype=self.dtype)[None, :, None]
         base = last[:, None, :] + (steps * ctx[:, -1, None, 0:2] if mcfg["residual_cv"] else 0.0)
         pred = base + out * nm["tgt_std"] + nm["tgt_mean"]
-        logits = _dense(p, "ctx_head", z) if self.kind == "context" else np.zeros((pred.shape[0], 3))
+        logits = _dense(p, "ctx_head", z).astype(self.dtype) if self.kind == "context" else np.zeros((pred.shape[0], 3))
         return pred, logits
 
     def windows_from_tracks(self, t, ids, x, y, min_obs=None):
@@ -186,9 +217,13 @@ class Model(object):
         keep = t >= t_last - (self.t_obs + 0.5) / self.rate_hz
         xy, mask, uid, _ = grid_from_tracks(t[keep], np.asarray(ids)[keep], np.asarray(x)[keep],
                                             np.asarray(y)[keep], self.rate_hz)
+        cache = self._frame_cache
         feats = features.grid_features(xy, mask, 1.0 / self.rate_hz, eps=self.clustering["eps"],
                                        min_samples=self.clustering["min_samples"],
-                                       vel_weight_s=self.clustering["vel_weight_s"])
+                                       vel_weight_s=self.clustering["vel_weight_s"], cache=cache,
+                                       from_frame=xy.shape[0] - self.t_obs)  # earlier frames are cut below
+        for key in list(cache)[:-2 * (self.t_obs + 1)]:  # keep the most recent frames (list(): thread-safe)
+            cache.pop(key, None)
         xy, mask, feats = xy[-self.t_obs:], mask[-self.t_obs:], feats[-self.t_obs:]  # (T, A, ...)
         if xy.shape[0] < self.t_obs:  # shorter history than one window: pad at the front, masked
             pad = self.t_obs - xy.shape[0]

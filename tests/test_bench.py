@@ -1,0 +1,90 @@
+"""export.bench on tiny sizes: every backend runs and agrees with the numpy runtime (no timing assertions)."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ctxjax.config import ModelConfig
+from export import bench, runtime
+
+TINY = ModelConfig(lstm_hidden=8, lstm_layers=2, ctx_hidden=4, dense_hidden=(16, 8))
+try:  # optional, not a project dependency
+    import torch  # noqa: F401
+
+    HAS_TORCH = True
+except ImportError:
+    HAS_TORCH = False
+
+
+@pytest.fixture(scope="module", params=["context", "free"])
+def tiny_model(request, tmp_path_factory):
+    kind = request.param
+    cfg = dataclasses.replace(TINY, kind=kind)
+    return bench.build_model(tmp_path_factory.mktemp(kind) / f"{kind}.npz", cfg, t_obs=4, t_pred=3)
+
+
+def test_single_core_env_is_complete():
+    env = bench.single_core_env({"XLA_FLAGS": "--xla_dump_to=/tmp/x", "OPENBLAS_CORETYPE": "Haswell"})
+    assert env["OMP_NUM_THREADS"] == env["OPENBLAS_NUM_THREADS"] == env["MKL_NUM_THREADS"] == "1"
+    assert env["XLA_FLAGS"].split() == ["--xla_dump_to=/tmp/x", *bench.XLA_SINGLE_CORE]
+    assert env["OPENBLAS_CORETYPE"] == "Haswell"  # left as it is
+    assert bench.single_core_env(env) is None
+
+
+def test_synthetic_ticks_are_full_histories_on_the_grid(tiny_model):
+    model = runtime.Model.load(tiny_model)
+    xy = bench.synthetic_walk(5, 3 + model.t_obs + 1, model.rate_hz)
+    assert np.all((xy >= 0) & (xy <= 16.0))
+    ticks = bench.tick_inputs(xy, model.rate_hz, model.t_obs + 1, 3)
+    assert len(ticks) == 3 and ticks[0][0].shape == (5 * (model.t_obs + 1),)
+    ids, _, mask, _, _ = model.windows_from_tracks(*ticks[-1])
+    assert ids.size == 5 and mask.all()
+
+
+def _run(path, use_torch):
+    lines = []
+    results = bench.run(path, [2], 3, use_torch=use_torch, out=lines.append)
+    return results, lines
+
+
+def test_bench_runs_and_jax_matches_numpy(tiny_model):
+    results, lines = _run(tiny_model, use_torch=False)
+    r = results[2]
+    d, tol = r["checks"]["JAX vs numpy"]
+    assert d <= tol == bench.JAX_TOL
+    assert r["checks"]["numpy predict_tracks == predict(windows)"][0] == 0.0
+    for col in ("numpy runtime", "features", "numpy network", "JAX network", "JAX total", "matmul floor"):
+        assert r["times"][col].shape == (3,) and np.all(r["times"][col] > 0)
+    assert "torch network" not in r["times"]
+    table = bench.format_table(results)
+    assert table.splitlines()[0].startswith("| N | numpy runtime | features |") and "| 2 |" in table
+    assert bench.checks_ok(results) and any("JAX vs numpy" in ln and "ok" in ln for ln in lines)
+
+
+@pytest.mark.skipif(not HAS_TORCH, reason="torch is not installed (optional, not a project dependency); "
+                                          "pip install torch==2.13.0 to run the torch-vs-numpy check")
+def test_torch_lstm_matches_numpy(tiny_model):
+    results, _ = _run(tiny_model, use_torch=True)
+    r = results[2]
+    d, tol = r["checks"]["torch vs numpy"]
+    assert d <= tol == bench.TORCH_TOL
+    assert r["times"]["torch network"].shape == (3,) and "torch total" in r["times"]
+    assert bench.checks_ok(results)
+
+
+def test_torch_check_catches_a_wrong_gate_order(tiny_model):
+    """The torch check is not vacuous: swapping flax's f and g gate kernels breaks it."""
+    pytest.importorskip("torch", reason="torch is not installed (optional, not a project dependency)")
+    model = runtime.Model.load(tiny_model)
+    good = bench.torch_network(model)
+    for k in range(TINY.lstm_layers):
+        pre = f"lstm_{k}/cell/"
+        model.params[pre + "if/kernel"], model.params[pre + "ig/kernel"] = (model.params[pre + "ig/kernel"],
+                                                                            model.params[pre + "if/kernel"])
+    bad = bench.torch_network(model)
+    ref = runtime.Model.load(tiny_model)
+    xy = bench.synthetic_walk(2, ref.t_obs + 1, ref.rate_hz)
+    _, obs_xy, mask, ctx, _ = ref.windows_from_tracks(*bench.tick_inputs(xy, ref.rate_hz, ref.t_obs + 1, 1)[0])
+    want = ref.predict(obs_xy, mask, ctx)[0]
+    assert bench.max_abs_diff(good(obs_xy, mask, ctx)[0], want) <= bench.TORCH_TOL
+    assert bench.max_abs_diff(bad(obs_xy, mask, ctx)[0], want) > bench.TORCH_TOL
