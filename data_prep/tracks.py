@@ -68,6 +68,16 @@ def read_tracks_csv(path: str | Path) -> pd.DataFrame:
     return validate_tracks(df, str(path))
 
 
+def read_text(path: Path) -> str:
+    """A text file's content (UTF-8, BOM allowed), or TrackFileError naming the file."""
+    if not path.is_file():
+        raise TrackFileError(f"{path}: file not found")
+    try:
+        return path.read_bytes().decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise TrackFileError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start})") from None
+
+
 def atomic_write(path: str | Path, write) -> None:
     """Call write(tmp_path) and move the result to path only if it succeeded (nothing half-written)."""
     path = Path(path)

@@ -1,5 +1,4 @@
 """Export and the numpy runtime: parity with JAX (windows and raw tracks), refusal of bad files."""
-import ast
 import json
 import shutil
 import subprocess
@@ -7,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _util import import_roots
 
 from export import runtime
 
@@ -100,13 +100,7 @@ def test_runtime_refuses_bad_files(exported, tmp_path):
 def test_runtime_imports_only_numpy_and_stdlib():
     allowed = {"numpy", "json", "zipfile", "__future__", "export", "features"}
     for name in ("runtime.py", "features.py"):
-        tree = ast.parse((ROOT / "export" / name).read_text())
-        roots = set()
-        for node in ast.walk(tree):
-            if isinstance(node, ast.Import):
-                roots.update(a.name.split(".")[0] for a in node.names)
-            elif isinstance(node, ast.ImportFrom):
-                roots.add((node.module or "").split(".")[0])
+        roots = import_roots(ROOT / "export" / name)
         assert roots <= allowed, (name, roots - allowed)
 
 

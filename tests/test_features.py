@@ -1,11 +1,11 @@
 """Tests of export/features.py: the numpy re-implementations against
 scikit-learn, hand-computed cases, degenerate rules and the grid features."""
 
-import ast
 import os
 
 import numpy as np
 import pytest
+from _util import import_roots
 from sklearn import metrics
 from sklearn.cluster import DBSCAN
 
@@ -576,14 +576,7 @@ def test_window_structure_score_hand():
 
 
 def test_module_imports_only_numpy_and_stdlib():
-    with open(FEATURES_PATH) as fh:
-        tree = ast.parse(fh.read())
-    roots = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            roots.update(a.name.split(".")[0] for a in node.names)
-        elif isinstance(node, ast.ImportFrom):
-            roots.add((node.module or "").split(".")[0])
+    roots = import_roots(FEATURES_PATH)
     assert roots <= {"numpy", "math", "__future__"}, roots
     assert ft.FEATURE_NAMES[5:] == ("n_clusters", "silhouette",
                                     "davies_bouldin", "log1p_calinski_harabasz",

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from _util import refused
 from mcap.writer import Writer as McapWriter
 from mcap_ros1._vendor.genpy import dynamic as genpy_dynamic
 from mcap_ros1.writer import Writer as Ros1Writer
@@ -17,17 +18,10 @@ from mcap_ros2.writer import Writer as Ros2Writer
 from data_prep import formats
 from data_prep.formats import atc, jrdb, mcap_tracks
 from data_prep.resample import resample
-from data_prep.tracks import TrackFileError
 
 COLS = ["scene", "t", "id", "x", "y", "heading"]
 
 
-def refused(fn, *args, **kwargs) -> str:
-    with pytest.raises(TrackFileError) as e:
-        fn(*args, **kwargs)
-    msg = str(e.value)
-    assert "\n" not in msg
-    return msg
 
 
 def assert_rows(df, want, tol=1e-12):

@@ -3,26 +3,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from _util import refused, shared_data
 
 from data_prep.formats import generic, magni, thor, trajnetpp
 from data_prep.resample import resample, summary
-from data_prep.tracks import TrackFileError
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def shared_data() -> Path:
-    env = os.environ.get("CTXJAX_SHARED_DATA")
-    path = Path(env) if env else ROOT.parent / "shared" / "data"
-    if not path.is_dir():
-        pytest.skip(f"shared data not found at {path}")
-    return path
 
 
 def write(path: Path, text: str) -> Path:
@@ -47,12 +40,6 @@ def assert_rows(df, want, columns):
         assert df[c].dtype == np.float64
 
 
-def refused(fn, *args, **kwargs) -> str:
-    with pytest.raises(TrackFileError) as e:
-        fn(*args, **kwargs)
-    msg = str(e.value)
-    assert "\n" not in msg
-    return msg
 
 
 RAW = ["scene", "t", "id", "x", "y"]

@@ -1,5 +1,4 @@
 """export/online.py: the streaming predictor against the offline runtime, and its bookkeeping rules."""
-import ast
 import shutil
 import subprocess
 import sys
@@ -7,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _util import import_roots
 
 from ctxjax import normalize
 from ctxjax.train import Trainer
@@ -338,13 +338,7 @@ def test_load_and_lone_files(exported, tmp_path):
 
 
 def test_online_imports_only_numpy_and_stdlib_and_is_python38():
-    tree = ast.parse((ROOT / "export" / "online.py").read_text())
-    roots = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            roots.update(a.name.split(".")[0] for a in node.names)
-        elif isinstance(node, ast.ImportFrom):
-            roots.add((node.module or "").split(".")[0])
+    roots = import_roots(ROOT / "export" / "online.py")
     assert roots <= {"numpy", "collections", "math", "threading", "__future__", "export", "runtime"}, roots
     vermin = shutil.which("vermin")
     assert vermin, "vermin is in the dev extra: pip install -e '.[dev]'"

@@ -2,12 +2,12 @@
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from _util import shared_data
 
 from data_prep.resample import resample, summary
 from data_prep.tracks import TrackFileError
@@ -15,12 +15,6 @@ from data_prep.tracks import TrackFileError
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def shared_data() -> Path:
-    env = os.environ.get("CTXJAX_SHARED_DATA")
-    path = Path(env) if env else ROOT.parent / "shared" / "data"
-    if not path.is_dir():
-        pytest.skip(f"shared data not found at {path}")
-    return path
 
 
 def table(rows, heading=False):

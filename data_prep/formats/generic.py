@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from data_prep.tracks import TrackFileError
+from data_prep.tracks import TrackFileError, read_text
 
 NAME = "generic"
 HELP = "any CSV/TSV/whitespace table; column mapping, units and rate given with --columns, --unit, --time-unit"
@@ -100,12 +100,7 @@ def read_text_table(path, delimiter: str | None = "auto", header: bool = True, n
     appended to the count error, e.g. "(time, person_id, x, y, velocity, motion_angle)".
     """
     path = Path(path)
-    if not path.is_file():
-        raise TrackFileError(f"{path}: file not found")
-    try:
-        text = path.read_bytes().decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        raise TrackFileError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start})") from None
+    text = read_text(path)
     lines = text.splitlines()
     keep = [i for i, line in enumerate(lines) if line.strip()]
     if not keep:

@@ -44,7 +44,7 @@ import numpy as np
 import pandas as pd
 
 from data_prep.formats.generic import check_metres
-from data_prep.tracks import TrackFileError
+from data_prep.tracks import TrackFileError, read_text
 
 NAME = "trajnetpp"
 HELP = "TrajNet++ ndjson ({'scene': ...} / {'track': {f, p, x, y}} lines); t = f / (fps x frame step)"
@@ -89,12 +89,7 @@ def _need(obj, keys, where: str, what: str) -> None:
 def parse(path) -> tuple[pd.DataFrame, list]:
     """The track rows (f, p, x, y, line) and the fps values of the scene lines of one file."""
     path = Path(path)
-    if not path.is_file():
-        raise TrackFileError(f"{path}: file not found")
-    try:
-        text = path.read_bytes().decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        raise TrackFileError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start})") from None
+    text = read_text(path)
     f, p, x, y, lines, fps_values = [], [], [], [], [], []
     n_lines = 0
     for lineno, line in enumerate(text.splitlines(), start=1):
