@@ -69,6 +69,7 @@ class TrainConfig:
     epochs: int = 6  # passes over the training split
     # trajectory RMSE in "standardised" per-step target units (near and far horizon weigh alike), or in "metres"
     loss_space: str = "standardised"
+    augment: str = "none"  # "rotate": random rotation + reflection of every training window (ctxjax/augment.py)
     ce_weight: float = 0.1  # weight of the context cross-entropy against the trajectory RMSE [1/m]
     checkpoint_every: int = 200  # steps between checkpoints (and at every epoch end)
     seed: int = 0  # parameter init, dropout and shuffling all derive from this key

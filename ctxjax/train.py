@@ -15,6 +15,7 @@ from tqdm.auto import tqdm
 
 from ctxjax import loss as loss_lib
 from ctxjax import normalize
+from ctxjax.augment import rotate_reflect
 from ctxjax.config import Config
 from ctxjax.model import init_params, make_model
 
@@ -75,7 +76,14 @@ class Trainer:
         if loss_space not in ("metres", "standardised"):
             raise ValueError(f"train.loss_space must be 'metres' or 'standardised', got {loss_space!r}")
 
+        augment = cfg.train.augment
+        if augment not in ("none", "rotate"):
+            raise ValueError(f"train.augment must be 'none' or 'rotate', got {augment!r}")
+
         def loss_fn(params, norm, batch, key):
+            if augment == "rotate":
+                key, k_aug = jax.random.split(key)
+                batch = rotate_reflect(batch, k_aug)
             pred, logits = self.model.apply(
                 {"params": params}, norm, batch["obs_xy"], batch["obs_mask"], batch["ctx"], train=True,
                 rngs={"dropout": key},
