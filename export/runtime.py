@@ -57,31 +57,35 @@ def lstm_layer_fused(fused, x_BxTxD, mask_BxT):
     w, u, b = fused
     bsz, t, d = x_BxTxD.shape
     hidden = u.shape[0]
-    xw = (x_BxTxD.reshape(bsz * t, d) @ w + b).reshape(bsz, t, 4 * hidden)  # input projections, every step
-    c = np.zeros((bsz, hidden), x_BxTxD.dtype)
-    h = np.zeros((bsz, hidden), x_BxTxD.dtype)
-    out = np.zeros((bsz, t, hidden), x_BxTxD.dtype)
-    z = np.empty((bsz, 4 * hidden), x_BxTxD.dtype)
+    dtype = x_BxTxD.dtype
+    # time-major, so that every per-step slice below is contiguous: input projections of all steps (T, B, 4H)
+    xw = (np.ascontiguousarray(x_BxTxD.transpose(1, 0, 2)).reshape(t * bsz, d) @ w + b).reshape(t, bsz, 4 * hidden)
+    c = np.zeros((bsz, hidden), dtype)
+    h = np.zeros((bsz, hidden), dtype)
+    out = np.empty((t, bsz, hidden), dtype)
+    z = np.empty((bsz, 4 * hidden), dtype)
     full = np.asarray(mask_BxT, bool).all(axis=0)
     for s in range(t):
         np.matmul(h, u, out=z)
-        z += xw[:, s]
+        z += xw[s]
         np.tanh(z, out=z)  # i, f, o: tanh(x / 2); g: tanh(x)
         sig = z[:, :3 * hidden]
         sig *= 0.5
         sig += 0.5  # i, f, o: sigmoid(x)
         new_c = sig[:, hidden:2 * hidden] * c
         new_c += sig[:, :hidden] * z[:, 3 * hidden:]
-        new_h = np.tanh(new_c)
-        new_h *= sig[:, 2 * hidden:]
         if full[s]:
-            c, h = new_c, new_h
+            c = new_c
+            h = np.tanh(new_c, out=out[s])
+            h *= sig[:, 2 * hidden:]
         else:  # the carry is held at masked steps
+            new_h = np.tanh(new_c)
+            new_h *= sig[:, 2 * hidden:]
             m = mask_BxT[:, s, None]
             c = np.where(m, new_c, c)
             h = np.where(m, new_h, h)
-        out[:, s] = h
-    return out
+            out[s] = h
+    return out.transpose(1, 0, 2)
 
 
 def lstm_layer(p, x_BxTxD, mask_BxT):
