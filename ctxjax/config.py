@@ -6,7 +6,7 @@ import importlib.util
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, Tuple
+from typing import Any, Dict, Optional, Tuple
 
 
 @dataclass(frozen=True)
@@ -54,6 +54,7 @@ class ModelConfig:
     lstm_layers: int = 3  # stacked LSTM layers
     dropout: float = 0.2  # dropout after each LSTM layer (training only)
     ctx_hidden: int = 32  # units of the dense layer on the context features
+    ctx_clip: Optional[float] = None  # clip the standardised context features to +-this (None: no clip)
     dense_hidden: Tuple[int, ...] = (128, 128, 64)  # the dense layers after concatenation
     residual_cv: bool = True  # predict an offset from the constant-velocity extrapolation
 

@@ -62,6 +62,8 @@ class Predictor(nn.Module):
         z = h[:, -1, :]  # (B,H) present step, always valid
         if cfg.kind == "context":
             c = (ctx - norm["ctx_mean"]) / norm["ctx_std"] * m  # (B,T,F)
+            if cfg.ctx_clip is not None:  # heavy-tailed indices (Dunn, DB) -> bounded standardised inputs
+                c = jnp.clip(c, -cfg.ctx_clip, cfg.ctx_clip)
             c = jnp.concatenate([c.reshape(c.shape[0], -1), obs_mask.astype(c.dtype)], axis=-1)
             c = nn.relu(nn.Dense(cfg.ctx_hidden, name="ctx_dense")(c))
             z = jnp.concatenate([z, c], axis=-1)

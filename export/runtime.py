@@ -198,6 +198,8 @@ class Model(object):
         z = h[:, -1, :]
         if self.kind == "context":
             c = (ctx - nm["ctx_mean"]) / nm["ctx_std"] * mk  # (B, T, F)
+            if mcfg.get("ctx_clip") is not None:
+                c = np.clip(c, -mcfg["ctx_clip"], mcfg["ctx_clip"])
             c = np.concatenate([c.reshape(c.shape[0], -1), obs_mask.astype(self.dtype)], axis=-1).astype(nd)
             z = np.concatenate([z, np.maximum(_dense(p, "ctx_dense", c), 0.0)], axis=-1)
         for i in range(len(mcfg["dense_hidden"])):

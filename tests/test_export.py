@@ -1,14 +1,19 @@
 """Export and the numpy runtime: parity with JAX (windows and raw tracks), refusal of bad files."""
+import dataclasses
 import json
 import shutil
 import subprocess
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 from _util import import_roots
 
+from ctxjax import normalize
+from ctxjax.train import Trainer, batch_slice
 from export import runtime
+from export.writer import export_model
 
 ROOT = Path(__file__).resolve().parents[1]
 TOL = 1e-5
@@ -129,3 +134,22 @@ def test_runtime_runs_as_lone_files(exported, tmp_path, smoke_splits):
     assert r.returncode == 0, r.stderr
     ref, _ = runtime.Model.load(path).predict(arrays["obs_xy"][:5], arrays["obs_mask"][:5], arrays["ctx"][:5])
     np.testing.assert_array_equal(np.load(tmp_path / "p.npy"), ref)
+
+
+def test_runtime_matches_jax_with_clipped_context_inputs(tmp_path, smoke_cfg, smoke_splits):
+    """model.ctx_clip bounds the standardised context features in both implementations alike."""
+    arrays, meta = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, ctx_clip=0.5))
+    trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
+    state = trainer.init_state(normalize.fit(arrays, cfg.model.residual_cv))
+    for i in range(3):
+        state, _ = trainer.train_step(state, batch_slice(arrays, np.arange(i * 16, (i + 1) * 16), 16),
+                                      jax.random.PRNGKey(i))
+    path = export_model(tmp_path / "clip.npz", cfg, state["params"], state["norm"], meta)
+    pred_j, logits_j = trainer.predict(state["params"], state["norm"], arrays)
+    pred_n, logits_n = runtime.Model.load(path).predict(arrays["obs_xy"], arrays["obs_mask"], arrays["ctx"])
+    assert np.max(np.abs(pred_n - pred_j)) <= TOL and np.max(np.abs(logits_n - logits_j)) <= TOL
+    # the clip is active: without it the JAX outputs differ
+    unclipped = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, ctx_clip=None))
+    pred_u, _ = Trainer(unclipped, meta["t_obs"], meta["t_pred"], 10).predict(state["params"], state["norm"], arrays)
+    assert np.max(np.abs(pred_u - pred_j)) > 1e-4
