@@ -36,3 +36,51 @@ def ls_line(obs_xy, t_pred: int):
     slope = np.einsum("t,ntd->nd", tc, obs) / np.sum(tc * tc)
     tf = np.arange(t_obs, t_obs + t_pred, dtype=np.float64) - t.mean()
     return mean[:, None, :] + tf[None, :, None] * slope[:, None, :]
+
+
+def cv_mean_masked(obs_xy, obs_mask, t_pred: int):
+    """Mean displacement over the valid observed steps (first valid to the present), extrapolated
+    from the present point; standing still with one valid step. Equals cv_mean on full
+    histories (computed by it there). (N, T_pred, 2) float64."""
+    obs = np.asarray(obs_xy, np.float64)
+    mask = np.asarray(obs_mask, bool)
+    out = np.empty((obs.shape[0], t_pred, 2))
+    full = mask.all(axis=1)
+    out[full] = cv_mean(obs[full], t_pred)
+    part = ~full
+    if part.any():
+        o, m = obs[part], mask[part]
+        t_obs = o.shape[1]
+        first = np.argmax(m, axis=1)  # first valid step (the present step is always valid)
+        span = (t_obs - 1) - first
+        start = o[np.arange(len(o)), first]
+        vel = np.where(span[:, None] > 0, (o[:, -1] - start) / np.maximum(span, 1)[:, None], 0.0)
+        steps = np.arange(1, t_pred + 1)[None, :, None]
+        out[part] = o[:, -1][:, None, :] + steps * vel[:, None, :]
+    return out
+
+
+def ls_line_masked(obs_xy, obs_mask, t_pred: int):
+    """OLS line of x(t), y(t) over the valid observed steps only, evaluated at T_obs-1+k; the mean
+    valid position with one valid step. Equals ls_line on full histories (computed by it
+    there). (N, T_pred, 2) float64."""
+    obs = np.asarray(obs_xy, np.float64)
+    mask = np.asarray(obs_mask, bool)
+    out = np.empty((obs.shape[0], t_pred, 2))
+    full = mask.all(axis=1)
+    out[full] = ls_line(obs[full], t_pred)
+    part = ~full
+    if part.any():
+        o, w = obs[part], mask[part].astype(np.float64)
+        t_obs = o.shape[1]
+        t = np.arange(t_obs, dtype=np.float64)
+        n = w.sum(axis=1)  # >= 1
+        t_mean = (w * t).sum(axis=1) / n  # (M,)
+        tc = (t[None, :] - t_mean[:, None]) * w  # (M, T), 0 at padded steps
+        mean = np.einsum("nt,ntd->nd", w, o) / n[:, None]
+        sxx = np.sum(tc * tc, axis=1)
+        slope = np.einsum("nt,ntd->nd", tc, o) / np.maximum(sxx, 1e-12)[:, None]
+        slope = np.where(sxx[:, None] > 0, slope, 0.0)
+        tf = np.arange(t_obs, t_obs + t_pred, dtype=np.float64)[None, :] - t_mean[:, None]  # (M, P)
+        out[part] = mean[:, None, :] + tf[:, :, None] * slope[:, None, :]
+    return out
