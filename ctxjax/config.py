@@ -74,6 +74,10 @@ class TrainConfig:
     ce_weight: float = 0.1  # weight of the context cross-entropy against the trajectory RMSE [1/m]
     checkpoint_every: int = 200  # steps between checkpoints (and at every epoch end)
     seed: int = 0  # parameter init, dropout and shuffling all derive from this key
+    # multi-host data parallelism (ctxjax/parallel.py); unset fields fall back to the environment variables
+    coordinator_address: str = ""  # host:port of process 0 ("": $JAX_COORDINATOR_ADDRESS, else single process)
+    num_processes: int = 0  # processes of a multi-host run (0: $JAX_NUM_PROCESSES, else 1)
+    process_id: int = -1  # index of this process, 0 .. num_processes - 1 (-1: $JAX_PROCESS_ID, else 0)
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ import orbax.checkpoint as ocp
 from tqdm.auto import tqdm
 
 from ctxjax import loss as loss_lib
-from ctxjax import normalize
+from ctxjax import normalize, parallel
 from ctxjax.augment import rotate_reflect
 from ctxjax.config import Config
 from ctxjax.model import init_params, make_model
@@ -63,10 +63,15 @@ def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
 
 
 class Trainer:
-    """Holds the jitted functions of one model; all state lives in the `state` pytree."""
+    """Holds the jitted functions of one model; all state lives in the `state` pytree.
 
-    def __init__(self, cfg: Config, t_obs: int, t_pred: int, n_features: int, total_steps: int = 1):
+    The train step runs data-parallel on `mesh` (default: all devices, ctxjax/parallel.py): state and
+    key replicated, batch rows split over the devices; with one device it is the plain jitted step.
+    """
+
+    def __init__(self, cfg: Config, t_obs: int, t_pred: int, n_features: int, total_steps: int = 1, mesh=None):
         self.cfg = cfg
+        self.mesh = parallel.make_mesh() if mesh is None else mesh
         self.t_obs, self.t_pred, self.n_features = t_obs, t_pred, n_features
         self.model = make_model(cfg.model, t_pred)
         self.tx = make_optimizer(cfg, total_steps)
@@ -102,7 +107,9 @@ class Trainer:
         def predict(params, norm, obs_xy, obs_mask, ctx):
             return self.model.apply({"params": params}, norm, obs_xy, obs_mask, ctx, train=False)
 
-        self.train_step = jax.jit(train_step, donate_argnums=0)
+        repl, rows = parallel.replicated(self.mesh), parallel.batch_sharding(self.mesh)
+        self.train_step = jax.jit(train_step, donate_argnums=0, in_shardings=(repl, rows, repl),
+                                  out_shardings=(repl, repl))
         self.predict_fn = jax.jit(predict)
 
     def init_state(self, norm: dict) -> dict:
@@ -171,9 +178,13 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
     if steps_per_epoch == 0:
         raise ValueError(f"training split has {n} agent-windows, fewer than one batch of {bs}")
     total = steps_per_epoch * cfg.train.epochs
+    parallel.maybe_initialize_distributed(cfg)
     trainer = Trainer(cfg, t_obs, t_pred, n_feat, total_steps=total)
+    mesh = trainer.mesh
+    rows = parallel.process_rows(bs, mesh)  # this process's part of every global batch
+    primary = jax.process_index() == 0  # writes metrics and config (orbax coordinates the checkpoint itself)
     norm = normalize.fit(train_arrays, cfg.model.residual_cv)
-    state = trainer.init_state(norm)
+    state = parallel.replicate(trainer.init_state(norm), mesh)
 
     mngr = ocp.CheckpointManager(
         (workdir / "ckpt").absolute(), options=ocp.CheckpointManagerOptions(
@@ -185,13 +196,15 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
     metrics_path = workdir / "metrics.jsonl"
     start = 0
     if mngr.latest_step() is not None:
-        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, state)
+        abstract = parallel.abstract_replicated(state, mesh)  # restores onto this mesh, whatever it was saved on
         state = mngr.restore(mngr.latest_step(), args=ocp.args.StandardRestore(abstract))
         start = int(state["step"])
-        _trim_metrics(metrics_path, start)
-    else:
+        if primary:
+            _trim_metrics(metrics_path, start)
+    elif primary:
         metrics_path.write_text("")
-    (workdir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2, sort_keys=True))
+    if primary:
+        (workdir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2, sort_keys=True))
 
     dropout_key = jax.random.fold_in(jax.random.PRNGKey(cfg.train.seed), 1)
     t0 = time.time()
@@ -203,8 +216,9 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
             epoch, pos = divmod(step, steps_per_epoch)
             order = epoch_order(n, cfg.train.seed, epoch)
             idx = order[pos * bs:(pos + 1) * bs]
-            batch = batch_slice(train_arrays, idx, bs)
-            state, m = trainer.train_step(state, batch, jax.random.fold_in(dropout_key, step))
+            batch = parallel.put_batch(batch_slice(train_arrays, idx[rows], rows.stop - rows.start), mesh, bs)
+            key = parallel.replicate(jax.random.fold_in(dropout_key, step), mesh)
+            state, m = trainer.train_step(state, batch, key)
             loss = float(m["loss"])
             if not np.isfinite(loss):
                 raise NonFiniteLossError(
@@ -218,16 +232,18 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
             bar.update(1)
             epoch_end = step % steps_per_epoch == 0
             if epoch_end:
-                record = {"step": step, "epoch": step // steps_per_epoch, **_val_metrics(trainer, state, val_arrays)}
+                val = _val_metrics(trainer, parallel.local_copy(state), val_arrays)  # on this host's replica
+                record = {"step": step, "epoch": step // steps_per_epoch, **val}
                 record.update({f"train_{k}": run_sums[k] / max(run_sums["n"], 1) for k in ("loss", "rmse", "ce")})
                 record["time_s"] = round(time.time() - t0, 2)
                 run_sums = {"loss": 0.0, "rmse": 0.0, "ce": 0.0, "n": 0}
                 if record["val_ade"] < float(state["best_val_ade"]):
                     state = dict(state, best_params=jax.tree.map(jnp.copy, state["params"]),
-                                 best_val_ade=jnp.asarray(record["val_ade"], jnp.float32),
-                                 best_step=jnp.asarray(step, jnp.int32))
-                with metrics_path.open("a") as f:
-                    f.write(json.dumps(record) + "\n")
+                                 **parallel.replicate({"best_val_ade": np.asarray(record["val_ade"], np.float32),
+                                                       "best_step": np.asarray(step, np.int32)}, mesh))
+                if primary:
+                    with metrics_path.open("a") as f:
+                        f.write(json.dumps(record) + "\n")
                 bar.set_postfix(val_ade=f"{record['val_ade']:.3f}")
             if epoch_end or step % cfg.train.checkpoint_every == 0 or step == total or step == stop_at_step:
                 mngr.save(step, args=ocp.args.StandardSave(state), force=True)
