@@ -1,7 +1,7 @@
 """Training-time augmentation: a random rotation (and reflection) of every window, seeded by the step key.
 
 Everything the model sees is moved consistently: observed and future positions, the displacement
-(dx, dy) and heading (cos, sin) features. Speed and the clustering indices are invariant under
+(dx, dy) and heading (cos, sin) features, and the neighbours' relative positions and velocities. Speed and the clustering indices are invariant under
 rotations and reflections (distances in the clustering space do not change), so they stay as they
 are. Padded entries are zero and stay zero.
 """
@@ -31,4 +31,8 @@ def rotate_reflect(batch: dict, key, reflect: bool = True) -> dict:
     ctx = jnp.asarray(batch["ctx"])
     for i, j in VECTOR_COLUMNS:
         ctx = ctx.at[..., [i, j]].set(_apply(m, ctx[..., [i, j]]))
-    return dict(batch, obs_xy=_apply(m, batch["obs_xy"]), fut_xy=_apply(m, batch["fut_xy"]), ctx=ctx)
+    out = dict(batch, obs_xy=_apply(m, batch["obs_xy"]), fut_xy=_apply(m, batch["fut_xy"]), ctx=ctx)
+    if "nbr" in batch:  # (B, K, 4): relative position and relative velocity, both vectors
+        nbr = jnp.asarray(batch["nbr"])
+        out["nbr"] = jnp.concatenate([_apply(m, nbr[..., 0:2]), _apply(m, nbr[..., 2:4])], axis=-1)
+    return out

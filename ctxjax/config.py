@@ -42,6 +42,7 @@ class DataConfig:
     dbscan_eps: float = 1.0  # DBSCAN radius in clustering space [m]
     dbscan_min_samples: int = 2  # DBSCAN core-point count (the point itself included)
     cluster_vel_weight_s: float = 1.0  # velocity weight in clustering space [s]; 0 = positions only
+    k_neighbours: int = 8  # nearest other people at the present step stored with every window (arrays nbr, nbr_mask)
     seed: int = 0  # split seed
 
 
@@ -57,6 +58,12 @@ class ModelConfig:
     ctx_clip: Optional[float] = None  # clip the standardised context features to +-this (None: no clip)
     dense_hidden: Tuple[int, ...] = (128, 128, 64)  # the dense layers after concatenation
     residual_cv: bool = True  # predict an offset from the constant-velocity extrapolation
+    frame: str = "world"  # "world", or "heading": inputs and outputs rotated to the present heading
+    neighbours: int = 0  # k nearest other people at the present step fed to the model (0: none; <= data.k_neighbours)
+    nbr_hidden: int = 32  # units of the two dense layers of the neighbour encoder
+    decoder: str = "dense"  # trajectory head: "dense" (one Dense(T_pred*2)) or "lstm" (an LSTM over the future steps)
+    decoder_hidden: int = 64  # units of the LSTM decoder
+    layer_norm: bool = False  # LayerNorm on the concatenated summary before the dense layers
 
 
 @dataclass(frozen=True)
@@ -71,6 +78,8 @@ class TrainConfig:
     # trajectory RMSE in "standardised" per-step target units (near and far horizon weigh alike), or in "metres"
     loss_space: str = "standardised"
     augment: str = "none"  # "rotate": random rotation + reflection of every training window (ctxjax/augment.py)
+    loss: str = "rmse"  # "rmse": root of the mean squared error over valid steps; "ade": mean Euclidean error
+    loss_horizon: str = "full"  # "full": every future step; "final": the last step only
     ce_weight: float = 0.1  # weight of the context cross-entropy against the trajectory RMSE [1/m]
     checkpoint_every: int = 200  # steps between checkpoints (and at every epoch end)
     seed: int = 0  # parameter init, dropout and shuffling all derive from this key

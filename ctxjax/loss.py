@@ -1,4 +1,4 @@
-"""Training loss: masked trajectory RMSE [m] plus weighted context cross-entropy."""
+"""Training loss: masked trajectory RMSE (or mean Euclidean error) plus weighted context cross-entropy."""
 from __future__ import annotations
 
 import jax.numpy as jnp
@@ -13,6 +13,13 @@ def masked_rmse(pred_BxPx2, fut_BxPx2, mask_BxP):
     return jnp.sqrt(jnp.sum(sq) / jnp.maximum(jnp.sum(mask_BxP), 1) + RMSE_EPS)
 
 
+def masked_mean_distance(pred_BxPx2, fut_BxPx2, mask_BxP):
+    """Mean over valid steps of the Euclidean error (the ADE of the batch); padded steps never count."""
+    sq = jnp.sum((pred_BxPx2 - jnp.where(mask_BxP[..., None], fut_BxPx2, 0.0)) ** 2, -1)
+    dist = jnp.sqrt(jnp.where(mask_BxP, sq, 0.0) + RMSE_EPS)
+    return jnp.sum(jnp.where(mask_BxP, dist, 0.0)) / jnp.maximum(jnp.sum(mask_BxP), 1)
+
+
 def masked_cross_entropy(logits_Bx3, label_B, weight_B):
     """Mean cross-entropy over windows with a defined label (label >= 0) and weight > 0."""
     valid = (label_B >= 0) & (weight_B > 0)
@@ -20,18 +27,22 @@ def masked_cross_entropy(logits_Bx3, label_B, weight_B):
     return jnp.sum(jnp.where(valid, ce, 0.0)) / jnp.maximum(jnp.sum(valid), 1)
 
 
-def total_loss(pred, logits, batch, ce_weight: float, use_context_head: bool, step_scale=None):
+def total_loss(pred, logits, batch, ce_weight: float, use_context_head: bool, step_scale=None, kind: str = "rmse",
+               horizon: str = "full"):
     """(loss, parts). batch["weight"] is 0 for rows that pad a batch; their steps are masked out too.
 
-    step_scale (P, 2), if given, divides the error of every step and coordinate before the RMSE
-    (the loss is then an RMSE in standardised target units, which weights the near horizon as
-    much as the far one); without it the RMSE is in metres.
+    step_scale (P, 2), if given, divides the error of every step and coordinate first (the error is
+    then in standardised target units, which weights the near horizon as much as the far one);
+    without it the error is in metres. kind "rmse": root of the mean squared error over valid steps;
+    "ade": mean Euclidean error. horizon "final": only the last step counts (where it is valid).
+    parts["rmse"] is the trajectory term whichever kind it is.
     """
     fut_mask = batch["fut_mask"] & (batch["weight"][:, None] > 0)
-    if step_scale is None:
-        rmse = masked_rmse(pred, batch["fut_xy"], fut_mask)
-    else:
-        fut = jnp.where(fut_mask[..., None], batch["fut_xy"], 0.0)
-        rmse = masked_rmse(pred / step_scale, fut / step_scale, fut_mask)
+    if horizon == "final":
+        fut_mask = fut_mask & (jnp.arange(fut_mask.shape[1]) == fut_mask.shape[1] - 1)[None, :]
+    fut = jnp.where(fut_mask[..., None], batch["fut_xy"], 0.0)
+    if step_scale is not None:
+        pred, fut = pred / step_scale, fut / step_scale
+    term = masked_rmse(pred, fut, fut_mask) if kind == "rmse" else masked_mean_distance(pred, fut, fut_mask)
     ce = masked_cross_entropy(logits, batch["label"], batch["weight"]) if use_context_head else jnp.zeros(())
-    return rmse + ce_weight * ce, {"rmse": rmse, "ce": ce}
+    return term + ce_weight * ce, {"rmse": term, "ce": ce}

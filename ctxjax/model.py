@@ -1,13 +1,19 @@
 """Context-based and context-free LSTM predictors (Flax), pure functions of parameters and inputs.
 
-Forward pass for a batch of B agent-windows (T = T_obs, P = T_pred, F features):
+Forward pass for a batch of B agent-windows (T = T_obs, P = T_pred, F features, K neighbours):
+  frame ("heading"): every input vector rotated so that the present displacement points along +x
   traj_in  (B,T,4) = [position - present position, displacement], standardised, zero where masked
   3 stacked masked LSTMs (carry held over masked steps), dropout after each -> h (B,H) at the present step
   context branch ("context" only): standardised features, zero where masked, flattened with the mask
              (B, T*F + T) -> Dense(ctx_hidden) + ReLU
-  concat -> dense_hidden layers with ReLU -> trajectory head Dense(P*2) and context head Dense(3)
-  prediction (B,P,2) = base + head * tgt_std + tgt_mean, base = constant-velocity extrapolation
-             (residual_cv) or the present position.
+  neighbours (K > 0): (B,K,4) relative positions and velocities, standardised -> 2 x (Dense + ReLU),
+             max over the present ones -> (B, nbr_hidden)
+  concat [-> LayerNorm] -> dense_hidden layers with ReLU -> trajectory head: Dense(P*2) ("dense"),
+             or an LSTM over the P future steps fed the summary at each step, Dense(2) per step ("lstm");
+             context head Dense(3)
+  prediction (B,P,2) = base + rotate_back(head * tgt_std + tgt_mean), base = constant-velocity
+             extrapolation (residual_cv) or the present position.
+The numpy runtime (export/runtime.py) computes the same function; tests/test_export.py checks it.
 """
 from __future__ import annotations
 
@@ -15,6 +21,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from ctxjax.augment import VECTOR_COLUMNS
 from ctxjax.config import ModelConfig
 
 N_CONTEXT_CLASSES = 3
@@ -42,37 +49,92 @@ class MaskedLSTM(nn.Module):
         return h_BxTxH
 
 
+HEADING_MIN_DISP = 1e-9  # [m] a present displacement shorter than this leaves the frame unrotated
+
+
+def heading_frame(disp_Bx2):
+    """(cos, sin) (B,) of the present heading: the displacement's direction, (1, 0) where it is ~0."""
+    n = jnp.sqrt(jnp.sum(disp_Bx2 * disp_Bx2, axis=-1))
+    moving = n > HEADING_MIN_DISP
+    safe = jnp.where(moving, n, 1.0)
+    return jnp.where(moving, disp_Bx2[..., 0] / safe, 1.0), jnp.where(moving, disp_Bx2[..., 1] / safe, 0.0)
+
+
+def to_local(v, cos, sin):
+    """World vectors (B, ..., 2) into the heading frame of each row (cos, sin (B,))."""
+    shape = (-1,) + (1,) * (v.ndim - 2)
+    c, s = cos.reshape(shape), sin.reshape(shape)
+    return jnp.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]], axis=-1)
+
+
+def to_world(v, cos, sin):
+    """Inverse of to_local."""
+    return to_local(v, cos, -sin)
+
+
+def local_inputs(obs_xy, ctx, nbr, frame: str):
+    """(rel (B,T,2), ctx (B,T,F), nbr (B,K,4) | None, cos, sin) in the model's frame (masked entries already 0)."""
+    rel = obs_xy - obs_xy[:, -1:, :]
+    b = obs_xy.shape[0]
+    if frame == "world":
+        return rel, ctx, nbr, jnp.ones((b,), obs_xy.dtype), jnp.zeros((b,), obs_xy.dtype)
+    cos, sin = heading_frame(ctx[:, -1, 0:2])
+    for i, j in VECTOR_COLUMNS:
+        ctx = ctx.at[..., [i, j]].set(to_local(ctx[..., [i, j]], cos, sin))
+    if nbr is not None:
+        nbr = jnp.concatenate([to_local(nbr[..., 0:2], cos, sin), to_local(nbr[..., 2:4], cos, sin)], axis=-1)
+    return to_local(rel, cos, sin), ctx, nbr, cos, sin
+
+
 class Predictor(nn.Module):
     cfg: ModelConfig
     t_pred: int
 
     @nn.compact
-    def __call__(self, norm, obs_xy, obs_mask, ctx, train: bool = False):
+    def __call__(self, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None, train: bool = False):
         cfg = self.cfg
         m = obs_mask[..., None].astype(obs_xy.dtype)  # (B,T,1)
         # zero every padded entry first, so nothing there (even NaN) reaches the network or its gradients
         obs_xy = jnp.where(obs_mask[..., None], obs_xy, 0.0)
         ctx = jnp.where(obs_mask[..., None], ctx, 0.0)
-        last = obs_xy[:, -1, :]  # (B,2)
-        traj = jnp.concatenate([(obs_xy - last[:, None, :]) * m, ctx[..., 0:2] * m], axis=-1)  # (B,T,4)
+        k = cfg.neighbours
+        if k:
+            nbr_mask = nbr_mask[:, :k]
+            nbr = jnp.where(nbr_mask[..., None], nbr[:, :k], 0.0)
+        rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, ctx, nbr if k else None, cfg.frame)
+        traj = jnp.concatenate([rel * m, lctx[..., 0:2] * m], axis=-1)  # (B,T,4)
         h = (traj - norm["traj_mean"]) / norm["traj_std"] * m
         for i in range(cfg.lstm_layers):
             h = MaskedLSTM(cfg.lstm_hidden, name=f"lstm_{i}")(h, obs_mask)
             h = nn.Dropout(cfg.dropout, deterministic=not train)(h) * m
         z = h[:, -1, :]  # (B,H) present step, always valid
         if cfg.kind == "context":
-            c = (ctx - norm["ctx_mean"]) / norm["ctx_std"] * m  # (B,T,F)
+            c = (lctx - norm["ctx_mean"]) / norm["ctx_std"] * m  # (B,T,F)
             if cfg.ctx_clip is not None:  # heavy-tailed indices (Dunn, DB) -> bounded standardised inputs
                 c = jnp.clip(c, -cfg.ctx_clip, cfg.ctx_clip)
             c = jnp.concatenate([c.reshape(c.shape[0], -1), obs_mask.astype(c.dtype)], axis=-1)
             c = nn.relu(nn.Dense(cfg.ctx_hidden, name="ctx_dense")(c))
             z = jnp.concatenate([z, c], axis=-1)
+        if k:
+            nm = nbr_mask[..., None].astype(obs_xy.dtype)  # (B,K,1)
+            e = (lnbr - norm["nbr_mean"]) / norm["nbr_std"] * nm
+            e = nn.relu(nn.Dense(cfg.nbr_hidden, name="nbr_dense_0")(e))
+            e = nn.relu(nn.Dense(cfg.nbr_hidden, name="nbr_dense_1")(e)) * nm
+            z = jnp.concatenate([z, jnp.max(e, axis=1)], axis=-1)  # ReLU >= 0: absent slots (0) never win
+        if cfg.layer_norm:
+            z = nn.LayerNorm(name="layer_norm")(z)
         for i, width in enumerate(cfg.dense_hidden):
             z = nn.relu(nn.Dense(width, name=f"dense_{i}")(z))
-        out = nn.Dense(self.t_pred * 2, name="traj_head")(z).reshape(-1, self.t_pred, 2)
+        if cfg.decoder == "lstm":
+            seq = jnp.repeat(z[:, None, :], self.t_pred, axis=1)  # the summary at every future step
+            hd = MaskedLSTM(cfg.decoder_hidden, name="decoder")(seq, jnp.ones(seq.shape[:2], bool))
+            out = nn.Dense(2, name="traj_head")(hd)  # (B,P,2)
+        else:
+            out = nn.Dense(self.t_pred * 2, name="traj_head")(z).reshape(-1, self.t_pred, 2)
         steps = jnp.arange(1, self.t_pred + 1, dtype=obs_xy.dtype)[None, :, None]
+        last = obs_xy[:, -1, :]  # (B,2)
         base = last[:, None, :] + (steps * ctx[:, -1, None, 0:2] if cfg.residual_cv else 0.0)
-        pred = base + out * norm["tgt_std"] + norm["tgt_mean"]  # (B,P,2) metres
+        pred = base + to_world(out * norm["tgt_std"] + norm["tgt_mean"], cos, sin)  # (B,P,2) metres
         if cfg.kind == "context":
             logits = nn.Dense(N_CONTEXT_CLASSES, name="ctx_head")(z)
         else:
@@ -83,6 +145,12 @@ class Predictor(nn.Module):
 def make_model(cfg: ModelConfig, t_pred: int) -> Predictor:
     if cfg.kind not in ("context", "free"):
         raise ValueError(f"model kind must be 'context' or 'free', got {cfg.kind!r}")
+    if cfg.frame not in ("world", "heading"):
+        raise ValueError(f"model frame must be 'world' or 'heading', got {cfg.frame!r}")
+    if cfg.decoder not in ("dense", "lstm"):
+        raise ValueError(f"model decoder must be 'dense' or 'lstm', got {cfg.decoder!r}")
+    if cfg.neighbours < 0:
+        raise ValueError(f"model neighbours must be >= 0, got {cfg.neighbours}")
     return Predictor(cfg, t_pred)
 
 
@@ -90,4 +158,6 @@ def init_params(model: Predictor, key, norm, t_obs: int, n_features: int):
     obs_xy = jnp.zeros((1, t_obs, 2))
     mask = jnp.ones((1, t_obs), bool)
     ctx = jnp.zeros((1, t_obs, n_features))
-    return model.init({"params": key}, norm, obs_xy, mask, ctx)["params"]
+    k = model.cfg.neighbours
+    nbr, nbr_mask = jnp.zeros((1, k, 4)), jnp.ones((1, k), bool)
+    return model.init({"params": key}, norm, obs_xy, mask, ctx, nbr, nbr_mask)["params"]

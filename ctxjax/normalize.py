@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from export import runtime
+
 STD_FLOOR = 1e-6  # a feature with smaller spread is left unscaled (std = 1)
 
 
@@ -32,17 +34,34 @@ def base_prediction(obs_xy: np.ndarray, ctx: np.ndarray, t_pred: int, residual_c
     return last[:, None, :] + steps * ctx[:, -1, None, 0:2]
 
 
-def fit(train: dict, residual_cv: bool) -> dict:
-    """Statistics of the training split: trajectory inputs, context features and targets (future - base)."""
+def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 0) -> dict:
+    """Statistics of the training split: trajectory inputs, context features and targets (future - base),
+    all in the model's frame (export.runtime.local_inputs); with neighbours > 0 also the neighbour inputs."""
     obs_mask, fut_mask = train["obs_mask"], train["fut_mask"]
-    traj = trajectory_inputs(train["obs_xy"], obs_mask, train["ctx"])
-    traj_mean, traj_std = _mean_std(traj, obs_mask[..., None], (0, 1))
-    ctx_mean, ctx_std = _mean_std(train["ctx"], obs_mask[..., None], (0, 1))
-    base = base_prediction(train["obs_xy"], train["ctx"], fut_mask.shape[1], residual_cv)
-    tgt = (train["fut_xy"] - base) * fut_mask[..., None]
+    m = obs_mask[..., None]
+    obs_xy = np.where(m, train["obs_xy"], 0.0).astype(np.float64)
+    ctx = np.where(m, train["ctx"], 0.0).astype(np.float64)
+    nbr = None
+    if neighbours:
+        nbr_mask = train["nbr_mask"][:, :neighbours]
+        nbr = np.where(nbr_mask[..., None], train["nbr"][:, :neighbours], 0.0).astype(np.float64)
+    rel, lctx, lnbr, cos, sin = runtime.local_inputs(obs_xy, obs_mask, ctx, nbr, frame)
+    traj = np.concatenate([rel * m, lctx[..., 0:2] * m], axis=-1)
+    traj_mean, traj_std = _mean_std(traj, m, (0, 1))
+    ctx_mean, ctx_std = _mean_std(lctx, m, (0, 1))
+    base = base_prediction(obs_xy, ctx, fut_mask.shape[1], residual_cv)
+    tgt = runtime.to_local((train["fut_xy"] - base) * fut_mask[..., None], cos, sin)
     tgt_mean, tgt_std = _mean_std(tgt, fut_mask[..., None], (0,))
-    return {
+    out = {
         "traj_mean": traj_mean, "traj_std": traj_std,  # (4,)
         "ctx_mean": ctx_mean, "ctx_std": ctx_std,  # (F,)
         "tgt_mean": tgt_mean, "tgt_std": tgt_std,  # (T_pred, 2)
     }
+    if neighbours:
+        out["nbr_mean"], out["nbr_std"] = _mean_std(lnbr, nbr_mask[..., None], (0, 1))  # (4,)
+    return out
+
+
+def fit_for(train: dict, model_cfg) -> dict:
+    """fit() with the frame, residual and neighbours of a ctxjax.config.ModelConfig."""
+    return fit(train, model_cfg.residual_cv, model_cfg.frame, model_cfg.neighbours)

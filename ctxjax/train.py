@@ -20,6 +20,7 @@ from ctxjax.config import Config
 from ctxjax.model import init_params, make_model
 
 BATCH_KEYS = ("obs_xy", "obs_mask", "ctx", "fut_xy", "fut_mask", "label")
+OPTIONAL_KEYS = ("nbr", "nbr_mask")  # neighbours (data_prep/tensors.py); batched when the arrays have them
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -45,7 +46,7 @@ def batch_slice(arrays: dict, idx: np.ndarray, size: int) -> dict:
     n = idx.shape[0]
     pad = size - n
     out = {}
-    for k in BATCH_KEYS:
+    for k in BATCH_KEYS + tuple(k for k in OPTIONAL_KEYS if k in arrays):
         a = arrays[k][idx]
         if pad:
             fill = np.zeros((pad,) + a.shape[1:], a.dtype)
@@ -81,6 +82,12 @@ class Trainer:
         if loss_space not in ("metres", "standardised"):
             raise ValueError(f"train.loss_space must be 'metres' or 'standardised', got {loss_space!r}")
 
+        loss_kind, loss_horizon = cfg.train.loss, cfg.train.loss_horizon
+        if loss_kind not in ("rmse", "ade") or loss_horizon not in ("full", "final"):
+            raise ValueError(f"train.loss must be 'rmse' or 'ade' and train.loss_horizon 'full' or 'final', "
+                             f"got {loss_kind!r}, {loss_horizon!r}")
+        if cfg.model.neighbours > cfg.data.k_neighbours:
+            raise ValueError(f"model.neighbours={cfg.model.neighbours} exceeds data.k_neighbours={cfg.data.k_neighbours}")
         augment = cfg.train.augment
         if augment not in ("none", "rotate"):
             raise ValueError(f"train.augment must be 'none' or 'rotate', got {augment!r}")
@@ -90,11 +97,12 @@ class Trainer:
                 key, k_aug = jax.random.split(key)
                 batch = rotate_reflect(batch, k_aug)
             pred, logits = self.model.apply(
-                {"params": params}, norm, batch["obs_xy"], batch["obs_mask"], batch["ctx"], train=True,
-                rngs={"dropout": key},
+                {"params": params}, norm, batch["obs_xy"], batch["obs_mask"], batch["ctx"], batch.get("nbr"),
+                batch.get("nbr_mask"), train=True, rngs={"dropout": key},
             )
             scale = norm["tgt_std"] if loss_space == "standardised" else None
-            return loss_lib.total_loss(pred, logits, batch, ce_weight, use_ctx, step_scale=scale)
+            return loss_lib.total_loss(pred, logits, batch, ce_weight, use_ctx, step_scale=scale, kind=loss_kind,
+                                       horizon=loss_horizon)
 
         def train_step(state, batch, key):
             """Pure: (state, batch, key) -> (state, metrics)."""
@@ -104,8 +112,8 @@ class Trainer:
             new = dict(state, params=params, opt_state=opt_state, step=state["step"] + 1)
             return new, {"loss": loss, **parts}
 
-        def predict(params, norm, obs_xy, obs_mask, ctx):
-            return self.model.apply({"params": params}, norm, obs_xy, obs_mask, ctx, train=False)
+        def predict(params, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None):
+            return self.model.apply({"params": params}, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train=False)
 
         repl, rows = parallel.replicated(self.mesh), parallel.batch_sharding(self.mesh)
         self.train_step = jax.jit(train_step, donate_argnums=0, in_shardings=(repl, rows, repl),
@@ -132,7 +140,7 @@ class Trainer:
         preds, logits = [], []
         for lo in range(0, n, batch_size):
             b = batch_slice(arrays, np.arange(lo, min(lo + batch_size, n)), batch_size)
-            p, lg = self.predict_fn(params, norm, b["obs_xy"], b["obs_mask"], b["ctx"])
+            p, lg = self.predict_fn(params, norm, b["obs_xy"], b["obs_mask"], b["ctx"], b.get("nbr"), b.get("nbr_mask"))
             k = min(batch_size, n - lo)
             preds.append(np.asarray(p)[:k])
             logits.append(np.asarray(lg)[:k])
@@ -183,7 +191,7 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
     mesh = trainer.mesh
     rows = parallel.process_rows(bs, mesh)  # this process's part of every global batch
     primary = jax.process_index() == 0  # writes metrics and config (orbax coordinates the checkpoint itself)
-    norm = normalize.fit(train_arrays, cfg.model.residual_cv)
+    norm = normalize.fit_for(train_arrays, cfg.model)
     state = parallel.replicate(trainer.init_state(norm), mesh)
 
     mngr = ocp.CheckpointManager(

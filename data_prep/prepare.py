@@ -43,7 +43,7 @@ def scene_windows(xy, mask, ids, times, cfg: DataConfig, frame_lo: int = 0, fram
     feats = features.grid_features(xy, mask, dt, **clus)  # (F, A, n_features)
     score_sum, score_n = features.structure_scores(xy, mask, dt, **clus)  # (F,), (F,)
     starts = np.arange(frame_lo, frame_hi - (t_obs + t_pred) + 1, max(cfg.stride, 1))
-    empty = _empty_windows(t_obs, t_pred, feats.shape[-1])
+    empty = _empty_windows(t_obs, t_pred, feats.shape[-1], cfg.k_neighbours)
     if starts.size == 0:
         return empty
     obs_f = starts[:, None] + np.arange(t_obs)  # (S, T_obs)
@@ -64,12 +64,15 @@ def scene_windows(xy, mask, ids, times, cfg: DataConfig, frame_lo: int = 0, fram
     o = obs_f[s_idx]  # (N, T_obs)
     p = fut_f[s_idx]
     a = a_idx[:, None]
+    nbr, nbr_mask = window_neighbours(xy, mask, feats, o[:, -1], a_idx, cfg.k_neighbours)
     return {
         "obs_xy": np.nan_to_num(xy[o, a]).astype(np.float32),
         "obs_mask": mask[o, a],
         "ctx": feats[o, a].astype(np.float32),
         "fut_xy": np.nan_to_num(xy[p, a]).astype(np.float32),
         "fut_mask": mask[p, a],
+        "nbr": nbr,
+        "nbr_mask": nbr_mask,
         "label": label[s_idx].astype(np.int32),
         "label_score": score[s_idx].astype(np.float32),
         "agent_id": ids[a_idx].astype(np.int64),
@@ -77,13 +80,31 @@ def scene_windows(xy, mask, ids, times, cfg: DataConfig, frame_lo: int = 0, fram
     }
 
 
-def _empty_windows(t_obs, t_pred, n_feat):
+def window_neighbours(xy, mask, feats, frame_N, agent_N, k):
+    """(nbr (N, k, 4) float32, nbr_mask (N, k)) of agent_N at grid frame frame_N: export.runtime.neighbours
+    on each frame, with the frame's backward displacements (feats' dx, dy) -- what the robot computes."""
+    n = frame_N.shape[0]
+    nbr = np.zeros((n, k, 4), np.float32)
+    nbr_mask = np.zeros((n, k), bool)
+    if n == 0 or k == 0:
+        return nbr, nbr_mask
+    order = np.argsort(frame_N, kind="stable")
+    frames, starts = np.unique(frame_N[order], return_index=True)
+    for f, rows in zip(frames, np.split(order, starts[1:])):
+        v, vm = runtime.neighbours(np.nan_to_num(xy[f]), mask[f], feats[f, :, 0:2], agent_N[rows], k)
+        nbr[rows], nbr_mask[rows] = v, vm
+    return nbr, nbr_mask
+
+
+def _empty_windows(t_obs, t_pred, n_feat, k=0):
     return {
         "obs_xy": np.zeros((0, t_obs, 2), np.float32),
         "obs_mask": np.zeros((0, t_obs), bool),
         "ctx": np.zeros((0, t_obs, n_feat), np.float32),
         "fut_xy": np.zeros((0, t_pred, 2), np.float32),
         "fut_mask": np.zeros((0, t_pred), bool),
+        "nbr": np.zeros((0, k, 4), np.float32),
+        "nbr_mask": np.zeros((0, k), bool),
         "label": np.zeros((0,), np.int32),
         "label_score": np.zeros((0,), np.float32),
         "agent_id": np.zeros((0,), np.int64),
@@ -115,6 +136,7 @@ def split_meta(cfg: DataConfig, source: str, split: str, scenes, split_by: str) 
         "rate_hz": cfg.rate_hz,
         "t_obs": cfg.t_obs,
         "t_pred": cfg.t_pred,
+        "k_neighbours": cfg.k_neighbours,
         "feature_names": list(features.FEATURE_NAMES),
         "context_classes": list(features.CONTEXT_CLASSES),
         "kinds": list(KINDS),
@@ -210,7 +232,7 @@ def load_prepared(data_dir: str | Path) -> dict:
     out = {s: tensors.load(data_dir / f"{s}.npz") for s in SPLITS}
     ref = out["train"][1]
     for split, (_, meta) in out.items():
-        for key in ("rate_hz", "t_obs", "t_pred", "feature_names"):
+        for key in ("rate_hz", "t_obs", "t_pred", "k_neighbours", "feature_names"):
             if meta[key] != ref[key]:
                 raise tensors.TensorFileError(f"{data_dir / (split + '.npz')}: {key}={meta[key]} differs from train's {ref[key]}")
     return out

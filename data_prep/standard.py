@@ -20,11 +20,12 @@ Social-GAN tests "present in all 20 frames" as ``index(last frame) - index(first
 and crashes when a person passes it with a row missing in between; here such a person is left out
 (the shared files have no such track, so the counts are unaffected).
 
-Context features (``ctx``) and window labels are those of data_prep/prepare.py: computed by
+Context features (``ctx``), neighbours (``nbr``) and window labels are those of data_prep/prepare.py: computed by
 export.features on the file's time grid (t = frame / fps on the rate_hz grid, everyone present at a
 grid frame, backward differences) and looked up at each window's frames; the label is the structure
 score of everyone present over the window's 12 future frames. obs_mask and fut_mask are all True;
-kind is -1. With ``features=False`` ctx is zero and label -1 (label_score 0) and no grid is built.
+kind is -1. With ``features=False`` ctx and nbr are zero (nbr_mask False), label -1 (label_score 0) and
+no grid is built.
 """
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ import pandas as pd
 
 from ctxjax.config import DataConfig
 from data_prep.formats import eth_ucy
-from data_prep.prepare import KINDS, _empty_windows, scene_grid
+from data_prep.prepare import KINDS, _empty_windows, scene_grid, window_neighbours
 from data_prep.tracks import TrackFileError
 from export import features as feat
 
@@ -90,7 +91,7 @@ def standard_windows(tracks: pd.DataFrame, t_obs: int = 8, t_pred: int = 12, rat
     starts, agents = sgan_select(mask, seq_len, min_agents)
     n_feat = len(feat.FEATURE_NAMES)
     if starts.size == 0:
-        out = _empty_windows(t_obs, t_pred, n_feat)
+        out = _empty_windows(t_obs, t_pred, n_feat, cfg.k_neighbours)
     else:
         frames = starts[:, None] + np.arange(seq_len)  # (N, 20) indices into the unique frames
         a = agents[:, None]
@@ -102,14 +103,16 @@ def standard_windows(tracks: pd.DataFrame, t_obs: int = 8, t_pred: int = 12, rat
             "ctx": np.zeros((n, t_obs, n_feat), np.float32),
             "fut_xy": xy[fut, a].astype(np.float32),
             "fut_mask": np.ones((n, t_pred), bool),
+            "nbr": np.zeros((n, cfg.k_neighbours, 4), np.float32),
+            "nbr_mask": np.zeros((n, cfg.k_neighbours), bool),
             "label": np.full(n, -1, np.int32),
             "label_score": np.zeros(n, np.float32),
             "agent_id": ids[agents].astype(np.int64),
             "t_last": times[starts + t_obs - 1].astype(np.float64),
         }
         if features:
-            out["ctx"], out["label"], out["label_score"] = _grid_context(tracks, times, ids, obs, fut, agents,
-                                                                         rate_hz, cfg, source)
+            (out["ctx"], out["label"], out["label_score"], out["nbr"],
+             out["nbr_mask"]) = _grid_context(tracks, times, ids, obs, fut, agents, rate_hz, cfg, source)
     n = out["label"].shape[0]
     out["scene"] = np.full(n, scene_index, np.int32)
     out["kind"] = np.full(n, -1, np.int32)
@@ -117,7 +120,8 @@ def standard_windows(tracks: pd.DataFrame, t_obs: int = 8, t_pred: int = 12, rat
 
 
 def _grid_context(tracks, times, ids, obs, fut, agents, rate_hz, cfg, source):
-    """ctx (N, T_obs, F) and (label, label_score) (N,) from the scene's time grid, as prepare.scene_windows."""
+    """ctx (N, T_obs, F), (label, label_score) (N,) and (nbr, nbr_mask) from the scene's time grid, as
+    prepare.scene_windows (neighbours: everyone on the grid at the present step)."""
     gxy, gmask, gids, gtimes = scene_grid(tracks, rate_hz, source)
     assert np.array_equal(gids, ids)
     g = np.round((times - gtimes[0]) * rate_hz).astype(np.int64)  # unique frame -> grid frame
@@ -132,7 +136,8 @@ def _grid_context(tracks, times, ids, obs, fut, agents, rate_hz, cfg, source):
     total = score_sum[g[fut]].sum(axis=1)
     score = np.where(n_people > 0, total / np.maximum(n_people, 1), 0.0)
     label = np.where(n_people > 0, feat.context_class(score), -1)
-    return ctx, label.astype(np.int32), score.astype(np.float32)
+    nbr, nbr_mask = window_neighbours(gxy, gmask, feats, g[obs[:, -1]], agents, cfg.k_neighbours)
+    return ctx, label.astype(np.int32), score.astype(np.float32), nbr, nbr_mask
 
 
 def standard_split(root, fold: str, split: str = "test", data_cfg: DataConfig | None = None, fps: float = 25.0,
@@ -158,6 +163,7 @@ def standard_split(root, fold: str, split: str = "test", data_cfg: DataConfig | 
         "rate_hz": cfg.rate_hz,
         "t_obs": cfg.t_obs,
         "t_pred": cfg.t_pred,
+        "k_neighbours": cfg.k_neighbours,
         "feature_names": list(feat.FEATURE_NAMES),
         "context_classes": list(feat.CONTEXT_CLASSES),
         "kinds": list(KINDS),

@@ -8,6 +8,9 @@ steps, F context features); every padded entry is 0 and masked:
     ctx        float32 (N, T_obs, F)  context features (meta["feature_names"]), masked by obs_mask
     fut_xy     float32 (N, T_pred, 2) future positions [m]
     fut_mask   bool    (N, T_pred)    True where the future position is known
+    nbr        float32 (N, K, 4)      the K nearest other people at the present step (export.runtime.neighbours):
+                                      position and displacement relative to the agent's [m, m/step], world frame
+    nbr_mask   bool    (N, K)         True where that neighbour exists (nearest first)
     label      int32   (N,)           context class (meta["context_classes"]), -1 if undefined
     label_score float32 (N,)          the structure score the label thresholds
     kind       int32   (N,)           true scene kind (simulated data), -1 if unknown
@@ -16,7 +19,7 @@ steps, F context features); every padded entry is 0 and masked:
     t_last     float64 (N,)           time of the present step [s]
     meta       uint8   (bytes,)       UTF-8 JSON metadata (below)
 
-meta: format ("ctxjax-windows"), format_version, rate_hz, t_obs, t_pred, feature_names,
+meta: format ("ctxjax-windows"), format_version (2; 1 had no neighbours), rate_hz, t_obs, t_pred, k_neighbours, feature_names,
 context_classes, kinds, scenes, source, split, n_windows, prep (the data config used).
 Loaded with allow_pickle=False; no pickle anywhere.
 """
@@ -30,15 +33,17 @@ import numpy as np
 from data_prep.tracks import atomic_write
 
 FORMAT = "ctxjax-windows"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
-# name -> (dtype, shape with symbols N, O = T_obs, P = T_pred, F = features)
+# name -> (dtype, shape with symbols N, O = T_obs, P = T_pred, F = features, K = neighbours)
 ARRAYS = {
     "obs_xy": (np.float32, ("N", "O", 2)),
     "obs_mask": (np.bool_, ("N", "O")),
     "ctx": (np.float32, ("N", "O", "F")),
     "fut_xy": (np.float32, ("N", "P", 2)),
     "fut_mask": (np.bool_, ("N", "P")),
+    "nbr": (np.float32, ("N", "K", 4)),
+    "nbr_mask": (np.bool_, ("N", "K")),
     "label": (np.int32, ("N",)),
     "label_score": (np.float32, ("N",)),
     "kind": (np.int32, ("N",)),
@@ -46,7 +51,7 @@ ARRAYS = {
     "agent_id": (np.int64, ("N",)),
     "t_last": (np.float64, ("N",)),
 }
-META_KEYS = ("rate_hz", "t_obs", "t_pred", "feature_names", "context_classes", "kinds", "scenes", "source", "split")
+META_KEYS = ("rate_hz", "t_obs", "t_pred", "k_neighbours", "feature_names", "context_classes", "kinds", "scenes", "source", "split")
 
 
 class TensorFileError(ValueError):
@@ -68,6 +73,7 @@ def check_arrays(arrays: dict, meta: dict, source: str) -> None:
         "O": meta["t_obs"],
         "P": meta["t_pred"],
         "F": len(meta["feature_names"]),
+        "K": meta["k_neighbours"],
     }
     for name, (dtype, shape) in ARRAYS.items():
         a = arrays[name]
@@ -89,6 +95,7 @@ def save(path: str | Path, arrays: dict, meta: dict) -> None:
     arrays["obs_xy"] = np.where(arrays["obs_mask"][..., None], arrays["obs_xy"], 0).astype(np.float32)
     arrays["ctx"] = np.where(arrays["obs_mask"][..., None], arrays["ctx"], 0).astype(np.float32)
     arrays["fut_xy"] = np.where(arrays["fut_mask"][..., None], arrays["fut_xy"], 0).astype(np.float32)
+    arrays["nbr"] = np.where(arrays["nbr_mask"][..., None], arrays["nbr"], 0).astype(np.float32)
     blob = np.frombuffer(json.dumps(meta, sort_keys=True).encode("utf-8"), dtype=np.uint8)
 
     def write(tmp):
@@ -118,7 +125,8 @@ def load(path: str | Path) -> tuple[dict, dict]:
         raise TensorFileError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
     if meta.get("format_version") != FORMAT_VERSION:
         raise TensorFileError(
-            f"{path}: format version {meta.get('format_version')!r} is not supported (this code reads {FORMAT_VERSION})"
+            f"{path}: format version {meta.get('format_version')!r} is not supported (this code reads {FORMAT_VERSION}; "
+            f"prepare the data again)"
         )
     check_arrays(data, meta, str(path))
     return data, meta

@@ -156,7 +156,7 @@ def predict(model, arrays: dict, bar) -> tuple:
     n = arrays["label"].shape[0]
     for s in range(0, n, BATCH):
         sl = slice(s, s + BATCH)
-        p, lg = model.predict(arrays["obs_xy"][sl], arrays["obs_mask"][sl], arrays["ctx"][sl])
+        p, lg = model.predict_windows({k: arrays[k][sl] for k in ("obs_xy", "obs_mask", "ctx", "nbr", "nbr_mask")})
         preds.append(p)
         logits.append(lg)
         bar.update(p.shape[0])

@@ -155,7 +155,8 @@ def synthetic_norm(t_obs: int, t_pred: int, rate_hz: float, eps: float, min_samp
     steps = np.arange(1, t_pred + 1, dtype=np.float32)[:, None]
     return {"traj_mean": traj.mean(0).astype(np.float32), "traj_std": std(traj),
             "ctx_mean": flat.mean(0).astype(np.float32), "ctx_std": std(flat),
-            "tgt_mean": np.zeros((t_pred, 2), np.float32), "tgt_std": np.repeat(0.1 * steps, 2, 1)}
+            "tgt_mean": np.zeros((t_pred, 2), np.float32), "tgt_std": np.repeat(0.1 * steps, 2, 1),
+            "nbr_mean": np.zeros(4, np.float32), "nbr_std": np.array([3.0, 3.0, 0.3, 0.3], np.float32)}
 
 
 def build_model(path, model_cfg: ModelConfig | None = None, t_obs: int | None = None, t_pred: int | None = None,
@@ -180,6 +181,12 @@ def build_model(path, model_cfg: ModelConfig | None = None, t_obs: int | None = 
 # ------------------------------------------------------------------ the backends, from one model file
 
 
+def _base_network(model: runtime.Model) -> bool:
+    """True if the model uses none of the options beyond the base network (torch_network covers only that)."""
+    c = model.model_cfg
+    return c["frame"] == "world" and not c["neighbours"] and c["decoder"] == "dense" and not c["layer_norm"]
+
+
 def _model_config(header: dict) -> ModelConfig:
     return ModelConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in header["model"].items()})
 
@@ -196,17 +203,19 @@ def _unflatten(flat: dict) -> dict:
 
 
 def jax_network(model: runtime.Model):
-    """fn(obs_xy, obs_mask, ctx) -> (pred, logits) numpy: the Flax model, jitted, on the model file's weights."""
+    """fn(obs_xy, obs_mask, ctx, nbr, nbr_mask) -> (pred, logits) numpy: the Flax model, jitted, on the model
+    file's weights."""
     flax_model = make_model(_model_config(model.header), model.t_pred)
     params = jax.device_put(_unflatten({k: np.asarray(v, np.float32) for k, v in model.params.items()}))
     norm = jax.device_put({k: np.asarray(v, np.float32) for k, v in model.norm.items()})
 
     @jax.jit
-    def apply(params, norm, obs_xy, obs_mask, ctx):
-        return flax_model.apply({"params": params}, norm, obs_xy, obs_mask, ctx, train=False)
+    def apply(params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask):
+        return flax_model.apply({"params": params}, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train=False)
 
-    def fn(obs_xy, obs_mask, ctx):
-        pred, logits = apply(params, norm, np.asarray(obs_xy, np.float32), obs_mask, np.asarray(ctx, np.float32))
+    def fn(obs_xy, obs_mask, ctx, nbr, nbr_mask):
+        pred, logits = apply(params, norm, np.asarray(obs_xy, np.float32), obs_mask, np.asarray(ctx, np.float32),
+                             np.asarray(nbr, np.float32), nbr_mask)
         return np.asarray(pred), np.asarray(logits)
 
     return fn
@@ -214,10 +223,14 @@ def jax_network(model: runtime.Model):
 
 def torch_network(model: runtime.Model):
     """fn(obs_xy, obs_mask, ctx) -> (pred, logits) numpy: torch.nn.LSTM + nn.Linear eager, float32, the same
-    weights; None if torch cannot be imported. Full histories only (nn.LSTM has no masked steps)."""
+    weights; None if torch cannot be imported or the model uses an option written here only for the base
+    network (heading frame, neighbours, LSTM decoder, layer norm). Full histories only (nn.LSTM has no
+    masked steps)."""
     try:
         import torch
     except ImportError:
+        return None
+    if not _base_network(model):
         return None
     torch.set_num_threads(1)
     mcfg = model.header["model"]
@@ -280,7 +293,7 @@ def torch_network(model: runtime.Model):
 
     net = TorchPredictor().eval()
 
-    def fn(obs_xy, obs_mask, ctx):
+    def fn(obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None):
         with torch.inference_mode():
             pred, logits = net(torch.from_numpy(np.asarray(obs_xy, np.float32)), torch.from_numpy(np.asarray(obs_mask)),
                                torch.from_numpy(np.asarray(ctx, np.float32)))
@@ -354,16 +367,16 @@ def bench_people(model: runtime.Model, n_people: int, n_ticks: int, jax_fn, torc
     """Checks and per-tick timings [s] for n_people; {"checks": {...}, "times": {column: (n_ticks,) s}}."""
     xy = synthetic_walk(n_people, WARMUP + n_ticks + model.t_obs + 1, model.rate_hz, seed=seed + n_people)
     ticks = tick_inputs(xy, model.rate_hz, model.t_obs + 1, WARMUP + n_ticks)  # WARMUP ticks, then the timed ones
-    windows = [model.windows_from_tracks(*tk) for tk in ticks]  # (ids, obs_xy, obs_mask, ctx, t_last)
-    wins = [(w[1], w[2], w[3]) for w in windows]
-    if not all(w[0].size == n_people and w[2].all() for w in windows):
+    windows = [model.windows_from_tracks(*tk) for tk in ticks]
+    wins = [(w["obs_xy"], w["obs_mask"], w["ctx"], w["nbr"], w["nbr_mask"]) for w in windows]
+    if not all(w["ids"].size == n_people and w["obs_mask"].all() for w in windows):
         raise RuntimeError(f"{n_people} people: the synthetic windows must be {n_people} full histories")
 
     checks = {}
     ref = model.predict(*wins[0])
     got = model.predict_tracks(*ticks[0])
     checks["numpy predict_tracks == predict(windows)"] = (
-        max_abs_diff(np.stack([got[a]["xy"] for a in windows[0][0].tolist()]), ref[0]), 0.0)
+        max_abs_diff(np.stack([got[a]["xy"] for a in windows[0]["ids"].tolist()]), ref[0]), 0.0)
     checks["JAX vs numpy"] = (max(max_abs_diff(a, b) for a, b in zip(jax_fn(*wins[0]), ref)), JAX_TOL)
     if torch_fn is not None:
         checks["torch vs numpy"] = (max(max_abs_diff(a, b) for a, b in zip(torch_fn(*wins[0]), ref)), TORCH_TOL)
@@ -416,7 +429,8 @@ def run(model_path, people, n_ticks: int, use_torch: bool = True, out=print) -> 
     jax_fn = jax_network(model)
     torch_fn = torch_network(model) if use_torch else None
     if use_torch and torch_fn is None:
-        out("note: torch is not importable; the torch columns are skipped (pip install torch==2.13.0 to add them)")
+        out("note: torch is not importable; the torch columns are skipped (pip install torch==2.13.0 to add them)"
+            if _base_network(model) else "note: the torch columns cover the base network only; skipped for this model")
     results = {}
     for n in people:
         r = bench_people(model, n, n_ticks, jax_fn, torch_fn)

@@ -259,10 +259,10 @@ class Predictor(object):
         f, a = np.nonzero(mask)  # the grid as rows on the k / rate grid (k <= 0), agents by index
         if f.size:
             t_rows = (f - self.t_obs) / self.rate_hz
-            sel, obs_xy, obs_mask, ctx, _ = self.model.windows_from_tracks(
-                t_rows, a, xy[f, a, 0], xy[f, a, 1], self.min_obs)
+            w = self.model.windows_from_tracks(t_rows, a, xy[f, a, 0], xy[f, a, 1], self.min_obs)
+            sel = w["ids"]
             if sel.size:
-                pred, logits = self.model.predict(obs_xy, obs_mask, ctx)
+                pred, logits = self.model.predict_windows(w)
                 for i, ai in enumerate(sel.tolist()):
                     context = None
                     if self.model.kind == "context":

@@ -10,11 +10,26 @@ One `.npz` (a zip of `.npy` arrays, read with allow_pickle=False) holding:
   params/<path>         float32         network weights, flax parameter paths joined by "/",
                                         e.g. params/lstm_0/cell/ii/kernel (D, H), params/dense_0/bias (W,)
   norm/<name>           float32         standardisation fitted on the training split:
-                                        traj_mean, traj_std (4,); ctx_mean, ctx_std (F,); tgt_mean, tgt_std (T_pred, 2)
+                                        traj_mean, traj_std (4,); ctx_mean, ctx_std (F,); tgt_mean, tgt_std (T_pred, 2);
+                                        nbr_mean, nbr_std (4,) (models with neighbours)
 header keys: magic ("CTXJAX-MODEL"), format_version (1), model_kind ("context" | "free"),
   rate_hz, t_obs, t_pred, feature_names, context_classes, clustering {eps, min_samples, vel_weight_s},
-  model {lstm_hidden, lstm_layers, ctx_hidden, dense_hidden, residual_cv}, config (the full training
+  model (ctxjax.config.ModelConfig without dropout: lstm_hidden, lstm_layers, ctx_hidden, ctx_clip,
+  dense_hidden, residual_cv, frame, neighbours, nbr_hidden, decoder, layer_norm; a key absent from
+  an older file takes the value that reproduces the older network), config (the full training
   config), normalisation (the norm/ names), tensors {name: shape}, training_data, git_revision.
+
+The forward pass (Model.predict; the same as ctxjax/model.py, tested to 1e-5)
+--------------------------------------------------------------------------
+frame "heading": every input vector (positions relative to the present one, displacements, the
+  heading (cos, sin) features, neighbours) is rotated so that the present displacement points along
+  +x (unrotated when it is 0), and the predicted offsets are rotated back. "world": no rotation.
+neighbours k > 0: the k nearest other people at the present step (relative position, velocity
+  relative to the agent's own), standardised, two ReLU dense layers each, max-pooled over the
+  present ones (0 when none) and concatenated to the LSTM summary.
+decoder "lstm": an LSTM run over the T_pred future steps with the summary as input at every step,
+  Dense(2) per step; "dense": one Dense(T_pred * 2). layer_norm: LayerNorm on the summary before
+  the dense layers.
 A file with another magic, an unknown format version, missing tensors or a truncated zip is refused
 with ModelFileError naming the file.
 """
@@ -33,6 +48,12 @@ except ImportError:  # pragma: no cover - exercised on the robot only
 MAGIC = "CTXJAX-MODEL"
 FORMAT_VERSION = 1
 GRID_TOLERANCE = 1e-3  # largest allowed |t * rate - round(t * rate)| [steps]
+
+
+HEADING_MIN_DISP = 1e-9  # [m] a present displacement shorter than this leaves the frame unrotated
+LAYER_NORM_EPS = 1e-6  # flax.linen.LayerNorm's default epsilon
+MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "decoder": "dense", "decoder_hidden": 64,
+                  "layer_norm": False, "ctx_clip": None}  # header["model"] keys absent from older files
 
 
 class ModelFileError(ValueError):
@@ -93,6 +114,87 @@ def lstm_layer(p, x_BxTxD, mask_BxT):
     return lstm_layer_fused(fuse_lstm(p, x_BxTxD.dtype), x_BxTxD, mask_BxT)
 
 
+def heading_frame(disp_Bx2):
+    """(cos, sin) (B,) of the present heading: the displacement's direction, (1, 0) where it is ~0."""
+    d = np.asarray(disp_Bx2, np.float64)
+    n = np.sqrt(np.sum(d * d, axis=-1))
+    moving = n > HEADING_MIN_DISP
+    safe = np.where(moving, n, 1.0)
+    return np.where(moving, d[..., 0] / safe, 1.0), np.where(moving, d[..., 1] / safe, 0.0)
+
+
+def to_local(v, cos, sin):
+    """World vectors (B, ..., 2) into the heading frame of each row (cos, sin (B,))."""
+    c = cos.reshape((-1,) + (1,) * (v.ndim - 2))
+    s = sin.reshape((-1,) + (1,) * (v.ndim - 2))
+    return np.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]], axis=-1)
+
+
+def to_world(v, cos, sin):
+    """Inverse of to_local."""
+    return to_local(v, cos, -sin)
+
+
+VECTOR_COLUMNS = ((0, 1), (3, 4))  # context feature columns that are 2-D vectors: (dx, dy), (cos, sin) heading
+
+
+def local_inputs(obs_xy, obs_mask, ctx, nbr, frame):
+    """The model's input vectors in its frame: (rel (B,T,2), ctx (B,T,F), nbr (B,K,4) or None, cos, sin).
+
+    rel = position - present position; ctx's vector columns and nbr's (relative position, relative
+    velocity) rotated for frame "heading". Masked entries must already be 0 (they stay 0).
+    """
+    rel = obs_xy - obs_xy[:, -1:, :]
+    if frame == "world":
+        cos, sin = np.ones(obs_xy.shape[0]), np.zeros(obs_xy.shape[0])
+        return rel, ctx, nbr, cos, sin
+    if frame != "heading":
+        raise ValueError("model frame must be 'world' or 'heading', got {!r}".format(frame))
+    cos, sin = heading_frame(ctx[:, -1, 0:2])
+    ctx = np.array(ctx, copy=True)
+    for i, j in VECTOR_COLUMNS:
+        ctx[..., [i, j]] = to_local(ctx[..., [i, j]], cos, sin)
+    if nbr is not None:
+        nbr = np.concatenate([to_local(nbr[..., 0:2], cos, sin), to_local(nbr[..., 2:4], cos, sin)], axis=-1)
+    return to_local(rel, cos, sin), ctx, nbr, cos, sin
+
+
+def neighbours(xy_Ax2, mask_A, disp_Ax2, agents_B, k):
+    """The k nearest other people of each agent in one frame: (nbr (B, k, 4), nbr_mask (B, k)).
+
+    nbr[b, j] = (x_n - x_a, y_n - y_a, dx_n - dx_a, dy_n - dy_a) [m, m/step] of the j-th nearest person
+    n != a present in the frame (mask_A), by distance (ties: lower index first); disp_Ax2 are the
+    backward displacements of the frame (export.features' dx, dy). Slots beyond the people present are
+    zero and masked. World frame.
+    """
+    agents_B = np.asarray(agents_B, np.int64)
+    b = agents_B.shape[0]
+    out = np.zeros((b, k, 4), np.float64)
+    out_mask = np.zeros((b, k), bool)
+    present = np.flatnonzero(mask_A)
+    if b == 0 or k == 0 or present.size < 2:
+        return out, out_mask
+    pos = np.asarray(xy_Ax2, np.float64)[present]
+    vel = np.asarray(disp_Ax2, np.float64)[present]
+    where = np.searchsorted(present, agents_B)  # agents_B are present: their row in `present`
+    d = pos[None, :, :] - pos[where][:, None, :]  # (B, P, 2)
+    dist = np.sum(d * d, axis=-1)
+    dist[np.arange(b), where] = np.inf  # not one's own neighbour
+    n = min(k, present.size - 1)
+    order = np.argsort(dist, axis=1, kind="stable")[:, :n]  # (B, n)
+    rows = np.arange(b)[:, None]
+    out[:, :n, 0:2] = d[rows, order]
+    out[:, :n, 2:4] = vel[order] - vel[where][:, None, :]
+    out_mask[:, :n] = True
+    return out, out_mask
+
+
+def _layer_norm(p, name, x):
+    mean = x.mean(axis=-1, keepdims=True)
+    var = ((x - mean) ** 2).mean(axis=-1, keepdims=True)
+    return (x - mean) / np.sqrt(var + LAYER_NORM_EPS) * p[name + "/scale"] + p[name + "/bias"]
+
+
 def _dense(p, name, x):
     return x @ p[name + "/kernel"] + p[name + "/bias"]
 
@@ -145,8 +247,12 @@ class Model(object):
         self.context_classes = list(header["context_classes"])
         self.dtype = np.float64  # inputs, positions and outputs
         self.net_dtype = np.float32  # LSTM and dense arithmetic, as trained in JAX
+        self.model_cfg = dict(MODEL_DEFAULTS, **header["model"])
+        self.k_neighbours = int(self.model_cfg["neighbours"])
         self._lstm = [fuse_lstm(_scope(params, "lstm_{}/cell".format(i)), self.net_dtype)
                       for i in range(int(header["model"]["lstm_layers"]))]
+        self._decoder = (fuse_lstm(_scope(params, "decoder/cell"), self.net_dtype)
+                         if self.model_cfg["decoder"] == "lstm" else None)
         self._net = {k: v.astype(self.net_dtype) for k, v in params.items()}
         self._frame_cache = {}  # cluster indices of recent frames (features.grid_features' cache)
 
@@ -180,42 +286,65 @@ class Model(object):
         norm = {k[len("norm/"):]: v.astype(np.float64) for k, v in data.items() if k.startswith("norm/")}
         return cls(header, params, norm, source=path)
 
-    def predict(self, obs_xy, obs_mask, ctx):
+    def predict(self, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None):
         """Windows -> (pred (B, T_pred, 2) [m], logits (B, 3); zeros for a context-free model).
 
-        obs_xy (B, T_obs, 2), obs_mask (B, T_obs) bool (True at the present step T_obs-1), ctx (B, T_obs, F).
+        obs_xy (B, T_obs, 2), obs_mask (B, T_obs) bool (True at the present step T_obs-1), ctx (B, T_obs, F);
+        nbr (B, K, 4), nbr_mask (B, K) (neighbours(); needed when the model uses K >= model k neighbours).
         """
-        p, nm, mcfg, nd = self._net, self.norm, self.header["model"], self.net_dtype
+        p, nm, mcfg, nd = self._net, self.norm, self.model_cfg, self.net_dtype
         obs_mask = np.asarray(obs_mask, bool)
         mk = obs_mask[..., None]
         obs_xy = np.where(mk, np.asarray(obs_xy, self.dtype), 0.0)
         ctx = np.where(mk, np.asarray(ctx, self.dtype), 0.0)
-        last = obs_xy[:, -1, :]  # (B, 2)
-        traj = np.concatenate([(obs_xy - last[:, None, :]) * mk, ctx[..., 0:2] * mk], axis=-1)  # (B, T, 4)
+        k = self.k_neighbours
+        if k:
+            if nbr is None or nbr_mask is None or np.shape(nbr_mask)[1] < k:
+                raise ValueError("{}: the model uses {} neighbours; pass nbr (B, >={}, 4) and nbr_mask".format(
+                    self.source, k, k))
+            nbr_mask = np.asarray(nbr_mask, bool)[:, :k]
+            nbr = np.where(nbr_mask[..., None], np.asarray(nbr, self.dtype)[:, :k], 0.0)
+        rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, obs_mask, ctx, nbr if k else None, mcfg["frame"])
+        traj = np.concatenate([rel * mk, lctx[..., 0:2] * mk], axis=-1)  # (B, T, 4)
         h = ((traj - nm["traj_mean"]) / nm["traj_std"] * mk).astype(nd)
         for fused in self._lstm:
             h = lstm_layer_fused(fused, h, obs_mask) * mk  # (B, T, H)
         z = h[:, -1, :]
         if self.kind == "context":
-            c = (ctx - nm["ctx_mean"]) / nm["ctx_std"] * mk  # (B, T, F)
+            c = (lctx - nm["ctx_mean"]) / nm["ctx_std"] * mk  # (B, T, F)
             if mcfg.get("ctx_clip") is not None:
                 c = np.clip(c, -mcfg["ctx_clip"], mcfg["ctx_clip"])
             c = np.concatenate([c.reshape(c.shape[0], -1), obs_mask.astype(self.dtype)], axis=-1).astype(nd)
             z = np.concatenate([z, np.maximum(_dense(p, "ctx_dense", c), 0.0)], axis=-1)
+        if k:
+            nm_k = nbr_mask[..., None]
+            e = ((lnbr - nm["nbr_mean"]) / nm["nbr_std"] * nm_k).astype(nd)  # (B, K, 4)
+            e = np.maximum(_dense(p, "nbr_dense_0", e), 0.0)
+            e = np.maximum(_dense(p, "nbr_dense_1", e), 0.0) * nm_k
+            z = np.concatenate([z, e.max(axis=1)], axis=-1)  # ReLU >= 0: absent slots (0) never win
+        if mcfg["layer_norm"]:
+            z = _layer_norm(p, "layer_norm", z)
         for i in range(len(mcfg["dense_hidden"])):
             z = np.maximum(_dense(p, "dense_{}".format(i), z), 0.0)
-        out = _dense(p, "traj_head", z).astype(self.dtype).reshape(-1, self.t_pred, 2)
+        if self._decoder is not None:
+            seq = np.repeat(z[:, None, :], self.t_pred, axis=1)
+            hd = lstm_layer_fused(self._decoder, seq, np.ones(seq.shape[:2], bool))  # (B, P, Hd)
+            out = _dense(p, "traj_head", hd).astype(self.dtype)
+        else:
+            out = _dense(p, "traj_head", z).astype(self.dtype).reshape(-1, self.t_pred, 2)
         steps = np.arange(1, self.t_pred + 1, dtype=self.dtype)[None, :, None]
+        last = obs_xy[:, -1, :]  # (B, 2)
         base = last[:, None, :] + (steps * ctx[:, -1, None, 0:2] if mcfg["residual_cv"] else 0.0)
-        pred = base + out * nm["tgt_std"] + nm["tgt_mean"]
+        pred = base + to_world(out * nm["tgt_std"] + nm["tgt_mean"], cos, sin)
         logits = _dense(p, "ctx_head", z).astype(self.dtype) if self.kind == "context" else np.zeros((pred.shape[0], 3))
         return pred, logits
 
     def windows_from_tracks(self, t, ids, x, y, min_obs=None):
         """Windows ending at the latest time in the tracks, for every agent present then with >= min_obs steps.
 
-        Returns (ids (B,), obs_xy, obs_mask, ctx, t_last). Uses T_obs + 1 frames of history: the extra
-        frame gives the displacement at the first observed step, as in the offline preparation.
+        Returns {"ids" (B,), "obs_xy", "obs_mask", "ctx", "nbr" (B, k, 4), "nbr_mask" (B, k), "t_last"} with
+        k = the model's neighbours (the arguments of predict()). Uses T_obs + 1 frames of history: the
+        extra frame gives the displacement at the first observed step, as in the offline preparation.
         """
         min_obs = int(self.header.get("min_obs", 2)) if min_obs is None else min_obs
         t = np.asarray(t, np.float64)
@@ -238,14 +367,22 @@ class Model(object):
             feats = np.concatenate([np.zeros((pad,) + feats.shape[1:], feats.dtype), feats])
         sel = mask[-1] & (mask.sum(0) >= min_obs)
         obs_xy = np.nan_to_num(np.transpose(xy[:, sel], (1, 0, 2)))
-        return uid[sel], obs_xy, mask[:, sel].T, np.transpose(feats[:, sel], (1, 0, 2)), t_last
+        nbr, nbr_mask = neighbours(np.nan_to_num(xy[-1]), mask[-1], feats[-1, :, 0:2], np.flatnonzero(sel),
+                                   self.k_neighbours)
+        return {"ids": uid[sel], "obs_xy": obs_xy, "obs_mask": mask[:, sel].T,
+                "ctx": np.transpose(feats[:, sel], (1, 0, 2)), "nbr": nbr, "nbr_mask": nbr_mask, "t_last": t_last}
+
+    def predict_windows(self, w):
+        """predict() on the dict of windows_from_tracks (or of a prepared split)."""
+        return self.predict(w["obs_xy"], w["obs_mask"], w["ctx"], w.get("nbr"), w.get("nbr_mask"))
 
     def predict_tracks(self, t, ids, x, y, min_obs=None):
         """Raw tracks (on the model's rate grid) -> {id: {"t": (T_pred,), "xy": (T_pred, 2), "context": str}}."""
-        uid, obs_xy, obs_mask, ctx, t_last = self.windows_from_tracks(t, ids, x, y, min_obs)
+        w = self.windows_from_tracks(t, ids, x, y, min_obs)
+        uid, t_last = w["ids"], w["t_last"]
         if uid.size == 0:
             return {}
-        pred, logits = self.predict(obs_xy, obs_mask, ctx)
+        pred, logits = self.predict_windows(w)
         times = t_last + np.arange(1, self.t_pred + 1) / self.rate_hz
         out = {}
         for i, a in enumerate(uid.tolist()):

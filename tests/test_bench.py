@@ -37,7 +37,8 @@ def test_synthetic_ticks_are_full_histories_on_the_grid(tiny_model):
     assert np.all((xy >= 0) & (xy <= 16.0))
     ticks = bench.tick_inputs(xy, model.rate_hz, model.t_obs + 1, 3)
     assert len(ticks) == 3 and ticks[0][0].shape == (5 * (model.t_obs + 1),)
-    ids, _, mask, _, _ = model.windows_from_tracks(*ticks[-1])
+    w = model.windows_from_tracks(*ticks[-1])
+    ids, mask = w["ids"], w["obs_mask"]
     assert ids.size == 5 and mask.all()
 
 
@@ -84,7 +85,8 @@ def test_torch_check_catches_a_wrong_gate_order(tiny_model):
     bad = bench.torch_network(model)
     ref = runtime.Model.load(tiny_model)
     xy = bench.synthetic_walk(2, ref.t_obs + 1, ref.rate_hz)
-    _, obs_xy, mask, ctx, _ = ref.windows_from_tracks(*bench.tick_inputs(xy, ref.rate_hz, ref.t_obs + 1, 1)[0])
+    w = ref.windows_from_tracks(*bench.tick_inputs(xy, ref.rate_hz, ref.t_obs + 1, 1)[0])
+    obs_xy, mask, ctx = w["obs_xy"], w["obs_mask"], w["ctx"]
     want = ref.predict(obs_xy, mask, ctx)[0]
     assert bench.max_abs_diff(good(obs_xy, mask, ctx)[0], want) <= bench.TORCH_TOL
     assert bench.max_abs_diff(bad(obs_xy, mask, ctx)[0], want) > bench.TORCH_TOL
