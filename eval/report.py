@@ -1,6 +1,7 @@
 """Evaluation report of trained work dirs: markdown + CSV tables and PNG figures, from the exports.
 
     python -m eval.report WORKDIR [WORKDIR ...] [--out DIR] [--split test] [--no-progress]
+    python -m eval.report --ablation NAME=DIR[,DIR...] [NAME=DIR[,DIR...] ...] --out DIR   (eval/ablation.py)
 
 For every work dir (the main job's layout: config.json, data/<split>.npz, export/{context,free}.npz)
 the prepared split is predicted by both exported models through the numpy runtime (no JAX, no
@@ -612,11 +613,31 @@ def write_report(results: list, out: Path) -> Path:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m eval.report", description=__doc__.splitlines()[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
-    parser.add_argument("workdirs", nargs="+", metavar="WORKDIR", help="trained work dir(s) of the main job")
-    parser.add_argument("--out", help="output folder (default WORKDIR/report for one work dir; required for several)")
+    parser.add_argument("workdirs", nargs="*", metavar="WORKDIR", help="trained work dir(s) of the main job")
+    parser.add_argument("--out", help="output folder (default WORKDIR/report for one work dir; required for several "
+                                      "and with --ablation)")
     parser.add_argument("--split", default="test", choices=("train", "val", "test"))
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--ablation", nargs="+", metavar="NAME=DIR[,DIR...]",
+                        help="instead of work dirs: an ablation table over ETH/UCY benchmark runs (python -m "
+                             "eval.benchmark work dirs), one NAME per configuration, one DIR per seed (eval/ablation.py)")
     args = parser.parse_args(argv)
+    if args.ablation:
+        from eval import ablation
+
+        if args.workdirs or not args.out:
+            parser.error("--ablation takes no WORKDIR and needs --out")
+        try:
+            runs = dict(ablation.parse_spec(s) for s in args.ablation)
+            md, csv = ablation.write(runs, Path(args.out))
+        except ablation.AblationError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        print(md.read_text())
+        print(f"wrote {md} and {csv}")
+        return 0
+    if not args.workdirs:
+        parser.error("give at least one WORKDIR (or --ablation)")
     if args.out is None and len(args.workdirs) > 1:
         parser.error("--out is required with several work dirs")
     out = Path(args.out) if args.out else Path(args.workdirs[0]) / "report"

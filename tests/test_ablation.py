@@ -1,0 +1,53 @@
+"""The ablation table of eval.report --ablation: means and spreads over seeds, hand-computed; refusals."""
+import pandas as pd
+import pytest
+
+from eval import ablation, report
+
+FOLDS = ablation.FOLDS
+
+
+def _bench(path, rows):
+    path.mkdir(parents=True)
+    df = pd.DataFrame([{"model": m, **{f: f"{a + i * 0.1:.3f}/{b + i * 0.1:.3f}" for i, f in enumerate(FOLDS)},
+                        "AVG": "x"} for m, (a, b) in rows.items()])
+    df = pd.concat([df, pd.DataFrame([{"model": "SingularTrajectory (cited)", **{f: "" for f in FOLDS},
+                                       "AVG": "0.47/0.90"}])])
+    df.to_csv(path / "benchmark.csv", index=False)
+    return path
+
+
+def test_ablation_means_and_spreads(tmp_path):
+    cv = (0.5, 1.0)
+    a0 = _bench(tmp_path / "a0", {"constant velocity": cv, "context-based": (0.4, 0.8), "context-free": (0.45, 0.9)})
+    a1 = _bench(tmp_path / "a1", {"constant velocity": cv, "context-based": (0.6, 1.2), "context-free": (0.45, 0.9)})
+    b0 = _bench(tmp_path / "b0", {"constant velocity": cv, "context-based": (0.3, 0.7)})
+    df = ablation.ablation_table({"full": [a0, a1], "no x": [b0]})
+    assert list(df["model"]) == ["constant velocity", "full: context-based", "full: context-free", "no x: context-based"]
+    row = df.set_index("model").loc["full: context-based"]
+    # seeds 0.4.. and 0.6.. on each scene: mean 0.5 (+0.1 per scene), AVG of the seeds 0.6 and 0.8 -> 0.7 +- 0.1
+    assert row["eth"] == "0.500/1.000" and row["zara2"] == "0.900/1.400"
+    assert row["AVG"] == "0.700/1.200 ± 0.100/0.200" and row["seeds"] == 2
+    assert row["AVG ADE min"] == pytest.approx(0.6) and row["AVG FDE max"] == pytest.approx(1.4)
+    assert df.set_index("model").loc["no x: context-based", "AVG"] == "0.500/0.900"
+    assert df.set_index("model").loc["constant velocity", "AVG"] == "0.700/1.200"
+
+
+def test_report_command_writes_the_ablation(tmp_path, capsys):
+    a = _bench(tmp_path / "a", {"constant velocity": (0.5, 1.0), "context-based": (0.4, 0.8)})
+    assert report.main(["--ablation", f"full={a}", "--out", str(tmp_path / "out")]) == 0
+    md = (tmp_path / "out" / "ablation.md").read_text()
+    assert "| full: context-based | 1 | 0.400/0.800 |" in md
+    assert len(pd.read_csv(tmp_path / "out" / "ablation.csv")) == 2
+
+
+def test_ablation_refusals(tmp_path, capsys):
+    a = _bench(tmp_path / "a", {"constant velocity": (0.5, 1.0), "context-based": (0.4, 0.8)})
+    b = _bench(tmp_path / "b", {"constant velocity": (0.6, 1.0), "context-based": (0.4, 0.8)})
+    with pytest.raises(ablation.AblationError, match="constant velocity differs"):
+        ablation.ablation_table({"x": [a], "y": [b]})
+    with pytest.raises(ablation.AblationError, match="NAME=DIR"):
+        ablation.parse_spec("no-equals-sign")
+    assert report.main(["--ablation", f"x={tmp_path / 'missing'}", "--out", str(tmp_path / "o")]) == 2
+    assert "missing/benchmark.csv: not found" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
