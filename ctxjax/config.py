@@ -64,6 +64,7 @@ class ModelConfig:
     decoder: str = "dense"  # trajectory head: "dense" (one Dense(T_pred*2)) or "lstm" (an LSTM over the future steps)
     decoder_hidden: int = 64  # units of the LSTM decoder
     layer_norm: bool = False  # LayerNorm on the concatenated summary before the dense layers
+    residual_gate: bool = False  # multiply the predicted offset by a learned per-window factor in (0, 1)
 
 
 @dataclass(frozen=True)

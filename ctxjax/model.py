@@ -11,8 +11,9 @@ Forward pass for a batch of B agent-windows (T = T_obs, P = T_pred, F features, 
   concat [-> LayerNorm] -> dense_hidden layers with ReLU -> trajectory head: Dense(P*2) ("dense"),
              or an LSTM over the P future steps fed the summary at each step, Dense(2) per step ("lstm");
              context head Dense(3)
-  prediction (B,P,2) = base + rotate_back(head * tgt_std + tgt_mean), base = constant-velocity
-             extrapolation (residual_cv) or the present position.
+  prediction (B,P,2) = base + rotate_back(gate * (head * tgt_std + tgt_mean)), base = constant-velocity
+             extrapolation (residual_cv) or the present position; gate = sigmoid(Dense(1)) of the summary
+             after the dense layers (residual_gate), else 1.
 The numpy runtime (export/runtime.py) computes the same function; tests/test_export.py checks it.
 """
 from __future__ import annotations
@@ -134,7 +135,10 @@ class Predictor(nn.Module):
         steps = jnp.arange(1, self.t_pred + 1, dtype=obs_xy.dtype)[None, :, None]
         last = obs_xy[:, -1, :]  # (B,2)
         base = last[:, None, :] + (steps * ctx[:, -1, None, 0:2] if cfg.residual_cv else 0.0)
-        pred = base + to_world(out * norm["tgt_std"] + norm["tgt_mean"], cos, sin)  # (B,P,2) metres
+        resid = out * norm["tgt_std"] + norm["tgt_mean"]  # (B,P,2) metres, model frame
+        if cfg.residual_gate:  # one learned factor in (0, 1) per window: easy to predict "no change" exactly
+            resid = resid * nn.sigmoid(nn.Dense(1, name="gate")(z))[:, :, None]
+        pred = base + to_world(resid, cos, sin)  # (B,P,2) metres
         if cfg.kind == "context":
             logits = nn.Dense(N_CONTEXT_CLASSES, name="ctx_head")(z)
         else:

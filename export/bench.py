@@ -184,7 +184,8 @@ def build_model(path, model_cfg: ModelConfig | None = None, t_obs: int | None = 
 def _base_network(model: runtime.Model) -> bool:
     """True if the model uses none of the options beyond the base network (torch_network covers only that)."""
     c = model.model_cfg
-    return c["frame"] == "world" and not c["neighbours"] and c["decoder"] == "dense" and not c["layer_norm"]
+    return (c["frame"] == "world" and not c["neighbours"] and c["decoder"] == "dense" and not c["layer_norm"]
+            and not c["residual_gate"])
 
 
 def _model_config(header: dict) -> ModelConfig:

@@ -15,7 +15,7 @@ One `.npz` (a zip of `.npy` arrays, read with allow_pickle=False) holding:
 header keys: magic ("CTXJAX-MODEL"), format_version (1), model_kind ("context" | "free"),
   rate_hz, t_obs, t_pred, feature_names, context_classes, clustering {eps, min_samples, vel_weight_s},
   model (ctxjax.config.ModelConfig without dropout: lstm_hidden, lstm_layers, ctx_hidden, ctx_clip,
-  dense_hidden, residual_cv, frame, neighbours, nbr_hidden, decoder, layer_norm; a key absent from
+  dense_hidden, residual_cv, frame, neighbours, nbr_hidden, decoder, layer_norm, residual_gate; a key absent from
   an older file takes the value that reproduces the older network), config (the full training
   config), normalisation (the norm/ names), tensors {name: shape}, training_data, git_revision.
 
@@ -29,7 +29,8 @@ neighbours k > 0: the k nearest other people at the present step (relative posit
   present ones (0 when none) and concatenated to the LSTM summary.
 decoder "lstm": an LSTM run over the T_pred future steps with the summary as input at every step,
   Dense(2) per step; "dense": one Dense(T_pred * 2). layer_norm: LayerNorm on the summary before
-  the dense layers.
+  the dense layers. residual_gate: the offset (metres, model frame) times sigmoid(Dense(1)) of the
+  summary after the dense layers.
 A file with another magic, an unknown format version, missing tensors or a truncated zip is refused
 with ModelFileError naming the file.
 """
@@ -53,7 +54,7 @@ GRID_TOLERANCE = 1e-3  # largest allowed |t * rate - round(t * rate)| [steps]
 HEADING_MIN_DISP = 1e-9  # [m] a present displacement shorter than this leaves the frame unrotated
 LAYER_NORM_EPS = 1e-6  # flax.linen.LayerNorm's default epsilon
 MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "decoder": "dense", "decoder_hidden": 64,
-                  "layer_norm": False, "ctx_clip": None}  # header["model"] keys absent from older files
+                  "layer_norm": False, "ctx_clip": None, "residual_gate": False}  # header["model"] keys absent from older files
 
 
 class ModelFileError(ValueError):
@@ -335,7 +336,11 @@ class Model(object):
         steps = np.arange(1, self.t_pred + 1, dtype=self.dtype)[None, :, None]
         last = obs_xy[:, -1, :]  # (B, 2)
         base = last[:, None, :] + (steps * ctx[:, -1, None, 0:2] if mcfg["residual_cv"] else 0.0)
-        pred = base + to_world(out * nm["tgt_std"] + nm["tgt_mean"], cos, sin)
+        resid = out * nm["tgt_std"] + nm["tgt_mean"]
+        if mcfg["residual_gate"]:
+            g = _dense(p, "gate", z).astype(self.dtype)  # (B, 1)
+            resid = resid * (1.0 / (1.0 + np.exp(-g)))[:, :, None]
+        pred = base + to_world(resid, cos, sin)
         logits = _dense(p, "ctx_head", z).astype(self.dtype) if self.kind == "context" else np.zeros((pred.shape[0], 3))
         return pred, logits
 

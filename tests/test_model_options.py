@@ -14,7 +14,8 @@ from export import runtime
 from export.writer import export_model
 
 TOL = 1e-5
-ALL_ON = dict(frame="heading", neighbours=3, decoder="lstm", decoder_hidden=8, nbr_hidden=8, layer_norm=True)
+ALL_ON = dict(frame="heading", neighbours=3, decoder="lstm", decoder_hidden=8, nbr_hidden=8, layer_norm=True,
+              residual_gate=True)
 
 
 def _trained(cfg, arrays, meta, steps=3):
