@@ -4,7 +4,8 @@
 
 The robot runs export/runtime.py + export/features.py under ROS Noetic (Python 3.8, an old numpy). This
 script installs an old numpy wheel into a temporary folder (`pip install --target`), builds a small
-context and a small context-free model here (JAX, a few Adam steps on the smoke data), saves the model
+context and a small context-free model and a context model with every
+option of ctxjax.config.ModelConfig on (heading frame, neighbours, LSTM decoder, layer norm, gate) here (JAX, a few Adam steps on the smoke data), saves the model
 files, windows (including padded histories), raw tracks and the JAX predictions to a temp dir, then
 runs `python -I -S` with sys.path = [old numpy folder, a folder holding only copies of runtime.py and
 features.py] + the standard library: the old numpy is the one imported and nothing else of the project
@@ -33,6 +34,9 @@ ROOT = Path(__file__).resolve().parents[1]
 TOL = 1e-5
 NUMPY_VERSIONS = ("1.24.4", "1.23.5")  # the first that installs is used; the report names it
 CHILD_TIMEOUT_S = 120
+MODELS = {"context": {"kind": "context"}, "free": {"kind": "free"},  # the smoke models, and one with every option
+          "options": {"kind": "context", "frame": "heading", "neighbours": 3, "decoder": "lstm", "decoder_hidden": 8,
+                      "nbr_hidden": 8, "layer_norm": True, "residual_gate": True}}
 
 CHILD = r'''
 import sys
@@ -46,10 +50,10 @@ for name in ("ctxjax", "export", "data_prep", "jax", "flax"):
 assert np.__version__ == expect, (np.__version__, expect)
 assert np.__file__.startswith(sys.argv[1]) and runtime.features.__file__.startswith(sys.argv[2])
 out = {"numpy": np.__version__, "numpy_file": np.__file__, "python": sys.version.split()[0]}
-for kind in ("context", "free"):
+for kind in ("context", "free", "options"):
     m = runtime.Model.load(data_dir + "/" + kind + ".npz")
     w = np.load(data_dir + "/" + kind + "_windows.npz")
-    pred, logits = m.predict(w["obs_xy"], w["obs_mask"], w["ctx"])
+    pred, logits = m.predict(w["obs_xy"], w["obs_mask"], w["ctx"], w["nbr"], w["nbr_mask"])
     r = {"windows": int(pred.shape[0]), "padded": int((~w["obs_mask"]).any(1).sum()),
          "pred_diff": float(np.max(np.abs(pred - w["pred"]))), "logits_diff": float(np.max(np.abs(logits - w["logits"])))}
     q = np.load(data_dir + "/" + kind + "_tracks.npz")
@@ -59,7 +63,7 @@ for kind in ("context", "free"):
         got = m.predict_tracks(q["t_%d" % i], q["id_%d" % i], q["x_%d" % i], q["y_%d" % i])
         for j, a in enumerate(q["agents_%d" % i].tolist()):
             diff = max(diff, float(np.max(np.abs(got[a]["xy"] - q["pred_%d" % i][j]))))
-            if kind == "context":
+            if m.kind == "context":
                 ctx_bad += int(got[a]["context"] != str(q["context_%d" % i][j]))
             agents += 1
         n_q += 1
@@ -100,17 +104,17 @@ def build(data_dir: Path) -> dict:
     tracks, kinds = simulate(cfg0.sim)
     arrays, meta = prepare(tracks, cfg0.data, "simulated", kinds)["train"]  # train has padded histories
     short = {}
-    for kind in ("context", "free"):
-        cfg = dataclasses.replace(cfg0, model=dataclasses.replace(cfg0.model, kind=kind))
+    for kind, options in MODELS.items():
+        cfg = dataclasses.replace(cfg0, model=dataclasses.replace(cfg0.model, **options))
         trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
-        state = trainer.init_state(normalize.fit(arrays, cfg.model.residual_cv))
+        state = trainer.init_state(normalize.fit_for(arrays, cfg.model))
         for i in range(5):  # weights away from their init
             state, _ = trainer.train_step(state, batch_slice(arrays, np.arange(i * 16, (i + 1) * 16), 16),
                                           jax.random.PRNGKey(i))
         export_model(data_dir / f"{kind}.npz", cfg, state["params"], state["norm"], meta, training_data="smoke")
         pred, logits = trainer.predict(state["params"], state["norm"], arrays)
         np.savez(data_dir / f"{kind}_windows.npz", obs_xy=arrays["obs_xy"], obs_mask=arrays["obs_mask"],
-                 ctx=arrays["ctx"], pred=pred, logits=logits)
+                 ctx=arrays["ctx"], nbr=arrays["nbr"], nbr_mask=arrays["nbr_mask"], pred=pred, logits=logits)
         # raw tracks up to t_last of every 3rd window end time of two scenes; expected = JAX on the offline windows
         queries = {}
         n_q = short[kind] = 0
@@ -157,7 +161,7 @@ def main(argv=None) -> int:
         res = json.loads(line[len("RESULT "):])
     print("child: python {} -I -S, numpy {} from {}".format(res["python"], res["numpy"], res["numpy_file"]))
     ok_all = True
-    for kind in ("context", "free"):
+    for kind in MODELS:
         k = res[kind]
         ok = (k["pred_diff"] <= TOL and k["logits_diff"] <= TOL and k["tracks_diff"] <= TOL
               and k["context_mismatches"] == 0 and k["windows"] > 0 and k["padded"] > 0 and k["agents"] > 20
