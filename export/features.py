@@ -100,6 +100,21 @@ frame_structure(xy, vel, eps, min_samples, vel_weight_s)
     cluster, +1 for each clustered person.  score_sum is the sum of the
     values.  n = 0 gives (0.0, 0).
 
+cluster_frames(points, eps, min_samples)
+    The batched path behind all of the above: (labels (B, n), indices
+    (B, 5), score_sum (B,)) of B frames of n people each, points (B, n, d);
+    frame b's values are those of dbscan, frame_indices and
+    frame_structure on points[b] -- bitwise, whatever the other frames
+    of the batch (every sum runs over one frame's own points, or over the
+    cluster numbers in order, where padded clusters add exact zeros).
+    DBSCAN there: core points joined by min-label propagation with pointer
+    jumping (a core component is identified by its lowest core index),
+    which gives sklearn's numbering and border rule above.
+    grid_features and structure_scores batch the frames with the same
+    number of people present, so a frame's values do not depend on which
+    other frames are in a call (a whole scene offline, or the last few
+    frames on the robot).
+
 context_class(score)
     0 (chaotic) if score < CHAOTIC_BELOW, 2 (structured) if score >
     STRUCTURED_ABOVE, else 1 (mixed); exactly -0.5 and 0.5 are mixed.
@@ -149,6 +164,8 @@ DUNN_MAX = 100.0
 _HEADING_MIN_DISP = 1e-9  # metres
 _ISCLOSE_ATOL = 1e-8      # sklearn's isclose(x, 0) in davies_bouldin_score
 
+_CHUNK_PAIRS = 1 << 18  # point pairs per batch of frames in cluster_frames (bounds its temporaries)
+
 
 def _as_points(X):
     """float64 (n, d) array; (0, 0) for an empty input."""
@@ -160,17 +177,56 @@ def _as_points(X):
     return X
 
 
-def _sq_dists(X):
-    """(n, n) squared euclidean distances, computed directly."""
-    diff = X[:, None, :] - X[None, :, :]
-    return np.sum(diff * diff, axis=-1)
+def _pair_sq_dists(P):
+    """(B, n, m) squared euclidean distances between the points of
+    P (B, n, d) and of Q = P, summed over d in order (as np.sum does for
+    d < 8, so the same bits as the direct per-frame formula)."""
+    sq = np.zeros(P.shape[:2] + (P.shape[1],), np.float64)
+    for j in range(P.shape[2]):
+        diff = P[:, :, None, j] - P[:, None, :, j]
+        sq += diff * diff
+    return sq
 
 
-def _dists(X):
-    return np.sqrt(_sq_dists(X))
+def _sq_to(P, c):
+    """(B, n) squared distances of the points P (B, n, d) to one point per
+    frame c (B, d), summed over d in order."""
+    sq = np.zeros(P.shape[:2], np.float64)
+    for j in range(P.shape[2]):
+        diff = P[:, :, j] - c[:, None, j]
+        sq += diff * diff
+    return sq
 
 
 # ---------------------------------------------------------------- DBSCAN
+
+
+def _batch_dbscan(sq, eps, min_samples):
+    """(labels (B, n) int64, n_clusters (B,) int64) of B frames of n >= 1
+    points from their squared distances sq (B, n, n); per frame the labels
+    of ``dbscan`` (see the module docstring for the rule).
+
+    Core points are joined by min-label propagation with pointer jumping:
+    root[i] converges to the lowest core index of i's core component; a
+    point's cluster is the lowest root among the cores within eps of it,
+    and clusters are numbered in the order of their roots."""
+    B, n = sq.shape[:2]
+    neigh = sq <= float(eps) * float(eps)                 # (B, n, n)
+    core = neigh.sum(axis=2) >= min_samples               # (B, n)
+    link = neigh & core[:, :, None] & core[:, None, :]   # core-core within eps
+    index = np.arange(n)
+    root = np.where(core, index[None, :], n)              # n: no core
+    while True:
+        new = np.where(link, root[:, None, :], n).min(axis=2)
+        new = np.where(new < n, np.take_along_axis(new, np.minimum(new, n - 1), axis=1), n)
+        if np.array_equal(new, root):
+            break
+        root = new
+    reach = np.where(neigh & core[:, None, :], root[:, None, :], n).min(axis=2)
+    is_root = core & (root == index[None, :])
+    number = np.cumsum(is_root, axis=1) - 1               # cluster number of a root index
+    labels = np.where(reach < n, np.take_along_axis(number, np.minimum(reach, n - 1), axis=1), -1)
+    return labels.astype(np.int64), is_root.sum(axis=1).astype(np.int64)
 
 
 def dbscan(X, eps, min_samples):
@@ -178,81 +234,113 @@ def dbscan(X, eps, min_samples):
     sklearn.cluster.DBSCAN(eps=eps, min_samples=min_samples).fit(X).labels_
     """
     X = _as_points(X)
-    n = X.shape[0]
-    labels = np.full(n, -1, dtype=np.int64)
-    if n == 0:
-        return labels
-    neigh = _sq_dists(X) <= float(eps) * float(eps)
-    is_core = neigh.sum(axis=1) >= min_samples
-    neighbourhoods = [np.flatnonzero(row) for row in neigh]
-    # Same loop as sklearn's dbscan_inner: a new cluster at each unlabelled
-    # core point, expanded depth-first through core points.
-    label_num = 0
-    for start in range(n):
-        if labels[start] != -1 or not is_core[start]:
-            continue
-        stack = [start]
-        while stack:
-            i = stack.pop()
-            if labels[i] != -1:
-                continue
-            labels[i] = label_num
-            if is_core[i]:
-                for j in neighbourhoods[i]:
-                    if labels[j] == -1:
-                        stack.append(j)
-        label_num += 1
-    return labels
+    if X.shape[0] == 0:
+        return np.full(0, -1, dtype=np.int64)
+    return _batch_dbscan(_pair_sq_dists(X[None]), eps, min_samples)[0][0]
 
 
 # ------------------------------------------------------ validity indices
 
 
-def _clustered(X, labels):
-    """(X of non-noise points, labels re-encoded 0..k-1 in sorted order, k),
-    or None when the degenerate rule applies (k < 2 or n_points <= k)."""
+def _batch_indices(P, sq, labels, n_clusters):
+    """(indices (B, 4) float64 [silhouette, davies_bouldin,
+    calinski_harabasz, dunn], silhouette samples (B, n) float64) of B
+    frames: points P (B, n, d), their squared distances sq (B, n, n),
+    labels (B, n) with clusters 0 .. n_clusters-1 and -1 = noise.
+
+    The degenerate rule and the guards of the module docstring apply per
+    frame.  Every sum runs over a frame's own n points or, as a Python
+    loop, over the cluster numbers in order (padded clusters add exact
+    zeros), so a frame's values do not depend on the other frames of the
+    batch."""
+    B, n, d = P.shape
+    K = int(n_clusters.max()) if B else 0
+    indices = np.zeros((B, 4), np.float64)
+    samples = np.zeros((B, n), np.float64)
+    valid = labels >= 0
+    m = valid.sum(axis=1).astype(np.float64)              # clustered points
+    k = n_clusters.astype(np.float64)
+    ok = (n_clusters >= 2) & (m > k)
+    if not ok.any():
+        return indices, samples
+    D = np.sqrt(sq)
+    W = [(labels == c).astype(np.float64) for c in range(K)]    # K x (B, n) membership
+    cnt = np.stack([w.sum(axis=1) for w in W], axis=1)         # (B, K)
+    safe_cnt = np.maximum(cnt, 1.0)
+    lab = np.maximum(labels, 0)
+
+    # silhouette: a = mean distance within the own cluster, b = lowest mean distance to another
+    sums = np.stack([(D * w[:, None, :]).sum(axis=2) for w in W], axis=2)   # (B, n, K)
+    own_sum = np.take_along_axis(sums, lab[:, :, None], axis=2)[:, :, 0]
+    own_cnt = np.take_along_axis(cnt, lab, axis=1) - 1.0
+    other = (cnt[:, None, :] > 0) & (np.arange(K)[None, None, :] != lab[:, :, None])
+    b = np.where(other, sums / safe_cnt[:, None, :], np.inf).min(axis=2)
+    a = np.where(own_cnt > 0, own_sum / np.maximum(own_cnt, 1.0), 0.0)
+    denom = np.maximum(a, b)
+    good = valid & ok[:, None] & (own_cnt > 0) & (denom > 0) & np.isfinite(b)
+    samples = np.where(good, (b - a) / np.where(good, denom, 1.0), 0.0)
+    indices[:, 0] = samples.sum(axis=1) / np.maximum(m, 1.0)
+
+    # Davies-Bouldin: S = mean distance to the own centroid, centroid distances
+    Pt = np.ascontiguousarray(np.transpose(P, (0, 2, 1)))             # (B, d, n)
+    cent = np.stack([(Pt * w[:, None, :]).sum(axis=2) for w in W], axis=1) / safe_cnt[:, :, None]  # (B, K, d)
+    to_cent = [_sq_to(P, cent[:, c]) for c in range(K)]             # K x (B, n) squared
+    S = np.stack([(np.sqrt(q) * w).sum(axis=1) for q, w in zip(to_cent, W)], axis=1) / safe_cnt
+    cd = np.sqrt(_pair_sq_dists(cent))                                # (B, K, K)
+    real = np.arange(K)[None, :] < n_clusters[:, None]               # (B, K)
+    pair = real[:, :, None] & real[:, None, :]
+    s_small = np.all(~real | (np.abs(S) <= _ISCLOSE_ATOL), axis=1)
+    c_small = np.all(~pair | (np.abs(cd) <= _ISCLOSE_ATOL), axis=(1, 2))
+    ratio = (S[:, :, None] + S[:, None, :]) / np.where(cd == 0, np.inf, cd)
+    worst = np.where(pair, ratio, 0.0).max(axis=2)                    # (B, K)
+    total = np.zeros(B, np.float64)
+    for c in range(K):
+        total += worst[:, c]
+    indices[:, 1] = np.where(s_small | c_small, 0.0, total / np.maximum(k, 1.0))
+
+    # Calinski-Harabasz: between / within dispersion
+    mean = (Pt * valid[:, None, :]).sum(axis=2) / np.maximum(m, 1.0)[:, None]   # (B, d)
+    extra = np.zeros(B, np.float64)
+    intra = np.zeros(B, np.float64)
+    for c in range(K):
+        extra += cnt[:, c] * _sq_to(cent[:, c][:, None, :], mean)[:, 0]
+        intra += (to_cent[c] * W[c]).sum(axis=1)
+    zero_w = intra == 0.0
+    within = np.where(ok & ~zero_w, intra * (k - 1.0), 1.0)
+    indices[:, 2] = np.where(zero_w, 1.0, extra * (m - k) / within)
+
+    # Dunn: smallest inter-cluster distance / largest cluster diameter
+    both = valid[:, :, None] & valid[:, None, :]
+    same = labels[:, :, None] == labels[:, None, :]
+    diam = np.where(both & same, D, -np.inf).max(axis=(1, 2))
+    gap = np.where(both & ~same, D, np.inf).min(axis=(1, 2))
+    ratio_dunn = np.clip(gap / np.where(diam > 0, diam, 1.0), 0.0, DUNN_MAX)
+    indices[:, 3] = np.where(diam == 0, DUNN_MAX, ratio_dunn)
+
+    indices = np.where(ok[:, None] & np.isfinite(indices), indices, 0.0)
+    samples = np.where(np.isfinite(samples), samples, 0.0)
+    return indices, samples
+
+
+def _encoded(X, labels):
+    """(points (1, n, d), sq (1, n, n), labels (1, n) re-encoded 0..k-1 in
+    sorted order with -1 kept, k (1,)) of one frame, or None if empty."""
     X = _as_points(X)
     labels = np.asarray(labels).reshape(-1)
     if X.shape[0] == 0 or labels.shape[0] == 0:
         return None
     keep = labels >= 0
-    Xc = X[keep]
-    if Xc.shape[0] == 0:
-        return None
     uniq, enc = np.unique(labels[keep], return_inverse=True)
-    k = uniq.shape[0]
-    if k < 2 or Xc.shape[0] <= k:
-        return None
-    return Xc, enc.reshape(-1).astype(np.int64), k
+    lab = np.full(labels.shape[0], -1, np.int64)
+    lab[keep] = enc.reshape(-1)
+    return X[None], _pair_sq_dists(X[None]), lab[None], np.array([uniq.shape[0]], np.int64)
 
 
-def _finite(value):
-    value = float(value)
-    if not np.isfinite(value):
+def _index(X, labels, column):
+    frame = _encoded(X, labels)
+    if frame is None:
         return 0.0
-    return value
-
-
-def _silhouette_values(Xc, enc, k):
-    D = _dists(Xc)
-    onehot = np.zeros((Xc.shape[0], k), np.float64)
-    onehot[np.arange(Xc.shape[0]), enc] = 1.0
-    freqs = onehot.sum(axis=0)
-    cluster_sums = D.dot(onehot)                      # (m, k)
-    rows = np.arange(Xc.shape[0])
-    own_sum = cluster_sums[rows, enc]
-    own_count = freqs[enc] - 1.0
-    other = cluster_sums / freqs[None, :]
-    other[rows, enc] = np.inf
-    b = other.min(axis=1)
-    s = np.zeros(Xc.shape[0], np.float64)
-    ok = own_count > 0
-    a = np.zeros(Xc.shape[0], np.float64)
-    a[ok] = own_sum[ok] / own_count[ok]
-    denom = np.maximum(a, b)
-    ok = ok & (denom > 0)
-    s[ok] = (b[ok] - a[ok]) / denom[ok]
-    return s
+    return float(_batch_indices(*frame)[0][0, column])
 
 
 def silhouette_samples(X, labels):
@@ -260,88 +348,35 @@ def silhouette_samples(X, labels):
     sklearn.metrics.silhouette_samples on X[labels >= 0]; singleton cluster
     -> 0), 0.0 for noise points; all zeros under the degenerate rule."""
     labels = np.asarray(labels).reshape(-1)
-    out = np.zeros(labels.shape[0], np.float64)
-    c = _clustered(X, labels)
-    if c is None:
-        return out
-    s = _silhouette_values(*c)
-    s[~np.isfinite(s)] = 0.0
-    out[labels >= 0] = s
-    return out
+    frame = _encoded(X, labels)
+    if frame is None:
+        return np.zeros(labels.shape[0], np.float64)
+    return _batch_indices(*frame)[1][0]
 
 
 def silhouette(X, labels):
     """sklearn.metrics.silhouette_score on the non-noise points (0.0 under
     the degenerate rule)."""
-    c = _clustered(X, labels)
-    if c is None:
-        return 0.0
-    return _finite(np.mean(_silhouette_values(*c)))
+    return _index(X, labels, 0)
 
 
 def davies_bouldin(X, labels):
     """sklearn.metrics.davies_bouldin_score on the non-noise points (0.0
     under the degenerate rule)."""
-    c = _clustered(X, labels)
-    if c is None:
-        return 0.0
-    Xc, enc, k = c
-    intra = np.zeros(k, np.float64)
-    centroids = np.zeros((k, Xc.shape[1]), np.float64)
-    for j in range(k):
-        pts = Xc[enc == j]
-        centroid = pts.mean(axis=0)
-        centroids[j] = centroid
-        diff = pts - centroid[None, :]
-        intra[j] = np.mean(np.sqrt(np.sum(diff * diff, axis=1)))
-    cdist = _dists(centroids)
-    np.fill_diagonal(cdist, 0.0)
-    if np.all(np.abs(intra) <= _ISCLOSE_ATOL) or \
-            np.all(np.abs(cdist) <= _ISCLOSE_ATOL):
-        return 0.0
-    cdist[cdist == 0] = np.inf
-    combined = intra[:, None] + intra[None, :]
-    scores = np.max(combined / cdist, axis=1)
-    return _finite(np.mean(scores))
+    return _index(X, labels, 1)
 
 
 def calinski_harabasz(X, labels):
     """sklearn.metrics.calinski_harabasz_score on the non-noise points (0.0
     under the degenerate rule; 1.0 when the within dispersion is 0)."""
-    c = _clustered(X, labels)
-    if c is None:
-        return 0.0
-    Xc, enc, k = c
-    n = Xc.shape[0]
-    extra = 0.0
-    intra = 0.0
-    mean = Xc.mean(axis=0)
-    for j in range(k):
-        pts = Xc[enc == j]
-        mean_j = pts.mean(axis=0)
-        extra += pts.shape[0] * np.sum((mean_j - mean) ** 2)
-        intra += np.sum((pts - mean_j) ** 2)
-    if intra == 0.0:
-        return 1.0
-    return _finite(extra * (n - k) / (intra * (k - 1.0)))
+    return _index(X, labels, 2)
 
 
 def dunn(X, labels):
     """Textbook Dunn index on the non-noise points: min distance between
     points of different clusters / max cluster diameter; DUNN_MAX if the
     max diameter is 0; clipped to DUNN_MAX; 0.0 under the degenerate rule."""
-    c = _clustered(X, labels)
-    if c is None:
-        return 0.0
-    Xc, enc, _ = c
-    D = _dists(Xc)
-    same = enc[:, None] == enc[None, :]
-    max_diam = float(np.max(D[same]))
-    min_inter = float(np.min(D[~same]))
-    if max_diam == 0.0:
-        return DUNN_MAX
-    value = _finite(min_inter / max_diam)
-    return float(min(max(value, 0.0), DUNN_MAX))
+    return _index(X, labels, 3)
 
 
 # -------------------------------------------------------- frame features
@@ -357,39 +392,52 @@ def clustering_points(xy, vel, vel_weight_s):
     return np.concatenate([xy, float(vel_weight_s) * vel], axis=1)
 
 
+def cluster_frames(points, eps, min_samples):
+    """DBSCAN and every cluster index of B frames of n people at once.
+
+    points: (B, n, d) float, the clustering points of each frame (e.g.
+    clustering_points of its people).  Returns (labels (B, n) int64,
+    indices (B, 5) float64 [n_clusters, silhouette, davies_bouldin,
+    calinski_harabasz, dunn], score_sum (B,) float64 of frame_structure);
+    frame b's values are those of dbscan / frame_indices / frame_structure
+    on points[b], bitwise, whatever the other frames."""
+    P = np.asarray(points, dtype=np.float64)
+    B, n = P.shape[:2]
+    labels = np.full((B, n), -1, np.int64)
+    indices = np.zeros((B, 5), np.float64)
+    score_sum = np.zeros(B, np.float64)
+    if n == 0:
+        return labels, indices, score_sum
+    step = max(1, _CHUNK_PAIRS // (n * n))
+    for lo in range(0, B, step):
+        Pc = P[lo:lo + step]
+        sq = _pair_sq_dists(Pc)
+        lab, k = _batch_dbscan(sq, eps, min_samples)
+        idx, samples = _batch_indices(Pc, sq, lab, k)
+        labels[lo:lo + step] = lab
+        indices[lo:lo + step, 0] = k
+        indices[lo:lo + step, 1:] = idx
+        # structure: -1 per noise point; silhouette samples with >= 2 clusters; +1 with one cluster
+        values = np.where(lab >= 0, np.where(k[:, None] >= 2, samples, 1.0), -1.0)
+        score_sum[lo:lo + step] = values.sum(axis=1)
+    return labels, indices, score_sum
+
+
 def frame_indices(xy, vel, eps, min_samples, vel_weight_s):
     """float64 [n_clusters, silhouette, davies_bouldin, calinski_harabasz,
     dunn] of the people present in one frame (DBSCAN on clustering_points,
     then the indices with the degenerate rule)."""
     P = clustering_points(xy, vel, vel_weight_s)
-    out = np.zeros(5, np.float64)
-    if P.shape[0] == 0:
-        return out
-    labels = dbscan(P, eps, min_samples)
-    out[0] = float(np.unique(labels[labels >= 0]).shape[0])
-    out[1] = silhouette(P, labels)
-    out[2] = davies_bouldin(P, labels)
-    out[3] = calinski_harabasz(P, labels)
-    out[4] = dunn(P, labels)
-    return out
+    return cluster_frames(P[None], eps, min_samples)[1][0]
 
 
 def frame_structure(xy, vel, eps, min_samples, vel_weight_s):
     """(score_sum, n_people) for one frame: per person -1 if noise; with >= 2
     clusters its silhouette sample; with exactly 1 cluster +1."""
     P = clustering_points(xy, vel, vel_weight_s)
-    n = P.shape[0]
-    if n == 0:
+    if P.shape[0] == 0:
         return 0.0, 0
-    labels = dbscan(P, eps, min_samples)
-    clustered = labels >= 0
-    n_clusters = np.unique(labels[clustered]).shape[0]
-    values = np.full(n, -1.0)
-    if n_clusters >= 2:
-        values[clustered] = silhouette_samples(P, labels)[clustered]
-    elif n_clusters == 1:
-        values[clustered] = 1.0
-    return float(np.sum(values)), int(n)
+    return float(cluster_frames(P[None], eps, min_samples)[2][0]), int(P.shape[0])
 
 
 def context_class(score):
@@ -421,6 +469,30 @@ def _backward_displacements(xy, mask):
     return disp, safe, mask
 
 
+def _grid_clusters(safe, vel, mask, frames, eps, min_samples, vel_weight_s):
+    """(indices (len(frames), 5), score_sum (len(frames),)) of cluster_frames
+    on the people present in each of the given grid frames (frames with the
+    same number of people go into one batch; nobody present gives zeros)."""
+    indices = np.zeros((frames.shape[0], 5), np.float64)
+    score_sum = np.zeros(frames.shape[0], np.float64)
+    counts = mask[frames].sum(axis=1)
+    for n in np.unique(counts):
+        if n == 0:
+            continue
+        sel = np.flatnonzero(counts == n)
+        f = frames[sel]
+        who = np.argsort(~mask[f], axis=1, kind="stable")[:, :n]   # the present agents, in index order
+        xy = safe[f[:, None], who]                                   # (B, n, 2)
+        if vel_weight_s == 0:
+            P = xy
+        else:
+            P = np.concatenate([xy, float(vel_weight_s) * vel[f[:, None], who]], axis=2)
+        _, idx, score = cluster_frames(P, eps, min_samples)
+        indices[sel] = idx
+        score_sum[sel] = score
+    return indices, score_sum
+
+
 def grid_features(xy, mask, dt, eps, min_samples, vel_weight_s, cache=None,
                   from_frame=0):
     """(F, A, 10) float32 features (columns FEATURE_NAMES) of every agent at
@@ -440,21 +512,28 @@ def grid_features(xy, mask, dt, eps, min_samples, vel_weight_s, cache=None,
     out[..., 3] = np.where(moving, disp[..., 0] / safe_norm, 0.0)
     out[..., 4] = np.where(moving, disp[..., 1] / safe_norm, 0.0)
     vel = disp / dt
-    for f in range(max(int(from_frame), 0), F):
-        present = mask[f]
-        if not np.any(present):
-            continue
-        pts, pvel = safe[f][present], vel[f][present]
-        key = idx = None
-        if cache is not None:
-            key = (pts.tobytes(), pvel.tobytes())
-            idx = cache.pop(key, None)
-        if idx is None:
-            idx = frame_indices(pts, pvel, eps, min_samples, vel_weight_s)
-            idx[3] = np.log1p(idx[3])  # unbounded index -> log scale (see FEATURE_NAMES)
-        if cache is not None:
-            cache[key] = idx  # (re)inserted last: least recently used first
-        out[f, present, 5:] = idx[None, :]
+    frames = np.arange(min(max(int(from_frame), 0), F), F)
+    frames = frames[mask[frames].any(axis=1)]
+    args = (eps, min_samples, vel_weight_s)
+    if cache is None:
+        idx = _grid_clusters(safe, vel, mask, frames, *args)[0]
+        idx[:, 3] = np.log1p(idx[:, 3])  # unbounded index -> log scale (see FEATURE_NAMES)
+    else:
+        keys = [(safe[f][mask[f]].tobytes(), vel[f][mask[f]].tobytes()) for f in frames]
+        first = {}
+        for i, key in enumerate(keys):
+            if key not in cache and key not in first:
+                first[key] = i
+        todo = np.array(sorted(first.values()), np.int64)
+        new = _grid_clusters(safe, vel, mask, frames[todo], *args)[0]
+        new[:, 3] = np.log1p(new[:, 3])
+        computed = {keys[i]: new[j] for j, i in enumerate(todo)}
+        idx = np.zeros((frames.shape[0], 5), np.float64)
+        for i, key in enumerate(keys):  # the cache's order: least recently used first
+            value = cache.pop(key, None)
+            cache[key] = computed[key] if value is None else value
+            idx[i] = cache[key]
+    out[frames, :, 5:] = idx[:, None, :]
     out[~mask] = 0.0
     return out.astype(np.float32)
 
@@ -463,17 +542,9 @@ def structure_scores(xy, mask, dt, eps, min_samples, vel_weight_s):
     """(score_sum (F,) float64, n_people (F,) int64) of frame_structure at
     every frame, with grid_features' backward-difference velocities."""
     disp, safe, mask = _backward_displacements(xy, mask)
-    F = mask.shape[0]
-    sums = np.zeros(F, np.float64)
-    counts = np.zeros(F, np.int64)
-    vel = disp / dt
-    for f in range(F):
-        present = mask[f]
-        s, n = frame_structure(safe[f][present], vel[f][present],
-                               eps, min_samples, vel_weight_s)
-        sums[f] = s
-        counts[f] = n
-    return sums, counts
+    frames = np.arange(mask.shape[0])
+    sums = _grid_clusters(safe, disp / dt, mask, frames, eps, min_samples, vel_weight_s)[1]
+    return sums, mask.sum(axis=1).astype(np.int64)
 
 
 def window_structure_score(xy, mask, dt, eps, min_samples, vel_weight_s):
