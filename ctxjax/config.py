@@ -26,10 +26,11 @@ class SimConfig:
 class DataConfig:
     """Raw tracks -> padded context tensors."""
 
-    # "sim" (simulate), "prepared" (dir of .npz), "tracks_csv" (raw-track table), or a converter name
+    # "sim" (simulate), "prepared" (dir of .npz), "shards" (dir of python -m data_prep shard; train read lazily),
+    # "tracks_csv" (raw-track table), or a converter name
     # (python -m data_prep --help lists them: eth_ucy, thor, magni, trajnetpp, generic, jrdb, atc, mcap)
     source: str = "sim"
-    path: str = ""  # input file or folder for "tracks_csv" / a converter; the dir for "prepared"
+    path: str = ""  # input file or folder for "tracks_csv" / a converter; the dir for "prepared" / "shards"
     options: Dict[str, Any] = field(default_factory=dict)  # converter options by name, e.g. {"fold": "eth"}
     max_gap_s: float = 1.0  # resampling: a track is split where samples are further apart than this [s]
     test_windows: str = "train"  # test-split windows: "train" rules, or "standard" (Social-GAN ETH/UCY loader)

@@ -10,7 +10,7 @@ import numpy as np
 
 from ctxjax.config import Config, to_json
 from ctxjax.train import Trainer, train
-from data_prep import formats
+from data_prep import formats, shards
 from data_prep import prepare as prep
 from data_prep.load import prepare_raw
 from data_prep.tracks import write_tracks_csv
@@ -30,6 +30,8 @@ def load_data(cfg: Config, workdir: Path, log=print, progress: bool = False) -> 
     """{split: (arrays, meta)} and a description of the training data."""
     if cfg.data.source == "prepared":
         return prep.load_prepared(cfg.data.path), str(Path(cfg.data.path).resolve())
+    if cfg.data.source == "shards":  # python -m data_prep shard: train read lazily, val and test into memory
+        return shards.load_sharded(cfg.data.path), str(Path(cfg.data.path).resolve())
     data_dir = workdir / "data"
     key_path = data_dir / "prep_key.json"
     if key_path.exists() and key_path.read_text() == _data_key(cfg) and all(
@@ -52,7 +54,7 @@ def load_data(cfg: Config, workdir: Path, log=print, progress: bool = False) -> 
         t0 = time.time()
         splits = prep.prepare(tracks, cfg.data, source, kinds, progress=progress)
     else:
-        known = ["sim", "prepared", "tracks_csv", *formats.available()]
+        known = ["sim", "prepared", "shards", "tracks_csv", *formats.available()]
         if cfg.data.source not in known:
             raise ValueError(f"data.source must be one of {known}, got {cfg.data.source!r}")
         source = str(Path(cfg.data.path).resolve())

@@ -18,6 +18,7 @@ from ctxjax import normalize, parallel
 from ctxjax.augment import rotate_reflect
 from ctxjax.config import Config
 from ctxjax.model import init_params, make_model
+from data_prep import shards
 
 BATCH_KEYS = ("obs_xy", "obs_mask", "ctx", "fut_xy", "fut_mask", "label")
 OPTIONAL_KEYS = ("nbr", "nbr_mask")  # neighbours (data_prep/tensors.py); batched when the arrays have them
@@ -191,7 +192,8 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
     mesh = trainer.mesh
     rows = parallel.process_rows(bs, mesh)  # this process's part of every global batch
     primary = jax.process_index() == 0  # writes metrics and config (orbax coordinates the checkpoint itself)
-    norm = normalize.fit_for(train_arrays, cfg.model)
+    norm = (shards.fit_norm_streaming(train_arrays, cfg.model) if isinstance(train_arrays, shards.ShardedSplit)
+            else normalize.fit_for(train_arrays, cfg.model))  # a sharded split: in chunks, never whole
     state = parallel.replicate(trainer.init_state(norm), mesh)
 
     mngr = ocp.CheckpointManager(

@@ -3,8 +3,9 @@
   <format>  convert a dataset (eth_ucy, thor, magni, trajnetpp, generic, jrdb, atc, mcap), resample it
             to the model rate and write DIR/{train,val,test}.npz; `python -m data_prep <format> --help`
   prepare   raw-track CSV (scene,t,id,x,y) -> DIR/{train,val,test}.npz
+  shard     raw-track CSV files -> DIR/{train,val,test}/ shards read lazily in training, a worker per file
   simulate  write the embedded crowd simulation as a raw-track CSV (+ kinds JSON)
-  info      print the metadata and array shapes of a prepared .npz
+  info      print the metadata and array shapes of a prepared .npz or of a sharded split folder
 """
 from __future__ import annotations
 
@@ -61,10 +62,30 @@ def cmd_prepare(args) -> None:
     print("wrote " + ", ".join(str(p) for p in paths.values()))
 
 
-def cmd_info(args) -> None:
-    from data_prep import tensors
+def cmd_shard(args) -> None:
+    from data_prep import parallel
 
-    arrays, meta = tensors.load(args.file)
+    cfg = _cfg(args.config)
+    t0 = time.time()
+    files = parallel.input_files(args.input)
+    kinds = json.loads(Path(args.kinds).read_text()) if args.kinds else None
+    res = parallel.prepare_shards(files, args.out, cfg.data, kinds, workers=args.workers, shard_rows=args.shard_rows,
+                                  progress=True)
+    print(f"{len(files)} files, rate {cfg.data.rate_hz} Hz, windows {cfg.data.t_obs}+{cfg.data.t_pred} steps, "
+          f"{time.time() - t0:.1f} s; largest worker peak RSS {max(res['worker_peak_rss_kib']) / 1024:.0f} MiB")
+    print(parallel.summary(args.out))
+    print("wrote " + ", ".join(str(Path(args.out) / s) for s in res["splits"]))
+
+
+def cmd_info(args) -> None:
+    from data_prep import shards, tensors
+
+    if Path(args.file).is_dir():
+        arrays = shards.ShardedSplit(args.file)
+        meta = arrays.meta
+        print(f"{arrays.n_windows} windows in {len(arrays.shards)} shards")
+    else:
+        arrays, meta = tensors.load(args.file)
     print(json.dumps(meta, indent=1, sort_keys=True))
     for k, a in arrays.items():
         print(f"{k:12s} {str(a.dtype):8s} {a.shape}")
@@ -105,6 +126,7 @@ def _add_window_options(p) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from data_prep import formats
+    from data_prep.parallel import SHARD_ROWS
 
     parser = argparse.ArgumentParser(prog="python -m data_prep", description=__doc__.splitlines()[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
@@ -125,11 +147,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kinds", help="optional JSON {scene: kind} with the true scene kinds (simulated data)")
     p.add_argument("--config", help="config file (its [data] section is used); default: the default config")
     p.set_defaults(fn=cmd_prepare)
+    p = sub.add_parser("shard", help="raw-track CSV files -> sharded train/val/test folders, prepared in parallel",
+                       description="Prepare raw-track CSV files (header scene,t,id,x,y; a scene must lie in one file) "
+                                   "with a process per file into DIR/{train,val,test}/: index.json + shard-NNNNN/ "
+                                   "folders of uncompressed .npy (data_prep/shards.py), the same windows in the same "
+                                   "order as `prepare` on the same tracks. Read them with "
+                                   "DataConfig(source='shards', path=DIR).")
+    p.add_argument("--input", required=True, nargs="+", help="raw-track CSV files, or folders of them (*.csv)")
+    p.add_argument("--out", required=True, help="output directory for the train/, val/ and test/ shard folders")
+    p.add_argument("--kinds", help="optional JSON {scene: kind} with the true scene kinds (simulated data)")
+    p.add_argument("--config", help="config file (its [data] section is used); default: the default config")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes, at most one per file (default: os.cpu_count())")
+    p.add_argument("--shard-rows", dest="shard_rows", type=int, default=SHARD_ROWS,
+                   help="agent-windows per shard; each worker holds up to this many per split before writing "
+                        "(default: %(default)s)")
+    p.set_defaults(fn=cmd_shard)
     p = sub.add_parser("simulate", help="write the simulated default data as a raw-track CSV")
     p.add_argument("--out", required=True, help="output CSV (columns scene,t,id,x,y); kinds go to OUT.kinds.json")
     p.add_argument("--config", help="config file (its [sim] section is used); default: the default config")
     p.set_defaults(fn=cmd_simulate)
-    p = sub.add_parser("info", help="describe a prepared .npz")
+    p = sub.add_parser("info", help="describe a prepared .npz or a sharded split folder (DIR/train)")
     p.add_argument("file")
     p.set_defaults(fn=cmd_info)
     return parser
