@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-WORKER_TIMEOUT_S = 180  # per subprocess; 2 shared CPU cores
+WORKER_TIMEOUT_S = 420  # generous: two JAX processes compiling on 2 busy cores
 
 
 def launch(args: list, log_path: Path, env: dict | None = None):
