@@ -51,3 +51,27 @@ def test_ablation_refusals(tmp_path, capsys):
     assert report.main(["--ablation", f"x={tmp_path / 'missing'}", "--out", str(tmp_path / "o")]) == 2
     assert "missing/benchmark.csv: not found" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_ablation_configs_change_one_thing_each():
+    """configs/ablation/*.py: configs/ethucy.py with one named change (and the context model only)."""
+    import dataclasses
+    from pathlib import Path
+
+    from ctxjax import config as config_lib
+
+    root = Path(__file__).resolve().parents[1] / "configs"
+    best = config_lib.to_dict(config_lib.load(root / "ethucy.py"))
+    expected = {"world_frame": {("model", "frame")}, "no_augment": {("train", "augment")},
+                "no_neighbours": {("model", "neighbours")}, "rmse_loss": {("train", "loss")},
+                "dense_head": {("model", "decoder")}, "no_cv_residual": {("model", "residual_cv")},
+                "final_loss": {("train", "loss_horizon")},
+                "hidden_32": {("model", "lstm_hidden"), ("model", "dense_hidden"), ("model", "decoder_hidden")}}
+    found = sorted(p.stem for p in (root / "ablation").glob("*.py") if not p.stem.startswith("_"))
+    assert found == sorted(expected)
+    for name, changed in expected.items():
+        cfg = config_lib.load(root / "ablation" / f"{name}.py")
+        assert cfg.models == ("context",)
+        d = config_lib.to_dict(dataclasses.replace(cfg, models=config_lib.load(root / "ethucy.py").models))
+        diff = {(s, k) for s in d if isinstance(d[s], dict) for k in d[s] if d[s][k] != best[s][k]}
+        assert diff == changed, name
