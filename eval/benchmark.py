@@ -70,6 +70,7 @@ def main(argv=None) -> int:
     parser.add_argument("--workdir", default="runs/ethucy", help="one sub-directory per fold; reused when present")
     parser.add_argument("--config", default="configs/ethucy.py", help="base config; its data source/path/fold are set here")
     parser.add_argument("--folds", default=",".join(FOLDS), help="comma-separated subset of the folds")
+    parser.add_argument("--seed", type=int, help="train.seed (parameter init, dropout, shuffling); default: the config's")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
 
@@ -87,6 +88,8 @@ def main(argv=None) -> int:
         return 2
     t0 = time.time()
     base = config_lib.load(args.config)
+    if args.seed is not None:
+        base = dataclasses.replace(base, train=dataclasses.replace(base.train, seed=args.seed))
     per_fold, counts = {}, {}
     try:
         for fold in folds:
