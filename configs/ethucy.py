@@ -6,16 +6,24 @@ The fold and data path are set by the benchmark command for each of the 5 folds:
 
 Training windows follow the training rules (partial histories kept with masks) on the fold's
 train/ folder, checkpoint selection on val/, and the test/ folder is read in the standard
-(Social-GAN) windows. Training windows are rotated and mirrored at random (train.augment).
-Measured (8.5 min on 2 CPU cores), AVG ADE/FDE [m]: constant velocity 0.520/1.141, context-based
-0.517/1.118, context-free 0.519/1.135 (seed 0; per scene: README); mean of seeds 0-2: context-based
-0.520/1.130, context-free 0.521/1.138. Without the augmentation the networks
-scored 0.562/1.227 and 0.538/1.187 (HOTEL, whose people walk along another axis than most
-training scenes, went from 0.50 to 0.34 ADE with it).
+(Social-GAN) windows. The model (chosen on the folds' val/ ADE; see README "ETH/UCY benchmark"):
+
+  model.frame="heading"   inputs and outputs rotated to each person's present heading
+  model.neighbours=8      the 8 nearest other people at the present step (relative position and velocity)
+  model.decoder="lstm"    an LSTM over the 12 future steps instead of one dense layer
+  train.loss="ade"        mean Euclidean error (in standardised per-step units), not the RMSE
+  train.augment="rotate"  random rotation and reflection of every training window
+
+Expected (AVG ADE/FDE [m], mean of train.seed 0, 1, 2 with +- half the range; `--seed N`; each
+seed about 16 min on 2 CPU cores): constant velocity 0.520/1.141, context-based
+0.482/1.039 +- 0.004/0.012, context-free 0.488/1.061 +- 0.002/0.004; every scene at or below
+constant velocity (per scene: README). The issue's target 0.47/1.03 is not reached (0.012/0.009 short)
+and 0.44/0.86 is 0.042/0.179 away.
 """
-from ctxjax.config import Config, DataConfig, TrainConfig
+from ctxjax.config import Config, DataConfig, ModelConfig, TrainConfig
 
 
 def get_config() -> Config:
     return Config(data=DataConfig(source="eth_ucy", options={"fold": "eth"}, test_windows="standard"),
-                  train=TrainConfig(augment="rotate"))
+                  model=ModelConfig(frame="heading", neighbours=8, decoder="lstm"),
+                  train=TrainConfig(augment="rotate", loss="ade"))
