@@ -6,12 +6,15 @@ Each run is a work dir of `python -m eval.benchmark` (its benchmark.csv: per-sce
 model measured in that run). For every configuration NAME=DIR[,DIR...] (one DIR per seed) the table
 gets a row per network it trained ("NAME: context-based", "NAME: context-free"), each cell the mean
 over the seeds and, with several seeds, the half-range (max - min) / 2 of the AVG; constant velocity
-comes first (from the first run: it is the same in every run, which is checked). Writes
+comes first (from the first run: it is the same in every run, which is checked). Column "val AVG":
+the validation ADE/FDE of the selected checkpoints (mean over folds and seeds, from each fold's
+models/<kind>/metrics.jsonl), what configurations are chosen by. Writes
 DIR/ablation.md and DIR/ablation.csv (one row per model and configuration; ADE and FDE columns per
 scene and AVG, seeds, and the AVG's min and max).
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +59,23 @@ def read_run(bench_dir: Path) -> dict:
     return out
 
 
+def read_val(bench_dir: Path, net: str):
+    """(ADE, FDE) on val of the selected checkpoint, mean over the folds, from each fold's
+    models/<kind>/metrics.jsonl (the record with the lowest val_ade); None if a fold lacks it."""
+    kind = "context" if net == "context-based" else "free"
+    out = []
+    for f in FOLDS:
+        path = bench_dir / f / "models" / kind / "metrics.jsonl"
+        if not path.is_file():
+            return None
+        records = [json.loads(ln) for ln in path.read_text().splitlines() if ln.strip()]
+        if not records:
+            return None
+        best = min(records, key=lambda r: r["val_ade"])
+        out.append((best["val_ade"], best["val_fde"]))
+    return np.mean(out, axis=0)
+
+
 def _cell(values: np.ndarray) -> str:
     return "{:.3f}/{:.3f}".format(*values)
 
@@ -70,7 +90,7 @@ def ablation_table(runs: dict) -> pd.DataFrame:
             cv = np.array([r[CV][f] for f in FOLDS])
             if first is None:
                 first = (d, cv)
-                rows.append(_row(CV, [cv]))
+                rows.append(dict(_row(CV, [cv]), **{"val AVG": ""}))
             elif np.max(np.abs(cv - first[1])) > 1e-3:
                 raise AblationError(f"{d / 'benchmark.csv'}: constant velocity differs from {first[0]}'s: "
                                     "not the same test windows")
@@ -80,7 +100,10 @@ def ablation_table(runs: dict) -> pd.DataFrame:
                 continue
             if len(have) != len(per_seed):
                 raise AblationError(f"{name}: '{net}' is in some of its runs only")
-            rows.append(_row(f"{name}: {net}", [np.array([r[net][f] for f in FOLDS]) for r in have]))
+            row = _row(f"{name}: {net}", [np.array([r[net][f] for f in FOLDS]) for r in have])
+            vals = [read_val(d, net) for d in dirs]
+            row["val AVG"] = _cell(np.mean(vals, axis=0)) if all(v is not None for v in vals) else ""
+            rows.append(row)
     return pd.DataFrame(rows)
 
 

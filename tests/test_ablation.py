@@ -75,3 +75,17 @@ def test_ablation_configs_change_one_thing_each():
         d = config_lib.to_dict(dataclasses.replace(cfg, models=config_lib.load(root / "ethucy.py").models))
         diff = {(s, k) for s in d if isinstance(d[s], dict) for k in d[s] if d[s][k] != best[s][k]}
         assert diff == changed, name
+
+
+def test_ablation_val_column_from_metrics(tmp_path):
+    import json
+
+    a = _bench(tmp_path / "a", {"constant velocity": (0.5, 1.0), "context-based": (0.4, 0.8)})
+    for i, f in enumerate(FOLDS):
+        d = a / f / "models" / "context"
+        d.mkdir(parents=True)
+        recs = [{"step": 1, "val_ade": 0.5 + i * 0.1, "val_fde": 1.0}, {"step": 2, "val_ade": 0.3 + i * 0.1, "val_fde": 0.6}]
+        (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    df = ablation.ablation_table({"full": [a]}).set_index("model")
+    assert df.loc["full: context-based", "val AVG"] == "0.500/0.600"  # best records: 0.3..0.7 -> 0.5, fde 0.6
+    assert df.loc["constant velocity", "val AVG"] == ""
