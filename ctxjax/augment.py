@@ -1,7 +1,8 @@
 """Training-time augmentation: a random rotation (and reflection) of every window, seeded by the step key.
 
 Everything the model sees is moved consistently: observed and future positions, the displacement
-(dx, dy) and heading (cos, sin) features, and the neighbours' relative positions and velocities. Speed and the clustering indices are invariant under
+(dx, dy) and heading (cos, sin) features, and the neighbours' relative positions and velocities.
+Speed and the clustering indices are invariant under
 rotations and reflections (distances in the clustering space do not change), so they stay as they
 are. Padded entries are zero and stay zero.
 """

@@ -51,7 +51,8 @@ ARRAYS = {
     "agent_id": (np.int64, ("N",)),
     "t_last": (np.float64, ("N",)),
 }
-META_KEYS = ("rate_hz", "t_obs", "t_pred", "k_neighbours", "feature_names", "context_classes", "kinds", "scenes", "source", "split")
+META_KEYS = ("rate_hz", "t_obs", "t_pred", "k_neighbours", "feature_names", "context_classes", "kinds", "scenes", "source",
+             "split")
 
 
 class TensorFileError(ValueError):
