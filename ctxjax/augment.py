@@ -11,8 +11,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-# context feature columns that are 2-D vectors (export/features.py FEATURE_NAMES)
-VECTOR_COLUMNS = ((0, 1), (3, 4))  # (dx, dy), (cos_heading, sin_heading)
+from export.runtime import VECTOR_COLUMNS  # context feature columns that are 2-D vectors (the robot's definition)
 
 
 def _apply(m_Bx2x2, v_Bx_x2):

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 
 from ctxjax.augment import VECTOR_COLUMNS
 from ctxjax.config import ModelConfig
+from export.runtime import HEADING_MIN_DISP  # the robot runtime's definition of "not moving"
 
 N_CONTEXT_CLASSES = 3
 
@@ -50,7 +51,6 @@ class MaskedLSTM(nn.Module):
         return h_BxTxH
 
 
-HEADING_MIN_DISP = 1e-9  # [m] a present displacement shorter than this leaves the frame unrotated
 
 
 def heading_frame(disp_Bx2):

@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-FOLDS = ("eth", "hotel", "univ", "zara1", "zara2")
+from eval.benchmark import FOLDS
+
 CV = "constant velocity"
 NETWORKS = ("context-based", "context-free")
 
