@@ -66,6 +66,10 @@ class ModelConfig:
     decoder_hidden: int = 64  # units of the LSTM decoder
     layer_norm: bool = False  # LayerNorm on the concatenated summary before the dense layers
     residual_gate: bool = False  # multiply the predicted offset by a learned per-window factor in (0, 1)
+    # at inference (not in training): the mean of the prediction and the mirrored prediction of the mirrored
+    # scene (y -> -y), which makes the predictor exactly reflection-equivariant; twice the network cost
+    mirror_average: bool = False
+    ensemble: int = 1  # independently initialised and trained networks whose predictions are averaged
 
 
 @dataclass(frozen=True)
@@ -77,6 +81,9 @@ class TrainConfig:
     lr_final: float = 0.01  # final learning rate as a fraction of lr (cosine only)
     batch_size: int = 128  # agent-windows per step
     epochs: int = 6  # passes over the training split
+    # exponential moving average of the weights (0: off); when on, validation, checkpoint selection and
+    # export use the averaged weights. Effective decay min(ema_decay, (1 + step) / (10 + step)) (warm-up)
+    ema_decay: float = 0.0
     # trajectory RMSE in "standardised" per-step target units (near and far horizon weigh alike), or in "metres"
     loss_space: str = "standardised"
     augment: str = "none"  # "rotate": random rotation + reflection of every training window (ctxjax/augment.py)

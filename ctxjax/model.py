@@ -14,6 +14,10 @@ Forward pass for a batch of B agent-windows (T = T_obs, P = T_pred, F features, 
   prediction (B,P,2) = base + rotate_back(gate * (head * tgt_std + tgt_mean)), base = constant-velocity
              extrapolation (residual_cv) or the present position; gate = sigmoid(Dense(1)) of the summary
              after the dense layers (residual_gate), else 1.
+  mirror_average (inference only): the mean of that prediction and the mirrored prediction for the
+             mirrored scene (y -> -y; the network runs once on a batch of 2B); logits averaged alike.
+  ensemble M > 1: M such networks (weights stacked on a leading axis, each trained on its own loss with
+             its own init, dropout and augmentation keys); inference averages their predictions and logits.
 The numpy runtime (export/runtime.py) computes the same function; tests/test_export.py checks it.
 """
 from __future__ import annotations
@@ -87,14 +91,30 @@ def local_inputs(obs_xy, ctx, nbr, frame: str):
     return to_local(rel, cos, sin), ctx, nbr, cos, sin
 
 
+def mirror_xy(v):
+    """The reflection y -> -y of vectors (..., 2)."""
+    return v * jnp.asarray([1.0, -1.0], v.dtype)
+
+
+def mirror_inputs(obs_xy, ctx, nbr):
+    """The inputs of the scene mirrored in y: positions, the y component of every vector feature, neighbours."""
+    for _, j in VECTOR_COLUMNS:  # (dx, dy) -> (dx, -dy), (cos, sin) -> (cos, -sin); scalars are invariant
+        ctx = ctx.at[..., j].multiply(-1.0)
+    if nbr is not None:  # (B, K, 4): relative position and relative velocity
+        nbr = jnp.concatenate([mirror_xy(nbr[..., 0:2]), mirror_xy(nbr[..., 2:4])], axis=-1)
+    return mirror_xy(obs_xy), ctx, nbr
+
+
+def _stack(a, b):
+    return jnp.concatenate([a, b], axis=0)
+
+
 class Predictor(nn.Module):
     cfg: ModelConfig
     t_pred: int
 
-    @nn.compact
     def __call__(self, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None, train: bool = False):
         cfg = self.cfg
-        m = obs_mask[..., None].astype(obs_xy.dtype)  # (B,T,1)
         # zero every padded entry first, so nothing there (even NaN) reaches the network or its gradients
         obs_xy = jnp.where(obs_mask[..., None], obs_xy, 0.0)
         ctx = jnp.where(obs_mask[..., None], ctx, 0.0)
@@ -102,6 +122,22 @@ class Predictor(nn.Module):
         if k:
             nbr_mask = nbr_mask[:, :k]
             nbr = jnp.where(nbr_mask[..., None], nbr[:, :k], 0.0)
+        if not (cfg.mirror_average and not train):
+            return self._forward(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train)
+        # the scene and its mirror image in one batch of 2B; the mirror's prediction is mirrored back
+        b = obs_xy.shape[0]
+        m_xy, m_ctx, m_nbr = mirror_inputs(obs_xy, ctx, nbr if k else None)
+        pred, logits = self._forward(
+            norm, _stack(obs_xy, m_xy), _stack(obs_mask, obs_mask), _stack(ctx, m_ctx),
+            _stack(nbr, m_nbr) if k else None, _stack(nbr_mask, nbr_mask) if k else None, train)
+        return 0.5 * (pred[:b] + mirror_xy(pred[b:])), 0.5 * (logits[:b] + logits[b:])
+
+    @nn.compact
+    def _forward(self, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train):
+        """The network on inputs whose padded entries are zero."""
+        cfg = self.cfg
+        m = obs_mask[..., None].astype(obs_xy.dtype)  # (B,T,1)
+        k = cfg.neighbours
         rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, ctx, nbr if k else None, cfg.frame)
         traj = jnp.concatenate([rel * m, lctx[..., 0:2] * m], axis=-1)  # (B,T,4)
         h = (traj - norm["traj_mean"]) / norm["traj_std"] * m
@@ -155,13 +191,38 @@ def make_model(cfg: ModelConfig, t_pred: int) -> Predictor:
         raise ValueError(f"model decoder must be 'dense' or 'lstm', got {cfg.decoder!r}")
     if cfg.neighbours < 0:
         raise ValueError(f"model neighbours must be >= 0, got {cfg.neighbours}")
+    if cfg.ensemble < 1:
+        raise ValueError(f"model ensemble must be >= 1 (members), got {cfg.ensemble}")
     return Predictor(cfg, t_pred)
 
 
 def init_params(model: Predictor, key, norm, t_obs: int, n_features: int):
+    """The weights of one network, or (cfg.ensemble > 1) of every member stacked on a leading axis."""
     obs_xy = jnp.zeros((1, t_obs, 2))
     mask = jnp.ones((1, t_obs), bool)
     ctx = jnp.zeros((1, t_obs, n_features))
     k = model.cfg.neighbours
     nbr, nbr_mask = jnp.zeros((1, k, 4)), jnp.ones((1, k), bool)
-    return model.init({"params": key}, norm, obs_xy, mask, ctx, nbr, nbr_mask)["params"]
+
+    def one(member_key):
+        return model.init({"params": member_key}, norm, obs_xy, mask, ctx, nbr, nbr_mask)["params"]
+
+    if model.cfg.ensemble == 1:
+        return one(key)
+    return jax.vmap(one)(member_keys(key, model.cfg.ensemble))
+
+
+def member_keys(key, members: int):
+    """The keys of an ensemble's members (init, dropout and augmentation each split this way)."""
+    return jax.random.split(key, members)
+
+
+def predict(model: Predictor, params, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None):
+    """Inference: the network's (pred, logits), or the mean of the members' for an ensemble."""
+    def one(p):
+        return model.apply({"params": p}, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train=False)
+
+    if model.cfg.ensemble == 1:
+        return one(params)
+    pred, logits = jax.vmap(one)(params)
+    return jnp.mean(pred, axis=0), jnp.mean(logits, axis=0)

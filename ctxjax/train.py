@@ -17,7 +17,8 @@ from ctxjax import loss as loss_lib
 from ctxjax import normalize, parallel
 from ctxjax.augment import rotate_reflect
 from ctxjax.config import Config
-from ctxjax.model import init_params, make_model
+from ctxjax.model import init_params, make_model, member_keys
+from ctxjax.model import predict as model_predict
 from data_prep import shards
 
 BATCH_KEYS = ("obs_xy", "obs_mask", "ctx", "fut_xy", "fut_mask", "label")
@@ -89,6 +90,9 @@ class Trainer:
                              f"got {loss_kind!r}, {loss_horizon!r}")
         if cfg.model.neighbours > cfg.data.k_neighbours:
             raise ValueError(f"model.neighbours={cfg.model.neighbours} exceeds data.k_neighbours={cfg.data.k_neighbours}")
+        ema_decay = cfg.train.ema_decay
+        if not 0.0 <= ema_decay < 1.0:
+            raise ValueError(f"train.ema_decay must be in [0, 1), got {ema_decay!r}")
         augment = cfg.train.augment
         if augment not in ("none", "rotate"):
             raise ValueError(f"train.augment must be 'none' or 'rotate', got {augment!r}")
@@ -105,16 +109,28 @@ class Trainer:
             return loss_lib.total_loss(pred, logits, batch, ce_weight, use_ctx, step_scale=scale, kind=loss_kind,
                                        horizon=loss_horizon)
 
+        members = cfg.model.ensemble
+
+        def ensemble_loss(params, norm, batch, key):
+            """The sum of the members' own losses (so each member's gradient is its own); parts averaged."""
+            losses, parts = jax.vmap(loss_fn, in_axes=(0, None, None, 0))(params, norm, batch, member_keys(key, members))
+            return jnp.sum(losses), jax.tree.map(jnp.mean, parts)
+
+        objective = loss_fn if members == 1 else ensemble_loss
+
         def train_step(state, batch, key):
-            """Pure: (state, batch, key) -> (state, metrics)."""
-            (loss, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(state["params"], state["norm"], batch, key)
+            """Pure: (state, batch, key) -> (state, metrics); the reported loss is the members' mean."""
+            (loss, parts), grads = jax.value_and_grad(objective, has_aux=True)(state["params"], state["norm"], batch, key)
             updates, opt_state = self.tx.update(grads, state["opt_state"], state["params"])
             params = optax.apply_updates(state["params"], updates)
             new = dict(state, params=params, opt_state=opt_state, step=state["step"] + 1)
-            return new, {"loss": loss, **parts}
+            if ema_decay:
+                d = ema_weight(ema_decay, state["step"])
+                new["ema_params"] = jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, state["ema_params"], params)
+            return new, {"loss": loss / members, **parts}
 
         def predict(params, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None):
-            return self.model.apply({"params": params}, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train=False)
+            return model_predict(self.model, params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask)
 
         repl, rows = parallel.replicated(self.mesh), parallel.batch_sharding(self.mesh)
         self.train_step = jax.jit(train_step, donate_argnums=0, in_shardings=(repl, rows, repl),
@@ -133,7 +149,12 @@ class Trainer:
             "best_params": jax.tree.map(jnp.copy, params),  # own buffers: the step donates "params"
             "best_val_ade": jnp.asarray(np.inf, jnp.float32),
             "best_step": jnp.asarray(-1, jnp.int32),
+            **({"ema_params": jax.tree.map(jnp.copy, params)} if self.cfg.train.ema_decay else {}),
         }
+
+    def eval_params(self, state):
+        """The weights that are validated, selected and exported: the moving average when train.ema_decay > 0."""
+        return state["ema_params"] if self.cfg.train.ema_decay else state["params"]
 
     def predict(self, params, norm, arrays: dict, batch_size: int = 1024):
         """(pred (N,P,2), logits (N,3)) as numpy, in fixed-size batches (one compilation)."""
@@ -150,8 +171,13 @@ class Trainer:
         return np.concatenate(preds), np.concatenate(logits)
 
 
+def ema_weight(decay: float, step):
+    """The weight of the old average at `step` (0-based): decay, lower during the first steps."""
+    return jnp.minimum(decay, (1.0 + step) / (10.0 + step))
+
+
 def _val_metrics(trainer: Trainer, state, val: dict) -> dict:
-    pred, logits = trainer.predict(state["params"], state["norm"], val)
+    pred, logits = trainer.predict(trainer.eval_params(state), state["norm"], val)
     err = np.linalg.norm(pred - val["fut_xy"], axis=-1)
     m = val["fut_mask"]
     out = {"val_ade": float(np.sum(err * m) / max(m.sum(), 1))}
@@ -248,7 +274,7 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
                 record["time_s"] = round(time.time() - t0, 2)
                 run_sums = {"loss": 0.0, "rmse": 0.0, "ce": 0.0, "n": 0}
                 if record["val_ade"] < float(state["best_val_ade"]):
-                    state = dict(state, best_params=jax.tree.map(jnp.copy, state["params"]),
+                    state = dict(state, best_params=jax.tree.map(jnp.copy, trainer.eval_params(state)),
                                  **parallel.replicate({"best_val_ade": np.asarray(record["val_ade"], np.float32),
                                                        "best_step": np.asarray(step, np.int32)}, mesh))
                 if primary:

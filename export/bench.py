@@ -89,6 +89,7 @@ import numpy as np  # noqa: E402
 
 from ctxjax.config import ModelConfig  # noqa: E402
 from ctxjax.model import init_params, make_model  # noqa: E402
+from ctxjax.model import predict as model_predict  # noqa: E402
 from ctxjax.normalize import STD_FLOOR, trajectory_inputs  # noqa: E402
 from export import features, runtime  # noqa: E402
 
@@ -185,7 +186,7 @@ def _base_network(model: runtime.Model) -> bool:
     """True if the model uses none of the options beyond the base network (torch_network covers only that)."""
     c = model.model_cfg
     return (c["frame"] == "world" and not c["neighbours"] and c["decoder"] == "dense" and not c["layer_norm"]
-            and not c["residual_gate"])
+            and not c["residual_gate"] and not c["mirror_average"] and c["ensemble"] == 1)
 
 
 def _model_config(header: dict) -> ModelConfig:
@@ -212,7 +213,7 @@ def jax_network(model: runtime.Model):
 
     @jax.jit
     def apply(params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask):
-        return flax_model.apply({"params": params}, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train=False)
+        return model_predict(flax_model, params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask)
 
     def fn(obs_xy, obs_mask, ctx, nbr, nbr_mask):
         pred, logits = apply(params, norm, np.asarray(obs_xy, np.float32), obs_mask, np.asarray(ctx, np.float32),

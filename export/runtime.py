@@ -8,14 +8,16 @@ Exported file format (the one definition; `export/writer.py` writes it)
 One `.npz` (a zip of `.npy` arrays, read with allow_pickle=False) holding:
   header                uint8 (bytes,)  UTF-8 JSON, below
   params/<path>         float32         network weights, flax parameter paths joined by "/",
-                                        e.g. params/lstm_0/cell/ii/kernel (D, H), params/dense_0/bias (W,)
+                                        e.g. params/lstm_0/cell/ii/kernel (D, H), params/dense_0/bias (W,);
+                                        (M, ...) for an ensemble of M members (header model.ensemble)
   norm/<name>           float32         standardisation fitted on the training split:
                                         traj_mean, traj_std (4,); ctx_mean, ctx_std (F,); tgt_mean, tgt_std (T_pred, 2);
                                         nbr_mean, nbr_std (4,) (models with neighbours)
 header keys: magic ("CTXJAX-MODEL"), format_version (1), model_kind ("context" | "free"),
   rate_hz, t_obs, t_pred, feature_names, context_classes, clustering {eps, min_samples, vel_weight_s},
   model (ctxjax.config.ModelConfig without dropout: lstm_hidden, lstm_layers, ctx_hidden, ctx_clip,
-  dense_hidden, residual_cv, frame, neighbours, nbr_hidden, decoder, layer_norm, residual_gate; a key absent from
+  dense_hidden, residual_cv, frame, neighbours, nbr_hidden, decoder, layer_norm, residual_gate, mirror_average,
+  ensemble; a key absent from
   an older file takes the value that reproduces the older network), config (the full training
   config), normalisation (the norm/ names), tensors {name: shape}, training_data, git_revision.
 
@@ -30,7 +32,10 @@ neighbours k > 0: the k nearest other people at the present step (relative posit
 decoder "lstm": an LSTM run over the T_pred future steps with the summary as input at every step,
   Dense(2) per step; "dense": one Dense(T_pred * 2). layer_norm: LayerNorm on the summary before
   the dense layers. residual_gate: the offset (metres, model frame) times sigmoid(Dense(1)) of the
-  summary after the dense layers.
+  summary after the dense layers. mirror_average: the mean of the prediction and the mirrored
+  prediction for the mirrored scene (y -> -y in every input vector), logits averaged alike.
+  ensemble M > 1: every params/ tensor has a leading axis of M members; the prediction and logits
+  are the members' mean (inside the mirror average).
 A file with another magic, an unknown format version, missing tensors or a truncated zip is refused
 with ModelFileError naming the file.
 """
@@ -54,7 +59,8 @@ GRID_TOLERANCE = 1e-3  # largest allowed |t * rate - round(t * rate)| [steps]
 HEADING_MIN_DISP = 1e-9  # [m] a present displacement shorter than this leaves the frame unrotated
 LAYER_NORM_EPS = 1e-6  # flax.linen.LayerNorm's default epsilon
 MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "decoder": "dense", "decoder_hidden": 64,
-                  "layer_norm": False, "ctx_clip": None, "residual_gate": False}  # header["model"] keys absent from older files
+                  "layer_norm": False, "ctx_clip": None, "residual_gate": False,
+                  "mirror_average": False, "ensemble": 1}  # header["model"] keys absent from older files
 
 
 class ModelFileError(ValueError):
@@ -137,6 +143,21 @@ def to_world(v, cos, sin):
 
 
 VECTOR_COLUMNS = ((0, 1), (3, 4))  # context feature columns that are 2-D vectors: (dx, dy), (cos, sin) heading
+
+
+MIRROR_XY = np.array([1.0, -1.0])  # the reflection y -> -y
+
+
+def mirror_inputs(obs_xy, ctx, nbr):
+    """The inputs of the scene mirrored in y: positions, the y component of every vector feature, neighbours."""
+    ctx = np.array(ctx, copy=True)
+    for _, j in VECTOR_COLUMNS:  # (dx, dy) -> (dx, -dy), (cos, sin) -> (cos, -sin); scalars are invariant
+        ctx[..., j] *= -1.0
+    return obs_xy * MIRROR_XY, ctx, None if nbr is None else nbr * np.tile(MIRROR_XY, 2)
+
+
+def _stack(a, b):
+    return None if a is None else np.concatenate([a, b], axis=0)
 
 
 def local_inputs(obs_xy, obs_mask, ctx, nbr, frame):
@@ -250,12 +271,19 @@ class Model(object):
         self.net_dtype = np.float32  # LSTM and dense arithmetic, as trained in JAX
         self.model_cfg = dict(MODEL_DEFAULTS, **header["model"])
         self.k_neighbours = int(self.model_cfg["neighbours"])
-        self._lstm = [fuse_lstm(_scope(params, "lstm_{}/cell".format(i)), self.net_dtype)
-                      for i in range(int(header["model"]["lstm_layers"]))]
-        self._decoder = (fuse_lstm(_scope(params, "decoder/cell"), self.net_dtype)
-                         if self.model_cfg["decoder"] == "lstm" else None)
-        self._net = {k: v.astype(self.net_dtype) for k, v in params.items()}
+        self.members = int(self.model_cfg["ensemble"])
+        per_member = ([params] if self.members == 1 else  # an ensemble's tensors are stacked on a leading axis
+                      [{k: v[i] for k, v in params.items()} for i in range(self.members)])
+        self._members = [self._prepare(p) for p in per_member]
         self._frame_cache = {}  # cluster indices of recent frames (features.grid_features' cache)
+
+    def _prepare(self, params):
+        """One network's weights in the runtime's dtype, its LSTM gates fused."""
+        lstm = [fuse_lstm(_scope(params, "lstm_{}/cell".format(i)), self.net_dtype)
+                for i in range(int(self.header["model"]["lstm_layers"]))]
+        decoder = (fuse_lstm(_scope(params, "decoder/cell"), self.net_dtype)
+                   if self.model_cfg["decoder"] == "lstm" else None)
+        return {"lstm": lstm, "decoder": decoder, "net": {k: v.astype(self.net_dtype) for k, v in params.items()}}
 
     @classmethod
     def load(cls, path):
@@ -293,7 +321,6 @@ class Model(object):
         obs_xy (B, T_obs, 2), obs_mask (B, T_obs) bool (True at the present step T_obs-1), ctx (B, T_obs, F);
         nbr (B, K, 4), nbr_mask (B, K) (neighbours(); needed when the model uses K >= model k neighbours).
         """
-        p, nm, mcfg, nd = self._net, self.norm, self.model_cfg, self.net_dtype
         obs_mask = np.asarray(obs_mask, bool)
         mk = obs_mask[..., None]
         obs_xy = np.where(mk, np.asarray(obs_xy, self.dtype), 0.0)
@@ -305,10 +332,32 @@ class Model(object):
                     self.source, k, k))
             nbr_mask = np.asarray(nbr_mask, bool)[:, :k]
             nbr = np.where(nbr_mask[..., None], np.asarray(nbr, self.dtype)[:, :k], 0.0)
-        rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, obs_mask, ctx, nbr if k else None, mcfg["frame"])
+        else:
+            nbr = nbr_mask = None
+        if not self.model_cfg["mirror_average"]:
+            return self._members_mean(obs_xy, obs_mask, ctx, nbr, nbr_mask)
+        b = obs_xy.shape[0]  # the scene and its mirror image in one batch of 2B; the mirror's prediction mirrored back
+        m_xy, m_ctx, m_nbr = mirror_inputs(obs_xy, ctx, nbr)
+        pred, logits = self._members_mean(_stack(obs_xy, m_xy), _stack(obs_mask, obs_mask), _stack(ctx, m_ctx),
+                                          _stack(nbr, m_nbr), _stack(nbr_mask, nbr_mask))
+        return 0.5 * (pred[:b] + pred[b:] * MIRROR_XY), 0.5 * (logits[:b] + logits[b:])
+
+    def _members_mean(self, obs_xy, obs_mask, ctx, nbr, nbr_mask):
+        """The network's (pred, logits), or the mean over an ensemble's members."""
+        outs = [self._forward(m, obs_xy, obs_mask, ctx, nbr, nbr_mask) for m in self._members]
+        if len(outs) == 1:
+            return outs[0]
+        return sum(o[0] for o in outs) / len(outs), sum(o[1] for o in outs) / len(outs)
+
+    def _forward(self, member, obs_xy, obs_mask, ctx, nbr, nbr_mask):
+        """One network (`member`: _prepare's weights) on inputs whose padded entries are zero."""
+        p, nm, mcfg, nd = member["net"], self.norm, self.model_cfg, self.net_dtype
+        mk = obs_mask[..., None]
+        k = self.k_neighbours
+        rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, obs_mask, ctx, nbr, mcfg["frame"])
         traj = np.concatenate([rel * mk, lctx[..., 0:2] * mk], axis=-1)  # (B, T, 4)
         h = ((traj - nm["traj_mean"]) / nm["traj_std"] * mk).astype(nd)
-        for fused in self._lstm:
+        for fused in member["lstm"]:
             h = lstm_layer_fused(fused, h, obs_mask) * mk  # (B, T, H)
         z = h[:, -1, :]
         if self.kind == "context":
@@ -327,9 +376,9 @@ class Model(object):
             z = _layer_norm(p, "layer_norm", z)
         for i in range(len(mcfg["dense_hidden"])):
             z = np.maximum(_dense(p, "dense_{}".format(i), z), 0.0)
-        if self._decoder is not None:
+        if member["decoder"] is not None:
             seq = np.repeat(z[:, None, :], self.t_pred, axis=1)
-            hd = lstm_layer_fused(self._decoder, seq, np.ones(seq.shape[:2], bool))  # (B, P, Hd)
+            hd = lstm_layer_fused(member["decoder"], seq, np.ones(seq.shape[:2], bool))  # (B, P, Hd)
             out = _dense(p, "traj_head", hd).astype(self.dtype)
         else:
             out = _dense(p, "traj_head", z).astype(self.dtype).reshape(-1, self.t_pred, 2)

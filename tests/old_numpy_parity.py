@@ -37,7 +37,8 @@ NUMPY_VERSIONS = ("1.24.4", "1.23.5")  # the first that installs is used; the re
 CHILD_TIMEOUT_S = 120
 MODELS = {"context": {"kind": "context"}, "free": {"kind": "free"},  # the smoke models, and one with every option
           "options": {"kind": "context", "frame": "heading", "neighbours": 3, "decoder": "lstm", "decoder_hidden": 8,
-                      "nbr_hidden": 8, "layer_norm": True, "residual_gate": True}}
+                      "nbr_hidden": 8, "layer_norm": True, "residual_gate": True, "mirror_average": True,
+                      "ensemble": 2}}
 
 CHILD = r'''
 import sys

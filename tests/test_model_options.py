@@ -9,13 +9,14 @@ import pytest
 
 from ctxjax import loss as loss_lib
 from ctxjax import normalize
+from ctxjax.model import init_params, member_keys
 from ctxjax.train import Trainer, batch_slice
 from export import runtime
 from export.writer import export_model
 
 TOL = 1e-5
 ALL_ON = dict(frame="heading", neighbours=3, decoder="lstm", decoder_hidden=8, nbr_hidden=8, layer_norm=True,
-              residual_gate=True)
+              residual_gate=True, mirror_average=True, ensemble=2)
 
 
 def _trained(cfg, arrays, meta, steps=3):
@@ -119,6 +120,72 @@ def test_heading_frame_makes_the_model_rotation_equivariant(smoke_cfg, smoke_spl
     p, _ = wtrainer.predict(wstate["params"], wstate["norm"], sub)
     p_r, _ = wtrainer.predict(wstate["params"], wstate["norm"], rot)
     assert np.max(np.abs(p_r - _rotate(p, theta))) > 1e-3
+
+
+def _mirror(w):
+    out = dict(w, obs_xy=w["obs_xy"] * np.float32([1, -1]), fut_xy=w["fut_xy"] * np.float32([1, -1]),
+               nbr=w["nbr"] * np.float32([1, -1, 1, -1]))
+    ctx = w["ctx"].copy()
+    for _, j in runtime.VECTOR_COLUMNS:
+        ctx[..., j] *= -1
+    out["ctx"] = ctx
+    return out
+
+
+def test_mirror_average_is_the_mean_of_the_two_passes_and_reflection_equivariant(smoke_cfg, smoke_splits):
+    """mirror_average = (f(x) + M f(Mx)) / 2 with the same weights; mirroring the scene then mirrors the
+    prediction exactly, which the plain network (trained with reflections, but not exactly symmetric) does not."""
+    arrays, meta = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, frame="heading", neighbours=3))
+    trainer, state = _trained(cfg, arrays, meta)
+    mcfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, mirror_average=True))
+    mtrainer = Trainer(mcfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
+    sub = {k: v[:200] for k, v in arrays.items()}
+    params, norm = state["params"], state["norm"]
+    p, lg = trainer.predict(params, norm, sub)
+    q, lq = trainer.predict(params, norm, _mirror(sub))
+    avg, avg_lg = mtrainer.predict(params, norm, sub)
+    assert np.max(np.abs(avg - 0.5 * (p + q * np.float32([1, -1])))) < 1e-5
+    assert np.max(np.abs(avg_lg - 0.5 * (lg + lq))) < 1e-5
+    assert np.max(np.abs(avg - p)) > 1e-4  # the average is not the plain prediction
+    avg_m, avg_lm = mtrainer.predict(params, norm, _mirror(sub))
+    assert np.max(np.abs(avg_m - avg * np.float32([1, -1]))) < 1e-5
+    assert np.max(np.abs(avg_lm - avg_lg)) < 1e-5
+    assert np.max(np.abs(q - p * np.float32([1, -1]))) > 1e-4
+    # training ignores the option: the same loss and gradients as the plain model
+    batch = batch_slice(arrays, np.arange(16), 16)
+    _, m1 = trainer.train_step(jax.tree.map(jnp.copy, state), batch, jax.random.PRNGKey(7))
+    _, m2 = mtrainer.train_step(jax.tree.map(jnp.copy, state), batch, jax.random.PRNGKey(7))
+    assert float(m1["loss"]) == float(m2["loss"])
+
+
+def test_ensemble_is_the_mean_of_its_members_each_trained_on_its_own_loss(smoke_cfg, smoke_splits):
+    """An ensemble of 2: init, one train step and the prediction equal those of two single networks run with
+    the members' keys (the runtime's average is covered by the parity test above)."""
+    arrays, meta = smoke_splits["train"]
+    single = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, frame="heading", neighbours=3),
+                                 train=dataclasses.replace(smoke_cfg.train, augment="rotate", loss="ade"))
+    ens = dataclasses.replace(single, model=dataclasses.replace(single.model, ensemble=2))
+    t_obs, t_pred, n_feat = meta["t_obs"], meta["t_pred"], len(meta["feature_names"])
+    t1, t2 = Trainer(single, t_obs, t_pred, n_feat), Trainer(ens, t_obs, t_pred, n_feat)
+    norm = normalize.fit_for(arrays, single.model)  # numpy: every state gets its own buffers (the step donates them)
+    batch = batch_slice(arrays, np.arange(32), 32)
+    key = jax.random.PRNGKey(5)
+    s2, m2 = t2.train_step(t2.init_state(norm), batch, key)
+    init_key = jax.random.fold_in(jax.random.PRNGKey(single.train.seed), 0)  # Trainer.init_state's
+    losses, preds = [], []
+    for i, (k_init, k_step) in enumerate(zip(member_keys(init_key, 2), member_keys(key, 2))):
+        params = init_params(t1.model, k_init, jax.tree.map(jnp.asarray, norm), t_obs, n_feat)
+        s1, m1 = t1.train_step(dict(t1.init_state(norm), params=params, opt_state=t1.tx.init(params)), batch, k_step)
+        member = jax.tree.map(lambda a, i=i: a[i], s2["params"])
+        for a, b in zip(jax.tree_util.tree_leaves(member), jax.tree_util.tree_leaves(s1["params"])):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+        losses.append(float(m1["loss"]))
+        preds.append(t1.predict(s1["params"], norm, arrays)[0])
+    assert abs(float(m2["loss"]) - np.mean(losses)) < 1e-5
+    p_ens, _ = t2.predict(s2["params"], norm, arrays)
+    assert np.max(np.abs(p_ens - 0.5 * (preds[0] + preds[1]))) < 1e-5
+    assert np.max(np.abs(preds[0] - preds[1])) > 1e-4  # the members differ
 
 
 def test_ade_loss_and_final_horizon_hand_computed():

@@ -69,6 +69,27 @@ def test_one_train_step_lowers_loss_on_its_batch(smoke_cfg, smoke_splits):
     assert all(np.isfinite(losses)) and losses[-1] < losses[0]
 
 
+def test_ema_of_the_weights_by_hand(smoke_cfg, smoke_splits):
+    """ema_params after 3 steps equals the recursion computed here from the raw weights of each step."""
+    arrays, _ = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg, train=dataclasses.replace(smoke_cfg.train, ema_decay=0.5, lr=3e-3))
+    tr = Trainer(cfg, arrays["obs_xy"].shape[1], arrays["fut_xy"].shape[1], arrays["ctx"].shape[2])
+    state = tr.init_state(normalize.fit(arrays, cfg.model.residual_cv))
+    ema = jax.tree.map(np.asarray, state["params"])
+    assert tr.eval_params(state) is state["ema_params"]
+    for step in range(3):
+        state, _ = tr.train_step(state, _batch(arrays, 16), jax.random.PRNGKey(step))
+        d = min(0.5, (1 + step) / (10 + step))  # warm-up: 0.1, 0.18, 0.25
+        ema = jax.tree.map(lambda e, p, d=d: d * e + (1 - d) * np.asarray(p), ema, state["params"])
+    for a, b in zip(_leaves(ema), _leaves(state["ema_params"])):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+    assert max(np.max(np.abs(a - b)) for a, b in zip(_leaves(state["params"]), _leaves(state["ema_params"]))) > 1e-5
+    plain = Trainer(smoke_cfg, arrays["obs_xy"].shape[1], arrays["fut_xy"].shape[1], arrays["ctx"].shape[2])
+    assert "ema_params" not in plain.init_state(normalize.fit(arrays, True))
+    with pytest.raises(ValueError, match="ema_decay"):
+        Trainer(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, ema_decay=1.0)), 8, 12, 10)
+
+
 def _leaves(tree):
     return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
 
@@ -83,9 +104,12 @@ def test_checkpoint_restore_gives_identical_parameters(tmp_path, smoke_cfg, smok
         np.testing.assert_array_equal(a, b)
 
 
-def test_interrupted_then_resumed_equals_uninterrupted(tmp_path, smoke_cfg, smoke_splits):
+@pytest.mark.parametrize("ema_decay", [0.0, 0.9], ids=["plain", "ema"])
+def test_interrupted_then_resumed_equals_uninterrupted(tmp_path, smoke_cfg, smoke_splits, ema_decay):
     (tr, _), (va, _) = smoke_splits["train"], smoke_splits["val"]
+    smoke_cfg = dataclasses.replace(smoke_cfg, train=dataclasses.replace(smoke_cfg.train, ema_decay=ema_decay))
     full = train(smoke_cfg, tr, va, tmp_path / "full", progress=False)
+    assert ("ema_params" in full) == bool(ema_decay)
     total = int(full["step"])
     stop = total // 2 + 1  # mid-epoch, not on a checkpoint interval
     part = train(smoke_cfg, tr, va, tmp_path / "resumed", stop_at_step=stop, progress=False)
