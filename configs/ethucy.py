@@ -13,17 +13,19 @@ train/ folder, checkpoint selection on val/, and the test/ folder is read in the
   model.decoder="lstm"    an LSTM over the 12 future steps instead of one dense layer
   train.loss="ade"        mean Euclidean error (in standardised per-step units), not the RMSE
   train.augment="rotate"  random rotation and reflection of every training window
+  model.mirror_average    at inference, the mean of the prediction and of the mirrored prediction for
+                          the mirrored scene (validation and test alike)
 
 Expected (AVG ADE/FDE [m], mean of train.seed 0, 1, 2 with +- half the range; `--seed N`; each
-seed about 16 min on 2 CPU cores): constant velocity 0.520/1.141, context-based
-0.482/1.039 +- 0.004/0.012, context-free 0.488/1.061 +- 0.002/0.004; every scene at or below
-constant velocity (per scene: README). The issue's target 0.47/1.03 is not reached (0.012/0.009 short)
-and 0.44/0.86 is 0.042/0.179 away.
+seed about 15 min on 2 CPU cores): constant velocity 0.520/1.141, context-based
+0.476/1.027 +- 0.003/0.008, context-free 0.485/1.054 +- 0.002/0.004; every scene at or below
+constant velocity (per scene: README). The issue's target 0.47/1.03 is met on FDE, not on ADE
+(0.006 short), and 0.44/0.86 is 0.036/0.167 away. Numpy runtime: 3.6 ms per tick at 20 people.
 """
 from ctxjax.config import Config, DataConfig, ModelConfig, TrainConfig
 
 
 def get_config() -> Config:
     return Config(data=DataConfig(source="eth_ucy", options={"fold": "eth"}, test_windows="standard"),
-                  model=ModelConfig(frame="heading", neighbours=8, decoder="lstm"),
+                  model=ModelConfig(frame="heading", neighbours=8, decoder="lstm", mirror_average=True),
                   train=TrainConfig(augment="rotate", loss="ade"))

@@ -306,8 +306,11 @@ def torch_network(model: runtime.Model):
 
 def matmul_floor(model: runtime.Model, n: int):
     """fn() doing only the network's matrix products for n people, float64 numpy, into preallocated buffers:
-    per LSTM layer and step x_s @ W (D, 4H) and h @ U (H, 4H), then the dense layers and the heads."""
-    p, mcfg = model.params, model.header["model"]
+    per LSTM layer and step x_s @ W (D, 4H) and h @ U (H, 4H), then the dense layers and the heads; repeated
+    for every network pass (each member of an ensemble, twice with mirror averaging)."""
+    mcfg = model.model_cfg
+    passes = model.members * (2 if mcfg["mirror_average"] else 1)
+    p = model.params if model.members == 1 else {k: v[0] for k, v in model.params.items()}  # one member's shapes
     rng = np.random.default_rng(0)
     t_obs = model.t_obs
     lstm = []
@@ -326,12 +329,13 @@ def matmul_floor(model: runtime.Model, n: int):
         dense.append((rng.standard_normal((n, kern.shape[0])), kern, np.empty((n, kern.shape[1]))))
 
     def fn():
-        for w, u, xs, h, bx, bh in lstm:
-            for x in xs:
-                np.matmul(x, w, out=bx)
-                np.matmul(h, u, out=bh)
-        for a, kern, out in dense:
-            np.matmul(a, kern, out=out)
+        for _ in range(passes):
+            for w, u, xs, h, bx, bh in lstm:
+                for x in xs:
+                    np.matmul(x, w, out=bx)
+                    np.matmul(h, u, out=bh)
+            for a, kern, out in dense:
+                np.matmul(a, kern, out=out)
 
     return fn
 
