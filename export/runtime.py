@@ -17,8 +17,7 @@ header keys: magic ("CTXJAX-MODEL"), format_version (1), model_kind ("context" |
   rate_hz, t_obs, t_pred, feature_names, context_classes, clustering {eps, min_samples, vel_weight_s},
   model (ctxjax.config.ModelConfig without dropout: lstm_hidden, lstm_layers, ctx_hidden, ctx_clip,
   dense_hidden, residual_cv, frame, neighbours, nbr_hidden, decoder, layer_norm, residual_gate, mirror_average,
-  ensemble; a key absent from
-  an older file takes the value that reproduces the older network), config (the full training
+  ensemble; a key absent from an older file takes the value that reproduces the older network), config (the full training
   config), normalisation (the norm/ names), tensors {name: shape}, training_data, git_revision.
 
 The forward pass (Model.predict; the same as ctxjax/model.py, tested to 1e-5)
@@ -344,17 +343,19 @@ class Model(object):
 
     def _members_mean(self, obs_xy, obs_mask, ctx, nbr, nbr_mask):
         """The network's (pred, logits), or the mean over an ensemble's members."""
-        outs = [self._forward(m, obs_xy, obs_mask, ctx, nbr, nbr_mask) for m in self._members]
+        local = local_inputs(obs_xy, obs_mask, ctx, nbr, self.model_cfg["frame"])  # shared by the members
+        outs = [self._forward(m, obs_xy, obs_mask, ctx, nbr_mask, local) for m in self._members]
         if len(outs) == 1:
             return outs[0]
         return sum(o[0] for o in outs) / len(outs), sum(o[1] for o in outs) / len(outs)
 
-    def _forward(self, member, obs_xy, obs_mask, ctx, nbr, nbr_mask):
-        """One network (`member`: _prepare's weights) on inputs whose padded entries are zero."""
+    def _forward(self, member, obs_xy, obs_mask, ctx, nbr_mask, local):
+        """One network (`member`: _prepare's weights) on inputs whose padded entries are zero; `local`:
+        local_inputs() of them."""
         p, nm, mcfg, nd = member["net"], self.norm, self.model_cfg, self.net_dtype
         mk = obs_mask[..., None]
         k = self.k_neighbours
-        rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, obs_mask, ctx, nbr, mcfg["frame"])
+        rel, lctx, lnbr, cos, sin = local
         traj = np.concatenate([rel * mk, lctx[..., 0:2] * mk], axis=-1)  # (B, T, 4)
         h = ((traj - nm["traj_mean"]) / nm["traj_std"] * mk).astype(nd)
         for fused in member["lstm"]:
