@@ -122,7 +122,7 @@ class Predictor(nn.Module):
         if k:
             nbr_mask = nbr_mask[:, :k]
             nbr = jnp.where(nbr_mask[..., None], nbr[:, :k], 0.0)
-        if not (cfg.mirror_average and not train):
+        if train or not cfg.mirror_average:  # mirror averaging is for inference only
             return self._forward(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train)
         # the scene and its mirror image in one batch of 2B; the mirror's prediction is mirrored back
         b = obs_xy.shape[0]
