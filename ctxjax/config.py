@@ -89,6 +89,7 @@ class TrainConfig:
     augment: str = "none"  # "rotate": random rotation + reflection of every training window (ctxjax/augment.py)
     loss: str = "rmse"  # "rmse": root of the mean squared error over valid steps; "ade": mean Euclidean error
     loss_horizon: str = "full"  # "full": every future step; "final": the last step only
+    loss_final_weight: float = 0.0  # "full" only: add this times the last step's error to the loss (0: off)
     ce_weight: float = 0.1  # weight of the context cross-entropy against the trajectory RMSE [1/m]
     checkpoint_every: int = 200  # steps between checkpoints (and at every epoch end)
     seed: int = 0  # parameter init, dropout and shuffling all derive from this key

@@ -28,21 +28,27 @@ def masked_cross_entropy(logits_Bx3, label_B, weight_B):
 
 
 def total_loss(pred, logits, batch, ce_weight: float, use_context_head: bool, step_scale=None, kind: str = "rmse",
-               horizon: str = "full"):
+               horizon: str = "full", final_weight: float = 0.0):
     """(loss, parts). batch["weight"] is 0 for rows that pad a batch; their steps are masked out too.
 
     step_scale (P, 2), if given, divides the error of every step and coordinate first (the error is
     then in standardised target units, which weights the near horizon as much as the far one);
     without it the error is in metres. kind "rmse": root of the mean squared error over valid steps;
     "ade": mean Euclidean error. horizon "final": only the last step counts (where it is valid).
+    final_weight > 0 (horizon "full" only) adds final_weight times the same error over the last step
+    alone, weighting the far end of the horizon more without losing the other steps' supervision.
     parts["rmse"] is the trajectory term whichever kind it is.
     """
     fut_mask = batch["fut_mask"] & (batch["weight"][:, None] > 0)
+    last_step = (jnp.arange(fut_mask.shape[1]) == fut_mask.shape[1] - 1)[None, :]
     if horizon == "final":
-        fut_mask = fut_mask & (jnp.arange(fut_mask.shape[1]) == fut_mask.shape[1] - 1)[None, :]
+        fut_mask = fut_mask & last_step
     fut = jnp.where(fut_mask[..., None], batch["fut_xy"], 0.0)
     if step_scale is not None:
         pred, fut = pred / step_scale, fut / step_scale
-    term = masked_rmse(pred, fut, fut_mask) if kind == "rmse" else masked_mean_distance(pred, fut, fut_mask)
+    error = masked_rmse if kind == "rmse" else masked_mean_distance
+    term = error(pred, fut, fut_mask)
+    if final_weight and horizon == "full":
+        term = term + final_weight * error(pred, fut, fut_mask & last_step)
     ce = masked_cross_entropy(logits, batch["label"], batch["weight"]) if use_context_head else jnp.zeros(())
     return term + ce_weight * ce, {"rmse": term, "ce": ce}

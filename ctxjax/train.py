@@ -88,6 +88,10 @@ class Trainer:
         if loss_kind not in ("rmse", "ade") or loss_horizon not in ("full", "final"):
             raise ValueError(f"train.loss must be 'rmse' or 'ade' and train.loss_horizon 'full' or 'final', "
                              f"got {loss_kind!r}, {loss_horizon!r}")
+        final_weight = cfg.train.loss_final_weight
+        if final_weight < 0 or (final_weight and loss_horizon != "full"):
+            raise ValueError(f"train.loss_final_weight must be >= 0 and needs train.loss_horizon 'full', "
+                             f"got {final_weight!r} with {loss_horizon!r}")
         if cfg.model.neighbours > cfg.data.k_neighbours:
             raise ValueError(f"model.neighbours={cfg.model.neighbours} exceeds data.k_neighbours={cfg.data.k_neighbours}")
         ema_decay = cfg.train.ema_decay
@@ -107,7 +111,7 @@ class Trainer:
             )
             scale = norm["tgt_std"] if loss_space == "standardised" else None
             return loss_lib.total_loss(pred, logits, batch, ce_weight, use_ctx, step_scale=scale, kind=loss_kind,
-                                       horizon=loss_horizon)
+                                       horizon=loss_horizon, final_weight=final_weight)
 
         members = cfg.model.ensemble
 

@@ -54,6 +54,33 @@ def test_masked_rmse_by_hand():
     assert float(loss_lib.masked_rmse(pred, fut, jnp.array([[True, False]]))) == pytest.approx(5.0, rel=1e-6)
 
 
+def test_final_step_weight_by_hand():
+    # one window, 3 future steps with errors 3, 4 (last valid step: 4) and a padded third step
+    pred = jnp.array([[[3.0, 0.0], [0.0, 4.0], [9.0, 9.0]]])
+    batch = {"fut_xy": jnp.zeros((1, 3, 2)), "fut_mask": jnp.array([[True, True, False]]), "weight": jnp.ones(1),
+             "label": jnp.zeros(1, jnp.int32)}
+    logits = jnp.zeros((1, 3))
+
+    def traj(**kw):
+        return float(loss_lib.total_loss(pred, logits, batch, 0.1, False, kind="ade", **kw)[0])
+
+    assert traj() == pytest.approx(3.5, rel=1e-6)  # mean of 3 and 4
+    # the "last step" is the horizon's last one (padded here), so the extra term has no valid step
+    assert traj(final_weight=2.0) == pytest.approx(3.5, rel=1e-6)
+    batch["fut_mask"] = jnp.array([[True, True, True]])
+    pred = pred.at[0, 2].set(jnp.array([6.0, 8.0]))  # error 10 at the last step
+    assert traj() == pytest.approx(17.0 / 3, rel=1e-6)
+    assert traj(final_weight=0.5) == pytest.approx(17.0 / 3 + 0.5 * 10.0, rel=1e-6)
+    assert traj(horizon="final") == pytest.approx(10.0, rel=1e-6)
+
+
+@pytest.mark.parametrize("train_kw", [{"loss_final_weight": -1.0}, {"loss_final_weight": 1.0, "loss_horizon": "final"}])
+def test_final_step_weight_is_checked(smoke_cfg, train_kw):
+    cfg = dataclasses.replace(smoke_cfg, train=dataclasses.replace(smoke_cfg.train, **train_kw))
+    with pytest.raises(ValueError, match="loss_final_weight"):
+        Trainer(cfg, 8, 12, 10)
+
+
 def test_one_train_step_lowers_loss_on_its_batch(smoke_cfg, smoke_splits):
     arrays, _ = smoke_splits["train"]
     cfg = dataclasses.replace(smoke_cfg, train=dataclasses.replace(smoke_cfg.train, lr=3e-3))
