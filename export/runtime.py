@@ -13,7 +13,9 @@ One `.npz` (a zip of `.npy` arrays, read with allow_pickle=False) holding:
   norm/<name>           float32         standardisation fitted on the training split:
                                         traj_mean, traj_std (4,); ctx_mean, ctx_std (F,); tgt_mean, tgt_std (T_pred, 2);
                                         nbr_mean, nbr_std (4,) (models with neighbours)
-header keys: magic ("CTXJAX-MODEL"), format_version (1), model_kind ("context" | "free"),
+header keys: magic ("CTXJAX-MODEL"), format_version (1: the plain network, every model option below
+  at its MODEL_DEFAULTS value; 2: any option set; the writer writes the lowest that describes the
+  file, so that a runtime reading version 1 only refuses a file it would compute wrongly), model_kind ("context" | "free"),
   rate_hz, t_obs, t_pred, feature_names, context_classes, clustering {eps, min_samples, vel_weight_s},
   model (ctxjax.config.ModelConfig without dropout: lstm_hidden, lstm_layers, ctx_hidden, ctx_clip,
   dense_hidden, residual_cv, frame, neighbours, nbr_hidden, decoder, layer_norm, residual_gate, mirror_average,
@@ -51,7 +53,7 @@ except ImportError:  # pragma: no cover - exercised on the robot only
     import features  # type: ignore
 
 MAGIC = "CTXJAX-MODEL"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # the newest format this runtime reads (it reads every version from 1)
 GRID_TOLERANCE = 1e-3  # largest allowed |t * rate - round(t * rate)| [steps]
 
 
@@ -60,6 +62,12 @@ LAYER_NORM_EPS = 1e-6  # flax.linen.LayerNorm's default epsilon
 MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "decoder": "dense", "decoder_hidden": 64,
                   "layer_norm": False, "ctx_clip": None, "residual_gate": False,
                   "mirror_average": False, "ensemble": 1}  # header["model"] keys absent from older files
+
+
+def format_version_for(model):
+    """The lowest format version that describes a file with header["model"] `model`: 1 when every
+    option has its MODEL_DEFAULTS value (the network the first runtimes compute), else 2."""
+    return 1 if all(model.get(k, v) == v for k, v in MODEL_DEFAULTS.items()) else 2
 
 
 class ModelFileError(ValueError):
@@ -300,9 +308,10 @@ class Model(object):
             raise ModelFileError("{}: header is not valid JSON ({})".format(path, e)) from None
         if header.get("magic") != MAGIC:
             raise ModelFileError("{}: magic {!r}, expected {!r}".format(path, header.get("magic"), MAGIC))
-        if header.get("format_version") != FORMAT_VERSION:
-            raise ModelFileError("{}: format version {!r} is not supported (this runtime reads {})".format(
-                path, header.get("format_version"), FORMAT_VERSION))
+        version = header.get("format_version")
+        if not isinstance(version, int) or isinstance(version, bool) or not 1 <= version <= FORMAT_VERSION:
+            raise ModelFileError("{}: format version {!r} is not supported (this runtime reads 1 to {})".format(
+                path, version, FORMAT_VERSION))
         missing = [n for n in header.get("tensors", {}) if n not in data]
         if missing:
             raise ModelFileError("{}: tensors missing: {}".format(path, missing[:5]))

@@ -37,9 +37,10 @@ def export_model(path: str | Path, cfg: Config, params, norm, meta: dict, traini
     path = Path(path)
     tensors = {**flatten(params, "params"), **flatten(norm, "norm")}
     prep = meta.get("prep", {})
+    model = {k: v for k, v in dataclasses.asdict(cfg.model).items() if k != "dropout"}
     header = {
         "magic": runtime.MAGIC,
-        "format_version": runtime.FORMAT_VERSION,
+        "format_version": runtime.format_version_for(model),
         "model_kind": cfg.model.kind,
         "rate_hz": meta["rate_hz"],
         "t_obs": meta["t_obs"],
@@ -52,7 +53,7 @@ def export_model(path: str | Path, cfg: Config, params, norm, meta: dict, traini
             "vel_weight_s": prep.get("cluster_vel_weight_s", cfg.data.cluster_vel_weight_s),
         },
         "min_obs": prep.get("min_obs", cfg.data.min_obs),
-        "model": {k: v for k, v in dataclasses.asdict(cfg.model).items() if k != "dropout"},
+        "model": model,
         "config": dataclasses.asdict(cfg),
         "normalisation": sorted(k for k in tensors if k.startswith("norm/")),
         "tensors": {k: list(v.shape) for k, v in tensors.items()},

@@ -1,6 +1,7 @@
 """Export and the numpy runtime: parity with JAX (windows and raw tracks), refusal of bad files."""
 import dataclasses
 import json
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -72,7 +73,7 @@ def test_header_describes_the_model(exported):
     with np.load(path, allow_pickle=False) as z:
         header = json.loads(bytes(z["header"]).decode())
         names = set(z.files)
-    assert header["magic"] == runtime.MAGIC and header["format_version"] == runtime.FORMAT_VERSION
+    assert header["magic"] == runtime.MAGIC and header["format_version"] == 1  # no model option: the plain network
     assert header["model_kind"] == kind and header["training_data"] == "smoke"
     assert set(header["tensors"]) | {"header"} == names
     assert {"norm/traj_mean", "norm/tgt_std", "norm/ctx_mean"} <= names
@@ -91,9 +92,13 @@ def _rewrite_header(src, dst, **changes):
 
 def test_runtime_refuses_bad_files(exported, tmp_path):
     _, _, _, path = exported
-    _rewrite_header(path, tmp_path / "v2.npz", format_version=2)
-    with pytest.raises(runtime.ModelFileError, match=r"v2\.npz: format version 2 is not supported"):
-        runtime.Model.load(tmp_path / "v2.npz")
+    for version in (runtime.FORMAT_VERSION + 1, 0, "2", None):
+        _rewrite_header(path, tmp_path / "v.npz", format_version=version)
+        with pytest.raises(runtime.ModelFileError, match=r"v\.npz: format version {} is not supported".format(
+                re.escape(repr(version)))):
+            runtime.Model.load(tmp_path / "v.npz")
+    _rewrite_header(path, tmp_path / "v2.npz", format_version=2)  # every version up to FORMAT_VERSION is read
+    assert runtime.Model.load(tmp_path / "v2.npz").header["format_version"] == 2
     _rewrite_header(path, tmp_path / "magic.npz", magic="SOMETHING")
     with pytest.raises(runtime.ModelFileError, match=r"magic\.npz: magic 'SOMETHING'"):
         runtime.Model.load(tmp_path / "magic.npz")
@@ -153,3 +158,12 @@ def test_runtime_matches_jax_with_clipped_context_inputs(tmp_path, smoke_cfg, sm
     unclipped = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, ctx_clip=None))
     pred_u, _ = Trainer(unclipped, meta["t_obs"], meta["t_pred"], 10).predict(state["params"], state["norm"], arrays)
     assert np.max(np.abs(pred_u - pred_j)) > 1e-4
+
+
+def test_format_version_is_the_lowest_that_describes_the_file():
+    assert runtime.format_version_for({}) == 1 and runtime.format_version_for(dict(runtime.MODEL_DEFAULTS)) == 1
+    changed = {"frame": "heading", "neighbours": 2, "nbr_hidden": 16, "decoder": "lstm", "decoder_hidden": 8,
+               "layer_norm": True, "ctx_clip": 3.0, "residual_gate": True, "mirror_average": True, "ensemble": 2}
+    assert set(changed) == set(runtime.MODEL_DEFAULTS), "a new model option needs a version rule"
+    for key, value in changed.items():
+        assert runtime.format_version_for({**runtime.MODEL_DEFAULTS, key: value}) == 2, key

@@ -41,6 +41,7 @@ def test_runtime_matches_jax_with_model_options(tmp_path, smoke_cfg, smoke_split
     path = export_model(tmp_path / "m.npz", cfg, state["params"], state["norm"], meta)
     pred_j, logits_j = trainer.predict(state["params"], state["norm"], arrays)
     model = runtime.Model.load(path)
+    assert model.header["format_version"] == 2  # a runtime that reads version 1 only refuses it
     pred_n, logits_n = model.predict_windows(arrays)
     assert (~arrays["obs_mask"]).any() and (~arrays["nbr_mask"]).any(), "parity must cover padding"
     assert np.max(np.abs(pred_n - pred_j)) <= TOL
