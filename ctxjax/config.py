@@ -62,6 +62,9 @@ class ModelConfig:
     frame: str = "world"  # "world", or "heading": inputs and outputs rotated to the present heading
     neighbours: int = 0  # k nearest other people at the present step fed to the model (0: none; <= data.k_neighbours)
     nbr_hidden: int = 32  # units of the two dense layers of the neighbour encoder
+    # add to every neighbour's inputs its distance, the time of closest approach under constant velocity
+    # (clipped to the horizon) and the distance then (export.runtime.interaction)
+    nbr_interaction: bool = False
     decoder: str = "dense"  # trajectory head: "dense" (one Dense(T_pred*2)) or "lstm" (an LSTM over the future steps)
     decoder_hidden: int = 64  # units of the LSTM decoder
     layer_norm: bool = False  # LayerNorm on the concatenated summary before the dense layers

@@ -28,7 +28,10 @@ import jax.numpy as jnp
 
 from ctxjax.augment import VECTOR_COLUMNS
 from ctxjax.config import ModelConfig
-from export.runtime import HEADING_MIN_DISP  # the robot runtime's definition of "not moving"
+from export.runtime import (
+    HEADING_MIN_DISP,  # the robot runtime's definition of "not moving"
+    neighbour_inputs,  # one definition for JAX and the robot (array module passed in)
+)
 
 N_CONTEXT_CLASSES = 3
 
@@ -154,7 +157,8 @@ class Predictor(nn.Module):
             z = jnp.concatenate([z, c], axis=-1)
         if k:
             nm = nbr_mask[..., None].astype(obs_xy.dtype)  # (B,K,1)
-            e = (lnbr - norm["nbr_mean"]) / norm["nbr_std"] * nm
+            e = neighbour_inputs(lnbr, self.t_pred, cfg.nbr_interaction, jnp)  # (B,K,4 or 7)
+            e = (e - norm["nbr_mean"]) / norm["nbr_std"] * nm
             e = nn.relu(nn.Dense(cfg.nbr_hidden, name="nbr_dense_0")(e))
             e = nn.relu(nn.Dense(cfg.nbr_hidden, name="nbr_dense_1")(e)) * nm
             z = jnp.concatenate([z, jnp.max(e, axis=1)], axis=-1)  # ReLU >= 0: absent slots (0) never win

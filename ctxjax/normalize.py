@@ -34,7 +34,7 @@ def base_prediction(obs_xy: np.ndarray, ctx: np.ndarray, t_pred: int, residual_c
     return last[:, None, :] + steps * ctx[:, -1, None, 0:2]
 
 
-def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 0) -> dict:
+def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 0, nbr_interaction: bool = False) -> dict:
     """Statistics of the training split: trajectory inputs, context features and targets (future - base),
     all in the model's frame (export.runtime.local_inputs); with neighbours > 0 also the neighbour inputs."""
     obs_mask, fut_mask = train["obs_mask"], train["fut_mask"]
@@ -58,10 +58,11 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
         "tgt_mean": tgt_mean, "tgt_std": tgt_std,  # (T_pred, 2)
     }
     if neighbours:
-        out["nbr_mean"], out["nbr_std"] = _mean_std(lnbr, nbr_mask[..., None], (0, 1))  # (4,)
+        e = runtime.neighbour_inputs(lnbr, fut_mask.shape[1], nbr_interaction)
+        out["nbr_mean"], out["nbr_std"] = _mean_std(e, nbr_mask[..., None], (0, 1))  # (4,), or (7,) with interaction
     return out
 
 
 def fit_for(train: dict, model_cfg) -> dict:
     """fit() with the frame, residual and neighbours of a ctxjax.config.ModelConfig."""
-    return fit(train, model_cfg.residual_cv, model_cfg.frame, model_cfg.neighbours)
+    return fit(train, model_cfg.residual_cv, model_cfg.frame, model_cfg.neighbours, model_cfg.nbr_interaction)

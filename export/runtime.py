@@ -18,7 +18,7 @@ header keys: magic ("CTXJAX-MODEL"), format_version (1: the plain network, every
   file, so that a runtime reading version 1 only refuses a file it would compute wrongly), model_kind ("context" | "free"),
   rate_hz, t_obs, t_pred, feature_names, context_classes, clustering {eps, min_samples, vel_weight_s},
   model (ctxjax.config.ModelConfig without dropout: lstm_hidden, lstm_layers, ctx_hidden, ctx_clip,
-  dense_hidden, residual_cv, frame, neighbours, nbr_hidden, decoder, layer_norm, residual_gate, mirror_average,
+  dense_hidden, residual_cv, frame, neighbours, nbr_hidden, nbr_interaction, decoder, layer_norm, residual_gate, mirror_average,
   ensemble; a key absent from an older file takes the value that reproduces the older network), config (the full training
   config), normalisation (the norm/ names), tensors {name: shape}, training_data, git_revision.
 
@@ -29,7 +29,8 @@ frame "heading": every input vector (positions relative to the present one, disp
   +x (unrotated when it is 0), and the predicted offsets are rotated back. "world": no rotation.
 neighbours k > 0: the k nearest other people at the present step (relative position, velocity
   relative to the agent's own), standardised, two ReLU dense layers each, max-pooled over the
-  present ones (0 when none) and concatenated to the LSTM summary.
+  present ones (0 when none) and concatenated to the LSTM summary; nbr_interaction: each neighbour's
+  inputs also hold interaction() (distance, time and distance of closest approach), nbr_mean/std (7,).
 decoder "lstm": an LSTM run over the T_pred future steps with the summary as input at every step,
   Dense(2) per step; "dense": one Dense(T_pred * 2). layer_norm: LayerNorm on the summary before
   the dense layers. residual_gate: the offset (metres, model frame) times sigmoid(Dense(1)) of the
@@ -59,7 +60,8 @@ GRID_TOLERANCE = 1e-3  # largest allowed |t * rate - round(t * rate)| [steps]
 
 HEADING_MIN_DISP = 1e-9  # [m] a present displacement shorter than this leaves the frame unrotated
 LAYER_NORM_EPS = 1e-6  # flax.linen.LayerNorm's default epsilon
-MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "decoder": "dense", "decoder_hidden": 64,
+MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "nbr_interaction": False, "decoder": "dense",
+                  "decoder_hidden": 64,
                   "layer_norm": False, "ctx_clip": None, "residual_gate": False,
                   "mirror_average": False, "ensemble": 1}  # header["model"] keys absent from older files
 
@@ -216,6 +218,25 @@ def neighbours(xy_Ax2, mask_A, disp_Ax2, agents_B, k):
     out[:, :n, 2:4] = vel[order] - vel[where][:, None, :]
     out_mask[:, :n] = True
     return out, out_mask
+
+
+def interaction(nbr, horizon, xp=np):
+    """(..., 3) per neighbour from nbr (..., 4) = (relative position p [m], relative velocity v [m/step]):
+    the distance |p|, the time of closest approach t* = clip(-p.v / |v|^2, 0, horizon) as a fraction of
+    the horizon, and the distance then |p + t* v|. Rotation and reflection invariant; zero rows give 0.
+    xp: the array module (numpy here; jax.numpy in ctxjax/model.py, so that both compute one definition)."""
+    p, v = nbr[..., 0:2], nbr[..., 2:4]
+    vv = xp.sum(v * v, axis=-1)
+    t = xp.clip(-xp.sum(p * v, axis=-1) / xp.maximum(vv, 1e-12), 0.0, float(horizon))
+    t = xp.where(vv > 1e-12, t, 0.0)
+    close = p + t[..., None] * v
+    return xp.stack([xp.sqrt(xp.sum(p * p, axis=-1)), t / float(horizon), xp.sqrt(xp.sum(close * close, axis=-1))],
+                    axis=-1)
+
+
+def neighbour_inputs(lnbr, horizon, with_interaction, xp=np):
+    """The neighbour encoder's inputs before standardisation: lnbr (..., 4), with interaction() appended."""
+    return xp.concatenate([lnbr, interaction(lnbr, horizon, xp)], axis=-1) if with_interaction else lnbr
 
 
 def _layer_norm(p, name, x):
@@ -378,7 +399,8 @@ class Model(object):
             z = np.concatenate([z, np.maximum(_dense(p, "ctx_dense", c), 0.0)], axis=-1)
         if k:
             nm_k = nbr_mask[..., None]
-            e = ((lnbr - nm["nbr_mean"]) / nm["nbr_std"] * nm_k).astype(nd)  # (B, K, 4)
+            e = neighbour_inputs(lnbr, self.t_pred, mcfg["nbr_interaction"])  # (B, K, 4 or 7)
+            e = ((e - nm["nbr_mean"]) / nm["nbr_std"] * nm_k).astype(nd)
             e = np.maximum(_dense(p, "nbr_dense_0", e), 0.0)
             e = np.maximum(_dense(p, "nbr_dense_1", e), 0.0) * nm_k
             z = np.concatenate([z, e.max(axis=1)], axis=-1)  # ReLU >= 0: absent slots (0) never win

@@ -16,7 +16,7 @@ from export.writer import export_model
 
 TOL = 1e-5
 ALL_ON = dict(frame="heading", neighbours=3, decoder="lstm", decoder_hidden=8, nbr_hidden=8, layer_norm=True,
-              residual_gate=True, mirror_average=True, ensemble=2)
+              residual_gate=True, mirror_average=True, ensemble=2, nbr_interaction=True)
 
 
 def _trained(cfg, arrays, meta, steps=3):
@@ -67,6 +67,24 @@ def test_neighbours_hand_computed():
     np.testing.assert_allclose(nbr[1, :3], [[-1, 0, 0.1, 0], [-1, -1, 0.2, 0], [2, -1, 0.1, 0.2]])
     alone, m1 = runtime.neighbours(xy, np.array([True, False, False, False, False]), disp, np.array([0]), k=2)
     assert not m1.any() and not alone.any()
+
+
+def test_interaction_features_hand_computed():
+    nbr = np.array([[3.0, 4.0, 0.0, 0.0],  # still relative to the agent: closest now, at distance 5
+                    [-2.0, 0.0, 1.0, 0.0],  # coming straight at it at 1 m/step: meets it after 2 steps
+                    [0.0, 3.0, 1.0, 0.0],  # passing sideways: closest now (t* = 0), at 3 m
+                    [-20.0, 3.0, 1.0, 0.0],  # closest after 20 steps, clipped to the horizon (12): (-8, 3)
+                    [2.0, 0.0, 1.0, 0.0]])  # moving away: t* = 0
+    expect = [[5.0, 0.0, 5.0], [2.0, 2 / 12, 0.0], [3.0, 0.0, 3.0], [np.hypot(20, 3), 1.0, np.hypot(8, 3)],
+              [2.0, 0.0, 2.0]]
+    np.testing.assert_allclose(runtime.interaction(nbr, 12), expect, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(runtime.interaction(jnp.asarray(nbr), 12, jnp)), expect, rtol=1e-6)
+    np.testing.assert_array_equal(runtime.interaction(np.zeros((2, 3, 4)), 12), 0.0)  # padded slots
+    rot = np.array([[0.6, -0.8], [0.8, 0.6]]) @ np.diag([1.0, -1.0])  # a rotation after a reflection
+    moved = np.concatenate([nbr[:, 0:2] @ rot.T, nbr[:, 2:4] @ rot.T], axis=-1)
+    np.testing.assert_allclose(runtime.interaction(moved, 12), expect, rtol=1e-9, atol=1e-12)
+    assert runtime.neighbour_inputs(nbr, 12, False) is nbr
+    np.testing.assert_allclose(runtime.neighbour_inputs(nbr, 12, True), np.concatenate([nbr, expect], -1), rtol=1e-12)
 
 
 def test_prepared_neighbours_equal_the_runtime_from_raw_tracks(smoke_cfg, smoke_tracks, smoke_splits, tmp_path):
