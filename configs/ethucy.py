@@ -10,6 +10,8 @@ train/ folder, checkpoint selection on val/, and the test/ folder is read in the
 
   model.frame="heading"   inputs and outputs rotated to each person's present heading
   model.neighbours=8      the 8 nearest other people at the present step (relative position and velocity)
+  model.nbr_interaction   and of each, the distance, time and distance of closest approach under
+                          constant velocity
   model.decoder="lstm"    an LSTM over the 12 future steps instead of one dense layer
   train.loss="ade"        mean Euclidean error (in standardised per-step units), not the RMSE
   train.augment="rotate"  random rotation and reflection of every training window
@@ -27,5 +29,6 @@ from ctxjax.config import Config, DataConfig, ModelConfig, TrainConfig
 
 def get_config() -> Config:
     return Config(data=DataConfig(source="eth_ucy", options={"fold": "eth"}, test_windows="standard"),
-                  model=ModelConfig(frame="heading", neighbours=8, decoder="lstm", mirror_average=True),
+                  model=ModelConfig(frame="heading", neighbours=8, nbr_interaction=True, decoder="lstm",
+                                    mirror_average=True),
                   train=TrainConfig(augment="rotate", loss="ade"))
