@@ -12,6 +12,7 @@ train/ folder, checkpoint selection on val/, and the test/ folder is read in the
   model.neighbours=8      the 8 nearest other people at the present step (relative position and velocity)
   model.nbr_interaction   and of each, the distance, time and distance of closest approach under
                           constant velocity
+  model.nbr_hidden=64     the neighbour encoder's two dense layers 64 wide (default 32)
   model.decoder="lstm"    an LSTM over the 12 future steps instead of one dense layer
   train.loss="ade"        mean Euclidean error (in standardised per-step units), not the RMSE
   train.augment="rotate"  random rotation and reflection of every training window
@@ -30,6 +31,6 @@ from ctxjax.config import Config, DataConfig, ModelConfig, TrainConfig
 
 def get_config() -> Config:
     return Config(data=DataConfig(source="eth_ucy", options={"fold": "eth"}, test_windows="standard"),
-                  model=ModelConfig(frame="heading", neighbours=8, nbr_interaction=True, decoder="lstm",
-                                    mirror_average=True),
+                  model=ModelConfig(frame="heading", neighbours=8, nbr_interaction=True, nbr_hidden=64,
+                                    decoder="lstm", mirror_average=True),
                   train=TrainConfig(augment="rotate", loss="ade"))
