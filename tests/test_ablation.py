@@ -66,7 +66,7 @@ def test_ablation_configs_change_one_thing_each():
                 "no_neighbours": {("model", "neighbours")}, "rmse_loss": {("train", "loss")},
                 "dense_head": {("model", "decoder")}, "no_cv_residual": {("model", "residual_cv")},
                 "final_loss": {("train", "loss_horizon")}, "no_mirror": {("model", "mirror_average")},
-                "no_interaction": {("model", "nbr_interaction")},
+                "no_interaction": {("model", "nbr_interaction")}, "nbr_hidden_32": {("model", "nbr_hidden")},
                 "hidden_32": {("model", "lstm_hidden"), ("model", "dense_hidden"), ("model", "decoder_hidden")}}
     found = sorted(p.stem for p in (root / "ablation").glob("*.py") if not p.stem.startswith("_"))
     assert found == sorted(expected)
