@@ -21,10 +21,10 @@ train/ folder, checkpoint selection on val/, and the test/ folder is read in the
 
 Expected (AVG ADE/FDE [m], mean of train.seed 0, 1, 2 with +- half the range; `--seed N`; each
 seed about 15 min on 2 CPU cores): constant velocity 0.520/1.141, context-based
-0.470/1.015 +- 0.001/0.001 (0.46995/1.0152), context-free 0.477/1.038 +- 0.001/0.003; every scene
-below constant velocity (per scene: README). The issue's target 0.47/1.03 is met, with no margin on
-ADE (seeds 0.4704, 0.4706, 0.4688), and 0.44/0.86 is 0.030/0.155 away. Val AVG 0.444/0.979
-(context-based), 0.442/0.977 (context-free). Numpy runtime: 3.6 ms per tick at 20 people.
+0.469/1.013 +- 0.001/0.004 (0.4689/1.0135), context-free 0.472/1.027 +- 0.001/0.002; every scene
+below constant velocity (per scene: README). The issue's target 0.47/1.03 is met (ADE seeds
+0.4676, 0.4689, 0.4702), and 0.44/0.86 is 0.029/0.153 away. Val AVG 0.440/0.972 (context-based),
+0.439/0.970 (context-free). Numpy runtime: 3.6 ms per tick at 20 people.
 """
 from ctxjax.config import Config, DataConfig, ModelConfig, TrainConfig
 
