@@ -12,10 +12,11 @@ One `.npz` (a zip of `.npy` arrays, read with allow_pickle=False) holding:
                                         (M, ...) for an ensemble of M members (header model.ensemble)
   norm/<name>           float32         standardisation fitted on the training split:
                                         traj_mean, traj_std (4,); ctx_mean, ctx_std (F,); tgt_mean, tgt_std (T_pred, 2);
-                                        nbr_mean, nbr_std (4,) (models with neighbours)
+                                        nbr_mean, nbr_std (4,), (7,) with nbr_interaction (models with neighbours)
 header keys: magic ("CTXJAX-MODEL"), format_version (1: the plain network, every model option below
   at its MODEL_DEFAULTS value; 2: any option set; the writer writes the lowest that describes the
-  file, so that a runtime reading version 1 only refuses a file it would compute wrongly), model_kind ("context" | "free"),
+  file, so that a runtime that reads version 1 only refuses a file with options instead of
+  silently ignoring them), model_kind ("context" | "free"),
   rate_hz, t_obs, t_pred, feature_names, context_classes, clustering {eps, min_samples, vel_weight_s},
   model (ctxjax.config.ModelConfig without dropout: lstm_hidden, lstm_layers, ctx_hidden, ctx_clip,
   dense_hidden, residual_cv, frame, neighbours, nbr_hidden, nbr_interaction, decoder, layer_norm, residual_gate, mirror_average,
