@@ -61,10 +61,9 @@ GRID_TOLERANCE = 1e-3  # largest allowed |t * rate - round(t * rate)| [steps]
 
 HEADING_MIN_DISP = 1e-9  # [m] a present displacement shorter than this leaves the frame unrotated
 LAYER_NORM_EPS = 1e-6  # flax.linen.LayerNorm's default epsilon
-MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "nbr_interaction": False, "decoder": "dense",
-                  "decoder_hidden": 64,
-                  "layer_norm": False, "ctx_clip": None, "residual_gate": False,
-                  "mirror_average": False, "ensemble": 1}  # header["model"] keys absent from older files
+MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "nbr_interaction": False,
+                  "decoder": "dense", "decoder_hidden": 64, "layer_norm": False, "ctx_clip": None,
+                  "residual_gate": False, "mirror_average": False, "ensemble": 1}  # header["model"] keys absent from older files
 
 
 def format_version_for(model):
