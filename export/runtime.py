@@ -373,7 +373,10 @@ class Model(object):
 
     def _members_mean(self, obs_xy, obs_mask, ctx, nbr, nbr_mask):
         """The network's (pred, logits), or the mean over an ensemble's members."""
-        local = local_inputs(obs_xy, obs_mask, ctx, nbr, self.model_cfg["frame"])  # shared by the members
+        rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, obs_mask, ctx, nbr, self.model_cfg["frame"])
+        if lnbr is not None:  # the encoder's inputs, (B, K, 4 or 7)
+            lnbr = neighbour_inputs(lnbr, self.t_pred, self.model_cfg["nbr_interaction"])
+        local = rel, lctx, lnbr, cos, sin  # shared by the members
         outs = [self._forward(m, obs_xy, obs_mask, ctx, nbr_mask, local) for m in self._members]
         if len(outs) == 1:
             return outs[0]
@@ -381,7 +384,7 @@ class Model(object):
 
     def _forward(self, member, obs_xy, obs_mask, ctx, nbr_mask, local):
         """One network (`member`: _prepare's weights) on inputs whose padded entries are zero; `local`:
-        local_inputs() of them."""
+        local_inputs() of them, the neighbours already as neighbour_inputs()."""
         p, nm, mcfg, nd = member["net"], self.norm, self.model_cfg, self.net_dtype
         mk = obs_mask[..., None]
         k = self.k_neighbours
@@ -399,8 +402,7 @@ class Model(object):
             z = np.concatenate([z, np.maximum(_dense(p, "ctx_dense", c), 0.0)], axis=-1)
         if k:
             nm_k = nbr_mask[..., None]
-            e = neighbour_inputs(lnbr, self.t_pred, mcfg["nbr_interaction"])  # (B, K, 4 or 7)
-            e = ((e - nm["nbr_mean"]) / nm["nbr_std"] * nm_k).astype(nd)
+            e = ((lnbr - nm["nbr_mean"]) / nm["nbr_std"] * nm_k).astype(nd)  # lnbr: neighbour_inputs()
             e = np.maximum(_dense(p, "nbr_dense_0", e), 0.0)
             e = np.maximum(_dense(p, "nbr_dense_1", e), 0.0) * nm_k
             z = np.concatenate([z, e.max(axis=1)], axis=-1)  # ReLU >= 0: absent slots (0) never win
