@@ -59,6 +59,11 @@ class ModelConfig:
     ctx_clip: Optional[float] = None  # clip the standardised context features to +-this (None: no clip)
     dense_hidden: Tuple[int, ...] = (128, 128, 64)  # the dense layers after concatenation
     residual_cv: bool = True  # predict an offset from the constant-velocity extrapolation
+    # where that extrapolation starts and with what velocity: "last" = the present position and the last
+    # displacement (0 after a missed step); "kalman" = the present state of a constant-velocity Kalman
+    # filter over the valid observed steps (export.runtime.cv_kalman; its two noise parameters are fitted on
+    # the training split with the normalisation, norm kf_q / kf_r), which tracker jitter and holes do not derail
+    cv_base: str = "last"
     frame: str = "world"  # "world", or "heading": inputs and outputs rotated to the present heading
     neighbours: int = 0  # k nearest other people at the present step fed to the model (0: none; <= data.k_neighbours)
     nbr_hidden: int = 32  # units of the two dense layers of the neighbour encoder
@@ -103,6 +108,26 @@ class TrainConfig:
 
 
 @dataclass(frozen=True)
+class NoiseConfig:
+    """Perception-noise augmentation of the training and validation windows (data_prep/noise.py).
+
+    With copies > 0 the prepared train and val splits hold the clean windows plus `copies` perturbed
+    replicas of them; each replica of a scene draws its own level: white sigma ~ U(0, white_sigma_m),
+    AR(1) sigma ~ U(0, ar_sigma_m) with correlation time ar_tau_s, missing probability ~ U(0, p_missing),
+    and a fraction short_history of its windows cut to 2 .. T_obs-1 observed steps. Futures (targets)
+    are never perturbed. The test split is never augmented.
+    """
+
+    copies: int = 0  # perturbed replicas of train and val added to the clean windows (0: off)
+    white_sigma_m: float = 0.0  # largest white position noise, per axis [m]
+    ar_sigma_m: float = 0.0  # largest stationary sigma of the temporally correlated (AR(1)) noise, per axis [m]
+    ar_tau_s: float = 1.0  # correlation time of the AR(1) noise [s]
+    p_missing: float = 0.0  # largest probability that an observed step (not the present one) is a missed detection
+    short_history: float = 0.0  # fraction of a replica's windows whose history is cut to 2 .. T_obs-1 steps
+    seed: int = 0  # noise seed (replica r of scene s uses the stream (seed, r, s))
+
+
+@dataclass(frozen=True)
 class EvalConfig:
     """Metrics."""
 
@@ -119,10 +144,12 @@ class Config:
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
     models: Tuple[str, ...] = ("context", "free")  # model kinds the main job trains
 
 
-_SECTIONS = {"sim": SimConfig, "data": DataConfig, "model": ModelConfig, "train": TrainConfig, "eval": EvalConfig}
+_SECTIONS = {"sim": SimConfig, "data": DataConfig, "model": ModelConfig, "train": TrainConfig, "eval": EvalConfig,
+             "noise": NoiseConfig}
 
 
 def to_dict(cfg: Config) -> dict:

@@ -25,18 +25,51 @@ def trajectory_inputs(obs_xy: np.ndarray, obs_mask: np.ndarray, ctx: np.ndarray)
     return np.concatenate([rel, ctx[..., 0:2] * m], axis=-1)
 
 
-def base_prediction(obs_xy: np.ndarray, ctx: np.ndarray, t_pred: int, residual_cv: bool) -> np.ndarray:
-    """(N, T_pred, 2): what the network predicts an offset from: constant velocity, or the present position."""
-    last = obs_xy[:, -1, :]
-    if not residual_cv:
-        return np.repeat(last[:, None, :], t_pred, axis=1)
-    steps = np.arange(1, t_pred + 1, dtype=obs_xy.dtype)[None, :, None]
-    return last[:, None, :] + steps * ctx[:, -1, None, 0:2]
+def base_prediction(obs_xy: np.ndarray, ctx: np.ndarray, t_pred: int, residual_cv: bool, obs_mask=None,
+                    cv_base: str = "last", kf=None) -> np.ndarray:
+    """(N, T_pred, 2): what the network predicts an offset from (export.runtime.base_prediction);
+    kf = (kf_q, kf_r) for cv_base "kalman"."""
+    mask = np.ones(obs_xy.shape[:2], bool) if obs_mask is None else obs_mask
+    q, r = kf if kf is not None else (None, None)
+    return runtime.base_prediction(obs_xy, mask, ctx, t_pred, residual_cv, cv_base, q, r)
 
 
-def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 0, nbr_interaction: bool = False) -> dict:
+KF_FIT_ROWS = 8000  # windows (evenly spaced) the Kalman parameters are fitted on
+
+
+def _kf_ade(obs_xy, obs_mask, fut_xy, fut_mask, q, r):
+    pos, vel = runtime.cv_kalman(obs_xy, obs_mask, q, r)
+    steps = np.arange(1, fut_xy.shape[1] + 1)[None, :, None]
+    err = np.sqrt(np.sum((pos[:, None] + steps * vel[:, None] - fut_xy) ** 2, axis=-1))
+    return float(np.sum(err * fut_mask) / max(fut_mask.sum(), 1))
+
+
+def fit_kalman(obs_xy, obs_mask, fut_xy, fut_mask, max_rows: int = KF_FIT_ROWS) -> tuple:
+    """(q [m^2/step^4], r [m]) of export.runtime.cv_kalman with the lowest ADE of its constant-velocity
+    extrapolation on these windows: a log grid (q 1e-6..1, r 3e-3..1), then a finer one around the best (within those bounds).
+    Deterministic; at most max_rows evenly spaced windows are used."""
+    n = obs_xy.shape[0]
+    idx = np.linspace(0, n - 1, min(n, max_rows)).astype(np.int64) if n > max_rows else np.arange(n)
+    m = np.asarray(obs_mask, bool)[idx]
+    o = np.where(m[..., None], np.asarray(obs_xy, np.float64)[idx], 0.0)
+    fm = np.asarray(fut_mask, bool)[idx]
+    f = np.where(fm[..., None], np.asarray(fut_xy, np.float64)[idx], 0.0)
+    lq, lr = np.linspace(-6, 0, 9), np.linspace(-2.5, 0, 9)
+    for _ in range(2):
+        scores = np.array([[_kf_ade(o, m, f, fm, 10 ** a, 10 ** b) for b in lr] for a in lq])
+        i, j = np.unravel_index(np.argmin(scores), scores.shape)
+        dq, dr = lq[1] - lq[0], lr[1] - lr[0]
+        best = lq[i], lr[j]
+        lq = np.linspace(max(best[0] - dq, -6.0), min(best[0] + dq, 0.0), 5)
+        lr = np.linspace(max(best[1] - dr, -2.5), min(best[1] + dr, 0.0), 5)
+    return float(10 ** best[0]), float(10 ** best[1])
+
+
+def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 0, nbr_interaction: bool = False,
+        cv_base: str = "last") -> dict:
     """Statistics of the training split: trajectory inputs, context features and targets (future - base),
-    all in the model's frame (export.runtime.local_inputs); with neighbours > 0 also the neighbour inputs."""
+    all in the model's frame (export.runtime.local_inputs); with neighbours > 0 also the neighbour inputs;
+    with cv_base "kalman" first the filter's noise parameters kf_q, kf_r (fit_kalman), shape (1,)."""
     obs_mask, fut_mask = train["obs_mask"], train["fut_mask"]
     m = obs_mask[..., None]
     obs_xy = np.where(m, train["obs_xy"], 0.0).astype(np.float64)
@@ -49,7 +82,10 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
     traj = np.concatenate([rel * m, lctx[..., 0:2] * m], axis=-1)
     traj_mean, traj_std = _mean_std(traj, m, (0, 1))
     ctx_mean, ctx_std = _mean_std(lctx, m, (0, 1))
-    base = base_prediction(obs_xy, ctx, fut_mask.shape[1], residual_cv)
+    kf = None
+    if cv_base == "kalman":
+        kf = fit_kalman(obs_xy, obs_mask, train["fut_xy"], fut_mask)
+    base = base_prediction(obs_xy, ctx, fut_mask.shape[1], residual_cv, obs_mask, cv_base, kf)
     tgt = runtime.to_local((train["fut_xy"] - base) * fut_mask[..., None], cos, sin)
     tgt_mean, tgt_std = _mean_std(tgt, fut_mask[..., None], (0,))
     out = {
@@ -57,6 +93,8 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
         "ctx_mean": ctx_mean, "ctx_std": ctx_std,  # (F,)
         "tgt_mean": tgt_mean, "tgt_std": tgt_std,  # (T_pred, 2)
     }
+    if kf is not None:
+        out["kf_q"], out["kf_r"] = np.array([kf[0]], np.float32), np.array([kf[1]], np.float32)
     if neighbours:
         e = runtime.neighbour_inputs(lnbr, fut_mask.shape[1], nbr_interaction)
         out["nbr_mean"], out["nbr_std"] = _mean_std(e, nbr_mask[..., None], (0, 1))  # (4,), or (7,) with interaction
@@ -65,4 +103,5 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
 
 def fit_for(train: dict, model_cfg) -> dict:
     """fit() with the frame, residual and neighbours of a ctxjax.config.ModelConfig."""
-    return fit(train, model_cfg.residual_cv, model_cfg.frame, model_cfg.neighbours, model_cfg.nbr_interaction)
+    return fit(train, model_cfg.residual_cv, model_cfg.frame, model_cfg.neighbours, model_cfg.nbr_interaction,
+               model_cfg.cv_base)

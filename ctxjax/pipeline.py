@@ -10,7 +10,7 @@ import numpy as np
 
 from ctxjax.config import Config, to_json
 from ctxjax.train import Trainer, train
-from data_prep import formats, shards
+from data_prep import formats, noise, shards
 from data_prep import prepare as prep
 from data_prep.load import prepare_raw
 from data_prep.tracks import write_tracks_csv
@@ -21,6 +21,8 @@ from export.writer import export_model
 def _data_key(cfg: Config) -> str:
     """What the prepared data depends on; prepared files are reused only when it is unchanged."""
     parts = {"data": dataclasses.asdict(cfg.data)}
+    if cfg.noise.copies:
+        parts["noise"] = dataclasses.asdict(cfg.noise)
     if cfg.data.source == "sim":
         parts["sim"] = dataclasses.asdict(cfg.sim)
     return json.dumps(parts, sort_keys=True)
@@ -52,14 +54,15 @@ def load_data(cfg: Config, workdir: Path, log=print, progress: bool = False) -> 
         log(f"data: simulated {tracks['scene'].nunique()} scenes, {tracks.groupby('scene')['id'].nunique().sum()} tracks "
             f"in {time.time() - t0:.1f} s -> {data_dir / 'raw_tracks.csv'}")
         t0 = time.time()
-        splits = prep.prepare(tracks, cfg.data, source, kinds, progress=progress)
+        splits = prep.with_noise_meta(prep.prepare(tracks, cfg.data, source, kinds, progress=progress,
+                                                   noise_cfg=cfg.noise), cfg.noise)
     else:
-        known = ["sim", "prepared", "shards", "tracks_csv", *formats.available()]
+        known = ["sim", "prepared", "shards", "tracks_csv", "multi", *formats.available()]
         if cfg.data.source not in known:
             raise ValueError(f"data.source must be one of {known}, got {cfg.data.source!r}")
         source = str(Path(cfg.data.path).resolve())
         t0 = time.time()
-        splits = prepare_raw(cfg.data, progress=progress, log=log)
+        splits = prepare_raw(cfg.data, progress=progress, log=log, noise_cfg=cfg.noise)
     prep.write_prepared(data_dir, splits)
     key_path.write_text(_data_key(cfg))
     log(f"data: prepared in {time.time() - t0:.1f} s -> {data_dir}\n" + prep.summary(splits))
@@ -70,6 +73,7 @@ def run(cfg: Config, workdir: str | Path, progress: bool = True, log=print) -> d
     """Run the whole job in workdir (resumable); returns {"table", "exports", "agreement"}."""
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
+    noise.check_config(cfg.noise, cfg.data.t_obs)
     (workdir / "config.json").write_text(to_json(cfg))
     splits, source = load_data(cfg, workdir, log, progress)
     (tr, meta), (va, _), (te, _) = splits["train"], splits["val"], splits["test"]

@@ -30,8 +30,84 @@ def presplit(cfg: DataConfig) -> bool:
     return cfg.source == "eth_ucy" and bool(cfg.options.get("fold")) and Path(cfg.path).is_dir()
 
 
-def prepare_raw(cfg: DataConfig, progress: bool = False, log=print) -> dict:
-    """{split: (arrays, meta)} from raw input: converted, resampled to cfg.rate_hz, windowed."""
+def eth_ucy_all(root, split: str) -> list[Path]:
+    """Every distinct recording part of one split ("train" or "val") over all leave-one-out folds: the
+    first (train) or last (val) part of each of the 8 ETH/UCY recordings, once each (by file name)."""
+    from data_prep.formats import eth_ucy
+
+    files = {}
+    for fold in eth_ucy.FOLDS:
+        for f in eth_ucy.list_files(root, fold, split):
+            files.setdefault(f.name, f)
+    return [files[k] for k in sorted(files)]
+
+
+def _read_files(files, fps: float):
+    import pandas as pd
+
+    from data_prep.formats import eth_ucy
+
+    return pd.concat([eth_ucy.read_file(f, fps) for f in files], ignore_index=True)
+
+
+def prepare_multi(cfg: DataConfig, progress: bool = False, log=print, noise_cfg=None) -> dict:
+    """source "multi": options {"sources": [{"source", "path", "options"}, ...]} prepared one by one with
+    this config's windows (training rules), their splits concatenated (scenes named "<i>:<scene>").
+
+    An eth_ucy entry with options {"fold": "all"} (path: the leave-one-out root) gives train and val only:
+    the train and val parts of every recording (eth_ucy_all); the other entries give all three splits
+    by their own rules (a single recording cut in time). When no entry gives a test split, val is
+    also scored as test (meta test_is_val)."""
+    import dataclasses
+
+    import numpy as np
+
+    entries = cfg.options.get("sources") or []
+    if not entries:
+        raise ValueError("data.source='multi' needs options={'sources': [{'source': ..., 'path': ...}, ...]}")
+    collected = {s: [] for s in prep.SPLITS}
+    names, offset = [], 0
+    for i, e in enumerate(entries):
+        unknown = set(e) - {"source", "path", "options"}
+        if unknown or "source" not in e or "path" not in e:
+            raise ValueError(f"data.options.sources[{i}]: needs 'source' and 'path' (and optional 'options'), "
+                             f"got keys {sorted(e)}")
+        sub = dataclasses.replace(cfg, source=e["source"], path=str(e["path"]), options=dict(e.get("options", {})),
+                                  test_windows="train")
+        if sub.source == "eth_ucy" and sub.options.get("fold") == "all":
+            src = str(Path(sub.path).resolve())
+            fps = float(sub.options.get("fps", 25.0))
+            tables = {s: resample(_read_files(eth_ucy_all(sub.path, s), fps), cfg.rate_hz, cfg.max_gap_s, src)
+                      for s in ("train", "val")}
+            splits = prep.prepare_presplit(tables, sub, src, progress=progress, noise_cfg=noise_cfg)
+        else:
+            splits = prepare_raw(sub, progress=progress, log=log, noise_cfg=noise_cfg)
+        scenes = None
+        for split, (arrays, meta) in splits.items():
+            scenes = meta["scenes"]
+            collected[split].append(dict(arrays, scene=arrays["scene"] + offset))
+        names += [f"{i}:{sc}" for sc in scenes]
+        offset += len(scenes)
+        log(f"source {i} ({e['source']}): " + ", ".join(f"{s} {a['label'].shape[0]}" for s, (a, _) in splits.items()))
+    test_is_val = not collected["test"]
+    if test_is_val:  # e.g. ETH/UCY fold "all" alone: scored on val, said in the metadata and the log
+        log("data.source='multi': no source gives a test split; the val split is scored as test")
+        collected["test"] = collected["val"]
+    out = {}
+    for split in prep.SPLITS:
+        if not collected[split]:
+            raise ValueError(f"data.source='multi': no source gives a '{split}' split")
+        arrays = {k: np.concatenate([a[k] for a in collected[split]]) for k in collected[split][0]}
+        meta = prep.split_meta(cfg, "multi: " + ", ".join(str(e["path"]) for e in entries), split, names, "per source")
+        out[split] = (arrays, dict(meta, test_is_val=test_is_val))
+    return prep.with_noise_meta(out, noise_cfg)
+
+
+def prepare_raw(cfg: DataConfig, progress: bool = False, log=print, noise_cfg=None) -> dict:
+    """{split: (arrays, meta)} from raw input: converted, resampled to cfg.rate_hz, windowed; with
+    noise_cfg (ctxjax.config.NoiseConfig) copies > 0, train and val also hold perturbed replicas."""
+    if cfg.source == "multi":
+        return prepare_multi(cfg, progress, log, noise_cfg)
     source = str(Path(cfg.path).resolve())
     if cfg.test_windows not in ("train", "standard"):
         raise ValueError(f"data.test_windows must be 'train' or 'standard', got {cfg.test_windows!r}")
@@ -41,16 +117,16 @@ def prepare_raw(cfg: DataConfig, progress: bool = False, log=print) -> dict:
         tables = {s: resample(read_raw(cfg, s), cfg.rate_hz, cfg.max_gap_s, source) for s in prep.SPLITS}
         for s, t in tables.items():
             log(f"{s}: {_describe(t)}")
-        splits = prep.prepare_presplit(tables, cfg, source, progress=progress)
+        splits = prep.prepare_presplit(tables, cfg, source, progress=progress, noise_cfg=noise_cfg)
         if cfg.test_windows == "standard":
             from data_prep.standard import standard_split
 
             splits["test"] = standard_split(cfg.path, cfg.options["fold"], "test", cfg,
                                             fps=float(cfg.options.get("fps", 25.0)))
-        return splits
+        return prep.with_noise_meta(splits, noise_cfg)
     tracks = resample(read_raw(cfg), cfg.rate_hz, cfg.max_gap_s, source)
     log(_describe(tracks))
-    return prep.prepare(tracks, cfg, source, progress=progress)
+    return prep.with_noise_meta(prep.prepare(tracks, cfg, source, progress=progress, noise_cfg=noise_cfg), noise_cfg)
 
 
 def _describe(tracks) -> str:

@@ -9,7 +9,7 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from ctxjax.config import DataConfig
-from data_prep import tensors
+from data_prep import noise, tensors
 from data_prep.tracks import TrackFileError, validate_tracks
 from export import features, runtime
 
@@ -28,20 +28,24 @@ def scene_grid(df: pd.DataFrame, rate_hz: float, source: str):
         raise TrackFileError(str(e)) from None
 
 
-def scene_windows(xy, mask, ids, times, cfg: DataConfig, frame_lo: int = 0, frame_hi: int | None = None):
+def scene_windows(xy, mask, ids, times, cfg: DataConfig, frame_lo: int = 0, frame_hi: int | None = None,
+                  perturb=None):
     """All agent-windows of one scene whose frames lie in [frame_lo, frame_hi).
 
     A window starting at frame s observes frames s .. s+T_obs-1 and predicts the next T_pred.
     An agent enters a window if it is present at the present frame s+T_obs-1, has at least
-    cfg.min_obs observed steps and at least one known future step.
+    cfg.min_obs observed steps and at least one known future step (on the clean tracks).
+    perturb (data_prep.noise.Perturbation): observed positions, context features and neighbours come
+    from the perturbed grid and then lose steps of their history; futures and labels stay clean.
     """
     n_frames = xy.shape[0]
     frame_hi = n_frames if frame_hi is None else frame_hi
     t_obs, t_pred = cfg.t_obs, cfg.t_pred
     dt = 1.0 / cfg.rate_hz
     clus = dict(eps=cfg.dbscan_eps, min_samples=cfg.dbscan_min_samples, vel_weight_s=cfg.cluster_vel_weight_s)
-    feats = features.grid_features(xy, mask, dt, **clus)  # (F, A, n_features)
-    score_sum, score_n = features.structure_scores(xy, mask, dt, **clus)  # (F,), (F,)
+    oxy = xy if perturb is None else perturb.positions(xy, mask, cfg.rate_hz)  # what the tracker reports
+    feats = features.grid_features(oxy, mask, dt, **clus)  # (F, A, n_features)
+    score_sum, score_n = features.structure_scores(xy, mask, dt, **clus)  # (F,), (F,): the label, a target
     starts = np.arange(frame_lo, frame_hi - (t_obs + t_pred) + 1, max(cfg.stride, 1))
     empty = _empty_windows(t_obs, t_pred, feats.shape[-1], cfg.k_neighbours)
     if starts.size == 0:
@@ -64,9 +68,9 @@ def scene_windows(xy, mask, ids, times, cfg: DataConfig, frame_lo: int = 0, fram
     o = obs_f[s_idx]  # (N, T_obs)
     p = fut_f[s_idx]
     a = a_idx[:, None]
-    nbr, nbr_mask = window_neighbours(xy, mask, feats, o[:, -1], a_idx, cfg.k_neighbours)
-    return {
-        "obs_xy": np.nan_to_num(xy[o, a]).astype(np.float32),
+    nbr, nbr_mask = window_neighbours(oxy, mask, feats, o[:, -1], a_idx, cfg.k_neighbours)
+    w = {
+        "obs_xy": np.nan_to_num(oxy[o, a]).astype(np.float32),
         "obs_mask": mask[o, a],
         "ctx": feats[o, a].astype(np.float32),
         "fut_xy": np.nan_to_num(xy[p, a]).astype(np.float32),
@@ -78,6 +82,7 @@ def scene_windows(xy, mask, ids, times, cfg: DataConfig, frame_lo: int = 0, fram
         "agent_id": ids[a_idx].astype(np.int64),
         "t_last": times[starts[s_idx] + t_obs - 1].astype(np.float64),
     }
+    return w if perturb is None else perturb.windows(w)
 
 
 def window_neighbours(xy, mask, feats, frame_N, agent_N, k):
@@ -149,6 +154,14 @@ def split_meta(cfg: DataConfig, source: str, split: str, scenes, split_by: str) 
     }
 
 
+def with_noise_meta(splits: dict, noise_cfg) -> dict:
+    """Record the augmentation (ctxjax.config.NoiseConfig) in every split's metadata."""
+    if noise_cfg is None or not noise_cfg.copies:
+        return splits
+    info = dict(vars(noise_cfg), splits=list(AUGMENTED_SPLITS))
+    return {s: (a, dict(m, noise_augmentation=info)) for s, (a, m) in splits.items()}
+
+
 def _concat(parts: list, cfg: DataConfig, source: str, split: str) -> dict:
     if not parts:
         raise TrackFileError(f"{source}: split '{split}' has no scenes")
@@ -160,41 +173,75 @@ def _concat(parts: list, cfg: DataConfig, source: str, split: str) -> dict:
     return arrays
 
 
-def _scene_blocks(tracks, cfg, source, progress, blocks_of):
-    """Windows of every scene: {split: [window dicts]}; blocks_of(name, n_frames) -> [(split, lo, hi)]."""
+AUGMENTED_SPLITS = ("train", "val")  # the splits noise augmentation adds perturbed replicas to
+
+
+def augment_replicas(noise_cfg):
+    """replicas(split, scene) for _scene_blocks: the clean windows, plus noise_cfg.copies perturbed
+    replicas (data_prep.noise.augmentation) in the train and val splits; None when augmentation is off."""
+    copies = noise_cfg.copies if noise_cfg is not None else 0
+    if not copies:
+        return None
+
+    def replicas(split, scene):
+        extra = range(1, copies + 1) if split in AUGMENTED_SPLITS else ()
+        return [None] + [noise.augmentation(noise_cfg, r, scene) for r in extra]
+
+    return replicas
+
+
+def _scene_blocks(tracks, cfg, source, progress, blocks_of, replicas=None, scene_offset: int = 0, only=None):
+    """Windows of every scene: {split: [window dicts]}; blocks_of(name, n_frames) -> [(split, lo, hi)].
+
+    replicas(split, scene_offset + scene index) -> [Perturbation or None, ...]: one set of windows per
+    entry (None: clean); default: the clean windows once. only: the splits to build (default all)."""
     parts = {s: [] for s in SPLITS}
     scenes = sorted(tracks["scene"].unique())
     groups = tracks.groupby("scene", sort=True)
     for si, (name, df) in enumerate(tqdm(groups, total=len(scenes), desc="prepare", unit="scene", disable=not progress,
                                          leave=False)):
+        blocks = [b for b in blocks_of(name, None) if only is None or b[0] in only]
+        if not blocks:
+            continue
         xy, mask, ids, times = scene_grid(df, cfg.rate_hz, source)
         for split, lo, hi in blocks_of(name, xy.shape[0]):
-            w = scene_windows(xy, mask, ids, times, cfg, lo, hi)
-            w["scene"] = np.full(w["label"].shape[0], si, np.int32)
-            parts[split].append(w)
+            if only is not None and split not in only:
+                continue
+            for perturb in ([None] if replicas is None else replicas(split, scene_offset + si)):
+                w = scene_windows(xy, mask, ids, times, cfg, lo, hi, perturb)
+                w["scene"] = np.full(w["label"].shape[0], si, np.int32)
+                parts[split].append(w)
     return parts, scenes
 
 
-def prepare(tracks: pd.DataFrame, cfg: DataConfig, source: str, kinds: dict | None = None,
-            progress: bool = False) -> dict:
-    """Build every split: {split: (arrays, meta)}.
+def split_blocks(tracks: pd.DataFrame, cfg: DataConfig, kinds: dict):
+    """(blocks_of(name, n_frames) -> [(split, lo, hi)], by_time) of prepare()'s split rule.
 
     Scenes are assigned whole to train / val / test (stratified by kind). If that leaves a split
     empty (e.g. one long recording), every scene is instead cut in time into three consecutive
-    blocks by the same fractions, and windows never straddle two blocks.
-    """
-    tracks = validate_tracks(tracks, source)
-    kinds = kinds or {}
+    blocks by the same fractions, and windows never straddle two blocks. n_frames None: the splits only."""
     assign = split_scenes(sorted(tracks["scene"].unique()), kinds, cfg.split, cfg.seed)
     by_time = len(set(assign.values())) < 3
 
     def blocks_of(name, n_frames):
         if not by_time:
             return [(assign[name], 0, n_frames)]
+        if n_frames is None:
+            return [(split, 0, 0) for split in SPLITS]
         edges = np.round(np.cumsum([0.0, *cfg.split]) / sum(cfg.split) * n_frames).astype(int)
         return [(split, edges[i], edges[i + 1]) for i, split in enumerate(SPLITS)]
 
-    parts, scenes = _scene_blocks(tracks, cfg, source, progress, blocks_of)
+    return blocks_of, by_time
+
+
+def prepare(tracks: pd.DataFrame, cfg: DataConfig, source: str, kinds: dict | None = None,
+            progress: bool = False, noise_cfg=None) -> dict:
+    """Build every split: {split: (arrays, meta)} (split rule: split_blocks); with noise_cfg.copies > 0
+    train and val also hold perturbed replicas (augment_replicas)."""
+    tracks = validate_tracks(tracks, source)
+    kinds = kinds or {}
+    blocks_of, by_time = split_blocks(tracks, cfg, kinds)
+    parts, scenes = _scene_blocks(tracks, cfg, source, progress, blocks_of, augment_replicas(noise_cfg))
     out = {}
     for split in SPLITS:
         arrays = _concat(parts[split], cfg, source, split)
@@ -204,12 +251,24 @@ def prepare(tracks: pd.DataFrame, cfg: DataConfig, source: str, kinds: dict | No
     return out
 
 
-def prepare_presplit(tracks_by_split: dict, cfg: DataConfig, source: str, progress: bool = False) -> dict:
+def perturbed_split(tracks: pd.DataFrame, cfg: DataConfig, split: str, perturbation_of, source: str = "tracks",
+                    kinds: dict | None = None) -> dict:
+    """The windows of one split of prepare() (same split rule, same windows and order) with every scene
+    perturbed by perturbation_of(scene index) (a data_prep.noise.Perturbation); futures stay clean."""
+    tracks = validate_tracks(tracks, source)
+    blocks_of, _ = split_blocks(tracks, cfg, kinds or {})
+    parts, _ = _scene_blocks(tracks, cfg, source, False, blocks_of, lambda sp, si: [perturbation_of(si)], only=(split,))
+    return _concat(parts[split], cfg, source, split)
+
+
+def prepare_presplit(tracks_by_split: dict, cfg: DataConfig, source: str, progress: bool = False,
+                     noise_cfg=None) -> dict:
     """Like prepare(), for data that comes already split (e.g. the ETH/UCY leave-one-out folders)."""
     out = {}
-    for split in SPLITS:
+    for i, split in enumerate(s for s in SPLITS if s in tracks_by_split):
         tracks = validate_tracks(tracks_by_split[split], f"{source} [{split}]")
-        parts, scenes = _scene_blocks(tracks, cfg, source, progress, lambda name, n, split=split: [(split, 0, n)])
+        parts, scenes = _scene_blocks(tracks, cfg, source, progress, lambda name, n, split=split: [(split, 0, n)],
+                                      augment_replicas(noise_cfg), scene_offset=1000 * i)
         arrays = _concat(parts[split], cfg, source, split)
         arrays["kind"] = np.full(arrays["label"].shape[0], -1, np.int32)
         out[split] = (arrays, split_meta(cfg, source, split, scenes, "given"))

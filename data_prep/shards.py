@@ -369,6 +369,9 @@ def fit_norm_streaming(arrays, model_cfg, chunk_rows: int = CHUNK_ROWS) -> dict:
     values, the second the weighted squared deviations from the means of the first -- the formulas
     of normalize._mean_std, so the numbers equal fit_for's up to the order of float64 summation.
     """
+    if model_cfg.cv_base != "last":
+        raise ValueError(f"model.cv_base={model_cfg.cv_base!r} is not supported with sharded data (its Kalman "
+                         f"parameters are fitted in memory); use data.source='prepared'")
     n = arrays["label"].shape[0]
     names = ("obs_xy", "obs_mask", "ctx", "fut_xy", "fut_mask") + (("nbr", "nbr_mask") if model_cfg.neighbours else ())
     stats = {}

@@ -73,13 +73,18 @@ def sgan_select(mask, seq_len: int, min_agents: int = MIN_AGENTS):
 def standard_windows(tracks: pd.DataFrame, t_obs: int = 8, t_pred: int = 12, rate_hz: float = 2.5,
                      data_cfg: DataConfig | None = None, features: bool = True, *,
                      scene_index: int = 0, min_agents: int = MIN_AGENTS, decimals: int | None = 4,
-                     source: str = "eth_ucy") -> dict:
+                     source: str = "eth_ucy", perturb=None) -> dict:
     """Social-GAN agent-windows of one scene (one file's raw-track table) as scene_windows' dict + scene, kind.
 
     data_cfg gives the clustering parameters (dbscan_eps, dbscan_min_samples, cluster_vel_weight_s);
     t_obs, t_pred, rate_hz are the window and grid; features=False leaves ctx 0 and label -1;
     decimals: Social-GAN's rounding of positions (None: none).
+    perturb (data_prep.noise.Perturbation, needs features=True): the windows are those of the clean
+    tracks; their observed positions, context features and neighbours come from the perturbed grid, and
+    then lose steps of their history; futures and labels stay clean.
     """
+    if perturb is not None and not features:
+        raise ValueError("standard_windows: perturb needs features=True (the perturbed grid)")
     cfg = data_cfg or DataConfig()
     if tracks["scene"].nunique() != 1:
         raise TrackFileError(f"{source}: standard_windows takes one scene, got {tracks['scene'].nunique()}")
@@ -111,24 +116,29 @@ def standard_windows(tracks: pd.DataFrame, t_obs: int = 8, t_pred: int = 12, rat
             "t_last": times[starts + t_obs - 1].astype(np.float64),
         }
         if features:
-            (out["ctx"], out["label"], out["label_score"], out["nbr"],
-             out["nbr_mask"]) = _grid_context(tracks, times, ids, obs, fut, agents, rate_hz, cfg, source)
+            (out["ctx"], out["label"], out["label_score"], out["nbr"], out["nbr_mask"],
+             noisy_obs) = _grid_context(tracks, times, ids, obs, fut, agents, rate_hz, cfg, source, perturb)
+            if perturb is not None:
+                out["obs_xy"] = noisy_obs
+                out = perturb.windows(out)
     n = out["label"].shape[0]
     out["scene"] = np.full(n, scene_index, np.int32)
     out["kind"] = np.full(n, -1, np.int32)
     return out
 
 
-def _grid_context(tracks, times, ids, obs, fut, agents, rate_hz, cfg, source):
-    """ctx (N, T_obs, F), (label, label_score) (N,) and (nbr, nbr_mask) from the scene's time grid, as
-    prepare.scene_windows (neighbours: everyone on the grid at the present step)."""
-    gxy, gmask, gids, gtimes = scene_grid(tracks, rate_hz, source)
+def _grid_context(tracks, times, ids, obs, fut, agents, rate_hz, cfg, source, perturb=None):
+    """ctx (N, T_obs, F), (label, label_score) (N,), (nbr, nbr_mask) and the observed positions (N, T_obs, 2)
+    from the scene's time grid (perturbed by perturb.positions when given; the label from the clean one),
+    as prepare.scene_windows (neighbours: everyone on the grid at the present step)."""
+    clean_xy, gmask, gids, gtimes = scene_grid(tracks, rate_hz, source)
+    gxy = clean_xy if perturb is None else perturb.positions(clean_xy, gmask, rate_hz)
     assert np.array_equal(gids, ids)
     g = np.round((times - gtimes[0]) * rate_hz).astype(np.int64)  # unique frame -> grid frame
     dt = 1.0 / rate_hz
     clus = dict(eps=cfg.dbscan_eps, min_samples=cfg.dbscan_min_samples, vel_weight_s=cfg.cluster_vel_weight_s)
     feats = feat.grid_features(gxy, gmask, dt, **clus)  # (F, A, n_features)
-    score_sum, score_n = feat.structure_scores(gxy, gmask, dt, **clus)
+    score_sum, score_n = feat.structure_scores(clean_xy, gmask, dt, **clus)
     ctx = feats[g[obs], agents[:, None]].astype(np.float32)
     # label: structure score of everyone present over the future frames (the grid frames of the
     # window's 12 future annotated frames; the same as scene_windows' block when they are consecutive)
@@ -137,7 +147,8 @@ def _grid_context(tracks, times, ids, obs, fut, agents, rate_hz, cfg, source):
     score = np.where(n_people > 0, total / np.maximum(n_people, 1), 0.0)
     label = np.where(n_people > 0, feat.context_class(score), -1)
     nbr, nbr_mask = window_neighbours(gxy, gmask, feats, g[obs[:, -1]], agents, cfg.k_neighbours)
-    return ctx, label.astype(np.int32), score.astype(np.float32), nbr, nbr_mask
+    obs_xy = gxy[g[obs], agents[:, None]].astype(np.float32)
+    return ctx, label.astype(np.int32), score.astype(np.float32), nbr, nbr_mask, obs_xy
 
 
 def standard_split(root, fold: str, split: str = "test", data_cfg: DataConfig | None = None, fps: float = 25.0,

@@ -84,3 +84,23 @@ def ls_line_masked(obs_xy, obs_mask, t_pred: int):
         tf = np.arange(t_obs, t_obs + t_pred, dtype=np.float64)[None, :] - t_mean[:, None]  # (M, P)
         out[part] = mean[:, None, :] + tf[:, :, None] * slope[:, None, :]
     return out
+
+
+def kalman_cv(obs_xy, obs_mask, t_pred: int, q: float, r: float):
+    """Constant velocity from the present state of a constant-velocity Kalman filter over the valid
+    observed steps (export.runtime.cv_kalman, the model's cv_base "kalman" front end); q, r from
+    fit_kalman on a training split. (N, T_pred, 2) float64."""
+    from export import runtime
+
+    m = np.asarray(obs_mask, bool)
+    obs = np.where(m[..., None], np.asarray(obs_xy, np.float64), 0.0)
+    pos, vel = runtime.cv_kalman(obs, m, q, r)
+    steps = np.arange(1, t_pred + 1)[None, :, None]
+    return pos[:, None, :] + steps * vel[:, None, :]
+
+
+def fit_kalman(train: dict):
+    """(q, r) of kalman_cv with the lowest ADE on a training split's windows (ctxjax.normalize.fit_kalman)."""
+    from ctxjax.normalize import fit_kalman as fit
+
+    return fit(train["obs_xy"], train["obs_mask"], train["fut_xy"], train["fut_mask"])

@@ -38,16 +38,41 @@ Resampling to the model rate
     The model grid is the T_obs + 1 times g_k = latest - (t_obs - k) / rate, k = 0..t_obs (the extra
     first frame gives the displacement of the first observed step, as in the offline preparation).
     Every held track (also those absent from the latest update: the clustering is over everyone
-    present in a frame) is resampled at the grid times: a sample within SNAP_S (1e-6 s, float rounding
-    of the stamps; 1 ulp of a 1.7e9 s ROS stamp is 2.4e-7 s) of g_k is taken as is (so updates at the
-    grid times give the grid exactly the samples, as offline); otherwise the position is linearly
-    interpolated between the samples just before and just after g_k, if they are at most max_gap_s
-    apart. A grid frame before the track's first (kept) sample, after its last sample, or inside a gap
-    longer than max_gap_s is masked (absent) -- no extrapolation; so a track that re-appears after a
-    gap > max_gap_s starts a fresh history segment. (This is the offline resampling rule of
+    present in a frame) is resampled at the grid times. Segments: a track's samples are split where
+    two consecutive ones are more than max_gap_s apart; nothing is ever estimated across such a gap.
+    Mask (which grid frames a track has; the same for both rules below): a frame is present if a
+    sample lies within SNAP_S (1e-6 s, float rounding of the stamps; 1 ulp of a 1.7e9 s ROS stamp is
+    2.4e-7 s) of g_k, or the samples just before and just after g_k are at most max_gap_s apart. A
+    grid frame before the track's first (kept) sample, after its last sample, or inside a gap longer
+    than max_gap_s is masked (absent) -- no extrapolation; so a track that re-appears after a gap >
+    max_gap_s starts a fresh history segment. (This is the offline resampling rule of
     data_prep/resample.py: interpolate within a track, never across a gap longer than max_gap_s.)
-    Interpolation needs the sample before g_0: it is kept when it is less than 1 / rate +
-    history_margin_s older than g_0, so with max_gap_s > 1 / rate + history_margin_s a long gap just
+    Position, resample="fit" (the default): every sample is used. The window of g_k is the samples
+    of g_k's segment with |t - g_k| <= 1 / (2 rate) (+ SNAP_S), one grid step wide, so the windows
+    tile the time axis; where g_k is its segment's last sample (within SNAP_S; always so at the latest
+    frame of a track of the latest update) the window is one-sided, (g_k - 1 / rate, g_k] (a whole
+    step back, open at the far end: samples within 2 SNAP_S of it are left out), and likewise
+    [g_k, g_k + 1 / rate) at a segment's first sample. If the window holds >= 2 samples and g_k lies
+    within their time span (within SNAP_S), the position is the least-squares line x(t), y(t)
+    through the window's samples (equal weights) evaluated at g_k. Why a line: it is unbiased for
+    straight-line motion wherever g_k sits in the window, also one-sided at the latest frame, where
+    a plain mean of the samples would lag by half the window (0.2 s, ~0.25 m at walking speed at
+    2.5 Hz); on gentle curves its bias is ~a w^2 / 12 (a the acceleration, w the window length:
+    < 5 mm at 0.34 m/s^2 over 0.4 s). Its noise is sigma / sqrt(n) at the centre of a window of n
+    evenly spread samples (n = 7 at 15 Hz in a 2.5 Hz grid: 0.38 sigma) and ~2 sigma / sqrt(n) at
+    the one-sided end (6 samples at 15 Hz: 0.72 sigma), never above sigma (the fit evaluated
+    within its samples' span), where the two-sample rule gives sigma at a sample (and ~0.8 sigma on
+    average between two). Otherwise (0 or 1 sample in the window, or all of them on one side of g_k)
+    the position is that of resample="interpolate". With updates at the grid times each window holds
+    the one sample at g_k (the neighbours are a whole step away, outside it), so the grid values are
+    exactly the samples, as offline; straight-line motion is reproduced at any rate (to rounding).
+    Position, resample="interpolate" (the rule before "fit"; kept for comparison): a sample within
+    SNAP_S of g_k is taken as is; otherwise the position is linearly interpolated between the samples
+    just before and just after g_k -- two samples per grid frame, whatever the tracker's rate.
+    History needed: interpolation needs the sample before g_0, the fit window of g_0 reaches half a
+    step (a whole step at a segment's end) before it; both are kept when they are less than
+    1 / rate + history_margin_s older than g_0 (Bounded state; the window is covered with any
+    history_margin_s >= 0), so with max_gap_s > 1 / rate + history_margin_s a long gap just
     before g_0 can mask g_0 rather than be interpolated.
     The grid goes through runtime.Model.windows_from_tracks (the offline path: context features of
     export.features.grid_features with the model's clustering parameters, then the last t_obs frames
@@ -66,12 +91,13 @@ Parity with the offline pipeline
     clustering features of the earlier window frames offline; the default 3.0 s meets this up to
     t_obs = 8 at 2.5 Hz, the default model's 2.8 s) and max_gap_s < 2 / rate where the rows have
     holes (offline, a missing grid row is absent; here a hole of one frame would be interpolated, as
-    data_prep's resampling does).
+    data_prep's resampling does). This holds for both resample rules (one sample per window).
 Threads
     update() and predict() may be called from different threads (a rospy subscriber and a timer): the
     state is guarded by a lock; predict() takes a snapshot under it and runs the model outside it.
 Also: reset() forgets everything; grid() returns the resampled grid (times, ids, xy, mask) predict()
-uses; n_samples (samples held), n_ignored (updates ignored), latest_stamp.
+uses; n_samples (samples held), n_ignored (updates ignored), latest_stamp. Predictor(...,
+resample="fit" | "interpolate") picks the resampling rule (above); a ValueError for another value.
 """
 from __future__ import print_function
 
@@ -88,6 +114,7 @@ except ImportError:  # pragma: no cover - exercised on the robot only
 
 MAX_SAMPLES_PER_TRACK = 2048  # hard cap per track, whatever the tracker's rate
 SNAP_S = 1e-6  # a sample this close to a grid time [s] is taken as is (float rounding of stamps ~1.7e9 s: 2.4e-7 s)
+RESAMPLE_RULES = ("fit", "interpolate")  # Predictor(resample=...): local line fit (default) or the two-sample rule
 
 TrackPrediction = collections.namedtuple("TrackPrediction", ["track_id", "t", "xy", "source", "context"])
 TrackPrediction.__doc__ = """One track's prediction: t (T_pred,) absolute stamps [s], xy (T_pred, 2) [m],
@@ -110,11 +137,12 @@ class Predictor(object):
     """Online people-motion predictor over a stream of tracker updates (rules: module docstring)."""
 
     @classmethod
-    def load(cls, path, max_gap_s=1.0, stale_after_s=3.0, max_tracks=200, history_margin_s=1.0):
+    def load(cls, path, max_gap_s=1.0, stale_after_s=3.0, max_tracks=200, history_margin_s=1.0, resample="fit"):
         return cls(runtime.Model.load(path), max_gap_s=max_gap_s, stale_after_s=stale_after_s,
-                   max_tracks=max_tracks, history_margin_s=history_margin_s)
+                   max_tracks=max_tracks, history_margin_s=history_margin_s, resample=resample)
 
-    def __init__(self, model, max_gap_s=1.0, stale_after_s=3.0, max_tracks=200, history_margin_s=1.0):
+    def __init__(self, model, max_gap_s=1.0, stale_after_s=3.0, max_tracks=200, history_margin_s=1.0,
+                 resample="fit"):
         if not max_gap_s > 0:
             raise ValueError("max_gap_s must be > 0, got {!r}".format(max_gap_s))
         if not stale_after_s >= 0:
@@ -123,11 +151,14 @@ class Predictor(object):
             raise ValueError("max_tracks must be >= 1, got {!r}".format(max_tracks))
         if not history_margin_s >= 0:
             raise ValueError("history_margin_s must be >= 0, got {!r}".format(history_margin_s))
+        if resample not in RESAMPLE_RULES:
+            raise ValueError("resample must be one of {}, got {!r}".format(RESAMPLE_RULES, resample))
         self.model = model
         self.max_gap_s = float(max_gap_s)
         self.stale_after_s = float(stale_after_s)
         self.max_tracks = int(max_tracks)
         self.history_margin_s = float(history_margin_s)
+        self.resample = resample
         self.rate_hz = model.rate_hz
         self.t_obs = model.t_obs
         self.t_pred = model.t_pred
@@ -220,29 +251,82 @@ class Predictor(object):
         with self._lock:
             latest = self._latest if self._latest is not None else 0.0
             ids = list(self._tracks)
-            samples = [np.array(self._tracks[tid].samples, np.float64).reshape(-1, 3) for tid in ids]
+            counts = np.array([len(self._tracks[tid].samples) for tid in ids], np.int64)
+            flat = [row for tid in ids for row in self._tracks[tid].samples]
         times = latest - (self.t_obs - np.arange(self.t_obs + 1)) / self.rate_hz
-        xy = np.full((len(times), len(ids), 2), np.nan)
-        mask = np.zeros((len(times), len(ids)), bool)
-        for a, s in enumerate(samples):
-            xy[:, a], mask[:, a] = self._resample(s[:, 0], s[:, 1:], times)
-        return times, ids, xy, mask
+        if not ids:
+            return times, ids, np.full((len(times), 0, 2), np.nan), np.zeros((len(times), 0), bool)
+        s = np.array(flat, np.float64).reshape(-1, 3)
+        xy, mask = self._resample(s[:, 0], s[:, 1:], counts, times)
+        return times, ids, np.transpose(xy, (1, 0, 2)), mask.T
 
-    def _resample(self, ts, pos, times):
-        """Positions (G, 2) and mask (G,) of one track at `times` (rules: module docstring)."""
-        n = ts.shape[0]
-        hi = np.searchsorted(ts, times - self.snap_s, side="left")  # first sample >= g - snap
-        hi_c = np.minimum(hi, n - 1)
-        snap = (hi < n) & (ts[hi_c] <= times + self.snap_s)
-        lo = hi - 1
-        lo_c = np.maximum(lo, 0)
+    def _resample(self, ts, pos, counts, times):
+        """Positions (A, G, 2) and mask (A, G) of every track at `times` (rules: module docstring).
+
+        ts (N,), pos (N, 2): the samples of all A tracks, track after track (counts (A,) of each),
+        stamps increasing within a track. Vectorised over the tracks: one index search over the key
+        track * K + time, K wider than any track's time range plus the windows."""
+        n_tr, n_g = counts.shape[0], times.shape[0]
+        end = np.cumsum(counts)
+        start = end - counts
+        track = np.repeat(np.arange(n_tr), counts)
+        step, eps = 1.0 / self.rate_hz, self.snap_s
+        ref = times[-1]
+        rel = ts - ref
+        lo_rel = min(rel.min(), times[0] - ref) - 2 * step
+        big = max(rel.max(), 0.0) - lo_rel + 2 * step + 1.0
+        key = track * big + (rel - lo_rel)
+        g_key = np.arange(n_tr)[:, None] * big + (times - ref - lo_rel)[None, :]  # (A, G)
+        g = np.broadcast_to(times, (n_tr, n_g))
+        st, en = start[:, None], end[:, None]
+
+        hi = np.searchsorted(key, g_key - eps, side="left")  # first sample >= g - snap (of this track: in [st, en])
+        has_hi, has_lo = hi < en, hi > st
+        hi_c = np.where(has_hi, hi, en - 1)
+        lo_c = np.where(has_lo, hi - 1, st)
+        snap = has_hi & (ts[hi_c] <= g + eps)
         span = ts[hi_c] - ts[lo_c]
-        interp = ~snap & (lo >= 0) & (hi < n) & (span <= self.max_gap_s)
-        w = np.where(interp, (times - ts[lo_c]) / np.where(span > 0, span, 1.0), 0.0)[:, None]
-        out = np.where(snap[:, None], pos[hi_c], pos[lo_c] + w * (pos[hi_c] - pos[lo_c]))
+        interp = ~snap & has_lo & has_hi & (span <= self.max_gap_s)
+        w = np.where(interp, (g - ts[lo_c]) / np.where(span > 0, span, 1.0), 0.0)[..., None]
+        out = np.where(snap[..., None], pos[hi_c], pos[lo_c] + w * (pos[hi_c] - pos[lo_c]))
         mask = snap | interp
+        if self.resample == "fit" and mask.any():
+            self._fit(ts, pos, track, key, g_key, g, snap, hi_c, lo_c, mask, out)
         out[~mask] = np.nan
         return out, mask
+
+    def _fit(self, ts, pos, track, key, g_key, g, snap, hi_c, lo_c, mask, out):
+        """Overwrite out where the window of g holds >= 2 samples around g by the local line fit there."""
+        half, step, eps = 0.5 / self.rate_hz, 1.0 / self.rate_hz, self.snap_s
+        brk = np.ones(ts.shape[0], bool)  # segments: a new one at each track's start and after each gap > max_gap_s
+        brk[1:] = (track[1:] != track[:-1]) | (np.diff(ts) > self.max_gap_s)
+        seg = np.cumsum(brk) - 1
+        anchor = np.where(snap, hi_c, lo_c)  # a sample of g's segment (interpolated: lo, hi are one segment)
+        sg = seg[anchor]
+        first = np.searchsorted(seg, sg, side="left")
+        last = np.searchsorted(seg, sg, side="right") - 1
+        lo_off = np.where(snap & (hi_c == last), -step + 2 * eps, -half - eps)  # at its segment's end: a step back
+        hi_off = np.where(snap & (hi_c == first), step - 2 * eps, half + eps)  # at its start: a step forward
+        wa = np.maximum(np.searchsorted(key, (g_key + lo_off).ravel(), side="left").reshape(g.shape), first)
+        wb = np.minimum(np.searchsorted(key, (g_key + hi_off).ravel(), side="right").reshape(g.shape), last + 1)
+        cnt = wb - wa
+        ok = mask & (cnt >= 2)
+        ok[ok] = (ts[wa[ok]] <= g[ok] + eps) & (ts[wb[ok] - 1] >= g[ok] - eps)  # g within its window's span
+        if not ok.any():
+            return
+        wa, c, gu, ref = wa[ok], cnt[ok], g[ok], pos[anchor[ok]]
+        j = np.arange(int(c.max()))
+        inside = j[None, :] < c[:, None]  # (U, M)
+        idx = np.where(inside, wa[:, None] + j[None, :], wa[:, None])
+        d = ts[idx] - gu[:, None]  # sample time - grid time
+        rel = pos[idx] - ref[:, None, :]  # positions relative to a sample of the window: no cancellation
+        cf = c.astype(np.float64)
+        t_bar = np.where(inside, d, 0.0).sum(1) / cf
+        dc = np.where(inside, d - t_bar[:, None], 0.0)  # centred times, 0 outside the window
+        sxx = (dc * dc).sum(1)
+        p_bar = np.where(inside[..., None], rel, 0.0).sum(1) / cf[:, None]
+        slope = (dc[..., None] * rel).sum(1) / np.where(sxx > 0, sxx, 1.0)[:, None]
+        out[ok] = ref + p_bar - slope * t_bar[:, None]  # the line at d = 0
 
     # ------------------------------------------------------------------ predict
 

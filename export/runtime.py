@@ -63,7 +63,8 @@ HEADING_MIN_DISP = 1e-9  # [m] a present displacement shorter than this leaves t
 LAYER_NORM_EPS = 1e-6  # flax.linen.LayerNorm's default epsilon
 MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "nbr_interaction": False,
                   "decoder": "dense", "decoder_hidden": 64, "layer_norm": False, "ctx_clip": None,
-                  "residual_gate": False, "mirror_average": False, "ensemble": 1}  # header["model"] keys absent from older files
+                  "residual_gate": False, "mirror_average": False, "ensemble": 1,
+                  "cv_base": "last"}  # header["model"] keys absent from older files
 
 
 def format_version_for(model):
@@ -237,6 +238,84 @@ def interaction(nbr, horizon, xp=np):
 def neighbour_inputs(lnbr, horizon, with_interaction, xp=np):
     """The neighbour encoder's inputs before standardisation: lnbr (..., 4), with interaction() appended."""
     return xp.concatenate([lnbr, interaction(lnbr, horizon, xp)], axis=-1) if with_interaction else lnbr
+
+
+def cv_kalman(obs_xy, obs_mask, q, r, xp=np):
+    """Present state of a constant-velocity Kalman filter over each window's valid observed steps:
+    (position (B, 2), velocity (B, 2) [m/step]).
+
+    Time in steps (dt = 1). Per axis the state is (p, v), independent and alike for x and y (isotropic
+    noise), so one 2x2 covariance per window serves both axes. Model: p' = p + v, v' = v + w with the
+    discrete white-noise acceleration covariance q * [[1/4, 1/2], [1/2, 1]] [m^2/step^4]; measurement
+    z = p + e, e ~ N(0, r^2) [m]. Two-point start: at the first valid step the state is (z, 0); at the
+    second, g steps later, (z, (z - z_first) / g) with covariance r^2 [[1, 1/g], [1/g, 2/g^2]]; after that
+    predict + update, and a masked step is predicted only, so holes widen the covariance instead of
+    faking a standing person. A window with one valid step gives velocity 0. The present step (T-1) must
+    be valid. (The two-point start keeps every covariance on the scale of r^2, so float32 (JAX) and
+    float64 (numpy) agree; a diffuse prior does not.)
+    Written here rather than taken from a library (filterpy, pykalman) because it must run batched,
+    masked and identical in jax.numpy (ctxjax/model.py passes xp=jnp) and on the robot's bare numpy.
+    """
+    q = xp.asarray(q).reshape(())
+    r2 = xp.asarray(r).reshape(()) ** 2
+    b = obs_xy.shape[0]
+    zero = xp.zeros((b,), obs_xy.dtype)
+    pos = obs_xy[:, 0, :] * 0.0
+    vel = pos
+    first_z, first_t = pos, zero
+    p00, p01, p11 = zero, zero, zero
+    count = xp.zeros((b,), obs_xy.dtype)  # valid steps seen so far (0, 1, 2 = two or more)
+    for t in range(obs_xy.shape[1]):
+        z = obs_xy[:, t, :]
+        valid = obs_mask[:, t]
+        pp = pos + vel  # predict
+        a00 = p00 + 2.0 * p01 + p11 + 0.25 * q
+        a01 = p01 + p11 + 0.5 * q
+        a11 = p11 + q
+        s = a00 + r2  # update with z
+        k0, k1 = a00 / s, a01 / s
+        innov = z - pp
+        g = float(t) - first_t  # steps since the first valid one (>= 1 at the second)
+        g_safe = xp.where(g > 0, g, 1.0)
+        init1 = valid & (count == 0)
+        init2 = valid & (count == 1)
+        upd = valid & (count >= 2)
+        c1, c2, cu = init1[:, None], init2[:, None], upd[:, None]
+        new_pos = xp.where(c1 | c2, z, xp.where(cu, pp + k0[:, None] * innov, pp))
+        new_vel = xp.where(c1, 0.0 * z, xp.where(c2, (z - first_z) / g_safe[:, None],
+                                                 xp.where(cu, vel + k1[:, None] * innov, vel)))
+        n00 = xp.where(init1 | init2, r2 + zero, xp.where(upd, a00 - k0 * a00, a00))
+        n01 = xp.where(init1, zero, xp.where(init2, r2 / g_safe, xp.where(upd, a01 - k0 * a01, a01)))
+        n11 = xp.where(init1, zero, xp.where(init2, 2.0 * r2 / (g_safe * g_safe), xp.where(upd, a11 - k1 * a01, a11)))
+        started = count > 0
+        keep = ~(valid | started)  # nothing seen yet: stay at zero
+        pos = xp.where(keep[:, None], pos, new_pos)
+        vel = xp.where(keep[:, None], vel, new_vel)
+        p00, p01, p11 = xp.where(keep, p00, n00), xp.where(keep, p01, n01), xp.where(keep, p11, n11)
+        first_z = xp.where(c1, z, first_z)
+        first_t = xp.where(init1, float(t) + zero, first_t)
+        count = xp.minimum(count + xp.where(valid, 1.0, 0.0), 2.0)
+    return pos, vel
+
+
+def base_prediction(obs_xy, obs_mask, ctx, t_pred, residual_cv, cv_base="last", kf_q=None, kf_r=None, xp=np):
+    """(B, T_pred, 2): what the network predicts an offset from (masked entries of obs_xy / ctx already 0).
+
+    residual_cv False: the present position at every step. cv_base "last": the present position plus
+    k times the last displacement (ctx's dx, dy at the present step; 0 after a missed step). "kalman":
+    cv_kalman's present position plus k times its velocity (kf_q, kf_r: the fitted noise parameters).
+    xp: the array module (numpy here and in training statistics; jax.numpy in ctxjax/model.py).
+    """
+    if cv_base == "kalman":
+        pos, vel = cv_kalman(obs_xy, obs_mask, kf_q, kf_r, xp)
+    elif cv_base == "last":
+        pos, vel = obs_xy[:, -1, :], ctx[:, -1, 0:2]
+    else:
+        raise ValueError("model cv_base must be 'last' or 'kalman', got {!r}".format(cv_base))
+    steps = xp.arange(1, t_pred + 1, dtype=obs_xy.dtype)[None, :, None]
+    if not residual_cv:
+        return pos[:, None, :] + steps * 0.0
+    return pos[:, None, :] + steps * vel[:, None, :]
 
 
 def _layer_norm(p, name, x):
@@ -416,9 +495,8 @@ class Model(object):
             out = _dense(p, "traj_head", hd).astype(self.dtype)
         else:
             out = _dense(p, "traj_head", z).astype(self.dtype).reshape(-1, self.t_pred, 2)
-        steps = np.arange(1, self.t_pred + 1, dtype=self.dtype)[None, :, None]
-        last = obs_xy[:, -1, :]  # (B, 2)
-        base = last[:, None, :] + (steps * ctx[:, -1, None, 0:2] if mcfg["residual_cv"] else 0.0)
+        base = base_prediction(obs_xy, obs_mask, ctx, self.t_pred, mcfg["residual_cv"], mcfg["cv_base"],
+                               nm.get("kf_q"), nm.get("kf_r"))
         resid = out * nm["tgt_std"] + nm["tgt_mean"]
         if mcfg["residual_gate"]:
             g = _dense(p, "gate", z).astype(self.dtype)  # (B, 1)

@@ -16,7 +16,7 @@ from export.writer import export_model
 
 TOL = 1e-5
 ALL_ON = dict(frame="heading", neighbours=3, decoder="lstm", decoder_hidden=8, nbr_hidden=8, layer_norm=True,
-              residual_gate=True, mirror_average=True, ensemble=2, nbr_interaction=True)
+              residual_gate=True, mirror_average=True, ensemble=2, nbr_interaction=True, cv_base="kalman")
 
 
 def _trained(cfg, arrays, meta, steps=3):
@@ -31,8 +31,9 @@ def _trained(cfg, arrays, meta, steps=3):
 
 @pytest.mark.parametrize("kind, options", [("context", ALL_ON), ("free", ALL_ON), ("context", dict(frame="heading")),
                                            ("context", dict(neighbours=2)),
-                                           ("free", dict(decoder="lstm", decoder_hidden=8))],
-                         ids=["context-all", "free-all", "heading", "neighbours", "lstm-decoder"])
+                                           ("free", dict(decoder="lstm", decoder_hidden=8)),
+                                           ("context", dict(cv_base="kalman"))],
+                         ids=["context-all", "free-all", "heading", "neighbours", "lstm-decoder", "kalman"])
 def test_runtime_matches_jax_with_model_options(tmp_path, smoke_cfg, smoke_splits, kind, options):
     arrays, meta = smoke_splits["train"]
     cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind, **options),

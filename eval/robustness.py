@@ -1,0 +1,365 @@
+"""Robustness to perception noise: test windows perturbed as a people tracker would, baselines beside.
+
+    python -m eval.robustness --data ../shared/data --model ethucy:robot=runs/robot_ethucy \\
+        --model magni:robot=runs/robot/export --out runs/robustness
+
+Datasets (test windows, exactly those of the clean protocol; only their observed part is perturbed):
+  ethucy  the standard (Social-GAN) test windows of every leave-one-out fold; AVG = mean of the 5 scenes
+  magni   THÖR-MAGNI Scenario 5, tracklets joined per agent (configs/magni.py), its test run
+  thor    THÖR (CLiFF-LHMP), both runs cut in time, the last 20 %
+
+Levels (data_prep/noise.py): clean; white noise sigma 0.05, 0.10, 0.20 m per axis; AR(1) noise 0.10 m
+over a 1 s correlation time; missed detections p = 0.2, 0.4; histories of 2 and 4 observed steps. Every
+noisy level is averaged over --seeds noise seeds (default 3). Scores are against the clean futures.
+
+Methods, all on the same windows in the same run:
+  constant velocity (last step)       the last displacement (0 after a missed step), from the present point
+  constant velocity (mean)            the mean displacement over the available observed steps
+  Kalman filter                       export.runtime.cv_kalman's present state extrapolated; its q, r fitted
+                                      on the dataset's training split perturbed at the same level (so the
+                                      baseline is tuned to the noise it meets; seed 1000 + level index)
+  each --model's context-based and context-free network (the exported files, numpy runtime)
+
+--model DATASET:NAME=PATH: PATH is an export folder with context.npz / free.npz (one model for every
+scene), or for ethucy a benchmark work dir with <fold>/export/*.npz (one model per fold).
+
+Writes OUT/robustness.{md,csv} (md: AVG ADE/FDE per method and level, then the models against the best
+baseline per level and the per-scene worst case; csv: every dataset, scene, level, method) and
+OUT/robustness.png (ADE and FDE against level, one panel pair per dataset).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from tqdm.auto import tqdm
+
+from data_prep import noise
+
+LEVELS = (
+    ("clean", noise.Level()),
+    ("white 0.05 m", noise.Level(white_sigma_m=0.05)),
+    ("white 0.10 m", noise.Level(white_sigma_m=0.10)),
+    ("white 0.20 m", noise.Level(white_sigma_m=0.20)),
+    ("AR(1) 0.10 m, 1 s", noise.Level(ar_sigma_m=0.10, ar_tau_s=1.0)),
+    ("missing p=0.2", noise.Level(p_missing=0.2)),
+    ("missing p=0.4", noise.Level(p_missing=0.4)),
+    ("history 2", noise.Level(history=2)),
+    ("history 4", noise.Level(history=4)),
+)
+BASELINES = ("constant velocity (last step)", "constant velocity (mean)", "Kalman filter")
+DATASETS = ("ethucy", "magni", "thor")
+FOLDS = ("eth", "hotel", "univ", "zara1", "zara2")
+KIND_NAMES = {"context": "context-based", "free": "context-free"}
+KF_SEED = 1000  # noise stream of the perturbed training split the Kalman baseline is fitted on
+PREDICT_BATCH = 4096
+
+
+# ----------------------------------------------------------------------------------------- data
+
+
+class Scene:
+    """One scored scene: how to build its perturbed test windows and its (clean) training windows."""
+
+    def __init__(self, dataset, name, test_fn, train, rate_hz):
+        self.dataset, self.name, self.test_fn, self.train, self.rate_hz = dataset, name, test_fn, train, rate_hz
+
+
+def _ethucy_scenes(root: Path):
+    from ctxjax.config import DataConfig
+    from data_prep import prepare as prep
+    from data_prep.formats import eth_ucy
+    from data_prep.load import read_raw
+    from data_prep.resample import resample
+    from data_prep.standard import standard_windows
+
+    out = []
+    for fold in FOLDS:
+        cfg = DataConfig(source="eth_ucy", path=str(root / "eth_ucy"), options={"fold": fold}, test_windows="standard")
+        src = str((root / "eth_ucy").resolve())
+        train_tracks = resample(read_raw(cfg, "train"), cfg.rate_hz, cfg.max_gap_s, src)
+        train = prep.prepare_presplit({"train": train_tracks}, cfg, src)["train"][0]
+        files = eth_ucy.list_files(cfg.path, fold, "test")
+        tables = [eth_ucy.read_file(f) for f in files]
+
+        def test_fn(perturbation_of, tables=tables, cfg=cfg, files=files):
+            parts = [standard_windows(t, cfg.t_obs, cfg.t_pred, cfg.rate_hz, cfg, scene_index=i, source=str(f),
+                                      perturb=perturbation_of(i)) for i, (t, f) in enumerate(zip(tables, files))]
+            return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+        out.append(Scene("ethucy", fold, test_fn, train, cfg.rate_hz))
+    return out
+
+
+def _split_scene(dataset, name, cfg):
+    from data_prep import prepare as prep
+    from data_prep.load import read_raw
+    from data_prep.resample import resample
+
+    src = str(Path(cfg.path).resolve())
+    tracks = resample(read_raw(cfg), cfg.rate_hz, cfg.max_gap_s, src)
+    train = prep.prepare(tracks, cfg, src)["train"][0]
+
+    def test_fn(perturbation_of):
+        return prep.perturbed_split(tracks, cfg, "test", perturbation_of, src)
+
+    return Scene(dataset, name, test_fn, train, cfg.rate_hz)
+
+
+def load_scenes(dataset: str, root: Path):
+    """The scored scenes of one dataset."""
+    from ctxjax.config import DataConfig
+
+    if dataset == "ethucy":
+        return _ethucy_scenes(root)
+    if dataset == "magni":
+        cfg = DataConfig(source="magni", path=str(root / "thor_magni_sc5" / "Scenario_5.csv"), options={"ids": "agent"})
+        return [_split_scene("magni", "magni", cfg)]
+    cfg = DataConfig(source="thor", path=str(root / "thor_cliff"))
+    return [_split_scene("thor", "thor", cfg)]
+
+
+# -------------------------------------------------------------------------------------- methods
+
+
+def _model_files(path: Path, scene: Scene):
+    per_fold = path / scene.name / "export"
+    folder = per_fold if scene.dataset == "ethucy" and per_fold.is_dir() else path
+    files = {k: folder / f"{k}.npz" for k in KIND_NAMES if (folder / f"{k}.npz").is_file()}
+    if not files:
+        raise FileNotFoundError(f"{folder}: no context.npz or free.npz")
+    return files
+
+
+def _predict(model, w):
+    preds = []
+    n = w["obs_xy"].shape[0]
+    for lo in range(0, n, PREDICT_BATCH):
+        sub = {k: w[k][lo:lo + PREDICT_BATCH] for k in ("obs_xy", "obs_mask", "ctx", "nbr", "nbr_mask")}
+        preds.append(model.predict_windows(sub)[0])
+    return np.concatenate(preds) if preds else np.zeros((0,) + w["fut_xy"].shape[1:])
+
+
+def _score(pred, w):
+    from eval import metrics
+
+    m = metrics.finalize(metrics.trajectory_sums(np.asarray(pred, np.float64), w["fut_xy"], w["fut_mask"], 2.0, 0.5))
+    return m["ADE"], m["FDE"]
+
+
+def _checked(pred, where):
+    if not np.all(np.isfinite(pred)):
+        raise FloatingPointError(f"{where}: non-finite predictions")
+    return pred
+
+
+def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
+    """Rows {dataset, scene, level, method, ADE, FDE, windows, kf_q, kf_r} of one scene, every level."""
+    from eval import baselines
+    from export import runtime
+
+    loaded = {}
+    for label, path in models.items():
+        for kind, f in _model_files(path, scene).items():
+            loaded[f"{label}: {KIND_NAMES[kind]}"] = runtime.Model.load(f)
+    rows = []
+    t_pred = scene.train["fut_xy"].shape[1]
+    for li, (lname, level) in enumerate(LEVELS):
+        kf_train = scene.train if level.is_clean() else noise.perturb_own(
+            scene.train, level, scene.rate_hz, np.random.default_rng([KF_SEED, li]))
+        q, r = baselines.fit_kalman(kf_train)
+        acc = {}
+        n_seeds = 1 if level.is_clean() else seeds
+        for seed in range(n_seeds):
+            w = scene.test_fn(lambda i, seed=seed: noise.Perturbation.for_scene(level, seed, li, i))
+            preds = {
+                BASELINES[0]: baselines.constant_velocity(w["obs_xy"], w["obs_mask"], t_pred),
+                BASELINES[1]: baselines.cv_mean_masked(w["obs_xy"], w["obs_mask"], t_pred),
+                BASELINES[2]: baselines.kalman_cv(w["obs_xy"], w["obs_mask"], t_pred, q, r),
+            }
+            for name, model in loaded.items():
+                preds[name] = _checked(_predict(model, w), f"{scene.dataset}/{scene.name} {lname} {name}")
+            for name, p in preds.items():
+                acc.setdefault(name, []).append(_score(p, w))
+            if progress is not None:
+                progress.update(1)
+        for name, vals in acc.items():
+            ade, fde = np.mean(vals, axis=0)
+            rows.append({"dataset": scene.dataset, "scene": scene.name, "level": lname, "method": name,
+                         "ADE": float(ade), "FDE": float(fde), "windows": int(w["label"].shape[0]), "seeds": n_seeds,
+                         "kf_q": q, "kf_r": r})
+    return rows
+
+
+# ---------------------------------------------------------------------------------------- report
+
+
+def averaged(df: pd.DataFrame) -> pd.DataFrame:
+    """Per dataset, level and method: the mean over its scenes (ETH/UCY AVG; one scene elsewhere)."""
+    g = df.groupby(["dataset", "level", "method"], sort=False)
+    return g.agg(ADE=("ADE", "mean"), FDE=("FDE", "mean"), scenes=("scene", "nunique")).reset_index()
+
+
+def versus_baselines(df: pd.DataFrame) -> pd.DataFrame:
+    """Every model row against the best baseline of the same dataset and level (on the averaged scores,
+    ADE and FDE each against its own best), plus the worst scene: the smallest per-scene gain."""
+    avg = averaged(df)
+    out = []
+    for (dataset, level), grp in avg.groupby(["dataset", "level"], sort=False):
+        base = grp[grp["method"].isin(BASELINES)]
+        best_ade, best_fde = base["ADE"].min(), base["FDE"].min()
+        per_scene = df[(df["dataset"] == dataset) & (df["level"] == level)]
+        for _, r in grp[~grp["method"].isin(BASELINES)].iterrows():
+            worst = []
+            for scene, sg in per_scene.groupby("scene", sort=False):
+                b = sg[sg["method"].isin(BASELINES)]
+                me = sg[sg["method"] == r["method"]].iloc[0]
+                worst.append(min(1 - me["ADE"] / b["ADE"].min(), 1 - me["FDE"] / b["FDE"].min()))
+            out.append({"dataset": dataset, "level": level, "method": r["method"],
+                        "ADE gain": 1 - r["ADE"] / best_ade, "FDE gain": 1 - r["FDE"] / best_fde,
+                        "best baseline ADE": base.loc[base["ADE"].idxmin(), "method"],
+                        "worst scene gain": float(min(worst))})
+    return pd.DataFrame(out)
+
+
+def markdown(df: pd.DataFrame, seconds: float, seeds: int) -> str:
+    from eval.evaluate import to_markdown
+
+    avg = averaged(df)
+    lines = [f"Robustness to perception noise (data_prep/noise.py), ADE/FDE [m] against the clean futures; "
+             f"noisy levels averaged over {seeds} noise seeds; ETH/UCY = mean of the 5 leave-one-out scenes. "
+             f"Wall time {seconds:.0f} s.", ""]
+    levels = [name for name, _ in LEVELS]
+    for dataset in avg["dataset"].unique():
+        sub = avg[avg["dataset"] == dataset]
+        n = df[(df["dataset"] == dataset) & (df["level"] == "clean")].groupby("scene")["windows"].first().sum()
+        lines += [f"### {dataset} ({n} test windows)", ""]
+        table = []
+        for method in sub["method"].unique():
+            row = {"method": method}
+            for lv in levels:
+                m = sub[(sub["method"] == method) & (sub["level"] == lv)]
+                row[lv] = "{:.3f}/{:.3f}".format(m["ADE"].iloc[0], m["FDE"].iloc[0]) if len(m) else ""
+            table.append(row)
+        lines += [to_markdown(pd.DataFrame(table)), ""]
+    vs = versus_baselines(df)
+    if len(vs):
+        lines += ["### models against the best baseline of each level (gain = 1 - model / best baseline; "
+                  "worst scene: the smallest per-scene gain, ADE or FDE)", ""]
+        table = []
+        for (dataset, method), g in vs.groupby(["dataset", "method"], sort=False):
+            row = {"dataset": dataset, "method": method}
+            for lv in levels:
+                m = g[g["level"] == lv]
+                if len(m):
+                    r = m.iloc[0]
+                    row[lv] = "{:+.0%}/{:+.0%} ({:+.0%})".format(r["ADE gain"], r["FDE gain"], r["worst scene gain"])
+            table.append(row)
+        lines += [to_markdown(pd.DataFrame(table)), ""]
+    return "\n".join(lines)
+
+
+def plot(df: pd.DataFrame, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    avg = averaged(df)
+    datasets = list(avg["dataset"].unique())
+    levels = [name for name, _ in LEVELS]
+    fig, axes = plt.subplots(len(datasets), 2, figsize=(13, 3.6 * len(datasets)), squeeze=False)
+    for i, dataset in enumerate(datasets):
+        sub = avg[avg["dataset"] == dataset]
+        for j, metric in enumerate(("ADE", "FDE")):
+            ax = axes[i, j]
+            for method in sub["method"].unique():
+                m = sub[sub["method"] == method].set_index("level").reindex(levels)
+                style = "--" if method in BASELINES else "-"
+                ax.plot(range(len(levels)), m[metric].to_numpy(), style, marker="o", label=method)
+            ax.set_xticks(range(len(levels)))
+            ax.set_xticklabels(levels, rotation=30, ha="right", fontsize=8)
+            ax.set_ylabel(f"{metric} [m]")
+            ax.set_title(f"{dataset}: {metric} against perception noise")
+            ax.grid(alpha=0.3)
+        axes[i, 1].legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def parse_model(spec: str):
+    """"DATASET:NAME=PATH" -> (dataset, name, Path)."""
+    head, sep, path = spec.partition("=")
+    dataset, sep2, name = head.partition(":")
+    if not sep or not sep2 or dataset not in DATASETS or not name or not path:
+        raise ValueError(f"--model {spec!r}: expected DATASET:NAME=PATH with DATASET one of {', '.join(DATASETS)}")
+    return dataset, name, Path(path)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m eval.robustness", description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    parser.add_argument("--data", default="../shared/data", help="folder with eth_ucy/, thor_magni_sc5/, thor_cliff/")
+    parser.add_argument("--model", action="append", default=[], metavar="DATASET:NAME=PATH",
+                        help="models to score on a dataset (repeatable); a dataset is scored only when named")
+    parser.add_argument("--datasets", default="", help="comma-separated datasets to score with baselines only too")
+    parser.add_argument("--seeds", type=int, default=3, help="noise seeds per noisy level (default 3)")
+    parser.add_argument("--out", default="runs/robustness", help="output folder")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    try:
+        specs = [parse_model(s) for s in args.model]
+        extra = [d.strip() for d in args.datasets.split(",") if d.strip()]
+        bad = [d for d in extra if d not in DATASETS]
+        if bad:
+            raise ValueError(f"--datasets: unknown {bad} (one of {', '.join(DATASETS)})")
+        if args.seeds < 1:
+            raise ValueError("--seeds must be >= 1")
+        root = Path(args.data)
+        if not root.is_dir():
+            raise ValueError(f"{root}: data folder not found")
+        datasets = list(dict.fromkeys([d for d, _, _ in specs] + extra))
+        if not datasets:
+            raise ValueError("nothing to score: give --model DATASET:NAME=PATH or --datasets")
+        models = {d: {name: path for dd, name, path in specs if dd == d} for d in datasets}
+        for _, name, path in specs:
+            if not path.exists():
+                raise ValueError(f"--model {name}: {path} not found")
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    t0 = time.time()
+    from data_prep.tensors import TensorFileError
+    from data_prep.tracks import TrackFileError
+    from export.runtime import ModelFileError
+
+    rows = []
+    try:
+        scenes = [s for d in datasets for s in load_scenes(d, root)]
+        total = len(scenes) * (1 + (len(LEVELS) - 1) * args.seeds)
+        with tqdm(total=total, desc="robustness", unit="level-seed", disable=args.no_progress) as bar:
+            for scene in scenes:
+                bar.set_postfix_str(f"{scene.dataset}/{scene.name}")
+                rows += evaluate_scene(scene, models[scene.dataset], args.seeds, bar)
+    except (TrackFileError, TensorFileError, ModelFileError, FileNotFoundError, FloatingPointError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    df = pd.DataFrame(rows)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    df.to_csv(out / "robustness.csv", index=False)
+    md = markdown(df, time.time() - t0, args.seeds)
+    (out / "robustness.md").write_text(md)
+    plot(df, out / "robustness.png")
+    print(md)
+    print(f"wrote {out / 'robustness.md'}, {out / 'robustness.csv'} and {out / 'robustness.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,250 @@
+"""Perception noise (data_prep/noise.py), the constant-velocity Kalman filter (export.runtime.cv_kalman) as
+baseline and model front end, noise augmentation in preparation, and eval.robustness."""
+import dataclasses
+import os
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+import pytest
+
+from ctxjax import normalize
+from ctxjax.config import NoiseConfig
+from data_prep import noise
+from data_prep import prepare as prep
+from eval import baselines
+from export import runtime
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("CTXJAX_SHARED_DATA", ROOT.parent / "shared" / "data"))
+
+
+# ------------------------------------------------------------------------------------ Kalman filter
+
+
+def test_kalman_hand_computed_three_steps():
+    # z = 0, 1, 3 at steps 0..2; q = 0, r = 1. Two-point start at step 1: p = 1, v = 1, P = [[1, 1], [1, 2]].
+    # Step 2: predict p = 2, v = 1, P = [[1+2+2, 1+2], [3, 2]] = [[5, 3], [3, 2]]; S = 6, K = (5/6, 3/6);
+    # innovation 1 -> p = 2 + 5/6, v = 1 + 1/2.
+    xy = np.array([[[0.0, 0.0], [1.0, 0.0], [3.0, 0.0]]])
+    pos, vel = runtime.cv_kalman(xy, np.ones((1, 3), bool), 0.0, 1.0)
+    np.testing.assert_allclose(pos, [[2 + 5 / 6, 0.0]], rtol=1e-12)
+    np.testing.assert_allclose(vel, [[1.5, 0.0]], rtol=1e-12)
+
+
+def test_kalman_holes_two_points_one_point_and_straight_lines():
+    t = np.arange(8.0)
+    line = np.stack([1.0 + 0.3 * t, 2.0 - 0.1 * t], -1)  # noiseless straight line
+    xy = np.repeat(line[None], 4, axis=0)
+    mask = np.ones((4, 8), bool)
+    mask[1, [0, 2, 3, 5]] = False  # holes
+    mask[2, :5] = False  # valid at 5, 6, 7
+    mask[2, 6] = False  # two valid steps, 2 steps apart
+    mask[3, :7] = False  # the present only
+    xy = np.where(mask[..., None], xy, 0.0)
+    pos, vel = runtime.cv_kalman(xy, mask, 1e-3, 0.05)
+    np.testing.assert_allclose(pos[:3], np.repeat(line[-1:], 3, 0), atol=1e-12)  # exact on a line, holes or not
+    np.testing.assert_allclose(vel[:3], [[0.3, -0.1]] * 3, atol=1e-12)
+    np.testing.assert_allclose(pos[3], line[-1])
+    np.testing.assert_allclose(vel[3], [0.0, 0.0])  # one valid step: standing
+
+
+def test_kalman_jax_equals_numpy_with_holes():
+    rng = np.random.default_rng(0)
+    t = np.arange(8)
+    xy = rng.uniform(0, 15, (300, 1, 2)) + rng.normal(0, 0.5, (300, 1, 2)) * t[None, :, None]
+    xy += rng.normal(0, 0.1, xy.shape)
+    mask = rng.random((300, 8)) > 0.4
+    mask[:, -1] = True
+    xy = np.where(mask[..., None], xy, 0.0)
+    for q, r in ((1e-6, 0.003), (1e-3, 0.05), (1.0, 1.0)):
+        p64, v64 = runtime.cv_kalman(xy, mask, q, r)
+        p32, v32 = runtime.cv_kalman(jnp.asarray(xy, jnp.float32), jnp.asarray(mask), jnp.float32(q), jnp.float32(r),
+                                     jnp)
+        assert np.max(np.abs(np.asarray(p32) - p64)) < 1e-5
+        assert np.max(np.abs(np.asarray(v32) - v64)) < 1e-5
+
+
+def _noisy_walkers(n=3000, sigma=0.1, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(20)
+    start, vel = rng.uniform(0, 10, (n, 1, 2)), rng.normal(0, 0.4, (n, 1, 2))
+    clean = start + vel * t[None, :, None]
+    obs = clean[:, :8] + rng.normal(0, sigma, (n, 8, 2))
+    return {"obs_xy": obs, "obs_mask": np.ones((n, 8), bool), "fut_xy": clean[:, 8:], "fut_mask": np.ones((n, 12), bool)}
+
+
+def test_fitted_kalman_beats_constant_velocity_on_jitter_and_is_exact_on_clean_lines():
+    w = _noisy_walkers(sigma=0.1)
+    q, r = baselines.fit_kalman(w)
+    assert 0.02 < r < 0.5 and q < 1e-3  # straight lines: little process noise, r on the scale of the jitter
+    ade = lambda p: np.mean(np.linalg.norm(p - w["fut_xy"], axis=-1))
+    kf = ade(baselines.kalman_cv(w["obs_xy"], w["obs_mask"], 12, q, r))
+    cv = ade(baselines.constant_velocity(w["obs_xy"], w["obs_mask"], 12))
+    assert kf < 0.35 * cv
+    clean = _noisy_walkers(sigma=0.0)
+    assert ade_clean(clean) < 1e-9
+
+
+def ade_clean(w):
+    q, r = baselines.fit_kalman(w)
+    p = baselines.kalman_cv(w["obs_xy"], w["obs_mask"], 12, q, r)
+    return float(np.max(np.abs(p - w["fut_xy"])))
+
+
+# ------------------------------------------------------------------------------------ noise model
+
+
+def test_white_and_ar1_noise_statistics():
+    rng = np.random.default_rng(1)
+    white = noise.position_noise((400, 300), 2.5, noise.Level(white_sigma_m=0.1), rng)
+    assert abs(white.std() - 0.1) < 0.002 and abs(np.corrcoef(white[1:, :, 0].ravel(), white[:-1, :, 0].ravel())[0, 1]) < 0.02
+    ar = noise.position_noise((400, 300), 2.5, noise.Level(ar_sigma_m=0.1, ar_tau_s=1.0), rng)
+    phi = np.exp(-1 / 2.5)  # 0.4 s steps, 1 s correlation time
+    assert abs(ar.std() - 0.1) < 0.004  # stationary from the first frame
+    assert abs(ar[0].std() - 0.1) < 0.01
+    assert abs(np.corrcoef(ar[1:, :, 0].ravel(), ar[:-1, :, 0].ravel())[0, 1] - phi) < 0.01
+
+
+def test_perturb_positions_touches_present_entries_only():
+    xy = np.full((5, 3, 2), np.nan)
+    mask = np.zeros((5, 3), bool)
+    mask[1:4, 0] = mask[:, 2] = True
+    xy[mask] = 1.0
+    out = noise.perturb_positions(xy, mask, 2.5, noise.Level(white_sigma_m=0.2), np.random.default_rng(0))
+    assert np.isnan(out[~mask]).all() and (out[mask] != 1.0).all()
+    same = noise.perturb_positions(xy, mask, 2.5, noise.Level(p_missing=0.3), np.random.default_rng(0))
+    assert np.array_equal(same, xy, equal_nan=True)
+
+
+def test_history_mask_and_own_motion_features_hand_computed():
+    w = {"obs_mask": np.ones((2, 5), bool), "obs_xy": np.ones((2, 5, 2), np.float32),
+         "ctx": np.arange(2 * 5 * 10, dtype=np.float32).reshape(2, 5, 10)}
+    new = np.array([[True, False, True, True, True], [False, False, False, True, True]])
+    out = noise.apply_history(w, new, prev_missing=np.array([False, True]))
+    # window 0: step 2 follows the hole at 1 -> own motion (cols 0-4) 0; steps 0, 3, 4 keep theirs
+    np.testing.assert_array_equal(out["ctx"][0, 2, :5], 0)
+    np.testing.assert_array_equal(out["ctx"][0, 2, 5:], w["ctx"][0, 2, 5:])  # the scene's clustering stays
+    np.testing.assert_array_equal(out["ctx"][0, [0, 3, 4]], w["ctx"][0, [0, 3, 4]])
+    np.testing.assert_array_equal(out["ctx"][0, 1], 0)
+    # window 1: history of 2, its first kept step has no previous step
+    np.testing.assert_array_equal(out["ctx"][1, 3, :5], 0)
+    np.testing.assert_array_equal(out["ctx"][1, 4], w["ctx"][1, 4])
+    assert (out["obs_xy"][~new] == 0).all() and np.array_equal(out["obs_mask"], new)
+    m, prev = noise.history_mask(np.ones((4000, 8), bool), noise.Level(p_missing=0.25), np.random.default_rng(0))
+    assert m[:, -1].all() and abs(1 - m[:, :-1].mean() - 0.25) < 0.01 and abs(prev.mean() - 0.25) < 0.03
+    m2, prev2 = noise.history_mask(np.ones((3, 8), bool), noise.Level(history=3), np.random.default_rng(0))
+    assert (m2.sum(1) == 3).all() and m2[:, -3:].all() and prev2.all()
+
+
+def test_bad_levels_are_refused():
+    for bad in (noise.Level(white_sigma_m=-0.1), noise.Level(p_missing=1.0), noise.Level(history=1),
+                noise.Level(ar_sigma_m=0.1, ar_tau_s=0.0)):
+        with pytest.raises(ValueError, match="noise: "):
+            noise.check_level(bad, 8)
+    with pytest.raises(ValueError, match="copies"):
+        noise.check_config(NoiseConfig(copies=-1), 8)
+
+
+def _scene(smoke_tracks, smoke_cfg):
+    tracks, _ = smoke_tracks
+    df = tracks[tracks["scene"] == sorted(tracks["scene"].unique())[0]]
+    return prep.scene_grid(df, smoke_cfg.data.rate_hz, "s")
+
+
+def test_perturbed_windows_keep_the_windows_and_the_futures(smoke_tracks, smoke_cfg):
+    xy, mask, ids, times = _scene(smoke_tracks, smoke_cfg)
+    cfg = smoke_cfg.data
+    clean = prep.scene_windows(xy, mask, ids, times, cfg)
+    same = prep.scene_windows(xy, mask, ids, times, cfg, perturb=noise.Perturbation(noise.Level(), None))
+    for k in clean:
+        np.testing.assert_array_equal(same[k], clean[k])
+    level = noise.Level(white_sigma_m=0.1, p_missing=0.3)
+    a = prep.scene_windows(xy, mask, ids, times, cfg, perturb=noise.Perturbation.for_scene(level, 0, 1))
+    b = prep.scene_windows(xy, mask, ids, times, cfg, perturb=noise.Perturbation.for_scene(level, 0, 1))
+    for k in ("fut_xy", "fut_mask", "agent_id", "t_last", "label", "label_score"):
+        np.testing.assert_array_equal(a[k], clean[k])  # same windows, clean targets and labels
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])  # seeded
+    assert a["obs_mask"][:, -1].all() and a["obs_mask"].sum() < clean["obs_mask"].sum()
+    both = a["obs_mask"] & clean["obs_mask"]
+    err = np.linalg.norm(a["obs_xy"] - clean["obs_xy"], axis=-1)[both]
+    assert 0.08 < np.sqrt(np.mean(err ** 2)) / np.sqrt(2) < 0.12  # white 0.1 m per axis
+    assert not np.allclose(a["nbr"][a["nbr_mask"]], clean["nbr"][clean["nbr_mask"]])  # the neighbours are perturbed too
+
+
+def test_augmentation_adds_replicas_to_train_and_val_only(smoke_tracks, smoke_cfg, smoke_splits):
+    tracks, kinds = smoke_tracks
+    nz = NoiseConfig(copies=2, white_sigma_m=0.2, p_missing=0.3, short_history=0.5)
+    aug = prep.prepare(tracks, smoke_cfg.data, "simulated", kinds, noise_cfg=nz)
+    for split in ("train", "val"):
+        assert aug[split][0]["label"].shape[0] == 3 * smoke_splits[split][0]["label"].shape[0]
+        np.testing.assert_array_equal(np.sort(aug[split][0]["fut_xy"][:, :, 0].ravel()),
+                                      np.sort(np.tile(smoke_splits[split][0]["fut_xy"][:, :, 0].ravel(), 3)))
+    for k, v in aug["test"][0].items():
+        np.testing.assert_array_equal(v, smoke_splits["test"][0][k])
+
+
+def test_kalman_model_fits_its_filter_on_the_training_split(smoke_splits):
+    arrays, _ = smoke_splits["train"]
+    norm = normalize.fit(arrays, True, cv_base="kalman")
+    q, r = normalize.fit_kalman(arrays["obs_xy"], arrays["obs_mask"], arrays["fut_xy"], arrays["fut_mask"])
+    assert norm["kf_q"].shape == (1,) and np.isclose(norm["kf_q"][0], q, rtol=1e-6) and np.isclose(norm["kf_r"][0], r,
+                                                                                                    rtol=1e-6)
+    base = normalize.base_prediction(arrays["obs_xy"], arrays["ctx"], 3, True, arrays["obs_mask"], "kalman", (q, r))
+    ade = lambda p: np.mean(np.linalg.norm(p - arrays["fut_xy"], axis=-1)[arrays["fut_mask"]])
+    last = normalize.base_prediction(arrays["obs_xy"], arrays["ctx"], 3, True)
+    assert ade(base) <= ade(last) + 1e-6  # the fit can always recover (nearly) the last-step extrapolation
+
+
+# ------------------------------------------------------------------------------------ robustness
+
+
+def test_versus_baselines_hand_computed():
+    from eval import robustness as R
+
+    rows = []
+    for scene, vals in (("a", {"constant velocity (last step)": (1.0, 2.0), "constant velocity (mean)": (0.8, 2.2),
+                               "Kalman filter": (0.9, 1.6), "m": (0.72, 1.2)}),
+                        ("b", {"constant velocity (last step)": (1.0, 2.0), "constant velocity (mean)": (1.0, 2.0),
+                               "Kalman filter": (1.0, 2.0), "m": (0.95, 2.1)})):
+        for method, (a, f) in vals.items():
+            rows.append({"dataset": "ethucy", "scene": scene, "level": "clean", "method": method, "ADE": a, "FDE": f})
+    vs = R.versus_baselines(pd.DataFrame(rows))
+    r = vs.iloc[0]
+    # AVG: baselines (1.0, 2.0), (0.9, 2.1), (0.95, 1.8) -> best 0.9 / 1.8; model 0.835 / 1.65
+    assert np.isclose(r["ADE gain"], 1 - 0.835 / 0.9) and np.isclose(r["FDE gain"], 1 - 1.65 / 1.8)
+    assert np.isclose(r["worst scene gain"], 1 - 2.1 / 2.0)  # scene b, FDE
+    with pytest.raises(ValueError, match="DATASET:NAME=PATH"):
+        R.parse_model("robot=runs/x")
+
+
+@pytest.mark.slow
+def test_robustness_baselines_on_thor(tmp_path):
+    if not (SHARED / "thor_cliff").is_dir():
+        pytest.skip(f"shared THÖR data not found at {SHARED / 'thor_cliff'}")
+    from eval import robustness as R
+
+    assert R.main(["--data", str(SHARED), "--datasets", "thor", "--seeds", "1", "--out", str(tmp_path),
+                   "--no-progress"]) == 0
+    df = pd.read_csv(tmp_path / "robustness.csv")
+    assert len(df) == len(R.LEVELS) * len(R.BASELINES) and (tmp_path / "robustness.png").stat().st_size > 10000
+    cv = df[df["method"] == R.BASELINES[0]].set_index("level")["ADE"]
+    assert cv["white 0.20 m"] > 2 * cv["clean"]  # the last-step extrapolation amplifies jitter
+    assert np.isclose(cv["history 2"], cv["clean"])  # two steps are all it uses
+    kf = df[df["method"] == "Kalman filter"].set_index("level")["ADE"]
+    assert (kf[["white 0.05 m", "white 0.10 m", "white 0.20 m"]] < cv[["white 0.05 m", "white 0.10 m",
+                                                                       "white 0.20 m"]]).all()
+
+
+def test_multi_source_and_eth_ucy_all():
+    if not (SHARED / "eth_ucy").is_dir():
+        pytest.skip(f"shared ETH/UCY data not found at {SHARED / 'eth_ucy'}")
+    from data_prep.load import eth_ucy_all
+
+    train = eth_ucy_all(SHARED / "eth_ucy", "train")
+    assert [f.name for f in train] == sorted(f.name for f in train) and len(train) == 8
+    assert {f.stem.rsplit("_", 1)[0] for f in train} == {
+        "biwi_eth", "biwi_hotel", "crowds_zara01", "crowds_zara02", "crowds_zara03", "students001", "students003",
+        "uni_examples"}
