@@ -62,7 +62,8 @@ class ModelConfig:
     # where that extrapolation starts and with what velocity: "last" = the present position and the last
     # displacement (0 after a missed step); "kalman" = the present state of a constant-velocity Kalman
     # filter over the valid observed steps (export.runtime.cv_kalman; its two noise parameters are fitted on
-    # the training split with the normalisation, norm kf_q / kf_r), which tracker jitter and holes do not derail
+    # the training split with the normalisation, norm kf_q / kf_r), which tracker jitter and holes do not derail;
+    # "mix" = the two mixed (position and velocity) by a learned per-window gate in (0, 1)
     cv_base: str = "last"
     frame: str = "world"  # "world", or "heading": inputs and outputs rotated to the present heading
     neighbours: int = 0  # k nearest other people at the present step fed to the model (0: none; <= data.k_neighbours)
@@ -114,7 +115,8 @@ class NoiseConfig:
     With copies > 0 the prepared train and val splits hold the clean windows plus `copies` perturbed
     replicas of them; each replica of a scene draws its own level: white sigma ~ U(0, white_sigma_m),
     AR(1) sigma ~ U(0, ar_sigma_m) with correlation time ar_tau_s, missing probability ~ U(0, p_missing),
-    and a fraction short_history of its windows cut to 2 .. T_obs-1 observed steps. Futures (targets)
+    and a fraction short_history of its windows cut to 2 .. T_obs-1 observed steps; each of the three
+    noises is off with probability p_off (independently). Futures (targets)
     are never perturbed. The test split is never augmented.
     """
 
@@ -124,6 +126,9 @@ class NoiseConfig:
     ar_tau_s: float = 1.0  # correlation time of the AR(1) noise [s]
     p_missing: float = 0.0  # largest probability that an observed step (not the present one) is a missed detection
     short_history: float = 0.0  # fraction of a replica's windows whose history is cut to 2 .. T_obs-1 steps
+    # probability that each of the three (white, AR(1), missing) is off in a replica-scene, independently, so
+    # that replicas also hold one kind of noise alone, or clean positions with short histories only
+    p_off: float = 0.0
     seed: int = 0  # noise seed (replica r of scene s uses the stream (seed, r, s))
 
 

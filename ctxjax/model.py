@@ -13,7 +13,8 @@ Forward pass for a batch of B agent-windows (T = T_obs, P = T_pred, F features, 
              context head Dense(3)
   prediction (B,P,2) = base + rotate_back(gate * (head * tgt_std + tgt_mean)), base = constant-velocity
              extrapolation (residual_cv; from the last displacement, or with cv_base "kalman" from the present
-             state of a constant-velocity Kalman filter, export.runtime.cv_kalman) or the present position; gate = sigmoid(Dense(1)) of the summary
+             state of a constant-velocity Kalman filter, export.runtime.cv_kalman, or "mix": the two mixed by a
+             learned per-window gate sigmoid(Dense(1)) of the summary after the dense layers) or the present position; gate = sigmoid(Dense(1)) of the summary
              after the dense layers (residual_gate), else 1.
   mirror_average (inference only): the mean of that prediction and the mirrored prediction for the
              mirrored scene (y -> -y; the network runs once on a batch of 2B); logits averaged alike.
@@ -31,6 +32,7 @@ from ctxjax.augment import VECTOR_COLUMNS
 from ctxjax.config import ModelConfig
 from export.runtime import (
     HEADING_MIN_DISP,  # the robot runtime's definition of "not moving"
+    CV_BASES,
     base_prediction,  # where the offset starts (constant velocity, last step or Kalman), one definition
     neighbour_inputs,  # one definition for JAX and the robot (array module passed in)
 )
@@ -174,8 +176,9 @@ class Predictor(nn.Module):
             out = nn.Dense(2, name="traj_head")(hd)  # (B,P,2)
         else:
             out = nn.Dense(self.t_pred * 2, name="traj_head")(z).reshape(-1, self.t_pred, 2)
+        gate = nn.sigmoid(nn.Dense(1, name="base_gate")(z)) if cfg.cv_base == "mix" else None  # (B,1)
         base = base_prediction(obs_xy, obs_mask, ctx, self.t_pred, cfg.residual_cv, cfg.cv_base,
-                               norm.get("kf_q"), norm.get("kf_r"), jnp)  # (B,P,2)
+                               norm.get("kf_q"), norm.get("kf_r"), jnp, gate)  # (B,P,2)
         resid = out * norm["tgt_std"] + norm["tgt_mean"]  # (B,P,2) metres, model frame
         if cfg.residual_gate:  # one learned factor in (0, 1) per window: easy to predict "no change" exactly
             resid = resid * nn.sigmoid(nn.Dense(1, name="gate")(z))[:, :, None]
@@ -196,8 +199,8 @@ def make_model(cfg: ModelConfig, t_pred: int) -> Predictor:
         raise ValueError(f"model decoder must be 'dense' or 'lstm', got {cfg.decoder!r}")
     if cfg.neighbours < 0:
         raise ValueError(f"model neighbours must be >= 0, got {cfg.neighbours}")
-    if cfg.cv_base not in ("last", "kalman"):
-        raise ValueError(f"model cv_base must be 'last' or 'kalman', got {cfg.cv_base!r}")
+    if cfg.cv_base not in CV_BASES:
+        raise ValueError(f"model cv_base must be one of {CV_BASES}, got {cfg.cv_base!r}")
     if cfg.ensemble < 1:
         raise ValueError(f"model ensemble must be >= 1 (members), got {cfg.ensemble}")
     return Predictor(cfg, t_pred)

@@ -83,7 +83,7 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
     traj_mean, traj_std = _mean_std(traj, m, (0, 1))
     ctx_mean, ctx_std = _mean_std(lctx, m, (0, 1))
     kf = None
-    if cv_base == "kalman":
+    if cv_base in ("kalman", "mix"):  # "mix": statistics of the Kalman base (gate 0)
         kf = fit_kalman(obs_xy, obs_mask, train["fut_xy"], fut_mask)
     base = base_prediction(obs_xy, ctx, fut_mask.shape[1], residual_cv, obs_mask, cv_base, kf)
     tgt = runtime.to_local((train["fut_xy"] - base) * fut_mask[..., None], cos, sin)

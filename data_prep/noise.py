@@ -155,16 +155,22 @@ class Perturbation:
 
 
 def sample_level(noise_cfg, rng: np.random.Generator) -> Level:
-    """A random augmentation level under ctxjax.config.NoiseConfig's maxima (uniform in each)."""
-    return Level(white_sigma_m=float(rng.uniform(0, noise_cfg.white_sigma_m)),
-                 ar_sigma_m=float(rng.uniform(0, noise_cfg.ar_sigma_m)), ar_tau_s=float(noise_cfg.ar_tau_s),
-                 p_missing=float(rng.uniform(0, noise_cfg.p_missing)))
+    """A random augmentation level under ctxjax.config.NoiseConfig's maxima (uniform in each), each of
+    the three noises switched off with probability noise_cfg.p_off."""
+    white, ar, p = (float(rng.uniform(0, m)) for m in (noise_cfg.white_sigma_m, noise_cfg.ar_sigma_m,
+                                                        noise_cfg.p_missing))
+    if noise_cfg.p_off > 0:  # drawn after the levels, so that p_off = 0 keeps the streams of earlier configs
+        off = rng.random(3) < noise_cfg.p_off
+        white, ar, p = (0.0 if o else v for o, v in zip(off, (white, ar, p)))
+    return Level(white_sigma_m=white, ar_sigma_m=ar, ar_tau_s=float(noise_cfg.ar_tau_s), p_missing=p)
 
 
 def check_config(noise_cfg, t_obs: int) -> None:
     """ValueError naming the field unless ctxjax.config.NoiseConfig is usable."""
     if noise_cfg.copies < 0:
         raise ValueError(f"noise: copies must be >= 0, got {noise_cfg.copies}")
+    if not 0 <= noise_cfg.p_off <= 1:
+        raise ValueError(f"noise: p_off must be in [0, 1], got {noise_cfg.p_off}")
     if not 0 <= noise_cfg.short_history <= 1:
         raise ValueError(f"noise: short_history must be in [0, 1], got {noise_cfg.short_history}")
     check_level(Level(noise_cfg.white_sigma_m, noise_cfg.ar_sigma_m, noise_cfg.ar_tau_s, noise_cfg.p_missing), t_obs)

@@ -261,6 +261,14 @@ def perturbed_split(tracks: pd.DataFrame, cfg: DataConfig, split: str, perturbat
     return _concat(parts[split], cfg, source, split)
 
 
+def perturbed_presplit(tracks: pd.DataFrame, cfg: DataConfig, split: str, perturbation_of, source: str = "tracks"):
+    """prepare_presplit()'s windows of one split's tracks (every scene whole), perturbed as perturbed_split."""
+    tracks = validate_tracks(tracks, source)
+    parts, _ = _scene_blocks(tracks, cfg, source, False, lambda name, n: [(split, 0, n)],
+                             lambda sp, si: [perturbation_of(si)])
+    return _concat(parts[split], cfg, source, split)
+
+
 def prepare_presplit(tracks_by_split: dict, cfg: DataConfig, source: str, progress: bool = False,
                      noise_cfg=None) -> dict:
     """Like prepare(), for data that comes already split (e.g. the ETH/UCY leave-one-out folders)."""

@@ -3,7 +3,8 @@
     python -m eval.robustness --data ../shared/data --model ethucy:robot=runs/robot_ethucy \\
         --model magni:robot=runs/robot/export --out runs/robustness
 
-Datasets (test windows, exactly those of the clean protocol; only their observed part is perturbed):
+Datasets (test windows, exactly those of the clean protocol; only their observed part is perturbed;
+--split val scores the validation windows instead, to choose a recipe there):
   ethucy  the standard (Social-GAN) test windows of every leave-one-out fold; AVG = mean of the 5 scenes
   magni   THÖR-MAGNI Scenario 5, tracklets joined per agent (configs/magni.py), its test run
   thor    THÖR (CLiFF-LHMP), both runs cut in time, the last 20 %
@@ -69,7 +70,7 @@ class Scene:
         self.dataset, self.name, self.test_fn, self.train, self.rate_hz = dataset, name, test_fn, train, rate_hz
 
 
-def _ethucy_scenes(root: Path):
+def _ethucy_scenes(root: Path, split: str = "test"):
     from ctxjax.config import DataConfig
     from data_prep import prepare as prep
     from data_prep.formats import eth_ucy
@@ -83,19 +84,25 @@ def _ethucy_scenes(root: Path):
         src = str((root / "eth_ucy").resolve())
         train_tracks = resample(read_raw(cfg, "train"), cfg.rate_hz, cfg.max_gap_s, src)
         train = prep.prepare_presplit({"train": train_tracks}, cfg, src)["train"][0]
-        files = eth_ucy.list_files(cfg.path, fold, "test")
-        tables = [eth_ucy.read_file(f) for f in files]
+        if split == "val":  # training-rule windows of the fold's val/ folder (for selection)
+            val_tracks = resample(read_raw(cfg, "val"), cfg.rate_hz, cfg.max_gap_s, src)
 
-        def test_fn(perturbation_of, tables=tables, cfg=cfg, files=files):
-            parts = [standard_windows(t, cfg.t_obs, cfg.t_pred, cfg.rate_hz, cfg, scene_index=i, source=str(f),
-                                      perturb=perturbation_of(i)) for i, (t, f) in enumerate(zip(tables, files))]
-            return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+            def test_fn(perturbation_of, val_tracks=val_tracks, cfg=cfg, src=src):
+                return prep.perturbed_presplit(val_tracks, cfg, "val", perturbation_of, src)
+        else:
+            files = eth_ucy.list_files(cfg.path, fold, "test")
+            tables = [eth_ucy.read_file(f) for f in files]
+
+            def test_fn(perturbation_of, tables=tables, cfg=cfg, files=files):
+                parts = [standard_windows(t, cfg.t_obs, cfg.t_pred, cfg.rate_hz, cfg, scene_index=i, source=str(f),
+                                          perturb=perturbation_of(i)) for i, (t, f) in enumerate(zip(tables, files))]
+                return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
         out.append(Scene("ethucy", fold, test_fn, train, cfg.rate_hz))
     return out
 
 
-def _split_scene(dataset, name, cfg):
+def _split_scene(dataset, name, cfg, split: str = "test"):
     from data_prep import prepare as prep
     from data_prep.load import read_raw
     from data_prep.resample import resample
@@ -105,22 +112,22 @@ def _split_scene(dataset, name, cfg):
     train = prep.prepare(tracks, cfg, src)["train"][0]
 
     def test_fn(perturbation_of):
-        return prep.perturbed_split(tracks, cfg, "test", perturbation_of, src)
+        return prep.perturbed_split(tracks, cfg, split, perturbation_of, src)
 
     return Scene(dataset, name, test_fn, train, cfg.rate_hz)
 
 
-def load_scenes(dataset: str, root: Path):
-    """The scored scenes of one dataset."""
+def load_scenes(dataset: str, root: Path, split: str = "test"):
+    """The scored scenes of one dataset, on its test (or val) windows."""
     from ctxjax.config import DataConfig
 
     if dataset == "ethucy":
-        return _ethucy_scenes(root)
+        return _ethucy_scenes(root, split)
     if dataset == "magni":
         cfg = DataConfig(source="magni", path=str(root / "thor_magni_sc5" / "Scenario_5.csv"), options={"ids": "agent"})
-        return [_split_scene("magni", "magni", cfg)]
+        return [_split_scene("magni", "magni", cfg, split)]
     cfg = DataConfig(source="thor", path=str(root / "thor_cliff"))
-    return [_split_scene("thor", "thor", cfg)]
+    return [_split_scene("thor", "thor", cfg, split)]
 
 
 # -------------------------------------------------------------------------------------- methods
@@ -309,6 +316,9 @@ def main(argv=None) -> int:
                         help="models to score on a dataset (repeatable); a dataset is scored only when named")
     parser.add_argument("--datasets", default="", help="comma-separated datasets to score with baselines only too")
     parser.add_argument("--seeds", type=int, default=3, help="noise seeds per noisy level (default 3)")
+    parser.add_argument("--split", choices=("test", "val"), default="test",
+                        help="score the test windows (default) or, to choose a recipe, the val windows (ETH/UCY: the "
+                             "folds' val/ folders in the training rules, not the standard windows)")
     parser.add_argument("--out", default="runs/robustness", help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
@@ -340,7 +350,7 @@ def main(argv=None) -> int:
 
     rows = []
     try:
-        scenes = [s for d in datasets for s in load_scenes(d, root)]
+        scenes = [s for d in datasets for s in load_scenes(d, root, args.split)]
         total = len(scenes) * (1 + (len(LEVELS) - 1) * args.seeds)
         with tqdm(total=total, desc="robustness", unit="level-seed", disable=args.no_progress) as bar:
             for scene in scenes:
@@ -353,7 +363,10 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     df.to_csv(out / "robustness.csv", index=False)
+    df.insert(1, "split", args.split)
     md = markdown(df, time.time() - t0, args.seeds)
+    if args.split == "val":
+        md = "**Validation windows** (for choosing a recipe; report the test split).\n\n" + md
     (out / "robustness.md").write_text(md)
     plot(df, out / "robustness.png")
     print(md)

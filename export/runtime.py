@@ -14,13 +14,14 @@ One `.npz` (a zip of `.npy` arrays, read with allow_pickle=False) holding:
                                         traj_mean, traj_std (4,); ctx_mean, ctx_std (F,); tgt_mean, tgt_std (T_pred, 2);
                                         nbr_mean, nbr_std (4,), (7,) with nbr_interaction (models with neighbours)
 header keys: magic ("CTXJAX-MODEL"), format_version (1: the plain network, every model option below
-  at its MODEL_DEFAULTS value; 2: any option set; the writer writes the lowest that describes the
-  file, so that a runtime that reads version 1 only refuses a file with options instead of
-  silently ignoring them), model_kind ("context" | "free"),
+  at its MODEL_DEFAULTS value; 2: any option set; 3: cv_base "kalman" or "mix" (norm/kf_q, norm/kf_r (1,) hold
+  the filter's fitted noise parameters); the writer writes the lowest that describes the file, so that
+  an older runtime refuses a file with options it does not know instead of silently ignoring them),
+  model_kind ("context" | "free"),
   rate_hz, t_obs, t_pred, feature_names, context_classes, clustering {eps, min_samples, vel_weight_s},
   model (ctxjax.config.ModelConfig without dropout: lstm_hidden, lstm_layers, ctx_hidden, ctx_clip,
   dense_hidden, residual_cv, frame, neighbours, nbr_hidden, nbr_interaction, decoder, layer_norm, residual_gate, mirror_average,
-  ensemble; a key absent from an older file takes the value that reproduces the older network), config (the full training
+  ensemble, cv_base; a key absent from an older file takes the value that reproduces the older network), config (the full training
   config), normalisation (the norm/ names), tensors {name: shape}, training_data, git_revision.
 
 The forward pass (Model.predict; the same as ctxjax/model.py, tested to 1e-5)
@@ -38,7 +39,9 @@ decoder "lstm": an LSTM run over the T_pred future steps with the summary as inp
   summary after the dense layers. mirror_average: the mean of the prediction and the mirrored
   prediction for the mirrored scene (y -> -y in every input vector), logits averaged alike.
   ensemble M > 1: every params/ tensor has a leading axis of M members; the prediction and logits
-  are the members' mean (inside the mirror average).
+  are the members' mean (inside the mirror average). cv_base (base_prediction): the offset starts
+  from the last displacement's extrapolation ("last"), from cv_kalman's present state ("kalman"), or
+  from their mix by sigmoid(Dense(1)) "base_gate" of the summary after the dense layers ("mix").
 A file with another magic, an unknown format version, missing tensors or a truncated zip is refused
 with ModelFileError naming the file.
 """
@@ -55,7 +58,7 @@ except ImportError:  # pragma: no cover - exercised on the robot only
     import features  # type: ignore
 
 MAGIC = "CTXJAX-MODEL"
-FORMAT_VERSION = 2  # the newest format this runtime reads (it reads every version from 1)
+FORMAT_VERSION = 3  # the newest format this runtime reads (it reads every version from 1)
 GRID_TOLERANCE = 1e-3  # largest allowed |t * rate - round(t * rate)| [steps]
 
 
@@ -67,9 +70,16 @@ MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "nbr_inte
                   "cv_base": "last"}  # header["model"] keys absent from older files
 
 
+VERSION_3_OPTIONS = ("cv_base",)  # options that runtimes reading up to version 2 do not know
+
+
 def format_version_for(model):
     """The lowest format version that describes a file with header["model"] `model`: 1 when every
-    option has its MODEL_DEFAULTS value (the network the first runtimes compute), else 2."""
+    option has its MODEL_DEFAULTS value (the network the first runtimes compute), 3 when an option of
+    VERSION_3_OPTIONS is set (cv_base "kalman": a version-2 runtime would silently use the last step),
+    else 2."""
+    if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_3_OPTIONS):
+        return 3
     return 1 if all(model.get(k, v) == v for k, v in MODEL_DEFAULTS.items()) else 2
 
 
@@ -298,20 +308,30 @@ def cv_kalman(obs_xy, obs_mask, q, r, xp=np):
     return pos, vel
 
 
-def base_prediction(obs_xy, obs_mask, ctx, t_pred, residual_cv, cv_base="last", kf_q=None, kf_r=None, xp=np):
+CV_BASES = ("last", "kalman", "mix")
+
+
+def base_prediction(obs_xy, obs_mask, ctx, t_pred, residual_cv, cv_base="last", kf_q=None, kf_r=None, xp=np,
+                    gate=None):
     """(B, T_pred, 2): what the network predicts an offset from (masked entries of obs_xy / ctx already 0).
 
     residual_cv False: the present position at every step. cv_base "last": the present position plus
     k times the last displacement (ctx's dx, dy at the present step; 0 after a missed step). "kalman":
     cv_kalman's present position plus k times its velocity (kf_q, kf_r: the fitted noise parameters).
-    xp: the array module (numpy here and in training statistics; jax.numpy in ctxjax/model.py).
+    "mix": gate * "last" + (1 - gate) * "kalman" (position and velocity), gate (B, 1) in (0, 1) learned
+    per window (the network's sigmoid(Dense(1)) "base_gate"; None: 0, the Kalman base, as in the
+    training statistics). xp: the array module (numpy here and in training statistics; jax.numpy in
+    ctxjax/model.py).
     """
-    if cv_base == "kalman":
-        pos, vel = cv_kalman(obs_xy, obs_mask, kf_q, kf_r, xp)
-    elif cv_base == "last":
+    if cv_base not in CV_BASES:
+        raise ValueError("model cv_base must be one of {}, got {!r}".format(CV_BASES, cv_base))
+    if cv_base == "last":
         pos, vel = obs_xy[:, -1, :], ctx[:, -1, 0:2]
     else:
-        raise ValueError("model cv_base must be 'last' or 'kalman', got {!r}".format(cv_base))
+        pos, vel = cv_kalman(obs_xy, obs_mask, kf_q, kf_r, xp)
+        if cv_base == "mix" and gate is not None:
+            pos = gate * obs_xy[:, -1, :] + (1.0 - gate) * pos
+            vel = gate * ctx[:, -1, 0:2] + (1.0 - gate) * vel
     steps = xp.arange(1, t_pred + 1, dtype=obs_xy.dtype)[None, :, None]
     if not residual_cv:
         return pos[:, None, :] + steps * 0.0
@@ -377,6 +397,10 @@ class Model(object):
         self.dtype = np.float64  # inputs, positions and outputs
         self.net_dtype = np.float32  # LSTM and dense arithmetic, as trained in JAX
         self.model_cfg = dict(MODEL_DEFAULTS, **header["model"])
+        if self.model_cfg["cv_base"] not in CV_BASES:
+            raise ModelFileError("{}: unknown model cv_base {!r}".format(source, self.model_cfg["cv_base"]))
+        if self.model_cfg["cv_base"] != "last" and not all(k in norm for k in ("kf_q", "kf_r")):
+            raise ModelFileError("{}: cv_base {!r} needs norm/kf_q and norm/kf_r".format(source, self.model_cfg["cv_base"]))
         self.k_neighbours = int(self.model_cfg["neighbours"])
         self.members = int(self.model_cfg["ensemble"])
         per_member = ([params] if self.members == 1 else  # an ensemble's tensors are stacked on a leading axis
@@ -495,8 +519,11 @@ class Model(object):
             out = _dense(p, "traj_head", hd).astype(self.dtype)
         else:
             out = _dense(p, "traj_head", z).astype(self.dtype).reshape(-1, self.t_pred, 2)
+        gate = None
+        if mcfg["cv_base"] == "mix":  # (B, 1): how much of the last step's extrapolation, against the filter's
+            gate = 1.0 / (1.0 + np.exp(-_dense(p, "base_gate", z).astype(self.dtype)))
         base = base_prediction(obs_xy, obs_mask, ctx, self.t_pred, mcfg["residual_cv"], mcfg["cv_base"],
-                               nm.get("kf_q"), nm.get("kf_r"))
+                               nm.get("kf_q"), nm.get("kf_r"), gate=gate)
         resid = out * nm["tgt_std"] + nm["tgt_mean"]
         if mcfg["residual_gate"]:
             g = _dense(p, "gate", z).astype(self.dtype)  # (B, 1)

@@ -32,8 +32,8 @@ def _trained(cfg, arrays, meta, steps=3):
 @pytest.mark.parametrize("kind, options", [("context", ALL_ON), ("free", ALL_ON), ("context", dict(frame="heading")),
                                            ("context", dict(neighbours=2)),
                                            ("free", dict(decoder="lstm", decoder_hidden=8)),
-                                           ("context", dict(cv_base="kalman"))],
-                         ids=["context-all", "free-all", "heading", "neighbours", "lstm-decoder", "kalman"])
+                                           ("context", dict(cv_base="kalman")), ("free", dict(cv_base="mix"))],
+                         ids=["context-all", "free-all", "heading", "neighbours", "lstm-decoder", "kalman", "mix"])
 def test_runtime_matches_jax_with_model_options(tmp_path, smoke_cfg, smoke_splits, kind, options):
     arrays, meta = smoke_splits["train"]
     cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind, **options),
@@ -42,7 +42,7 @@ def test_runtime_matches_jax_with_model_options(tmp_path, smoke_cfg, smoke_split
     path = export_model(tmp_path / "m.npz", cfg, state["params"], state["norm"], meta)
     pred_j, logits_j = trainer.predict(state["params"], state["norm"], arrays)
     model = runtime.Model.load(path)
-    assert model.header["format_version"] == 2  # a runtime that reads version 1 only refuses it
+    assert model.header["format_version"] == (3 if options.get("cv_base", "last") != "last" else 2)  # older runtimes refuse it
     pred_n, logits_n = model.predict_windows(arrays)
     assert (~arrays["obs_mask"]).any() and (~arrays["nbr_mask"]).any(), "parity must cover padding"
     assert np.max(np.abs(pred_n - pred_j)) <= TOL

@@ -248,3 +248,27 @@ def test_multi_source_and_eth_ucy_all():
     assert {f.stem.rsplit("_", 1)[0] for f in train} == {
         "biwi_eth", "biwi_hotel", "crowds_zara01", "crowds_zara02", "crowds_zara03", "students001", "students003",
         "uni_examples"}
+
+
+def test_multi_source_concatenates_the_sources_splits():
+    if not (SHARED / "thor_cliff").is_dir() or not (SHARED / "thor_magni_sc5").is_dir():
+        pytest.skip(f"shared THÖR / THÖR-MAGNI data not found under {SHARED}")
+    from ctxjax.config import DataConfig
+    from data_prep.load import prepare_raw
+
+    thor = {"source": "thor", "path": str(SHARED / "thor_cliff")}
+    magni = {"source": "magni", "path": str(SHARED / "thor_magni_sc5" / "Scenario_5.csv"), "options": {"ids": "agent"}}
+    quiet = dict(log=lambda m: None)
+    both = prepare_raw(DataConfig(source="multi", options={"sources": [thor, magni]}), **quiet)
+    alone = [prepare_raw(DataConfig(source=e["source"], path=e["path"], options=e.get("options", {})), **quiet)
+             for e in (thor, magni)]
+    for split in ("train", "val", "test"):
+        a, meta = both[split]
+        n0 = alone[0][split][0]["label"].shape[0]
+        assert a["label"].shape[0] == n0 + alone[1][split][0]["label"].shape[0]
+        np.testing.assert_array_equal(a["fut_xy"][:n0], alone[0][split][0]["fut_xy"])
+        np.testing.assert_array_equal(a["fut_xy"][n0:], alone[1][split][0]["fut_xy"])
+        assert a["scene"][n0:].min() >= len(alone[0][split][1]["scenes"])  # scene indices offset per source
+        assert not meta["test_is_val"] and meta["scenes"][0].startswith("0:")
+    with pytest.raises(ValueError, match="needs 'source' and 'path'"):
+        prepare_raw(DataConfig(source="multi", options={"sources": [{"path": "x"}]}), **quiet)
