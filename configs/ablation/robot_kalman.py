@@ -1,0 +1,11 @@
+"""configs/robot_ethucy.py as first built: the Kalman base alone (cv_base="kalman"), every replica with all
+three noises, a quarter of the windows with short histories (its runs: README "On a robot's own tracks")."""
+import dataclasses
+
+from configs.robot_ethucy import get_config as base
+
+
+def get_config():
+    cfg = base()
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, cv_base="kalman"),
+                               noise=dataclasses.replace(cfg.noise, p_off=0.0, short_history=0.25))
