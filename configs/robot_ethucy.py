@@ -19,8 +19,8 @@ mean-Euclidean loss, rotation augmentation, mirror averaging):
   train.epochs=3           each epoch is 3x the clean data, so 3 epochs take the time of 9 clean ones
 
 Chosen on val (python -m eval.robustness --split val --seeds 1, ETH/UCY folds' val/ windows, the mean
-over the 9 levels of the context-based ADE) against the two steps before it, configs/ablation/
-robot_kalman.py (0.576) and robot_kalman_p_off.py (0.571): this recipe 0.566. The same recipe trains the
+over the 9 levels of the context-based ADE) against the two steps before it, configs/robot_ablation/
+kalman.py (0.579) and kalman_p_off.py (0.571): this recipe 0.566. The same recipe trains the
 deployed model on every dataset (configs/robot.py). Measured numbers: README "On a robot's own tracks".
 """
 from ctxjax.config import Config, DataConfig, ModelConfig, NoiseConfig, TrainConfig

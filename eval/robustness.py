@@ -290,7 +290,8 @@ def plot(df: pd.DataFrame, path: Path) -> None:
                 ax.plot(range(len(levels)), m[metric].to_numpy(), style, marker="o", label=method)
             ax.set_xticks(range(len(levels)))
             ax.set_xticklabels(levels, rotation=30, ha="right", fontsize=8)
-            ax.set_ylabel(f"{metric} [m]")
+            ax.set_yscale("log")  # the last-step extrapolation under jitter is 5x the others
+            ax.set_ylabel(f"{metric} [m], log scale")
             ax.set_title(f"{dataset}: {metric} against perception noise")
             ax.grid(alpha=0.3)
         axes[i, 1].legend(fontsize=7, loc="upper left")

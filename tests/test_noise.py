@@ -272,3 +272,19 @@ def test_multi_source_concatenates_the_sources_splits():
         assert not meta["test_is_val"] and meta["scenes"][0].startswith("0:")
     with pytest.raises(ValueError, match="needs 'source' and 'path'"):
         prepare_raw(DataConfig(source="multi", options={"sources": [{"path": "x"}]}), **quiet)
+
+
+def test_robot_ablation_configs_change_what_they_say():
+    from ctxjax import config as config_lib
+
+    root = ROOT / "configs"
+    best = config_lib.to_dict(config_lib.load(root / "robot_ethucy.py"))
+    expected = {"kalman": {("model", "cv_base"), ("noise", "p_off"), ("noise", "short_history")},
+                "kalman_p_off": {("model", "cv_base")}}
+    assert sorted(p.stem for p in (root / "robot_ablation").glob("*.py")) == sorted(expected)
+    for name, fields in expected.items():
+        cfg = config_lib.to_dict(config_lib.load(root / "robot_ablation" / f"{name}.py"))
+        changed = {(sec, k) for sec in best if isinstance(best[sec], dict) for k in best[sec] if cfg[sec][k] != best[sec][k]}
+        assert changed == fields, name
+    robot = config_lib.load(root / "robot.py")
+    assert robot.model == config_lib.load(root / "robot_ethucy.py").model and robot.noise.copies == 2
