@@ -3,7 +3,7 @@
      RViz markers out, all in the tracker's frame at the tracker's stamps.
      roslaunch ctxjax_ros predictor.launch model:=/path/to/context.npz -->
 <launch>
-  <arg name="model" doc="exported ctxjax model file (.npz), e.g. runs/default/export/context.npz"/>
+  <arg name="model" doc="exported ctxjax model file (.npz), e.g. runs/robot/export/context.npz"/>
   <arg name="input_topic" default="/spencer/perception/tracked_persons" doc="spencer_tracking_msgs/TrackedPersons"/>
   <arg name="trajectories_topic" default="/ctxjax/predicted_trajectories" doc="ctxjax_ros/PredictedTrajectories"/>
   <!-- CoHAN's planner reads cohan_msgs/AgentPathArray on its private topic external_agent_paths:
