@@ -38,9 +38,8 @@ KF_FIT_ROWS = 8000  # windows (evenly spaced) the Kalman parameters are fitted o
 
 
 def _kf_ade(obs_xy, obs_mask, fut_xy, fut_mask, q, r):
-    pos, vel = runtime.cv_kalman(obs_xy, obs_mask, q, r)
-    steps = np.arange(1, fut_xy.shape[1] + 1)[None, :, None]
-    err = np.sqrt(np.sum((pos[:, None] + steps * vel[:, None] - fut_xy) ** 2, axis=-1))
+    pred = runtime.base_prediction(obs_xy, obs_mask, None, fut_xy.shape[1], True, "kalman", q, r)
+    err = np.sqrt(np.sum((pred - fut_xy) ** 2, axis=-1))
     return float(np.sum(err * fut_mask) / max(fut_mask.sum(), 1))
 
 

@@ -54,8 +54,7 @@ def load_data(cfg: Config, workdir: Path, log=print, progress: bool = False) -> 
         log(f"data: simulated {tracks['scene'].nunique()} scenes, {tracks.groupby('scene')['id'].nunique().sum()} tracks "
             f"in {time.time() - t0:.1f} s -> {data_dir / 'raw_tracks.csv'}")
         t0 = time.time()
-        splits = prep.with_noise_meta(prep.prepare(tracks, cfg.data, source, kinds, progress=progress,
-                                                   noise_cfg=cfg.noise), cfg.noise)
+        splits = prep.prepare(tracks, cfg.data, source, kinds, progress=progress, noise_cfg=cfg.noise)
     else:
         known = ["sim", "prepared", "shards", "tracks_csv", "multi", *formats.available()]
         if cfg.data.source not in known:

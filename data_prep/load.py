@@ -1,11 +1,15 @@
 """Raw input of any supported kind -> prepared splits: convert, resample, window."""
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
+
+import numpy as np
 
 from ctxjax.config import DataConfig
 from data_prep import formats
 from data_prep import prepare as prep
+from data_prep.formats import eth_ucy
 from data_prep.resample import resample
 from data_prep.tracks import TrackFileError, read_tracks_csv
 
@@ -33,21 +37,11 @@ def presplit(cfg: DataConfig) -> bool:
 def eth_ucy_all(root, split: str) -> list[Path]:
     """Every distinct recording part of one split ("train" or "val") over all leave-one-out folds: the
     first (train) or last (val) part of each of the 8 ETH/UCY recordings, once each (by file name)."""
-    from data_prep.formats import eth_ucy
-
     files = {}
     for fold in eth_ucy.FOLDS:
         for f in eth_ucy.list_files(root, fold, split):
             files.setdefault(f.name, f)
     return [files[k] for k in sorted(files)]
-
-
-def _read_files(files, fps: float):
-    import pandas as pd
-
-    from data_prep.formats import eth_ucy
-
-    return pd.concat([eth_ucy.read_file(f, fps) for f in files], ignore_index=True)
 
 
 def prepare_multi(cfg: DataConfig, progress: bool = False, log=print, noise_cfg=None) -> dict:
@@ -58,10 +52,6 @@ def prepare_multi(cfg: DataConfig, progress: bool = False, log=print, noise_cfg=
     the train and val parts of every recording (eth_ucy_all); the other entries give all three splits
     by their own rules (a single recording cut in time). When no entry gives a test split, val is
     also scored as test (meta test_is_val)."""
-    import dataclasses
-
-    import numpy as np
-
     entries = cfg.options.get("sources") or []
     if not entries:
         raise ValueError("data.source='multi' needs options={'sources': [{'source': ..., 'path': ...}, ...]}")
@@ -77,8 +67,8 @@ def prepare_multi(cfg: DataConfig, progress: bool = False, log=print, noise_cfg=
         if sub.source == "eth_ucy" and sub.options.get("fold") == "all":
             src = str(Path(sub.path).resolve())
             fps = float(sub.options.get("fps", 25.0))
-            tables = {s: resample(_read_files(eth_ucy_all(sub.path, s), fps), cfg.rate_hz, cfg.max_gap_s, src)
-                      for s in ("train", "val")}
+            tables = {s: resample(eth_ucy.read_files(eth_ucy_all(sub.path, s), fps, sub.path), cfg.rate_hz,
+                                  cfg.max_gap_s, src) for s in ("train", "val")}
             splits = prep.prepare_presplit(tables, sub, src, progress=progress, noise_cfg=noise_cfg)
         else:
             splits = prepare_raw(sub, progress=progress, log=log, noise_cfg=noise_cfg)
@@ -126,7 +116,7 @@ def prepare_raw(cfg: DataConfig, progress: bool = False, log=print, noise_cfg=No
         return prep.with_noise_meta(splits, noise_cfg)
     tracks = resample(read_raw(cfg), cfg.rate_hz, cfg.max_gap_s, source)
     log(_describe(tracks))
-    return prep.with_noise_meta(prep.prepare(tracks, cfg, source, progress=progress, noise_cfg=noise_cfg), noise_cfg)
+    return prep.prepare(tracks, cfg, source, progress=progress, noise_cfg=noise_cfg)
 
 
 def _describe(tracks) -> str:

@@ -112,8 +112,9 @@ def tracker_stream(tracks: pd.DataFrame, rate_hz: float = 15.0, jitter_sigma_m: 
                 times.append(s)
         switches[pid] = times
     fresh = {}
-    for s, pid, j in sorted((s, pid, j) for pid in people for j, s in enumerate(switches[pid])):
-        fresh[(pid, j)] = next_id
+    order = sorted((when, person, j) for person in people for j, when in enumerate(switches[person]))
+    for _, person, j in order:  # fresh ids in order of (switch time, true id)
+        fresh[(person, j)] = next_id
         next_id += 1
 
     parts = []

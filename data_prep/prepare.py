@@ -248,7 +248,7 @@ def prepare(tracks: pd.DataFrame, cfg: DataConfig, source: str, kinds: dict | No
         arrays["kind"] = np.array([KINDS.index(kinds[scenes[i]]) if scenes[i] in kinds else -1 for i in arrays["scene"]],
                                   np.int32)
         out[split] = (arrays, split_meta(cfg, source, split, scenes, "time" if by_time else "scene"))
-    return out
+    return with_noise_meta(out, noise_cfg)
 
 
 def perturbed_split(tracks: pd.DataFrame, cfg: DataConfig, split: str, perturbation_of, source: str = "tracks",
@@ -280,7 +280,7 @@ def prepare_presplit(tracks_by_split: dict, cfg: DataConfig, source: str, progre
         arrays = _concat(parts[split], cfg, source, split)
         arrays["kind"] = np.full(arrays["label"].shape[0], -1, np.int32)
         out[split] = (arrays, split_meta(cfg, source, split, scenes, "given"))
-    return out
+    return with_noise_meta(out, noise_cfg)
 
 
 def write_prepared(out_dir: str | Path, splits: dict) -> dict:

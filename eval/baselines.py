@@ -94,9 +94,7 @@ def kalman_cv(obs_xy, obs_mask, t_pred: int, q: float, r: float):
 
     m = np.asarray(obs_mask, bool)
     obs = np.where(m[..., None], np.asarray(obs_xy, np.float64), 0.0)
-    pos, vel = runtime.cv_kalman(obs, m, q, r)
-    steps = np.arange(1, t_pred + 1)[None, :, None]
-    return pos[:, None, :] + steps * vel[:, None, :]
+    return runtime.base_prediction(obs, m, None, t_pred, True, "kalman", q, r)
 
 
 def fit_kalman(train: dict):

@@ -182,7 +182,7 @@ def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
         acc = {}
         n_seeds = 1 if level.is_clean() else seeds
         for seed in range(n_seeds):
-            w = scene.test_fn(lambda i, seed=seed: noise.Perturbation.for_scene(level, seed, li, i))
+            w = scene.test_fn(lambda i, seed=seed, level=level, li=li: noise.Perturbation.for_scene(level, seed, li, i))
             preds = {
                 BASELINES[0]: baselines.constant_velocity(w["obs_xy"], w["obs_mask"], t_pred),
                 BASELINES[1]: baselines.cv_mean_masked(w["obs_xy"], w["obs_mask"], t_pred),
@@ -222,7 +222,7 @@ def versus_baselines(df: pd.DataFrame) -> pd.DataFrame:
         per_scene = df[(df["dataset"] == dataset) & (df["level"] == level)]
         for _, r in grp[~grp["method"].isin(BASELINES)].iterrows():
             worst = []
-            for scene, sg in per_scene.groupby("scene", sort=False):
+            for _, sg in per_scene.groupby("scene", sort=False):
                 b = sg[sg["method"].isin(BASELINES)]
                 me = sg[sg["method"] == r["method"]].iloc[0]
                 worst.append(min(1 - me["ADE"] / b["ADE"].min(), 1 - me["FDE"] / b["FDE"].min()))

@@ -297,11 +297,9 @@ def cv_kalman(obs_xy, obs_mask, q, r, xp=np):
         n00 = xp.where(init1 | init2, r2 + zero, xp.where(upd, a00 - k0 * a00, a00))
         n01 = xp.where(init1, zero, xp.where(init2, r2 / g_safe, xp.where(upd, a01 - k0 * a01, a01)))
         n11 = xp.where(init1, zero, xp.where(init2, 2.0 * r2 / (g_safe * g_safe), xp.where(upd, a11 - k1 * a01, a11)))
-        started = count > 0
-        keep = ~(valid | started)  # nothing seen yet: stay at zero
-        pos = xp.where(keep[:, None], pos, new_pos)
-        vel = xp.where(keep[:, None], vel, new_vel)
-        p00, p01, p11 = xp.where(keep, p00, n00), xp.where(keep, p01, n01), xp.where(keep, p11, n11)
+        # before a row's first valid step pos and vel stay 0 (pp = 0); its covariance drifts there but is
+        # overwritten at the first and the second valid step, so no separate "not started" branch is needed
+        pos, vel, p00, p01, p11 = new_pos, new_vel, n00, n01, n11
         first_z = xp.where(c1, z, first_z)
         first_t = xp.where(init1, float(t) + zero, first_t)
         count = xp.minimum(count + xp.where(valid, 1.0, 0.0), 2.0)

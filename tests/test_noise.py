@@ -1,6 +1,5 @@
 """Perception noise (data_prep/noise.py), the constant-velocity Kalman filter (export.runtime.cv_kalman) as
 baseline and model front end, noise augmentation in preparation, and eval.robustness."""
-import dataclasses
 import os
 from pathlib import Path
 
@@ -79,7 +78,9 @@ def test_fitted_kalman_beats_constant_velocity_on_jitter_and_is_exact_on_clean_l
     w = _noisy_walkers(sigma=0.1)
     q, r = baselines.fit_kalman(w)
     assert 0.02 < r < 0.5 and q < 1e-3  # straight lines: little process noise, r on the scale of the jitter
-    ade = lambda p: np.mean(np.linalg.norm(p - w["fut_xy"], axis=-1))
+    def ade(p):
+        return np.mean(np.linalg.norm(p - w["fut_xy"], axis=-1))
+
     kf = ade(baselines.kalman_cv(w["obs_xy"], w["obs_mask"], 12, q, r))
     cv = ade(baselines.constant_velocity(w["obs_xy"], w["obs_mask"], 12))
     assert kf < 0.35 * cv
@@ -193,7 +194,9 @@ def test_kalman_model_fits_its_filter_on_the_training_split(smoke_splits):
     assert norm["kf_q"].shape == (1,) and np.isclose(norm["kf_q"][0], q, rtol=1e-6) and np.isclose(norm["kf_r"][0], r,
                                                                                                     rtol=1e-6)
     base = normalize.base_prediction(arrays["obs_xy"], arrays["ctx"], 3, True, arrays["obs_mask"], "kalman", (q, r))
-    ade = lambda p: np.mean(np.linalg.norm(p - arrays["fut_xy"], axis=-1)[arrays["fut_mask"]])
+    def ade(p):
+        return np.mean(np.linalg.norm(p - arrays["fut_xy"], axis=-1)[arrays["fut_mask"]])
+
     last = normalize.base_prediction(arrays["obs_xy"], arrays["ctx"], 3, True)
     assert ade(base) <= ade(last) + 1e-6  # the fit can always recover (nearly) the last-step extrapolation
 

@@ -131,8 +131,13 @@ def read(path, fold: str | None = None, split: str = "test", fps: float = DEFAUL
             files = list_files(path, fold, split)
     else:
         raise TrackFileError(f"{path}: file or folder not found")
+    return read_files(files, fps, where=path)
+
+
+def read_files(files, fps: float = DEFAULT_FPS, where="files") -> pd.DataFrame:
+    """Several ETH/UCY text files -> one raw-track table, one scene per file (their stems must differ)."""
     tables = [read_file(f, fps) for f in files]
     scenes = [t["scene"].iloc[0] for t in tables]
     if len(set(scenes)) != len(scenes):
-        raise TrackFileError(f"{path}: two files share a scene name (file stem): {sorted(scenes)}")
+        raise TrackFileError(f"{where}: two files share a scene name (file stem): {sorted(scenes)}")
     return pd.concat(tables, ignore_index=True)
