@@ -63,7 +63,9 @@ class ModelConfig:
     # displacement (0 after a missed step); "kalman" = the present state of a constant-velocity Kalman
     # filter over the valid observed steps (export.runtime.cv_kalman; its two noise parameters are fitted on
     # the training split with the normalisation, norm kf_q / kf_r), which tracker jitter and holes do not derail;
-    # "mix" = the two mixed (position and velocity) by a learned per-window gate in (0, 1)
+    # "mix" = the two mixed (position and velocity) by a learned per-window gate in (0, 1); "adaptive" = a bank
+    # of such filters over measurement-noise levels (export.runtime.kalman_bank, r from a few mm to 0.4 m, q
+    # fitted), mixed by their likelihood on the window's own history, the posterior also fed to the network
     cv_base: str = "last"
     frame: str = "world"  # "world", or "heading": inputs and outputs rotated to the present heading
     neighbours: int = 0  # k nearest other people at the present step fed to the model (0: none; <= data.k_neighbours)

@@ -14,7 +14,9 @@ Forward pass for a batch of B agent-windows (T = T_obs, P = T_pred, F features, 
   prediction (B,P,2) = base + rotate_back(gate * (head * tgt_std + tgt_mean)), base = constant-velocity
              extrapolation (residual_cv; from the last displacement, or with cv_base "kalman" from the present
              state of a constant-velocity Kalman filter, export.runtime.cv_kalman, or "mix": the two mixed by a
-             learned per-window gate sigmoid(Dense(1)) of the summary after the dense layers) or the present position; gate = sigmoid(Dense(1)) of the summary
+             learned per-window gate sigmoid(Dense(1)) of the summary after the dense layers, or "adaptive":
+             export.runtime.kalman_bank's state, a filter over several noise levels weighted by their
+             likelihood, whose posterior over the levels joins the summary before the dense layers) or the present position; gate = sigmoid(Dense(1)) of the summary
              after the dense layers (residual_gate), else 1.
   mirror_average (inference only): the mean of that prediction and the mirrored prediction for the
              mirrored scene (y -> -y; the network runs once on a batch of 2B); logits averaged alike.
@@ -34,6 +36,7 @@ from export.runtime import (
     HEADING_MIN_DISP,  # the robot runtime's definition of "not moving"
     CV_BASES,
     base_prediction,  # where the offset starts (constant velocity, last step or Kalman), one definition
+    kalman_bank,  # the adaptive filter of cv_base "adaptive", one definition
     neighbour_inputs,  # one definition for JAX and the robot (array module passed in)
 )
 
@@ -166,6 +169,11 @@ class Predictor(nn.Module):
             e = nn.relu(nn.Dense(cfg.nbr_hidden, name="nbr_dense_0")(e))
             e = nn.relu(nn.Dense(cfg.nbr_hidden, name="nbr_dense_1")(e)) * nm
             z = jnp.concatenate([z, jnp.max(e, axis=1)], axis=-1)  # ReLU >= 0: absent slots (0) never win
+        state = None
+        if cfg.cv_base == "adaptive":  # the filter bank's state, and its posterior (B, J) as a noise estimate
+            kpos, kvel, post = kalman_bank(obs_xy, obs_mask, norm["kf_q"], norm["kf_r"], jnp)
+            state = (kpos, kvel)
+            z = jnp.concatenate([z, post.astype(z.dtype)], axis=-1)
         if cfg.layer_norm:
             z = nn.LayerNorm(name="layer_norm")(z)
         for i, width in enumerate(cfg.dense_hidden):
@@ -178,7 +186,7 @@ class Predictor(nn.Module):
             out = nn.Dense(self.t_pred * 2, name="traj_head")(z).reshape(-1, self.t_pred, 2)
         gate = nn.sigmoid(nn.Dense(1, name="base_gate")(z)) if cfg.cv_base == "mix" else None  # (B,1)
         base = base_prediction(obs_xy, obs_mask, ctx, self.t_pred, cfg.residual_cv, cfg.cv_base,
-                               norm.get("kf_q"), norm.get("kf_r"), jnp, gate)  # (B,P,2)
+                               norm.get("kf_q"), norm.get("kf_r"), jnp, gate, state)  # (B,P,2)
         resid = out * norm["tgt_std"] + norm["tgt_mean"]  # (B,P,2) metres, model frame
         if cfg.residual_gate:  # one learned factor in (0, 1) per window: easy to predict "no change" exactly
             resid = resid * nn.sigmoid(nn.Dense(1, name="gate")(z))[:, :, None]

@@ -64,11 +64,36 @@ def fit_kalman(obs_xy, obs_mask, fut_xy, fut_mask, max_rows: int = KF_FIT_ROWS) 
     return float(10 ** best[0]), float(10 ** best[1])
 
 
+def _bank_ade(obs_xy, obs_mask, fut_xy, fut_mask, q, rs):
+    pred = runtime.base_prediction(obs_xy, obs_mask, None, fut_xy.shape[1], True, "adaptive", q, rs)
+    err = np.sqrt(np.sum((pred - fut_xy) ** 2, axis=-1))
+    return float(np.sum(err * fut_mask) / max(fut_mask.sum(), 1))
+
+
+def fit_kalman_bank(obs_xy, obs_mask, fut_xy, fut_mask, rs=runtime.KF_BANK_R, max_rows: int = KF_FIT_ROWS) -> float:
+    """q [m^2/step^4] of export.runtime.kalman_bank (the r hypotheses rs fixed) with the lowest ADE of its
+    constant-velocity extrapolation on these windows: a log grid 1e-6..1, then a finer one around the best.
+    Deterministic; at most max_rows evenly spaced windows are used."""
+    n = obs_xy.shape[0]
+    idx = np.linspace(0, n - 1, min(n, max_rows)).astype(np.int64) if n > max_rows else np.arange(n)
+    m = np.asarray(obs_mask, bool)[idx]
+    o = np.where(m[..., None], np.asarray(obs_xy, np.float64)[idx], 0.0)
+    fm = np.asarray(fut_mask, bool)[idx]
+    f = np.where(fm[..., None], np.asarray(fut_xy, np.float64)[idx], 0.0)
+    lq = np.linspace(-6, 0, 13)
+    for _ in range(2):
+        scores = [_bank_ade(o, m, f, fm, 10 ** a, rs) for a in lq]
+        best, dq = lq[int(np.argmin(scores))], lq[1] - lq[0]
+        lq = np.linspace(max(best - dq, -6.0), min(best + dq, 0.0), 5)
+    return float(10 ** best)
+
+
 def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 0, nbr_interaction: bool = False,
         cv_base: str = "last") -> dict:
     """Statistics of the training split: trajectory inputs, context features and targets (future - base),
     all in the model's frame (export.runtime.local_inputs); with neighbours > 0 also the neighbour inputs;
-    with cv_base "kalman" first the filter's noise parameters kf_q, kf_r (fit_kalman), shape (1,)."""
+    with cv_base "kalman" first the filter's noise parameters kf_q, kf_r (fit_kalman), shape (1,); with
+    "adaptive" kf_q (1,) (fit_kalman_bank) and kf_r (J,) the bank of runtime.KF_BANK_R."""
     obs_mask, fut_mask = train["obs_mask"], train["fut_mask"]
     m = obs_mask[..., None]
     obs_xy = np.where(m, train["obs_xy"], 0.0).astype(np.float64)
@@ -84,6 +109,8 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
     kf = None
     if cv_base in ("kalman", "mix"):  # "mix": statistics of the Kalman base (gate 0)
         kf = fit_kalman(obs_xy, obs_mask, train["fut_xy"], fut_mask)
+    elif cv_base == "adaptive":  # q fitted, the bank of r hypotheses fixed (export.runtime.KF_BANK_R)
+        kf = (fit_kalman_bank(obs_xy, obs_mask, train["fut_xy"], fut_mask), np.asarray(runtime.KF_BANK_R))
     base = base_prediction(obs_xy, ctx, fut_mask.shape[1], residual_cv, obs_mask, cv_base, kf)
     tgt = runtime.to_local((train["fut_xy"] - base) * fut_mask[..., None], cos, sin)
     tgt_mean, tgt_std = _mean_std(tgt, fut_mask[..., None], (0,))
@@ -93,7 +120,7 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
         "tgt_mean": tgt_mean, "tgt_std": tgt_std,  # (T_pred, 2)
     }
     if kf is not None:
-        out["kf_q"], out["kf_r"] = np.array([kf[0]], np.float32), np.array([kf[1]], np.float32)
+        out["kf_q"], out["kf_r"] = np.array([kf[0]], np.float32), np.array(kf[1], np.float32).reshape(-1)
     if neighbours:
         e = runtime.neighbour_inputs(lnbr, fut_mask.shape[1], nbr_interaction)
         out["nbr_mean"], out["nbr_std"] = _mean_std(e, nbr_mask[..., None], (0, 1))  # (4,), or (7,) with interaction

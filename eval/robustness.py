@@ -19,6 +19,9 @@ Methods, all on the same windows in the same run:
   Kalman filter                       export.runtime.cv_kalman's present state extrapolated; its q, r fitted
                                       on the dataset's training split perturbed at the same level (so the
                                       baseline is tuned to the noise it meets; seed 1000 + level index)
+  adaptive Kalman filter              shown beside the baselines, not one of them: export.runtime.kalman_bank
+                                      (cv_base "adaptive"), q fitted once on the clean training split, the
+                                      noise level weighted per window by its likelihood (never told the level)
   each --model's context-based and context-free network (the exported files, numpy runtime)
 
 --model DATASET:NAME=PATH: PATH is an export folder with context.npz / free.npz (one model for every
@@ -53,6 +56,9 @@ LEVELS = (
     ("history 4", noise.Level(history=4)),
 )
 BASELINES = ("constant velocity (last step)", "constant velocity (mean)", "Kalman filter")
+# not a baseline of the comparison (it is the robot model's own front end, cv_base "adaptive"), shown beside
+# them: the filter bank over noise levels with one q fitted on the clean training split, never told the level
+ADAPTIVE = "adaptive Kalman filter (robot model's base)"
 DATASETS = ("ethucy", "magni", "thor")
 FOLDS = ("eth", "hotel", "univ", "zara1", "zara2")
 KIND_NAMES = {"context": "context-based", "free": "context-free"}
@@ -175,6 +181,7 @@ def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
             loaded[f"{label}: {KIND_NAMES[kind]}"] = runtime.Model.load(f)
     rows = []
     t_pred = scene.train["fut_xy"].shape[1]
+    q_bank = baselines.fit_kalman_bank(scene.train)
     for li, (lname, level) in enumerate(LEVELS):
         kf_train = scene.train if level.is_clean() else noise.perturb_own(
             scene.train, level, scene.rate_hz, np.random.default_rng([KF_SEED, li]))
@@ -187,6 +194,7 @@ def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
                 BASELINES[0]: baselines.constant_velocity(w["obs_xy"], w["obs_mask"], t_pred),
                 BASELINES[1]: baselines.cv_mean_masked(w["obs_xy"], w["obs_mask"], t_pred),
                 BASELINES[2]: baselines.kalman_cv(w["obs_xy"], w["obs_mask"], t_pred, q, r),
+                ADAPTIVE: baselines.adaptive_kalman_cv(w["obs_xy"], w["obs_mask"], t_pred, q_bank),
             }
             for name, model in loaded.items():
                 preds[name] = _checked(_predict(model, w), f"{scene.dataset}/{scene.name} {lname} {name}")
@@ -286,7 +294,7 @@ def plot(df: pd.DataFrame, path: Path) -> None:
             ax = axes[i, j]
             for method in sub["method"].unique():
                 m = sub[sub["method"] == method].set_index("level").reindex(levels)
-                style = "--" if method in BASELINES else "-"
+                style = "--" if method in BASELINES else (":" if method == ADAPTIVE else "-")
                 ax.plot(range(len(levels)), m[metric].to_numpy(), style, marker="o", label=method)
             ax.set_xticks(range(len(levels)))
             ax.set_xticklabels(levels, rotation=30, ha="right", fontsize=8)

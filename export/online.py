@@ -81,9 +81,13 @@ Model or constant velocity
     A track of the latest update with at least min_obs observed frames among the last t_obs grid
     frames is predicted by the model (source "model"; context = the argmax class of the context head,
     None for a context-free model). A track of the latest update with fewer is extrapolated at constant
-    velocity from its last two samples (source "constant_velocity", context None): v = (p_n - p_{n-1}) /
-    (t_n - t_{n-1}), zero if it has one sample only or the two are more than max_gap_s apart (a fresh
-    segment). Both give positions at t = latest + j / rate, j = 1..t_pred.
+    velocity from its latest samples (source "constant_velocity", context None): v = the least-squares
+    slope of position on time over the samples of its current segment (no gap > max_gap_s) within the
+    last CV_FIT_STEPS / rate seconds (0.8 s at 2.5 Hz), from the latest sample; with two samples that is
+    (p_n - p_{n-1}) / (t_n - t_{n-1}), zero with one. (At 15 Hz and 0.05 m jitter per axis the
+    two-sample velocity is off by 1.3 m/s on average; the slope by 0.22 m/s over 6 samples (0.33 s),
+    0.08 m/s over 12; tests/test_online_stream.py.)
+    Both give positions at t = latest + j / rate, j = 1..t_pred.
 Parity with the offline pipeline
     With updates exactly at the grid times k / rate, predict() equals runtime.Model.predict_tracks on
     the same rows (the grid values are the samples themselves), provided stale_after_s > (t_obs - 1) / rate
@@ -114,6 +118,7 @@ except ImportError:  # pragma: no cover - exercised on the robot only
 
 MAX_SAMPLES_PER_TRACK = 2048  # hard cap per track, whatever the tracker's rate
 SNAP_S = 1e-6  # a sample this close to a grid time [s] is taken as is (float rounding of stamps ~1.7e9 s: 2.4e-7 s)
+CV_FIT_STEPS = 2.0  # the constant-velocity fallback fits its velocity over the last this many grid steps
 RESAMPLE_RULES = ("fit", "interpolate")  # Predictor(resample=...): local line fit (default) or the two-sample rule
 
 TrackPrediction = collections.namedtuple("TrackPrediction", ["track_id", "t", "xy", "source", "context"])
@@ -334,7 +339,8 @@ class Predictor(object):
         """{track_id: TrackPrediction} at the latest stamp for every track of the latest update."""
         with self._lock:  # a consistent snapshot; the model runs outside the lock (update() may come meanwhile)
             latest, present = self._latest, list(self._present)
-            last_two = {tid: list(self._tracks[tid].samples)[-2:] for tid in present}
+            fit_from = (latest or 0.0) - CV_FIT_STEPS / self.rate_hz - self.snap_s
+            recent = {tid: [r for r in self._tracks[tid].samples if r[0] >= fit_from] for tid in present}
             times, ids, xy, mask = self.grid()
         out = {}
         if not present:
@@ -359,13 +365,17 @@ class Predictor(object):
                 p, context = model_pred[tid]
                 out[tid] = TrackPrediction(tid, t_future.copy(), p, "model", context)
                 continue
-            samples = last_two[tid]
-            t1, x1, y1 = samples[-1]
+            s = np.array(recent[tid], np.float64)  # (n, 3) stamp, x, y; the latest sample last
+            gaps = np.flatnonzero(np.diff(s[:, 0]) > self.max_gap_s)
+            if gaps.size:  # the current segment only
+                s = s[gaps[-1] + 1:]
             vel = np.zeros(2)
-            if len(samples) >= 2:
-                t0, x0, y0 = samples[-2]
-                if 0 < t1 - t0 <= self.max_gap_s:
-                    vel = np.array([x1 - x0, y1 - y0]) / (t1 - t0)
-            xy_cv = np.array([x1, y1])[None, :] + steps * vel[None, :]
+            if s.shape[0] >= 2:
+                dt = s[:, 0] - s[-1, 0]  # <= 0, relative to the latest: no cancellation with unix stamps
+                dc = dt - dt.mean()
+                sxx = float(np.sum(dc * dc))
+                if sxx > 0:
+                    vel = np.sum(dc[:, None] * (s[:, 1:] - s[-1, 1:]), axis=0) / sxx
+            xy_cv = s[-1, 1:][None, :] + steps * vel[None, :]
             out[tid] = TrackPrediction(tid, t_future.copy(), xy_cv, "constant_velocity", None)
         return out

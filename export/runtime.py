@@ -15,7 +15,7 @@ One `.npz` (a zip of `.npy` arrays, read with allow_pickle=False) holding:
                                         nbr_mean, nbr_std (4,), (7,) with nbr_interaction (models with neighbours)
 header keys: magic ("CTXJAX-MODEL"), format_version (1: the plain network, every model option below
   at its MODEL_DEFAULTS value; 2: any option set; 3: cv_base "kalman" or "mix" (norm/kf_q, norm/kf_r (1,) hold
-  the filter's fitted noise parameters); the writer writes the lowest that describes the file, so that
+  the filter's fitted noise parameters) or "adaptive" (norm/kf_q (1,), norm/kf_r (J,) the bank); the writer writes the lowest that describes the file, so that
   an older runtime refuses a file with options it does not know instead of silently ignoring them),
   model_kind ("context" | "free"),
   rate_hz, t_obs, t_pred, feature_names, context_classes, clustering {eps, min_samples, vel_weight_s},
@@ -41,7 +41,9 @@ decoder "lstm": an LSTM run over the T_pred future steps with the summary as inp
   ensemble M > 1: every params/ tensor has a leading axis of M members; the prediction and logits
   are the members' mean (inside the mirror average). cv_base (base_prediction): the offset starts
   from the last displacement's extrapolation ("last"), from cv_kalman's present state ("kalman"), or
-  from their mix by sigmoid(Dense(1)) "base_gate" of the summary after the dense layers ("mix").
+  from their mix by sigmoid(Dense(1)) "base_gate" of the summary after the dense layers ("mix"), or
+  from kalman_bank's adaptive state ("adaptive"; its posterior (B, J) over the noise hypotheses is
+  concatenated to the summary after the neighbours, before the layer norm and the dense layers).
 A file with another magic, an unknown format version, missing tensors or a truncated zip is refused
 with ModelFileError naming the file.
 """
@@ -250,7 +252,7 @@ def neighbour_inputs(lnbr, horizon, with_interaction, xp=np):
     return xp.concatenate([lnbr, interaction(lnbr, horizon, xp)], axis=-1) if with_interaction else lnbr
 
 
-def cv_kalman(obs_xy, obs_mask, q, r, xp=np):
+def cv_kalman(obs_xy, obs_mask, q, r, xp=np, loglik=False):
     """Present state of a constant-velocity Kalman filter over each window's valid observed steps:
     (position (B, 2), velocity (B, 2) [m/step]).
 
@@ -262,14 +264,17 @@ def cv_kalman(obs_xy, obs_mask, q, r, xp=np):
     predict + update, and a masked step is predicted only, so holes widen the covariance instead of
     faking a standing person. A window with one valid step gives velocity 0. The present step (T-1) must
     be valid. (The two-point start keeps every covariance on the scale of r^2, so float32 (JAX) and
-    float64 (numpy) agree; a diffuse prior does not.)
+    float64 (numpy) agree; a diffuse prior does not.) q and r: scalars, (1,) or one per window (B,).
+    loglik: also return the innovations' Gaussian log-likelihood (B,) over the updates after the
+    two-point start (constant 2 log 2 pi per update left out; 0 with fewer than three valid steps).
     Written here rather than taken from a library (filterpy, pykalman) because it must run batched,
     masked and identical in jax.numpy (ctxjax/model.py passes xp=jnp) and on the robot's bare numpy.
     """
-    q = xp.asarray(q).reshape(())
-    r2 = xp.asarray(r).reshape(()) ** 2
+    q = xp.asarray(q, obs_xy.dtype).reshape(-1)  # (1,) or (B,)
+    r2 = xp.asarray(r, obs_xy.dtype).reshape(-1) ** 2
     b = obs_xy.shape[0]
     zero = xp.zeros((b,), obs_xy.dtype)
+    ll = zero
     pos = obs_xy[:, 0, :] * 0.0
     vel = pos
     first_z, first_t = pos, zero
@@ -290,6 +295,8 @@ def cv_kalman(obs_xy, obs_mask, q, r, xp=np):
         init1 = valid & (count == 0)
         init2 = valid & (count == 1)
         upd = valid & (count >= 2)
+        if loglik:  # per axis -(innov^2 / s + log s) / 2, both axes share s
+            ll = ll + xp.where(upd, -0.5 * (xp.sum(innov * innov, axis=-1) / s + 2.0 * xp.log(s)), 0.0)
         c1, c2, cu = init1[:, None], init2[:, None], upd[:, None]
         new_pos = xp.where(c1 | c2, z, xp.where(cu, pp + k0[:, None] * innov, pp))
         new_vel = xp.where(c1, 0.0 * z, xp.where(c2, (z - first_z) / g_safe[:, None],
@@ -303,14 +310,42 @@ def cv_kalman(obs_xy, obs_mask, q, r, xp=np):
         first_z = xp.where(c1, z, first_z)
         first_t = xp.where(init1, float(t) + zero, first_t)
         count = xp.minimum(count + xp.where(valid, 1.0, 0.0), 2.0)
+    if loglik:
+        return pos, vel, ll
     return pos, vel
 
 
-CV_BASES = ("last", "kalman", "mix")
+# [m] the measurement-noise hypotheses of the adaptive filter (cv_base "adaptive"): from an annotated track
+# (a few mm) to a jittery lidar/camera tracker (0.4 m); the exporter stores them as norm/kf_r
+KF_BANK_R = (0.005, 0.02, 0.05, 0.1, 0.2, 0.4)
+
+
+def kalman_bank(obs_xy, obs_mask, q, rs, xp=np):
+    """An adaptive constant-velocity Kalman filter: cv_kalman run once per measurement-noise hypothesis
+    r_j of rs (J,) with the same q, each window's states mixed by the posterior of the hypotheses under
+    their innovations' likelihood (equal priors; multiple-model adaptive estimation). A clean track
+    puts the weight on the small r (close to the last step), a jittery one on the large r (smoothing),
+    without being told the noise level. Returns (position (B, 2), velocity (B, 2) [m/step],
+    posterior (B, J)); with fewer than three valid steps there is no innovation and the posterior is
+    uniform (every hypothesis then gives the same two-point state)."""
+    rs = xp.asarray(rs, obs_xy.dtype).reshape(-1)
+    j, b = rs.shape[0], obs_xy.shape[0]
+    tiled_xy = xp.concatenate([obs_xy] * j, axis=0)  # (J*B, T, 2), hypothesis-major
+    tiled_mask = xp.concatenate([obs_mask] * j, axis=0)
+    pos, vel, ll = cv_kalman(tiled_xy, tiled_mask, q, xp.repeat(rs, b), xp, loglik=True)
+    ll = ll.reshape(j, b)
+    w = xp.exp(ll - xp.max(ll, axis=0, keepdims=True))
+    w = w / xp.sum(w, axis=0, keepdims=True)  # (J, B)
+    pos = xp.sum(w[..., None] * pos.reshape(j, b, 2), axis=0)
+    vel = xp.sum(w[..., None] * vel.reshape(j, b, 2), axis=0)
+    return pos, vel, xp.transpose(w)
+
+
+CV_BASES = ("last", "kalman", "mix", "adaptive")
 
 
 def base_prediction(obs_xy, obs_mask, ctx, t_pred, residual_cv, cv_base="last", kf_q=None, kf_r=None, xp=np,
-                    gate=None):
+                    gate=None, state=None):
     """(B, T_pred, 2): what the network predicts an offset from (masked entries of obs_xy / ctx already 0).
 
     residual_cv False: the present position at every step. cv_base "last": the present position plus
@@ -318,13 +353,16 @@ def base_prediction(obs_xy, obs_mask, ctx, t_pred, residual_cv, cv_base="last", 
     cv_kalman's present position plus k times its velocity (kf_q, kf_r: the fitted noise parameters).
     "mix": gate * "last" + (1 - gate) * "kalman" (position and velocity), gate (B, 1) in (0, 1) learned
     per window (the network's sigmoid(Dense(1)) "base_gate"; None: 0, the Kalman base, as in the
-    training statistics). xp: the array module (numpy here and in training statistics; jax.numpy in
-    ctxjax/model.py).
+    training statistics). "adaptive": kalman_bank's mixed state (kf_q: the fitted q, kf_r: the bank of r,
+    (J,)); state: that (position, velocity) when the caller already has it. xp: the array module (numpy
+    here and in training statistics; jax.numpy in ctxjax/model.py).
     """
     if cv_base not in CV_BASES:
         raise ValueError("model cv_base must be one of {}, got {!r}".format(CV_BASES, cv_base))
     if cv_base == "last":
         pos, vel = obs_xy[:, -1, :], ctx[:, -1, 0:2]
+    elif cv_base == "adaptive":
+        pos, vel = state if state is not None else kalman_bank(obs_xy, obs_mask, kf_q, kf_r, xp)[:2]
     else:
         pos, vel = cv_kalman(obs_xy, obs_mask, kf_q, kf_r, xp)
         if cv_base == "mix" and gate is not None:
@@ -399,6 +437,15 @@ class Model(object):
             raise ModelFileError("{}: unknown model cv_base {!r}".format(source, self.model_cfg["cv_base"]))
         if self.model_cfg["cv_base"] != "last" and not all(k in norm for k in ("kf_q", "kf_r")):
             raise ModelFileError("{}: cv_base {!r} needs norm/kf_q and norm/kf_r".format(source, self.model_cfg["cv_base"]))
+        if self.model_cfg["cv_base"] != "last":
+            kq, kr = np.asarray(norm["kf_q"]), np.asarray(norm["kf_r"])
+            if kq.size != 1 or not kr.size or not (np.all(np.isfinite(kq)) and np.all(np.isfinite(kr))
+                                                     and np.all(kq >= 0) and np.all(kr > 0)):
+                raise ModelFileError("{}: norm/kf_q must be one finite value >= 0 and norm/kf_r finite values > 0, "
+                                     "got {} and {}".format(source, kq.tolist(), kr.tolist()))
+            if (self.model_cfg["cv_base"] == "adaptive") != (kr.size > 1):
+                raise ModelFileError("{}: cv_base {!r} with {} values in norm/kf_r".format(
+                    source, self.model_cfg["cv_base"], kr.size))
         self.k_neighbours = int(self.model_cfg["neighbours"])
         self.members = int(self.model_cfg["ensemble"])
         per_member = ([params] if self.members == 1 else  # an ensemble's tensors are stacked on a leading axis
@@ -507,6 +554,11 @@ class Model(object):
             e = np.maximum(_dense(p, "nbr_dense_0", e), 0.0)
             e = np.maximum(_dense(p, "nbr_dense_1", e), 0.0) * nm_k
             z = np.concatenate([z, e.max(axis=1)], axis=-1)  # ReLU >= 0: absent slots (0) never win
+        state = None
+        if mcfg["cv_base"] == "adaptive":  # the filter bank's state, and its posterior (B, J) as a noise estimate
+            kpos, kvel, post = kalman_bank(obs_xy, obs_mask, nm["kf_q"], nm["kf_r"])
+            state = (kpos, kvel)
+            z = np.concatenate([z, post.astype(nd)], axis=-1)
         if mcfg["layer_norm"]:
             z = _layer_norm(p, "layer_norm", z)
         for i in range(len(mcfg["dense_hidden"])):
@@ -521,7 +573,7 @@ class Model(object):
         if mcfg["cv_base"] == "mix":  # (B, 1): how much of the last step's extrapolation, against the filter's
             gate = 1.0 / (1.0 + np.exp(-_dense(p, "base_gate", z).astype(self.dtype)))
         base = base_prediction(obs_xy, obs_mask, ctx, self.t_pred, mcfg["residual_cv"], mcfg["cv_base"],
-                               nm.get("kf_q"), nm.get("kf_r"), gate=gate)
+                               nm.get("kf_q"), nm.get("kf_r"), gate=gate, state=state)
         resid = out * nm["tgt_std"] + nm["tgt_mean"]
         if mcfg["residual_gate"]:
             g = _dense(p, "gate", z).astype(self.dtype)  # (B, 1)

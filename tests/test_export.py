@@ -107,6 +107,28 @@ def test_runtime_refuses_bad_files(exported, tmp_path):
         runtime.Model.load(tmp_path / "trunc.npz")
 
 
+def test_runtime_refuses_unusable_filter_parameters(exported, tmp_path):
+    _, _, _, path = exported
+    with np.load(path, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    h = json.loads(bytes(data["header"]).decode())
+    cases = {"nan_q": ("adaptive", [np.nan], [0.1, 0.2]), "zero_r": ("adaptive", [1e-3], [0.0, 0.2]),
+             "one_r": ("adaptive", [1e-3], [0.1]), "bank_for_kalman": ("kalman", [1e-3], [0.1, 0.2])}
+    for name, (base, q, r) in cases.items():
+        d = dict(data, **{"norm/kf_q": np.asarray(q, np.float32), "norm/kf_r": np.asarray(r, np.float32)})
+        hh = dict(h, format_version=3, model=dict(h["model"], cv_base=base),
+                  tensors=dict(h["tensors"], **{"norm/kf_q": [len(q)], "norm/kf_r": [len(r)]}))
+        d["header"] = np.frombuffer(json.dumps(hh).encode(), np.uint8)
+        np.savez(tmp_path / f"{name}.npz", **d)
+        with pytest.raises(runtime.ModelFileError, match=r"{}\.npz: .*kf_r".format(name)):
+            runtime.Model.load(tmp_path / f"{name}.npz")
+    d = dict(data, **{"norm/kf_q": np.asarray([1e-3], np.float32), "norm/kf_r": np.asarray(runtime.KF_BANK_R, np.float32)})
+    d["header"] = np.frombuffer(json.dumps(dict(h, format_version=3, model=dict(h["model"], cv_base="adaptive"))).encode(),
+                                np.uint8)
+    np.savez(tmp_path / "ok.npz", **d)
+    assert runtime.Model.load(tmp_path / "ok.npz").model_cfg["cv_base"] == "adaptive"
+
+
 def test_runtime_imports_only_numpy_and_stdlib():
     allowed = {"numpy", "json", "zipfile", "__future__", "export", "features"}
     for name in ("runtime.py", "features.py"):

@@ -32,8 +32,11 @@ def _trained(cfg, arrays, meta, steps=3):
 @pytest.mark.parametrize("kind, options", [("context", ALL_ON), ("free", ALL_ON), ("context", dict(frame="heading")),
                                            ("context", dict(neighbours=2)),
                                            ("free", dict(decoder="lstm", decoder_hidden=8)),
-                                           ("context", dict(cv_base="kalman")), ("free", dict(cv_base="mix"))],
-                         ids=["context-all", "free-all", "heading", "neighbours", "lstm-decoder", "kalman", "mix"])
+                                           ("context", dict(cv_base="kalman")), ("free", dict(cv_base="mix")),
+                                           ("context", dict(cv_base="adaptive", frame="heading", mirror_average=True,
+                                                            neighbours=2))],
+                         ids=["context-all", "free-all", "heading", "neighbours", "lstm-decoder", "kalman", "mix",
+                              "adaptive"])
 def test_runtime_matches_jax_with_model_options(tmp_path, smoke_cfg, smoke_splits, kind, options):
     arrays, meta = smoke_splits["train"]
     cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind, **options),

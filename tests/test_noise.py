@@ -65,6 +65,70 @@ def test_kalman_jax_equals_numpy_with_holes():
         assert np.max(np.abs(np.asarray(v32) - v64)) < 1e-5
 
 
+def test_kalman_loglik_hand_computed_and_bank_of_one_is_the_filter():
+    # the three-step case above: one update, innovation (1, 0), S = 6 on each axis -> -(1/6 + 2 log 6) / 2
+    xy = np.array([[[0.0, 0.0], [1.0, 0.0], [3.0, 0.0]]])
+    _, _, ll = runtime.cv_kalman(xy, np.ones((1, 3), bool), 0.0, 1.0, loglik=True)
+    np.testing.assert_allclose(ll, [-0.5 * (1 / 6 + 2 * np.log(6.0))], rtol=1e-12)
+    w = _noisy_walkers(50)
+    pos, vel = runtime.cv_kalman(w["obs_xy"], w["obs_mask"], 1e-3, 0.1)
+    bpos, bvel, post = runtime.kalman_bank(w["obs_xy"], w["obs_mask"], 1e-3, [0.1])
+    np.testing.assert_allclose(bpos, pos, atol=1e-12)
+    np.testing.assert_allclose(bvel, vel, atol=1e-12)
+    np.testing.assert_allclose(post, 1.0)
+
+
+def test_kalman_bank_weights_the_noise_level_it_sees():
+    rs = runtime.KF_BANK_R
+    clean = _noisy_walkers(400, sigma=0.0)
+    _, _, post = runtime.kalman_bank(clean["obs_xy"] + 0.002 * np.sin(np.arange(8))[None, :, None],
+                                     clean["obs_mask"], 1e-4, rs)
+    np.testing.assert_allclose(post.sum(1), 1.0, rtol=1e-12)
+    assert post[:, 0].mean() > 0.6  # mm wiggle on a line: the smallest r
+    noisy = _noisy_walkers(400, sigma=0.2, seed=1)
+    _, _, post = runtime.kalman_bank(noisy["obs_xy"], noisy["obs_mask"], 1e-4, rs)
+    assert post[:, np.asarray(rs) >= 0.1].sum(1).mean() > 0.8  # 0.2 m jitter: the large ones
+    short = np.zeros((3, 8), bool)
+    short[:, -2:] = True  # two valid steps: no innovation, uniform posterior, the two-point state
+    pos, vel, post = runtime.kalman_bank(np.where(short[..., None], noisy["obs_xy"][:3], 0.0), short, 1e-4, rs)
+    np.testing.assert_allclose(post, 1.0 / len(rs), rtol=1e-12)
+    np.testing.assert_allclose(vel, noisy["obs_xy"][:3, -1] - noisy["obs_xy"][:3, -2], atol=1e-12)
+
+
+def test_kalman_bank_jax_equals_numpy_with_holes():
+    rng = np.random.default_rng(3)
+    t = np.arange(8)
+    xy = rng.uniform(0, 15, (300, 1, 2)) + rng.normal(0, 0.5, (300, 1, 2)) * t[None, :, None]
+    xy += rng.normal(0, 0.1, xy.shape) * rng.uniform(0, 2, (300, 1, 1))
+    mask = rng.random((300, 8)) > 0.3
+    mask[:, -1] = True
+    xy = np.where(mask[..., None], xy, 0.0)
+    p64, v64, w64 = runtime.kalman_bank(xy, mask, 1e-3, runtime.KF_BANK_R)
+    p32, v32, w32 = runtime.kalman_bank(jnp.asarray(xy, jnp.float32), jnp.asarray(mask), jnp.float32(1e-3),
+                                        jnp.asarray(runtime.KF_BANK_R, jnp.float32), jnp)
+    assert np.max(np.abs(np.asarray(p32) - p64)) < 1e-5
+    assert np.max(np.abs(np.asarray(v32) - v64)) < 1e-5
+    # the posterior: exp of likelihood differences of up to ~1e3 in float32 -> a few 1e-5 (the states above
+    # and the model's predictions, tests/test_model_options.py, stay within 1e-5)
+    assert np.max(np.abs(np.asarray(w32) - w64)) < 1e-4
+
+
+def test_adaptive_bank_fitted_tracks_clean_and_jittery_walkers():
+    def ade(p, w):
+        return float(np.mean(np.linalg.norm(p - w["fut_xy"], axis=-1)))
+
+    for sigma in (0.0, 0.15):
+        w = _noisy_walkers(sigma=sigma, seed=2)
+        q = normalize.fit_kalman_bank(w["obs_xy"], w["obs_mask"], w["fut_xy"], w["fut_mask"])
+        assert 1e-6 <= q <= 1.0
+        pred = runtime.base_prediction(w["obs_xy"], w["obs_mask"], None, 12, True, "adaptive", q, runtime.KF_BANK_R)
+        cv = ade(baselines.constant_velocity(w["obs_xy"], w["obs_mask"], 12), w)
+        if sigma == 0:
+            assert ade(pred, w) < 0.01  # straight lines: exact up to the mm hypothesis
+        else:
+            assert ade(pred, w) < 0.5 * cv  # jitter: smoothed
+
+
 def _noisy_walkers(n=3000, sigma=0.1, seed=0):
     rng = np.random.default_rng(seed)
     t = np.arange(20)
@@ -232,13 +296,19 @@ def test_robustness_baselines_on_thor(tmp_path):
     assert R.main(["--data", str(SHARED), "--datasets", "thor", "--seeds", "1", "--out", str(tmp_path),
                    "--no-progress"]) == 0
     df = pd.read_csv(tmp_path / "robustness.csv")
-    assert len(df) == len(R.LEVELS) * len(R.BASELINES) and (tmp_path / "robustness.png").stat().st_size > 10000
+    assert len(df) == len(R.LEVELS) * (len(R.BASELINES) + 1) and (tmp_path / "robustness.png").stat().st_size > 10000
     cv = df[df["method"] == R.BASELINES[0]].set_index("level")["ADE"]
     assert cv["white 0.20 m"] > 2 * cv["clean"]  # the last-step extrapolation amplifies jitter
     assert np.isclose(cv["history 2"], cv["clean"])  # two steps are all it uses
     kf = df[df["method"] == "Kalman filter"].set_index("level")["ADE"]
     assert (kf[["white 0.05 m", "white 0.10 m", "white 0.20 m"]] < cv[["white 0.05 m", "white 0.10 m",
                                                                        "white 0.20 m"]]).all()
+    # the adaptive bank, never told the level: within 10 % of the filter fitted at each level, and of
+    # the last step on clean tracks
+    ad = df[df["method"] == R.ADAPTIVE].set_index("level")["ADE"]
+    assert (ad[["white 0.05 m", "white 0.10 m", "white 0.20 m"]] < 1.1 * kf[["white 0.05 m", "white 0.10 m",
+                                                                             "white 0.20 m"]]).all()
+    assert ad["clean"] < 1.1 * cv["clean"]
 
 
 def test_multi_source_and_eth_ucy_all():

@@ -283,3 +283,28 @@ def test_predictions_on_an_id_switching_stream(model, smoke_tracks):
             seen.add(i)
     assert len(seen - true_ids) >= 10 and len(fresh_to_model) >= 5, (len(seen - true_ids), len(fresh_to_model))
     assert sources["model"] > 1000 and sources["constant_velocity"] > 50, sources
+
+
+def test_constant_velocity_fallback_fits_the_young_tracks_samples(model):
+    """A fresh track (fewer grid frames than min_obs): the velocity is the least-squares slope of its
+    latest samples, not the last two; exact on a line, ~10x less velocity error at 15 Hz, 0.05 m jitter."""
+    rng = np.random.default_rng(4)
+    errs_fit, errs_two = [], []
+    for k in range(200):
+        pred = online.Predictor(model)
+        v = rng.normal(0, 1.0, 2)
+        p0 = rng.uniform(-5, 5, 2)
+        stamps = 100.0 + np.arange(6) / RATE  # 0.33 s: one grid frame
+        noisy = p0 + v * (stamps - 100.0)[:, None] + (rng.normal(0, 0.05, (6, 2)) if k else 0.0)
+        for t, (x, y) in zip(stamps, noisy):
+            pred.update(t, [(1, x, y)])
+        p = pred.predict()[1]
+        assert p.source == "constant_velocity"
+        got = (p.xy[1] - p.xy[0]) * pred.rate_hz
+        np.testing.assert_allclose(p.xy[0], noisy[-1] + got / pred.rate_hz, atol=1e-9)  # from the latest sample
+        if k == 0:
+            np.testing.assert_allclose(got, v, atol=1e-6)  # noiseless: exact
+            continue
+        errs_fit.append(np.linalg.norm(got - v))
+        errs_two.append(np.linalg.norm((noisy[-1] - noisy[-2]) * RATE - v))
+    assert np.mean(errs_fit) < 0.25 * np.mean(errs_two), (np.mean(errs_fit), np.mean(errs_two))
