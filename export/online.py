@@ -16,8 +16,10 @@ update(stamp, tracks)
     (id, x, y, heading): every track the tracker holds at that stamp, at whatever rate and however
     irregularly it publishes. ids are any hashable values (compared with ==). heading is accepted and
     ignored (the model derives headings from displacements). A row of another length is a ValueError
-    and leaves the predictor unchanged. Rows with a non-finite x or y are skipped; if an id appears
-    twice in one update, its last row wins.
+    and leaves the predictor unchanged. Rows with a non-finite x or y, or one beyond MAX_ABS_POSITION_M
+    (1e7 m: no map frame is that large; such values are a unit or decoding fault), are skipped and
+    counted in `fallbacks["implausible position"]`; if an id appears twice in one update, its last row
+    wins.
     A stamp older than the latest one is ignored (counted in `n_ignored`); so is a non-finite stamp.
     A clock that jumps back (a bag replayed again, a simulator restart) therefore needs reset().
     A stamp equal to the latest one replaces that stamp's data: the samples of the earlier update at
@@ -88,6 +90,11 @@ Model or constant velocity
     two-sample velocity is off by 1.3 m/s on average; the slope by 0.22 m/s over 6 samples (0.33 s),
     0.08 m/s over 12; tests/test_online_stream.py.)
     Both give positions at t = latest + j / rate, j = 1..t_pred.
+Nothing non-finite is returned
+    A model prediction with a non-finite value (a corrupted file that passed the load checks, an
+    overflow) is replaced by the constant-velocity fallback of that track, counted in
+    `fallbacks["non-finite model output"]`; a track whose fallback is not finite either is left out,
+    counted in `fallbacks["non-finite output dropped"]`. So every returned pose is finite.
 Parity with the offline pipeline
     With updates exactly at the grid times k / rate, predict() equals runtime.Model.predict_tracks on
     the same rows (the grid values are the samples themselves), provided stale_after_s > (t_obs - 1) / rate
@@ -100,7 +107,7 @@ Threads
     update() and predict() may be called from different threads (a rospy subscriber and a timer): the
     state is guarded by a lock; predict() takes a snapshot under it and runs the model outside it.
 Also: reset() forgets everything; grid() returns the resampled grid (times, ids, xy, mask) predict()
-uses; n_samples (samples held), n_ignored (updates ignored), latest_stamp. Predictor(...,
+uses; n_samples (samples held), n_ignored (updates ignored), fallbacks (counts per reason, above), latest_stamp. Predictor(...,
 resample="fit" | "interpolate") picks the resampling rule (above); a ValueError for another value.
 """
 from __future__ import print_function
@@ -119,6 +126,8 @@ except ImportError:  # pragma: no cover - exercised on the robot only
 MAX_SAMPLES_PER_TRACK = 2048  # hard cap per track, whatever the tracker's rate
 SNAP_S = 1e-6  # a sample this close to a grid time [s] is taken as is (float rounding of stamps ~1.7e9 s: 2.4e-7 s)
 CV_FIT_STEPS = 2.0  # the constant-velocity fallback fits its velocity over the last this many grid steps
+MAX_ABS_POSITION_M = 1e7  # rows with |x| or |y| above this are skipped (UTM northings reach 1e7 m)
+FALLBACK_REASONS = ("implausible position", "non-finite model output", "non-finite output dropped")
 RESAMPLE_RULES = ("fit", "interpolate")  # Predictor(resample=...): local line fit (default) or the two-sample rule
 
 TrackPrediction = collections.namedtuple("TrackPrediction", ["track_id", "t", "xy", "source", "context"])
@@ -181,6 +190,7 @@ class Predictor(object):
             self._present = []  # ids of the latest update, in its order
             self._seq = 0
             self.n_ignored = 0
+            self.fallbacks = dict.fromkeys(FALLBACK_REASONS, 0)  # counts since the last reset (module docstring)
 
     @property
     def n_tracks(self):
@@ -203,15 +213,19 @@ class Predictor(object):
         """Take the tracker's tracks at `stamp` (see the module docstring for the rules)."""
         stamp = float(stamp)
         rows = collections.OrderedDict()
+        bad = 0
         for row in tracks:
             row = tuple(row)
             if len(row) not in (3, 4):
                 raise ValueError("a track must be (id, x, y) or (id, x, y, heading), got {!r}".format(row))
             x, y = float(row[1]), float(row[2])
-            if math.isfinite(x) and math.isfinite(y):
+            if math.isfinite(x) and math.isfinite(y) and abs(x) <= MAX_ABS_POSITION_M and abs(y) <= MAX_ABS_POSITION_M:
                 rows.pop(row[0], None)  # the last row of an id wins, at its position
                 rows[row[0]] = (x, y)
+            elif not (math.isnan(x) or math.isnan(y)):  # NaN: the tracker's "no position"; inf / huge: a fault
+                bad += 1
         with self._lock:
+            self.fallbacks["implausible position"] += bad
             if not math.isfinite(stamp) or (self._latest is not None and stamp < self._latest):
                 self.n_ignored += 1
                 return
@@ -363,8 +377,10 @@ class Predictor(object):
         for tid in present:
             if tid in model_pred:
                 p, context = model_pred[tid]
-                out[tid] = TrackPrediction(tid, t_future.copy(), p, "model", context)
-                continue
+                if np.all(np.isfinite(p)):
+                    out[tid] = TrackPrediction(tid, t_future.copy(), p, "model", context)
+                    continue
+                self._count("non-finite model output")
             s = np.array(recent[tid], np.float64)  # (n, 3) stamp, x, y; the latest sample last
             gaps = np.flatnonzero(np.diff(s[:, 0]) > self.max_gap_s)
             if gaps.size:  # the current segment only
@@ -377,5 +393,12 @@ class Predictor(object):
                 if sxx > 0:
                     vel = np.sum(dc[:, None] * (s[:, 1:] - s[-1, 1:]), axis=0) / sxx
             xy_cv = s[-1, 1:][None, :] + steps * vel[None, :]
+            if not np.all(np.isfinite(xy_cv)):
+                self._count("non-finite output dropped")
+                continue
             out[tid] = TrackPrediction(tid, t_future.copy(), xy_cv, "constant_velocity", None)
         return out
+
+    def _count(self, reason):
+        with self._lock:
+            self.fallbacks[reason] += 1

@@ -44,8 +44,8 @@ decoder "lstm": an LSTM run over the T_pred future steps with the summary as inp
   from their mix by sigmoid(Dense(1)) "base_gate" of the summary after the dense layers ("mix"), or
   from kalman_bank's adaptive state ("adaptive"; its posterior (B, J) over the noise hypotheses is
   concatenated to the summary after the neighbours, before the layer norm and the dense layers).
-A file with another magic, an unknown format version, missing tensors or a truncated zip is refused
-with ModelFileError naming the file.
+A file with another magic, an unknown format version, missing tensors, a truncated zip, non-finite
+weights or statistics, or a standard deviation <= 0 is refused with ModelFileError naming the file.
 """
 from __future__ import print_function
 
@@ -435,6 +435,14 @@ class Model(object):
         self.model_cfg = dict(MODEL_DEFAULTS, **header["model"])
         if self.model_cfg["cv_base"] not in CV_BASES:
             raise ModelFileError("{}: unknown model cv_base {!r}".format(source, self.model_cfg["cv_base"]))
+        for group, arrays in (("params", params), ("norm", norm)):  # NaN weights would give NaN trajectories
+            for name in sorted(arrays):
+                if not np.all(np.isfinite(arrays[name])):
+                    raise ModelFileError("{}: {}/{} holds non-finite values".format(source, group, name))
+        for name in sorted(norm):
+            if name.endswith("_std") and not np.all(norm[name] > 0):
+                raise ModelFileError("{}: norm/{} must be > 0 everywhere (a standard deviation), its minimum is {}".format(
+                    source, name, float(np.min(norm[name]))))
         if self.model_cfg["cv_base"] != "last" and not all(k in norm for k in ("kf_q", "kf_r")):
             raise ModelFileError("{}: cv_base {!r} needs norm/kf_q and norm/kf_r".format(source, self.model_cfg["cv_base"]))
         if self.model_cfg["cv_base"] != "last":

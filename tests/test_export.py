@@ -120,7 +120,7 @@ def test_runtime_refuses_unusable_filter_parameters(exported, tmp_path):
                   tensors=dict(h["tensors"], **{"norm/kf_q": [len(q)], "norm/kf_r": [len(r)]}))
         d["header"] = np.frombuffer(json.dumps(hh).encode(), np.uint8)
         np.savez(tmp_path / f"{name}.npz", **d)
-        with pytest.raises(runtime.ModelFileError, match=r"{}\.npz: .*kf_r".format(name)):
+        with pytest.raises(runtime.ModelFileError, match=r"{}\.npz: .*kf_[qr]".format(name)):
             runtime.Model.load(tmp_path / f"{name}.npz")
     d = dict(data, **{"norm/kf_q": np.asarray([1e-3], np.float32), "norm/kf_r": np.asarray(runtime.KF_BANK_R, np.float32)})
     d["header"] = np.frombuffer(json.dumps(dict(h, format_version=3, model=dict(h["model"], cv_base="adaptive"))).encode(),
@@ -191,3 +191,18 @@ def test_format_version_is_the_lowest_that_describes_the_file():
     for key, value in changed.items():
         want = 3 if key in runtime.VERSION_3_OPTIONS else 2
         assert runtime.format_version_for({**runtime.MODEL_DEFAULTS, key: value}) == want, key
+
+
+def test_runtime_refuses_non_finite_weights_and_bad_statistics(exported, tmp_path):
+    _, _, _, path = exported
+    with np.load(path, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    weight = next(k for k in sorted(data) if k.startswith("params/"))
+    for name, key, value in (("nan_w", weight, np.nan), ("inf_w", weight, np.inf), ("nan_std", "norm/traj_std", np.nan),
+                             ("zero_std", "norm/tgt_std", 0.0), ("neg_std", "norm/ctx_std", -1.0)):
+        d = dict(data)
+        d[key] = np.array(d[key], copy=True)
+        d[key].flat[0] = value
+        np.savez(tmp_path / f"{name}.npz", **d)
+        with pytest.raises(runtime.ModelFileError, match=r"{}\.npz: {}".format(name, re.escape(key))):
+            runtime.Model.load(tmp_path / f"{name}.npz")

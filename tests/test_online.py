@@ -298,6 +298,39 @@ def test_rows_with_heading_bad_rows_and_duplicates(pred):
         online.Predictor(pred.model, max_gap_s=0.0)
 
 
+def test_implausible_positions_are_skipped_and_counted(pred):
+    pred.update(0.0, [(0, 1e200, 0.0), (1, 0.0, float("inf")), (2, 3.0, 3.0), (3, float("nan"), 0.0)])
+    got = pred.predict()
+    assert list(got) == [2] and pred.fallbacks["implausible position"] == 2  # NaN: "no position", not counted
+    pred.update(0.4, [(0, 2e7, 1.0), (2, 3.1, 3.0)])
+    assert list(pred.predict()) == [2] and pred.fallbacks["implausible position"] == 3
+    assert all(np.all(np.isfinite(p.xy)) for p in pred.predict().values())
+    pred.reset()
+    assert pred.fallbacks["implausible position"] == 0
+
+
+def test_non_finite_model_output_falls_back_to_constant_velocity(pred, monkeypatch):
+    dt = 1 / pred.rate_hz
+    for k in range(4):
+        pred.update(k * dt, [_walk(0, k * dt), _walk(1, k * dt)])
+    assert {p.source for p in pred.predict().values()} == {"model"}
+    real = pred.model.predict_windows
+
+    def broken(w):
+        out, logits = real(w)
+        out = np.array(out, copy=True)
+        out[0, -1, 1] = np.nan  # the first window's prediction is corrupted
+        return out, logits
+
+    monkeypatch.setattr(pred.model, "predict_windows", broken)
+    got = pred.predict()
+    assert sorted(p.source for p in got.values()) == ["constant_velocity", "model"]
+    assert pred.fallbacks["non-finite model output"] == 1
+    assert all(np.all(np.isfinite(p.xy)) for p in got.values())
+    cv = next(p for p in got.values() if p.source == "constant_velocity")
+    np.testing.assert_allclose(cv.xy[0] - _walk(cv.track_id, 3 * dt)[1:], np.array([0.8, -0.3]) * dt, atol=1e-9)
+
+
 def test_state_stays_bounded_over_a_long_run(context_model):
     """10,000 updates at 30 Hz with ids churning: tracks and samples stay bounded."""
     pred = online.Predictor(context_model, max_tracks=50)
