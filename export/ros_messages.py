@@ -11,6 +11,8 @@ Input (attribute or dict access, ROS 1 or ROS 2):
   `tracked_persons_to_update` -> (stamp [s] float, [(track_id int, x, y, heading)]), heading = yaw
   of the pose quaternion, atan2(2(wz + xy), 1 - 2(y^2 + z^2)) (0 for an all-zero quaternion), as
   data_prep/formats/mcap_tracks.py reads them. Rows with a non-finite x or y are dropped.
+  `tracked_persons_to_tracked_agents` also reads pose.covariance and twist (twist.linear,
+  twist.angular, covariance) of the same rows.
 
 Output dicts (plain dicts, lists, ints, floats and strings; the field names of the ROS messages):
   every header is {"stamp": {"sec", "nanosec"}, "frame_id"} in the tracker's frame (header.frame_id
@@ -25,6 +27,13 @@ Output dicts (plain dicts, lists, ints, floats and strings; the field names of t
     {"header", "paths": [{"header", "id": track_id, "path": nav_msgs/Path {"header",
                           "poses": [geometry_msgs/PoseStamped {"header": {stamp = that step's
                           prediction time, frame_id}, "pose"}]}}]}
+  tracked_persons_to_tracked_agents -> cohan_msgs/TrackedAgents (the SPENCER -> CoHAN bridge, from the
+  input message, not the predictions): {"header": the input's, "agents": [{"track_id", "type": 1
+  (AgentType.HUMAN), "name": "human<track_id>", "segments": [{"type": 1 (TrackedSegmentType.TORSO),
+  "pose": {"pose": {"position", "orientation"}, "covariance"}, "twist": {"twist": {"linear",
+  "angular"}, "covariance"}}]}]}, the tracker's values as they are. TrackedAgent.state and
+  TrackedSegment.accel are left to their defaults (CoHAN's planner derives an agent's state from its
+  motion; the tracker has no acceleration).
   predictions_to_marker_array -> visualization_msgs/MarkerArray:
     {"markers": [DELETEALL, then one LINE_STRIP per track through its predicted positions,
                  ns "ctxjax", id = track_id mod 2^31 (Marker.id is int32), 5 cm wide, coloured by
@@ -63,6 +72,8 @@ CONTEXT_COLOURS = {  # (r, g, b, a) per context class; None: context-free model 
     "structured": (0.15, 0.70, 0.25, 1.0),
     None: (0.60, 0.60, 0.60, 1.0),
 }
+AGENT_TYPE_HUMAN = 1  # cohan_msgs/AgentType.HUMAN: CoHAN gives type 1 the human radius, any other the robot's
+SEGMENT_TORSO = 1  # cohan_msgs/TrackedSegmentType.TORSO: the segment CoHAN reads an agent's pose and velocity from
 STILL_M = 1e-6  # a predicted step shorter than this has no direction of its own
 PRIMITIVES = frozenset(["bool", "byte", "char", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64",
                         "uint64", "float32", "float64", "string"])
@@ -141,6 +152,20 @@ def frame_id_of(msg):
     return str(_get(_get(msg, "header"), "frame_id"))
 
 
+def _kept_tracks(msg, skip_occluded):
+    """(track, pose, x, y) of the tracks of a TrackedPersons that the predictor gets: a finite x and y,
+    and not occluded if skip_occluded. One rule for the update and for the CoHAN agents, so that every
+    predicted path has its agent."""
+    for track in _get(msg, "tracks"):
+        if skip_occluded and _get(track, "is_occluded"):
+            continue
+        pose = _get(_get(track, "pose"), "pose")
+        pos = _get(pose, "position")
+        x, y = float(_get(pos, "x")), float(_get(pos, "y"))
+        if math.isfinite(x) and math.isfinite(y):
+            yield track, pose, x, y
+
+
 def tracked_persons_to_update(msg, skip_occluded=False):
     """spencer_tracking_msgs/TrackedPersons -> (stamp [s], [(track_id, x, y, heading)]) for Predictor.update.
 
@@ -149,17 +174,43 @@ def tracked_persons_to_update(msg, skip_occluded=False):
     """
     stamp = stamp_to_float(_get(_get(msg, "header"), "stamp"))
     rows = []
-    for track in _get(msg, "tracks"):
-        if skip_occluded and _get(track, "is_occluded"):
-            continue
-        pose = _get(_get(track, "pose"), "pose")
-        pos, q = _get(pose, "position"), _get(pose, "orientation")
-        x, y = float(_get(pos, "x")), float(_get(pos, "y"))
-        if not (math.isfinite(x) and math.isfinite(y)):
-            continue
+    for track, pose, x, y in _kept_tracks(msg, skip_occluded):
+        q = _get(pose, "orientation")
         heading = yaw_from_quaternion(float(_get(q, "x")), float(_get(q, "y")), float(_get(q, "z")), float(_get(q, "w")))
         rows.append((int(_get(track, "track_id")), x, y, heading))
     return stamp, rows
+
+
+def _vector(v, names):
+    return {k: float(_get(v, k)) for k in names}
+
+
+def tracked_persons_to_tracked_agents(msg, skip_occluded=False):
+    """spencer_tracking_msgs/TrackedPersons -> cohan_msgs/TrackedAgents dict (layout: module docstring).
+
+    CoHAN uses an external path only when its id is the track_id of an agent on its /tracked_agents,
+    and nothing else turns SPENCER tracks into CoHAN agents: this gives CoHAN the tracker's people
+    with the ids of the predicted paths, at the input's stamp and frame. The tracks are those
+    tracked_persons_to_update keeps (the same skip_occluded), each one human with one torso segment
+    carrying the tracker's pose and velocity (CoHAN's planner reads both from the torso).
+    """
+    header = _get(msg, "header")
+    sec, nsec = stamp_to_sec_nanosec(_get(header, "stamp"))
+    agents = []
+    for track, pose, _, _ in _kept_tracks(msg, skip_occluded):
+        tid = int(_get(track, "track_id"))
+        pose_cov, twist_cov = _get(track, "pose"), _get(track, "twist")
+        twist = _get(twist_cov, "twist")
+        agents.append({"track_id": tid, "type": AGENT_TYPE_HUMAN, "name": "human{}".format(tid), "segments": [{
+            "type": SEGMENT_TORSO,
+            "pose": {"pose": {"position": _vector(_get(pose, "position"), "xyz"),
+                              "orientation": _vector(_get(pose, "orientation"), "xyzw")},
+                     "covariance": [float(c) for c in _get(pose_cov, "covariance")]},
+            "twist": {"twist": {"linear": _vector(_get(twist, "linear"), "xyz"),
+                                "angular": _vector(_get(twist, "angular"), "xyz")},
+                      "covariance": [float(c) for c in _get(twist_cov, "covariance")]},
+        }]})
+    return {"header": _header(frame_id_of(msg), sec, nsec), "agents": agents}
 
 
 # ------------------------------------------------------------------------------------------ output

@@ -4,6 +4,7 @@ import json
 import re
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import jax
@@ -137,7 +138,8 @@ def test_runtime_imports_only_numpy_and_stdlib():
 
 
 def test_runtime_is_python38_syntax():
-    vermin = shutil.which("vermin")
+    # the venv's bin/ first: `.venv/bin/python -m pytest` without activating the venv has it off PATH
+    vermin = shutil.which("vermin", path=str(Path(sys.executable).parent)) or shutil.which("vermin")
     assert vermin, "vermin is in the dev extra: pip install -e '.[dev]'"
     r = subprocess.run([vermin, "-t=3.8-", "--no-tips", "--violations", "export/runtime.py", "export/features.py"],
                        capture_output=True, text=True, cwd=ROOT)

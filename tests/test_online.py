@@ -373,7 +373,7 @@ def test_load_and_lone_files(exported, tmp_path):
 def test_online_imports_only_numpy_and_stdlib_and_is_python38():
     roots = import_roots(ROOT / "export" / "online.py")
     assert roots <= {"numpy", "collections", "math", "threading", "__future__", "export", "runtime"}, roots
-    vermin = shutil.which("vermin")
+    vermin = shutil.which("vermin", path=str(Path(sys.executable).parent)) or shutil.which("vermin")
     assert vermin, "vermin is in the dev extra: pip install -e '.[dev]'"
     r = subprocess.run([vermin, "-t=3.8-", "--no-tips", "--violations", "export/online.py"],
                        capture_output=True, text=True, cwd=ROOT)

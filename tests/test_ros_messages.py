@@ -2,17 +2,22 @@
 from __future__ import annotations
 
 import ast
+import importlib.util
 import io
 import math
 import re
 import shutil
 import subprocess
+import sys
 import types
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
+from mcap_ros1._vendor.genpy import dynamic as genpy_dynamic
+from test_formats_robot import ros1_schema
 
 from export import replay
 from export import ros_messages as rm
@@ -31,6 +36,13 @@ def person(tid, x, y, yaw, occluded=False, quat=None):
     q = quat if quat is not None else rm.quaternion_from_yaw(yaw)
     return {"track_id": tid, "is_occluded": occluded,
             "pose": {"pose": {"position": {"x": x, "y": y, "z": 0.0}, "orientation": q}}}
+
+
+def obj(d):
+    """A dict message as attribute-access objects (as rospy / genpy messages read)."""
+    if isinstance(d, dict):
+        return ns(**{k: obj(v) for k, v in d.items()})
+    return [obj(v) for v in d] if isinstance(d, list) else d
 
 
 # ------------------------------------------------------------------------------------------ stamps
@@ -86,15 +98,121 @@ def test_tracked_persons_to_update_dicts_and_objects():
     assert [r[0] for r in rows] == [7, 2**63 + 5]
     assert rm.frame_id_of(ros2) == "odom"
 
-    def obj(d):  # the same message as attribute-access objects with a ROS 1 stamp
-        if isinstance(d, dict):
-            return ns(**{k: obj(v) for k, v in d.items()})
-        return [obj(v) for v in d] if isinstance(d, list) else d
-
-    ros1 = obj(ros2)
+    ros1 = obj(ros2)  # the same message as attribute-access objects with a ROS 1 stamp
     ros1.header.stamp = ns(secs=1700000001, nsecs=200000000)
     assert rm.tracked_persons_to_update(ros1) == rm.tracked_persons_to_update(ros2)
     assert rm.tracked_persons_to_update({"header": ros2["header"], "tracks": []}) == (1700000001.2, [])
+
+
+def tracked(tid, x, y, yaw, occluded=False, quat=None, z=0.0, pose_cov=None, linear=(0.0, 0.0, 0.0), angular_z=0.0,
+            twist_cov=None):
+    """A whole spencer_tracking_msgs/TrackedPerson as a dict: pose and twist with their covariances."""
+    p = person(tid, x, y, yaw, occluded, quat)
+    p["pose"]["pose"]["position"]["z"] = z
+    p["pose"]["covariance"] = pose_cov if pose_cov is not None else [0.0] * 36
+    p["twist"] = {"twist": {"linear": dict(zip("xyz", linear)), "angular": {"x": 0.0, "y": 0.0, "z": angular_z}},
+                  "covariance": twist_cov if twist_cov is not None else [0.0] * 36}
+    return p
+
+
+def test_tracked_persons_to_tracked_agents_by_hand():
+    ros2 = {"header": {"stamp": {"sec": 1700000001, "nanosec": 200000000}, "frame_id": "odom"},
+            "tracks": [tracked(7, 1.0, 2.0, 0.5, pose_cov=[float(i) for i in range(36)], linear=(0.5, -0.25, 0.0),
+                               angular_z=0.1, twist_cov=[0.5] * 36),
+                       tracked(9, -3.0, 4.5, -2.0, occluded=True, z=0.2),
+                       tracked(11, float("nan"), 0.0, 0.0),
+                       tracked(2**63 + 5, 0.5, 0.25, 0.0, quat={"x": 0.0, "y": 0.0, "z": 0.0, "w": 0.0})]}
+    d = rm.tracked_persons_to_tracked_agents(ros2)
+    zeros = [0.0] * 36
+
+    def agent(tid, position, orientation, pose_cov=zeros, linear=(0.0, 0.0, 0.0), angular_z=0.0, twist_cov=zeros):
+        # type 1: AgentType.HUMAN; the segment's type 1: TrackedSegmentType.TORSO (CoHAN reads that one)
+        return {"track_id": tid, "type": 1, "name": f"human{tid}", "segments": [{
+            "type": 1,
+            "pose": {"pose": {"position": dict(zip("xyz", position)), "orientation": dict(zip("xyzw", orientation))},
+                     "covariance": pose_cov},
+            "twist": {"twist": {"linear": dict(zip("xyz", linear)), "angular": {"x": 0.0, "y": 0.0, "z": angular_z}},
+                      "covariance": twist_cov}}]}
+
+    a7 = agent(7, (1.0, 2.0, 0.0), (0.0, 0.0, math.sin(0.25), math.cos(0.25)),
+               pose_cov=[float(i) for i in range(36)], linear=(0.5, -0.25, 0.0), angular_z=0.1, twist_cov=[0.5] * 36)
+    a9 = agent(9, (-3.0, 4.5, 0.2), (0.0, 0.0, math.sin(-1.0), math.cos(-1.0)))
+    big = agent(2**63 + 5, (0.5, 0.25, 0.0), (0.0, 0.0, 0.0, 0.0))  # the tracker's values as they are
+    # the input's header; the non-finite row dropped, as for the predictor; uint64 ids whole
+    assert d == {"header": {"stamp": {"sec": 1700000001, "nanosec": 200000000}, "frame_id": "odom"},
+                 "agents": [a7, a9, big]}
+    assert rm.tracked_persons_to_tracked_agents(ros2, skip_occluded=True)["agents"] == [a7, big]
+    for skip in (False, True):  # the agents are the predictor's rows: every predicted path has its agent
+        assert ([a["track_id"] for a in rm.tracked_persons_to_tracked_agents(ros2, skip)["agents"]]
+                == [r[0] for r in rm.tracked_persons_to_update(ros2, skip)[1]])
+
+    ros1 = obj(ros2)  # attribute access, a ROS 1 stamp and tuples for the covariances, as genpy has them
+    ros1.header.stamp = ns(secs=1700000001, nsecs=200000000)
+    for t in ros1.tracks:
+        t.pose.covariance, t.twist.covariance = tuple(t.pose.covariance), tuple(t.twist.covariance)
+    assert rm.tracked_persons_to_tracked_agents(ros1) == d
+    assert rm.tracked_persons_to_tracked_agents({"header": ros2["header"], "tracks": []}) == {
+        "header": ros2["header"], "agents": []}
+
+
+# cohan_msgs/TrackedAgents and its dependencies: TrackedAgents.msg as in LAAS-HRI/CoHAN2.0, TrackedAgent,
+# TrackedSegment (and the constants TrackedSegmentType.TORSO = 1, AgentType.HUMAN = 1) as the CoHAN2.0 docs
+# (LAAS-HRI/CoHAN2.0_docs, msg/) give them, with Noetic's geometry_msgs. Not pinned to an md5: a fork's
+# TrackedAgent.msg (Smart-Wheelchair-RRC/CoHAN2.0) has a `float64 radius` more, so the exact upstream text is
+# unsure; the converter sets only fields both have, and fills either (the test below).
+COHAN_AGENTS_ROS1 = {
+    "cohan_msgs/TrackedAgents": "std_msgs/Header header\ncohan_msgs/TrackedAgent[] agents",
+    "cohan_msgs/TrackedAgent": ("int8 STATIC=0\nint8 MOVING=1\nint8 STOPPED=2\nint8 BLOCKED=3\n"
+                                "uint64 track_id\nint8 state\nint8 type\nstring name\n{radius}"
+                                "cohan_msgs/TrackedSegment[] segments"),
+    "cohan_msgs/TrackedSegment": ("int8 type\ngeometry_msgs/PoseWithCovariance pose\n"
+                                  "geometry_msgs/TwistWithCovariance twist\ngeometry_msgs/AccelWithCovariance accel"),
+    "geometry_msgs/PoseWithCovariance": "geometry_msgs/Pose pose\nfloat64[36] covariance",
+    "geometry_msgs/TwistWithCovariance": "geometry_msgs/Twist twist\nfloat64[36] covariance",
+    "geometry_msgs/Twist": "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular",
+    "geometry_msgs/AccelWithCovariance": "geometry_msgs/Accel accel\nfloat64[36] covariance",
+    "geometry_msgs/Accel": "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular",
+}
+
+
+def cohan_agents_classes(radius=False):
+    """{type name: genpy class} for cohan_msgs/TrackedAgents (with the fork's radius field if radius)."""
+    bodies = dict(COHAN_AGENTS_ROS1)
+    bodies["cohan_msgs/TrackedAgent"] = bodies["cohan_msgs/TrackedAgent"].format(radius="float64 radius\n" if radius else "")
+    with mock.patch.dict(replay.ROS1, bodies):
+        text = replay.definition("cohan_msgs/TrackedAgents", 1)
+    return genpy_dynamic.generate_dynamic("cohan_msgs/TrackedAgents", text)
+
+
+def test_geometry_bodies_are_noetics():
+    classes = cohan_agents_classes()  # md5s of Noetic's geometry_msgs (rosbags' ROS1_NOETIC typestore gives the same)
+    assert classes["geometry_msgs/PoseWithCovariance"]._md5sum == "c23e848cf1b7533a8d7c259073a97e6f"
+    assert classes["geometry_msgs/TwistWithCovariance"]._md5sum == "1fe8a28e6890a4cc3ae4c3ca5c7d82e6"
+    assert classes["geometry_msgs/AccelWithCovariance"]._md5sum == "ad5a718d699c6be72a02b8d6a139f334"
+
+
+@pytest.mark.parametrize("radius", [False, True])
+def test_tracked_agents_fill_genpy_classes(radius):
+    classes = cohan_agents_classes(radius)
+    msg_in = {"header": {"stamp": {"sec": 1700000001, "nanosec": 200000000}, "frame_id": "odom"},
+              "tracks": [tracked(7, 1.0, 2.0, 0.5, pose_cov=[float(i) for i in range(36)], linear=(0.5, -0.25, 0.0),
+                                 angular_z=0.1, twist_cov=[0.5] * 36), tracked(2**40 + 3, -1.0, 0.0, 0.0)]}
+    msg = rm.to_ros_message(rm.tracked_persons_to_tracked_agents(msg_in), "cohan_msgs/TrackedAgents", classes)
+    buf = io.BytesIO()
+    msg.serialize(buf)
+    back = classes["cohan_msgs/TrackedAgents"]().deserialize(buf.getvalue())
+    assert (back.header.stamp.secs, back.header.stamp.nsecs, back.header.frame_id) == (1700000001, 200000000, "odom")
+    assert [a.track_id for a in back.agents] == [7, 2**40 + 3]
+    a = back.agents[0]
+    assert (a.type, a.name, a.state, len(a.segments)) == (1, "human7", 0, 1)  # state: its default
+    seg = a.segments[0]
+    assert seg.type == 1
+    assert (seg.pose.pose.position.x, seg.pose.pose.position.y, seg.pose.pose.orientation.z) == (1.0, 2.0, math.sin(0.25))
+    assert list(seg.pose.covariance) == [float(i) for i in range(36)] and list(seg.twist.covariance) == [0.5] * 36
+    assert (seg.twist.twist.linear.x, seg.twist.twist.linear.y, seg.twist.twist.angular.z) == (0.5, -0.25, 0.1)
+    assert (seg.accel.accel.linear.x, list(seg.accel.covariance)) == (0.0, [0.0] * 36)
+    if radius:
+        assert a.radius == 0.0  # left to CoHAN's default
 
 
 # ------------------------------------------------------------------------------------------ output
@@ -290,7 +408,8 @@ def test_robot_files_import_what_the_robot_has():
 
 def test_robot_files_are_python38():
     compile(NODE.read_text(), str(NODE), "exec")  # a syntax error fails here (nothing written)
-    vermin = shutil.which("vermin")
+    # the venv's bin/ first: `.venv/bin/python -m pytest` without activating the venv has it off PATH
+    vermin = shutil.which("vermin", path=str(Path(sys.executable).parent)) or shutil.which("vermin")
     assert vermin, "vermin is in the dev extra: pip install -e '.[dev]'"
     r = subprocess.run([vermin, "-t=3.8-", "--no-tips", "--violations", "export/ros_messages.py", str(NODE)],
                        capture_output=True, text=True, cwd=ROOT)
@@ -307,8 +426,6 @@ def _body(text):
 
 
 def test_package_messages_match_the_replay_definitions():
-    from mcap_ros1._vendor.genpy import dynamic as genpy_dynamic
-
     files = sorted(p.name for p in (PKG / "msg").iterdir())
     assert files == ["PredictedTrajectories.msg", "PredictedTrajectory.msg"]
     for name in ("PredictedTrajectory", "PredictedTrajectories"):
@@ -323,12 +440,56 @@ def test_package_messages_match_the_replay_definitions():
         assert genpy_dynamic.generate_dynamic(t, file_cat)[t]._md5sum == replay.ros1_classes(t)[t]._md5sum
 
 
+# The ROS 1 md5sums of the upstream messages (Noetic's std/geometry/nav/visualization_msgs; spencer_tracking_msgs,
+# CoHAN 2.0's cohan_msgs): a subscriber refuses a publisher whose md5 differs, so the project's definitions (the
+# replay's schemas, the test recordings' TrackedPersons) must give exactly these.
+UPSTREAM_MD5 = {
+    "spencer_tracking_msgs/TrackedPersons": "21c0b1a57c4933e68f39aa3802861828",
+    "spencer_tracking_msgs/TrackedPerson": "28bdd0d6d6551c668e4fde8aecdf1885",
+    "cohan_msgs/AgentPathArray": "be9631bea00a14da0ca7d5484c81b047",
+    "cohan_msgs/AgentPath": "29ce340fe7be67ca71e7a759a6c84930",
+    "visualization_msgs/MarkerArray": "d155b9ce5188fbaf89745847fd5882d7",
+    "nav_msgs/Path": "6227e2b7e9cce15051f669a5e197bbf7",
+}
+
+
+@pytest.mark.parametrize("type_name", list(UPSTREAM_MD5))
+def test_message_md5s_are_upstreams(type_name):
+    if type_name.startswith("spencer_tracking_msgs/"):  # the input: the schema the test recordings are written with
+        classes = genpy_dynamic.generate_dynamic("spencer_tracking_msgs/TrackedPersons", ros1_schema())
+    else:  # the outputs: the replay's definitions (export/replay.py), which the node's to_ros_message fills too
+        classes = replay.ros1_classes(type_name)
+    assert classes[type_name]._md5sum == UPSTREAM_MD5[type_name]
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # catkin_pkg calls pyparsing by its old names
+def test_package_xml_is_valid_for_catkin():
+    """Parsed as catkin does, with catkin_pkg (dev extra), not as plain XML: catkin_pkg (Noetic's 0.4.24 and
+    newer) refuses a format 2 package.xml with a condition attribute, and catkin_make stops."""
+    from catkin_pkg.package import parse_package
+
+    warnings = []
+    pkg = parse_package(str(PKG / "package.xml"), warnings=warnings)  # validates: InvalidPackage if not
+    assert warnings == []
+    assert (pkg.name, pkg.package_format, pkg.version) == ("ctxjax_ros", 3, "0.1.0")
+    assert [d.name for d in pkg.buildtool_depends] == ["catkin"]
+    assert {"message_generation", "std_msgs", "geometry_msgs"} <= {d.name for d in pkg.build_depends}
+    assert {"message_runtime", "std_msgs", "geometry_msgs"} <= {d.name for d in pkg.build_export_depends}
+
+    def run_deps(ros_python_version):
+        pkg.evaluate_conditions({"ROS_PYTHON_VERSION": ros_python_version})
+        return {d.name for d in pkg.exec_depends if d.evaluated_condition}
+
+    assert run_deps("3") == {"message_runtime", "rospy", "std_msgs", "geometry_msgs", "nav_msgs", "visualization_msgs",
+                             "spencer_tracking_msgs", "cohan_msgs", "python3-numpy"}
+    assert "python3-numpy" not in run_deps("2")  # the condition is read
+    # every package catkin_package exports at run time is a run dependency
+    cmake = (PKG / "CMakeLists.txt").read_text()
+    exported = re.search(r"CATKIN_DEPENDS([^)]*)\)", cmake).group(1).split()
+    assert set(exported) <= run_deps("3")
+
+
 def test_package_xml_cmake_and_launch():
-    root = ET.parse(PKG / "package.xml").getroot()
-    assert root.tag == "package" and root.get("format") == "2" and root.findtext("name") == "ctxjax_ros"
-    deps = {e.text for e in root if e.tag.endswith("depend")}
-    assert {"catkin", "rospy", "std_msgs", "geometry_msgs", "nav_msgs", "visualization_msgs", "spencer_tracking_msgs",
-            "cohan_msgs", "message_generation", "message_runtime"} <= deps
     cmake = (PKG / "CMakeLists.txt").read_text()
     assert re.search(r"project\(ctxjax_ros\)", cmake)
     assert re.search(r"add_message_files\(\s*DIRECTORY msg\s*FILES\s*PredictedTrajectory\.msg\s*"
@@ -340,6 +501,10 @@ def test_package_xml_cmake_and_launch():
     args = {a.get("name"): a.get("default") for a in launch.iter("arg")}
     assert args["input_topic"] == "/spencer/perception/tracked_persons" and args["model"] is None
     assert {"max_gap_s", "stale_after_s", "trajectories_topic", "agent_paths_topic", "markers_topic"} <= set(args)
+    # CoHAN 2.0's agent_path_predict node reads the paths on its private topic external_agent_paths, and the
+    # agents on /tracked_agents; the bridge to the latter is off unless asked for
+    assert args["agent_paths_topic"] == "/agent_path_predict/external_agent_paths"
+    assert (args["publish_tracked_agents"], args["tracked_agents_topic"]) == ("false", "/tracked_agents")
     node = launch.find("node")
     assert node.get("pkg") == "ctxjax_ros" and node.get("type") == "ctxjax_node.py"
     params = {p.get("name"): p.get("value") for p in node.iter("param")}
@@ -348,10 +513,110 @@ def test_package_xml_cmake_and_launch():
     assert all(v == f"$(arg {k})" for k, v in params.items())
     remaps = {r.get("from"): r.get("to") for r in node.iter("remap")}
     assert remaps == {"tracked_persons": "$(arg input_topic)", "predicted_trajectories": "$(arg trajectories_topic)",
-                      "external_agent_paths": "$(arg agent_paths_topic)", "markers": "$(arg markers_topic)"}
+                      "external_agent_paths": "$(arg agent_paths_topic)", "markers": "$(arg markers_topic)",
+                      "tracked_agents": "$(arg tracked_agents_topic)"}
+    types_ = {p.get("name"): p.get("type") for p in node.iter("param")}
+    assert types_["publish_tracked_agents"] == "bool"
     used = set(re.findall(r"\$\(arg (\w+)\)", (PKG / "launch" / "predictor.launch").read_text()))
     assert used == set(args)
     assert "$(find ctxjax_ros)/src" in node.find("env").get("value")
     readme = (PKG / "README.md").read_text()
     for f in ("runtime.py", "features.py", "online.py", "ros_messages.py", "predictor.launch"):
         assert f in readme
+    # where CoHAN listens, and the two message packages no rosdistro has (cloned into src/)
+    for text in (readme, (ROOT / "README.md").read_text()):
+        assert "/agent_path_predict/external_agent_paths" in text and "/move_base/" not in text
+        assert 'predict_type="external"' in text and "/tracked_agents" in text
+        assert "spencer-project/spencer_people_tracking" in text and "LAAS-HRI/CoHAN2.0" in text
+
+
+# ------------------------------------------------------------------------------ the node's CoHAN bridge
+
+def node_with_fakes(monkeypatch, params, cohan_agents=True):
+    """The node module on a fake rospy and genpy message classes; rospy.published collects (topic, msg)."""
+    classes = {}
+    for t in replay.TYPES.values():
+        classes.update(replay.ros1_classes(t))
+    classes.update(genpy_dynamic.generate_dynamic("spencer_tracking_msgs/TrackedPersons", ros1_schema()))
+    if cohan_agents:
+        classes.update(cohan_agents_classes())
+    mods = {}
+    for t, c in classes.items():
+        pkg, name = t.split("/")
+        if pkg not in mods:
+            mods[pkg] = types.ModuleType(f"{pkg}.msg")
+            top = types.ModuleType(pkg)
+            top.msg = mods[pkg]
+            monkeypatch.setitem(sys.modules, pkg, top)
+            monkeypatch.setitem(sys.modules, f"{pkg}.msg", mods[pkg])
+        setattr(mods[pkg], name, c)
+
+    rospy = types.ModuleType("rospy")
+    rospy.published = []
+
+    class Publisher:
+        def __init__(self, topic, cls, queue_size):
+            self.topic, self.cls = topic, cls
+
+        def publish(self, msg):
+            assert isinstance(msg, self.cls)
+            rospy.published.append((self.topic, msg))
+
+    rospy.Publisher = Publisher
+    rospy.Subscriber = lambda *a, **kw: None
+    rospy.get_param = lambda name, default=None: params.get(name, default)
+    for level in ("logdebug", "loginfo", "logwarn", "logwarn_throttle"):
+        setattr(rospy, level, lambda *a: None)
+    monkeypatch.setitem(sys.modules, "rospy", rospy)
+    spec = importlib.util.spec_from_file_location("ctxjax_node_bridge", NODE)
+    node = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(node)
+    return node, rospy, classes
+
+
+def fake_online(predictor):
+    predictor.model = ns(kind="context", rate_hz=2.5, t_obs=8, t_pred=12)
+    return ns(Predictor=ns(load=lambda path, **kw: predictor))
+
+
+def genpy_tracks(classes, sec, nsec, people):
+    """A genpy TrackedPersons: people = [(track_id, occluded, x, y, vx)]."""
+    msg = classes["spencer_tracking_msgs/TrackedPersons"]()
+    msg.header.stamp.secs, msg.header.stamp.nsecs, msg.header.frame_id = sec, nsec, "odom"
+    for tid, occluded, x, y, vx in people:
+        p = classes["spencer_tracking_msgs/TrackedPerson"]()
+        p.track_id, p.is_occluded = tid, occluded
+        p.pose.pose.position.x, p.pose.pose.position.y, p.pose.pose.orientation.w = x, y, 1.0
+        p.twist.twist.linear.x = vx
+        msg.tracks.append(p)
+    return msg
+
+
+@pytest.mark.parametrize("skip_occluded", [False, True])
+def test_node_publishes_tracked_agents_with_the_paths_ids(monkeypatch, skip_occluded):
+    params = {"~model": "m.npz", "~publish_tracked_agents": True, "~skip_occluded": skip_occluded,
+              "~report_every_s": 1e9}
+    node, rospy, classes = node_with_fakes(monkeypatch, params)
+    pn = node.PredictorNode(fake_online(FakePredictor()), rm)
+    pn.on_tracks(genpy_tracks(classes, 100, 500000000, [(4, False, 1.0, 2.0, 0.5), (2**40 + 3, True, -1.0, 0.0, 0.0)]))
+    topics = [t for t, _ in rospy.published]
+    assert topics == ["tracked_agents", "predicted_trajectories", "external_agent_paths", "markers"]  # agents first
+    agents, paths = rospy.published[0][1], rospy.published[2][1]
+    ids = [4] if skip_occluded else [4, 2**40 + 3]
+    assert [a.track_id for a in agents.agents] == [p.id for p in paths.paths] == ids
+    assert (agents.header.stamp.secs, agents.header.stamp.nsecs, agents.header.frame_id) == (100, 500000000, "odom")
+    seg = agents.agents[0].segments[0]
+    assert (seg.type, seg.pose.pose.position.x, seg.pose.pose.position.y, seg.twist.twist.linear.x) == (1, 1.0, 2.0, 0.5)
+    assert agents.agents[0].type == 1
+    agents.serialize(io.BytesIO())
+    # an out-of-order stamp: the predictor ignores it, and nothing is published, agents neither
+    pn.on_tracks(genpy_tracks(classes, 100, 0, [(4, False, 1.0, 2.0, 0.5)]))
+    assert len(rospy.published) == 4
+
+
+def test_node_bridge_is_off_by_default(monkeypatch):
+    # cohan_msgs without TrackedAgents: the node does not need it unless asked for the bridge
+    node, rospy, classes = node_with_fakes(monkeypatch, {"~model": "m.npz", "~report_every_s": 1e9}, cohan_agents=False)
+    pn = node.PredictorNode(fake_online(FakePredictor()), rm)
+    pn.on_tracks(genpy_tracks(classes, 100, 0, [(4, False, 1.0, 2.0, 0.5)]))
+    assert [t for t, _ in rospy.published] == ["predicted_trajectories", "external_agent_paths", "markers"]

@@ -1,14 +1,16 @@
 <?xml version="1.0"?>
 <!-- ctxjax people-motion prediction: SPENCER TrackedPersons in; PredictedTrajectories, CoHAN AgentPathArray and
-     RViz markers out, all in the tracker's frame at the tracker's stamps.
-     roslaunch ctxjax_ros predictor.launch model:=/path/to/context.npz -->
+     RViz markers out (and, with publish_tracked_agents, CoHAN TrackedAgents), all in the tracker's frame at the
+     tracker's stamps.
+     roslaunch ctxjax_ros predictor.launch model:=/path/to/context.npz [publish_tracked_agents:=true] -->
 <launch>
   <arg name="model" doc="exported ctxjax model file (.npz), e.g. runs/robot/export/context.npz"/>
   <arg name="input_topic" default="/spencer/perception/tracked_persons" doc="spencer_tracking_msgs/TrackedPersons"/>
   <arg name="trajectories_topic" default="/ctxjax/predicted_trajectories" doc="ctxjax_ros/PredictedTrajectories"/>
-  <!-- CoHAN's planner reads cohan_msgs/AgentPathArray on its private topic external_agent_paths:
-       set this to <planner node>/external_agent_paths to feed it -->
-  <arg name="agent_paths_topic" default="/ctxjax/external_agent_paths" doc="cohan_msgs/AgentPathArray"/>
+  <!-- CoHAN 2.0 reads cohan_msgs/AgentPathArray on the private topic external_agent_paths of its agent_path_predict
+       node (its ~external_paths_sub_topic parameter), and uses them only when its behaviour tree sets
+       predict_type="external" and only for ids that are track_ids on its /tracked_agents -->
+  <arg name="agent_paths_topic" default="/agent_path_predict/external_agent_paths" doc="cohan_msgs/AgentPathArray"/>
   <arg name="markers_topic" default="/ctxjax/markers" doc="visualization_msgs/MarkerArray"/>
   <arg name="max_gap_s" default="1.0" doc="longest gap interpolated within a track [s]"/>
   <arg name="stale_after_s" default="2.0" doc="a track unseen for this long is dropped [s]"/>
@@ -17,6 +19,9 @@
   <arg name="jump_back_s" default="1.0" doc="reset when a stamp is this much older than the latest (bag loop) [s]"/>
   <arg name="skip_occluded" default="false" doc="ignore tracks the tracker flags is_occluded"/>
   <arg name="report_every_s" default="10.0" doc="period of the latency summary in the log [s]"/>
+  <!-- the SPENCER -> CoHAN bridge: off unless nothing else publishes CoHAN's /tracked_agents -->
+  <arg name="publish_tracked_agents" default="false" doc="publish the SPENCER tracks as cohan_msgs/TrackedAgents"/>
+  <arg name="tracked_agents_topic" default="/tracked_agents" doc="cohan_msgs/TrackedAgents (publish_tracked_agents)"/>
 
   <node pkg="ctxjax_ros" type="ctxjax_node.py" name="ctxjax_predictor" output="screen" required="true">
     <!-- the numpy runtime files copied into the package's src folder (README.md) -->
@@ -29,9 +34,11 @@
     <param name="jump_back_s" type="double" value="$(arg jump_back_s)"/>
     <param name="skip_occluded" type="bool" value="$(arg skip_occluded)"/>
     <param name="report_every_s" type="double" value="$(arg report_every_s)"/>
+    <param name="publish_tracked_agents" type="bool" value="$(arg publish_tracked_agents)"/>
     <remap from="tracked_persons" to="$(arg input_topic)"/>
     <remap from="predicted_trajectories" to="$(arg trajectories_topic)"/>
     <remap from="external_agent_paths" to="$(arg agent_paths_topic)"/>
     <remap from="markers" to="$(arg markers_topic)"/>
+    <remap from="tracked_agents" to="$(arg tracked_agents_topic)"/>
   </node>
 </launch>

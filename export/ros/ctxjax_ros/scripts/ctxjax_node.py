@@ -5,15 +5,24 @@ Subscribes  tracked_persons         spencer_tracking_msgs/TrackedPersons
 Publishes   predicted_trajectories  ctxjax_ros/PredictedTrajectories
             external_agent_paths    cohan_msgs/AgentPathArray (CoHAN's external prediction input)
             markers                 visualization_msgs/MarkerArray (DELETEALL, then a LINE_STRIP per person)
-(relative names: remap them, as launch/predictor.launch does). Every message is one tick: the
-tracker's tracks go to online.Predictor.update, then predict, and the outputs carry the input's
-header stamp and frame_id. The conversions are export/ros_messages.py (tested in the project,
-with the MCAP replay export/replay.py running the same code on recordings).
+            tracked_agents          cohan_msgs/TrackedAgents, only with ~publish_tracked_agents
+(relative names: remap them, as launch/predictor.launch does; CoHAN 2.0 reads the paths on its
+agent_path_predict node's private topic, /agent_path_predict/external_agent_paths by default, and
+its agents on /tracked_agents). Every message is one tick: the tracker's tracks go to
+online.Predictor.update, then predict, and the outputs carry the input's header stamp and frame_id.
+The conversions are export/ros_messages.py (tested in the project, with the MCAP replay
+export/replay.py running the same code on recordings).
+
+CoHAN uses a path only if its id is the track_id of an agent on /tracked_agents. Nothing else turns
+SPENCER tracks into CoHAN agents, so ~publish_tracked_agents (false) publishes the tracker's people,
+with the ids of the paths, as cohan_msgs/TrackedAgents before the paths of each tick; leave it off
+when something else already publishes /tracked_agents.
 
 Private parameters: ~model (exported .npz, required), ~max_gap_s (1.0), ~stale_after_s (2.0),
 ~max_tracks (200), ~history_margin_s (1.0), ~jump_back_s (1.0: a stamp that much older than the
 latest resets the predictor, e.g. a bag loop), ~skip_occluded (false), ~report_every_s (10.0:
-period of the latency line in the log; every tick's latency is logged at debug level).
+period of the latency line in the log; every tick's latency is logged at debug level),
+~publish_tracked_agents (false: the SPENCER -> CoHAN bridge above).
 
 Needs runtime.py, features.py, online.py and ros_messages.py importable: the launch file puts the
 package's src/ folder (where README.md says to copy them) on PYTHONPATH; run by rosrun, the node
@@ -68,6 +77,12 @@ class PredictorNode(object):
         self.jump_back_s = float(rospy.get_param("~jump_back_s", 1.0))
         self.skip_occluded = bool(rospy.get_param("~skip_occluded", False))
         self.report_every_s = float(rospy.get_param("~report_every_s", 10.0))
+        self.agents_pub = None
+        if bool(rospy.get_param("~publish_tracked_agents", False)):
+            # imported only for the bridge: nothing else in the node uses them
+            from cohan_msgs.msg import TrackedAgent, TrackedAgents, TrackedSegment
+            self.agents_classes = dict(CLASSES, **{c._type: c for c in (TrackedAgents, TrackedAgent, TrackedSegment)})
+            self.agents_pub = rospy.Publisher("tracked_agents", TrackedAgents, queue_size=1)
         self.predictor = online.Predictor.load(
             model, max_gap_s=float(rospy.get_param("~max_gap_s", 1.0)),
             stale_after_s=float(rospy.get_param("~stale_after_s", 2.0)),
@@ -95,6 +110,9 @@ class PredictorNode(object):
                                    % (tick.stamp, self.predictor.latest_stamp))
             return
         t0 = time.perf_counter()
+        if self.agents_pub is not None:  # before the paths, so that CoHAN knows their ids when they come
+            agents = self.rm.tracked_persons_to_tracked_agents(msg, self.skip_occluded)
+            self.agents_pub.publish(self.rm.to_ros_message(agents, "cohan_msgs/TrackedAgents", self.agents_classes))
         for name in self.rm.OUTPUTS:
             self.pubs[name].publish(self.rm.to_ros_message(tick.outputs[name], OUTPUT_CLASSES[name], CLASSES))
         latency = tick.latency_s + time.perf_counter() - t0
