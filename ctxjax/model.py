@@ -87,13 +87,15 @@ def to_world(v, cos, sin):
     return to_local(v, cos, -sin)
 
 
-def local_inputs(obs_xy, ctx, nbr, frame: str):
-    """(rel (B,T,2), ctx (B,T,F), nbr (B,K,4) | None, cos, sin) in the model's frame (masked entries already 0)."""
-    rel = obs_xy - obs_xy[:, -1:, :]
+def local_inputs(obs_xy, ctx, nbr, frame: str, track=None):
+    """(rel (B,T,2), ctx (B,T,F), nbr (B,K,4) | None, cos, sin) in the model's frame (masked entries already 0);
+    track: the adaptive filter's (positions, velocities) (B,T,2) for rel and the heading (export.runtime.local_inputs)."""
+    pos, heading = (obs_xy, ctx[:, -1, 0:2]) if track is None else (track[0], track[1][:, -1])
+    rel = pos - pos[:, -1:, :]
     b = obs_xy.shape[0]
     if frame == "world":
         return rel, ctx, nbr, jnp.ones((b,), obs_xy.dtype), jnp.zeros((b,), obs_xy.dtype)
-    cos, sin = heading_frame(ctx[:, -1, 0:2])
+    cos, sin = heading_frame(heading)
     for i, j in VECTOR_COLUMNS:
         ctx = ctx.at[..., [i, j]].set(to_local(ctx[..., [i, j]], cos, sin))
     if nbr is not None:
@@ -148,8 +150,13 @@ class Predictor(nn.Module):
         cfg = self.cfg
         m = obs_mask[..., None].astype(obs_xy.dtype)  # (B,T,1)
         k = cfg.neighbours
-        rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, ctx, nbr if k else None, cfg.frame)
-        traj = jnp.concatenate([rel * m, lctx[..., 0:2] * m], axis=-1)  # (B,T,4)
+        bank = None  # the adaptive filter (cv_base "adaptive"): state, posterior [, filtered track]
+        if cfg.cv_base == "adaptive":
+            bank = kalman_bank(obs_xy, obs_mask, norm["kf_q"], norm["kf_r"], jnp, sequence=cfg.smooth_inputs)
+        track = bank[3:] if cfg.smooth_inputs else None
+        rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, ctx, nbr if k else None, cfg.frame, track)
+        disp = lctx[..., 0:2] if track is None else to_local(track[1], cos, sin)  # filtered velocity (smooth_inputs)
+        traj = jnp.concatenate([rel * m, disp * m], axis=-1)  # (B,T,4)
         h = (traj - norm["traj_mean"]) / norm["traj_std"] * m
         for i in range(cfg.lstm_layers):
             h = MaskedLSTM(cfg.lstm_hidden, name=f"lstm_{i}")(h, obs_mask)
@@ -170,10 +177,9 @@ class Predictor(nn.Module):
             e = nn.relu(nn.Dense(cfg.nbr_hidden, name="nbr_dense_1")(e)) * nm
             z = jnp.concatenate([z, jnp.max(e, axis=1)], axis=-1)  # ReLU >= 0: absent slots (0) never win
         state = None
-        if cfg.cv_base == "adaptive":  # the filter bank's state, and its posterior (B, J) as a noise estimate
-            kpos, kvel, post = kalman_bank(obs_xy, obs_mask, norm["kf_q"], norm["kf_r"], jnp)
-            state = (kpos, kvel)
-            z = jnp.concatenate([z, post.astype(z.dtype)], axis=-1)
+        if bank is not None:  # the filter bank's state, and its posterior (B, J) as a noise estimate
+            state = bank[:2]
+            z = jnp.concatenate([z, bank[2].astype(z.dtype)], axis=-1)
         if cfg.layer_norm:
             z = nn.LayerNorm(name="layer_norm")(z)
         for i, width in enumerate(cfg.dense_hidden):
@@ -209,6 +215,8 @@ def make_model(cfg: ModelConfig, t_pred: int) -> Predictor:
         raise ValueError(f"model neighbours must be >= 0, got {cfg.neighbours}")
     if cfg.cv_base not in CV_BASES:
         raise ValueError(f"model cv_base must be one of {CV_BASES}, got {cfg.cv_base!r}")
+    if cfg.smooth_inputs and cfg.cv_base != "adaptive":
+        raise ValueError(f"model smooth_inputs needs cv_base 'adaptive', got {cfg.cv_base!r}")
     if cfg.ensemble < 1:
         raise ValueError(f"model ensemble must be >= 1 (members), got {cfg.ensemble}")
     return Predictor(cfg, t_pred)

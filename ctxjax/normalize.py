@@ -89,11 +89,12 @@ def fit_kalman_bank(obs_xy, obs_mask, fut_xy, fut_mask, rs=runtime.KF_BANK_R, ma
 
 
 def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 0, nbr_interaction: bool = False,
-        cv_base: str = "last") -> dict:
+        cv_base: str = "last", smooth_inputs: bool = False) -> dict:
     """Statistics of the training split: trajectory inputs, context features and targets (future - base),
     all in the model's frame (export.runtime.local_inputs); with neighbours > 0 also the neighbour inputs;
     with cv_base "kalman" first the filter's noise parameters kf_q, kf_r (fit_kalman), shape (1,); with
-    "adaptive" kf_q (1,) (fit_kalman_bank) and kf_r (J,) the bank of runtime.KF_BANK_R."""
+    "adaptive" kf_q (1,) (fit_kalman_bank) and kf_r (J,) the bank of runtime.KF_BANK_R; smooth_inputs:
+    the trajectory inputs of the filter bank's track (export.runtime.Model._members_mean)."""
     obs_mask, fut_mask = train["obs_mask"], train["fut_mask"]
     m = obs_mask[..., None]
     obs_xy = np.where(m, train["obs_xy"], 0.0).astype(np.float64)
@@ -102,15 +103,21 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
     if neighbours:
         nbr_mask = train["nbr_mask"][:, :neighbours]
         nbr = np.where(nbr_mask[..., None], train["nbr"][:, :neighbours], 0.0).astype(np.float64)
-    rel, lctx, lnbr, cos, sin = runtime.local_inputs(obs_xy, obs_mask, ctx, nbr, frame)
-    traj = np.concatenate([rel * m, lctx[..., 0:2] * m], axis=-1)
-    traj_mean, traj_std = _mean_std(traj, m, (0, 1))
-    ctx_mean, ctx_std = _mean_std(lctx, m, (0, 1))
     kf = None
     if cv_base in ("kalman", "mix"):  # "mix": statistics of the Kalman base (gate 0)
         kf = fit_kalman(obs_xy, obs_mask, train["fut_xy"], fut_mask)
     elif cv_base == "adaptive":  # q fitted, the bank of r hypotheses fixed (export.runtime.KF_BANK_R)
         kf = (fit_kalman_bank(obs_xy, obs_mask, train["fut_xy"], fut_mask), np.asarray(runtime.KF_BANK_R))
+    if smooth_inputs and cv_base != "adaptive":
+        raise ValueError(f"model smooth_inputs needs cv_base 'adaptive', got {cv_base!r}")
+    track = None
+    if smooth_inputs:  # in float32 like the stored kf_q, kf_r the runtime and the model use
+        track = runtime.kalman_bank(obs_xy, obs_mask, np.float32(kf[0]), np.asarray(kf[1], np.float32), sequence=True)[3:]
+    rel, lctx, lnbr, cos, sin = runtime.local_inputs(obs_xy, obs_mask, ctx, nbr, frame, track)
+    disp = lctx[..., 0:2] if track is None else runtime.to_local(track[1], cos, sin)
+    traj = np.concatenate([rel * m, disp * m], axis=-1)
+    traj_mean, traj_std = _mean_std(traj, m, (0, 1))
+    ctx_mean, ctx_std = _mean_std(lctx, m, (0, 1))
     base = base_prediction(obs_xy, ctx, fut_mask.shape[1], residual_cv, obs_mask, cv_base, kf)
     tgt = runtime.to_local((train["fut_xy"] - base) * fut_mask[..., None], cos, sin)
     tgt_mean, tgt_std = _mean_std(tgt, fut_mask[..., None], (0,))
@@ -130,4 +137,4 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
 def fit_for(train: dict, model_cfg) -> dict:
     """fit() with the frame, residual and neighbours of a ctxjax.config.ModelConfig."""
     return fit(train, model_cfg.residual_cv, model_cfg.frame, model_cfg.neighbours, model_cfg.nbr_interaction,
-               model_cfg.cv_base)
+               model_cfg.cv_base, model_cfg.smooth_inputs)

@@ -34,9 +34,12 @@ def _trained(cfg, arrays, meta, steps=3):
                                            ("free", dict(decoder="lstm", decoder_hidden=8)),
                                            ("context", dict(cv_base="kalman")), ("free", dict(cv_base="mix")),
                                            ("context", dict(cv_base="adaptive", frame="heading", mirror_average=True,
-                                                            neighbours=2))],
+                                                            neighbours=2)),
+                                           ("context", dict(cv_base="adaptive", smooth_inputs=True, frame="heading",
+                                                            mirror_average=True, neighbours=2)),
+                                           ("free", dict(cv_base="adaptive", smooth_inputs=True))],
                          ids=["context-all", "free-all", "heading", "neighbours", "lstm-decoder", "kalman", "mix",
-                              "adaptive"])
+                              "adaptive", "smooth-heading", "smooth-world"])
 def test_runtime_matches_jax_with_model_options(tmp_path, smoke_cfg, smoke_splits, kind, options):
     arrays, meta = smoke_splits["train"]
     cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind, **options),

@@ -95,6 +95,23 @@ def test_kalman_bank_weights_the_noise_level_it_sees():
     np.testing.assert_allclose(vel, noisy["obs_xy"][:3, -1] - noisy["obs_xy"][:3, -2], atol=1e-12)
 
 
+def test_filtered_track_ends_in_the_present_state_and_holds_at_holes():
+    w = _noisy_walkers(40, sigma=0.1, seed=5)
+    mask = w["obs_mask"].copy()
+    mask[:, 3] = False
+    xy = np.where(mask[..., None], w["obs_xy"], 0.0)
+    pos, vel, ll, seq_pos, seq_vel = runtime.cv_kalman(xy, mask, 1e-3, 0.1, loglik=True, sequence=True)
+    np.testing.assert_allclose(seq_pos[:, -1], pos, atol=0)
+    np.testing.assert_allclose(seq_vel[:, -1], vel, atol=0)
+    np.testing.assert_allclose(seq_pos[:, 0], xy[:, 0], atol=0)  # the first valid step is taken as measured
+    np.testing.assert_allclose(seq_vel[:, 0], 0.0)
+    np.testing.assert_allclose(seq_pos[:, 3], seq_pos[:, 2] + seq_vel[:, 2], atol=1e-12)  # a hole: predicted only
+    np.testing.assert_allclose(seq_vel[:, 3], seq_vel[:, 2], atol=1e-12)
+    bpos, bvel, post, bseq_pos, bseq_vel = runtime.kalman_bank(xy, mask, 1e-3, runtime.KF_BANK_R, sequence=True)
+    np.testing.assert_allclose(bseq_pos[:, -1], bpos, atol=1e-12)
+    np.testing.assert_allclose(bseq_vel[:, -1], bvel, atol=1e-12)
+
+
 def test_kalman_bank_jax_equals_numpy_with_holes():
     rng = np.random.default_rng(3)
     t = np.arange(8)
