@@ -27,8 +27,9 @@ def main(argv=None) -> int:
     try:
         cfg = config_lib.load(args.config)
         result = run(cfg, args.workdir, progress=not args.no_progress)
-    except (TrackFileError, TensorFileError, NonFiniteLossError, FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
+    except (TrackFileError, TensorFileError, NonFiniteLossError, OSError, ValueError) as e:
+        # every input problem (config, data, a training that produced no usable model): one line, exit 2
+        print(f"error: {' '.join(str(e).split()) or type(e).__name__}", file=sys.stderr)
         return 2
     print("\nTest split:\n" + to_markdown(result["table"]))
     if result["agreement"] is not None:

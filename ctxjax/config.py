@@ -4,6 +4,11 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import json
+import math
+import numbers
+import re
+import traceback
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, Optional, Tuple
@@ -67,6 +72,10 @@ class ModelConfig:
     # of such filters over measurement-noise levels (export.runtime.kalman_bank, r from a few mm to 0.4 m, q
     # fitted), mixed by their likelihood on the window's own history, the posterior also fed to the network
     cv_base: str = "last"
+    # with cv_base "adaptive": the LSTM reads the filter bank's track (filtered positions and velocities) instead
+    # of the raw positions and displacements, and the heading frame follows the filtered velocity, so tracker
+    # jitter is not differentiated into the inputs; context features and neighbours stay raw
+    smooth_inputs: bool = False
     frame: str = "world"  # "world", or "heading": inputs and outputs rotated to the present heading
     neighbours: int = 0  # k nearest other people at the present step fed to the model (0: none; <= data.k_neighbours)
     nbr_hidden: int = 32  # units of the two dense layers of the neighbour encoder
@@ -131,6 +140,10 @@ class NoiseConfig:
     # probability that each of the three (white, AR(1), missing) is off in a replica-scene, independently, so
     # that replicas also hold one kind of noise alone, or clean positions with short histories only
     p_off: float = 0.0
+    # fraction of the clean copy's windows (train and val, with copies > 0) cut to 2 .. T_obs-1 observed steps,
+    # positions untouched: a tracker's fresh tracks are short and often clean, and short histories seen
+    # only with noise teach the network to distrust every short history
+    clean_short_history: float = 0.0
     seed: int = 0  # noise seed (replica r of scene s uses the stream (seed, r, s))
 
 
@@ -158,27 +171,217 @@ class Config:
 _SECTIONS = {"sim": SimConfig, "data": DataConfig, "model": ModelConfig, "train": TrainConfig, "eval": EvalConfig,
              "noise": NoiseConfig}
 
+# the string choices of the config (ctxjax/model.py, ctxjax/train.py, data_prep/load.py check them again where used)
+MODEL_KINDS = ("context", "free")
+CV_BASES = ("last", "kalman", "mix", "adaptive")  # export.runtime.CV_BASES (not imported: config stays light)
+CHOICES = {
+    "data.test_windows": ("train", "standard"),
+    "model.kind": MODEL_KINDS,
+    "model.cv_base": CV_BASES,
+    "model.frame": ("world", "heading"),
+    "model.decoder": ("dense", "lstm"),
+    "train.lr_schedule": ("constant", "cosine"),
+    "train.loss_space": ("standardised", "metres"),
+    "train.augment": ("none", "rotate"),
+    "train.loss": ("rmse", "ade"),
+    "train.loss_horizon": ("full", "final"),
+}
+
+
+class ConfigError(ValueError):
+    """A config that cannot be used; one line naming the file (when there is one) and the field."""
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def _type_name(tp) -> str:
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is typing.Union:
+        return " or ".join("None" if a is type(None) else _type_name(a) for a in args)
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"a tuple of {_type_name(args[0])}"
+        return f"a tuple of {len(args)} {' / '.join(sorted({_type_name(a) for a in args}))}"
+    if origin is dict:
+        return "a dict with str keys"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _type_ok(value, tp) -> bool:
+    if tp is Any:
+        return True
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is typing.Union:
+        return any(_type_ok(value, a) for a in args)
+    if tp is type(None):
+        return value is None
+    if origin is tuple:
+        if not isinstance(value, (tuple, list)):
+            return False
+        if len(args) == 2 and args[1] is Ellipsis:
+            return all(_type_ok(v, args[0]) for v in value)
+        return len(value) == len(args) and all(_type_ok(v, a) for v, a in zip(value, args))
+    if origin is dict:
+        return isinstance(value, dict) and all(isinstance(k, str) for k in value)
+    if tp is bool:
+        return isinstance(value, bool)
+    if tp is int:
+        return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    if tp is float:  # an int is a float here (lr=1 is lr=1.0); NaN never is a valid setting
+        return isinstance(value, numbers.Real) and not isinstance(value, bool) and not (
+            isinstance(value, float) and math.isnan(value))
+    if tp is str:
+        return isinstance(value, str)
+    return isinstance(value, tp)
+
+
+def _got(value) -> str:
+    return f"{type(value).__name__} {value!r}"
+
+
+def _check_types(obj, prefix: str) -> None:
+    hints = typing.get_type_hints(type(obj))
+    for f in dataclasses.fields(obj):
+        value, tp = getattr(obj, f.name), hints[f.name]
+        if not _type_ok(value, tp):
+            what = _type_name(tp)
+            if isinstance(value, float) and math.isnan(value):
+                raise ConfigError(f"config {prefix}{f.name} must be a number, not NaN")
+            raise ConfigError(f"config {prefix}{f.name} must be {what}, got {_got(value)}")
+
+
+def _finite(v) -> bool:
+    return math.isfinite(float(v))
+
+
+def validate(cfg: Config) -> Config:
+    """Raise ConfigError naming the field ("config train.lr must be > 0, got 0.0") unless every value of cfg
+    has its declared type and a usable value; returns cfg. Called on load and by the main job before any work."""
+    if not isinstance(cfg, Config):
+        raise ConfigError(f"config must be a ctxjax.config.Config, got {type(cfg).__name__}")
+    for name, cls in _SECTIONS.items():
+        section = getattr(cfg, name)
+        if not isinstance(section, cls):
+            raise ConfigError(f"config {name} must be {cls.__name__}, got {type(section).__name__}")
+        _check_types(section, f"{name}.")
+    _check_types(cfg, "")
+
+    def need(ok, field_name, what):
+        if not ok:
+            sec, _, key = field_name.partition(".")
+            value = getattr(getattr(cfg, sec), key) if key else getattr(cfg, sec)
+            raise ConfigError(f"config {field_name} must be {what}, got {value!r}")
+
+    def positive(field_name):  # finite and > 0
+        sec, key = field_name.split(".")
+        v = getattr(getattr(cfg, sec), key)
+        need(_finite(v) and v > 0, field_name, "> 0" if _finite(v) else "finite and > 0")
+
+    def at_least(field_name, lo):
+        sec, key = field_name.split(".")
+        need(getattr(getattr(cfg, sec), key) >= lo, field_name, f">= {lo}")
+
+    def in_range(field_name, lo, hi, hi_open=False):
+        sec, key = field_name.split(".")
+        v = getattr(getattr(cfg, sec), key)
+        need(_finite(v) and lo <= v and (v < hi if hi_open else v <= hi), field_name,
+             f"in [{lo}, {hi}{')' if hi_open else ']'}")
+
+    for field_name, choices in CHOICES.items():
+        sec, key = field_name.split(".")
+        need(getattr(getattr(cfg, sec), key) in choices, field_name, f"one of {list(choices)}")
+
+    d, m, t, n = cfg.data, cfg.model, cfg.train, cfg.noise
+    at_least("sim.n_scenes", 1)
+    for key in ("duration_s", "rate_hz", "sim_dt_s", "area_m"):
+        positive(f"sim.{key}")
+    at_least("sim.n_people", 1)
+    at_least("sim.seed", 0)
+
+    need(d.source != "", "data.source", "a source name")
+    positive("data.rate_hz")
+    need(d.max_gap_s > 0, "data.max_gap_s", "> 0")
+    at_least("data.t_obs", 1)
+    at_least("data.t_pred", 1)
+    need(2 <= d.min_obs <= d.t_obs, "data.min_obs", f"in 2 .. data.t_obs ({d.t_obs})")
+    at_least("data.stride", 1)
+    need(all(_finite(x) and x > 0 for x in d.split), "data.split", "three fractions > 0 (train, val, test)")
+    need(abs(sum(d.split) - 1.0) <= 1e-6, "data.split", "fractions that add up to 1")
+    positive("data.dbscan_eps")
+    at_least("data.dbscan_min_samples", 1)
+    need(_finite(d.cluster_vel_weight_s) and d.cluster_vel_weight_s >= 0, "data.cluster_vel_weight_s", ">= 0")
+    at_least("data.k_neighbours", 0)
+    at_least("data.seed", 0)
+
+    for key in ("lstm_hidden", "lstm_layers", "ctx_hidden", "nbr_hidden", "decoder_hidden", "ensemble"):
+        at_least(f"model.{key}", 1)
+    in_range("model.dropout", 0.0, 1.0, hi_open=True)
+    need(m.ctx_clip is None or (_finite(m.ctx_clip) and m.ctx_clip > 0), "model.ctx_clip", "None or > 0")
+    need(all(h >= 1 for h in m.dense_hidden), "model.dense_hidden", "layer sizes >= 1")
+    need(0 <= m.neighbours <= d.k_neighbours, "model.neighbours", f"in 0 .. data.k_neighbours ({d.k_neighbours})")
+
+    positive("train.lr")
+    in_range("train.lr_final", 0.0, 1.0)
+    at_least("train.batch_size", 1)
+    at_least("train.epochs", 1)
+    in_range("train.ema_decay", 0.0, 1.0, hi_open=True)
+    need(_finite(t.loss_final_weight) and t.loss_final_weight >= 0, "train.loss_final_weight", ">= 0")
+    need(not t.loss_final_weight or t.loss_horizon == "full", "train.loss_final_weight",
+         "0 unless train.loss_horizon is 'full'")
+    need(_finite(t.ce_weight) and t.ce_weight >= 0, "train.ce_weight", ">= 0")
+    at_least("train.checkpoint_every", 1)
+    at_least("train.seed", 0)
+    at_least("train.num_processes", 0)
+    need(t.process_id >= -1 and (t.num_processes == 0 or t.process_id < t.num_processes), "train.process_id",
+         "-1 (from the environment) or in 0 .. train.num_processes - 1")
+
+    positive("eval.miss_threshold_m")
+    positive("eval.iou_box_m")
+
+    at_least("noise.copies", 0)
+    for key in ("white_sigma_m", "ar_sigma_m"):
+        need(_finite(getattr(n, key)) and getattr(n, key) >= 0, f"noise.{key}", ">= 0")
+    positive("noise.ar_tau_s")
+    in_range("noise.p_missing", 0.0, 1.0, hi_open=True)
+    in_range("noise.short_history", 0.0, 1.0)
+    in_range("noise.p_off", 0.0, 1.0)
+    at_least("noise.seed", 0)
+
+    need(len(cfg.models) > 0 and all(k in MODEL_KINDS for k in cfg.models) and len(set(cfg.models)) == len(cfg.models),
+         "models", f"distinct model kinds from {list(MODEL_KINDS)}")
+    return cfg
+
+
+# ----------------------------------------------------------------------------- (de)serialisation and loading
+
 
 def to_dict(cfg: Config) -> dict:
     return dataclasses.asdict(cfg)
 
 
 def from_dict(d: dict) -> Config:
-    """Inverse of to_dict; lists become tuples, unknown keys are an error."""
+    """Inverse of to_dict; lists become tuples, unknown keys are an error; the result is validated."""
+    if not isinstance(d, dict):
+        raise ConfigError(f"config must be a JSON object of sections, got {type(d).__name__}")
     kwargs = {}
     for name, value in d.items():
         if name in _SECTIONS:
             cls = _SECTIONS[name]
-            known = {f.name for f in dataclasses.fields(cls)}
-            unknown = set(value) - known
+            if not isinstance(value, dict):
+                raise ConfigError(f"config section '{name}' must be an object, got {_got(value)}")
+            known = [f.name for f in dataclasses.fields(cls)]
+            unknown = [k for k in value if k not in known]
             if unknown:
-                raise ValueError(f"unknown config keys in [{name}]: {sorted(unknown)}")
+                raise ConfigError(f"unknown field {unknown[0]!r} in section '{name}' ({cls.__name__})")
             kwargs[name] = cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
         elif name == "models":
+            if not isinstance(value, list):
+                raise ConfigError(f"config models must be a list of model kinds, got {_got(value)}")
             kwargs[name] = tuple(value)
         else:
-            raise ValueError(f"unknown config section: {name}")
-    return Config(**kwargs)
+            raise ConfigError(f"unknown section {name!r} (known: {[*_SECTIONS, 'models']})")
+    return validate(Config(**kwargs))
 
 
 def to_json(cfg: Config) -> str:
@@ -186,22 +389,80 @@ def to_json(cfg: Config) -> str:
 
 
 def from_json(text: str) -> Config:
-    return from_dict(json.loads(text))
+    try:
+        d = json.loads(text)
+    except ValueError as e:
+        raise ConfigError(f"not valid JSON ({e})") from None
+    return from_dict(d)
+
+
+_UNKNOWN_KWARG = re.compile(r"^(?:(\w+)\.)?__init__\(\) got an unexpected keyword argument '(\w+)'")
+
+
+def _where(e: BaseException, path: Path) -> str:
+    """':<line>' of the deepest traceback frame in the config file, or ''."""
+    line = ""
+    try:
+        target = path.resolve()
+        for fr in traceback.extract_tb(e.__traceback__):
+            if fr.filename and Path(fr.filename).resolve() == target and fr.lineno:
+                line = f":{fr.lineno}"
+    except (OSError, ValueError):
+        pass
+    return line
+
+
+def _describe(e: BaseException, during: str) -> str:
+    m = _UNKNOWN_KWARG.match(str(e)) if isinstance(e, TypeError) else None
+    if m:
+        cls = m.group(1)
+        return f"unknown field {m.group(2)!r}" + (f" in {cls}" if cls else "")
+    text = " ".join(str(e).split())
+    return f"{during} raised {type(e).__name__}" + (f": {text}" if text else "")
 
 
 def load(path: str | Path) -> Config:
-    """Load a config: a Python file defining get_config(), or a config.json."""
+    """Load and validate a config: a Python file defining get_config(), or a config.json.
+
+    Every problem (file missing or unreadable, syntax error, get_config() raising, an unknown field, a wrong
+    type or value) raises ConfigError (FileNotFoundError for a missing file) with one line naming the file."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: config file not found")
     if path.suffix == ".json":
-        return from_json(path.read_text())
-    spec = importlib.util.spec_from_file_location(f"_ctxjax_config_{path.stem}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    if not hasattr(module, "get_config"):
-        raise ValueError(f"{path}: a config file must define get_config()")
-    cfg = module.get_config()
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as e:
+            raise ConfigError(f"{path}: cannot read the config ({type(e).__name__}: {e})") from None
+        try:
+            return from_json(text)
+        except ConfigError as e:
+            raise ConfigError(f"{path}: {e}") from None
+    if path.suffix != ".py":
+        raise ConfigError(f"{path}: a config is a Python file (.py) defining get_config(), or a config.json")
+    try:
+        spec = importlib.util.spec_from_file_location(f"_ctxjax_config_{path.stem}", path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    except SyntaxError as e:
+        where = f":{e.lineno}" if e.lineno else ""
+        if e.filename and Path(e.filename).resolve() != path.resolve():
+            raise ConfigError(f"{path}: syntax error in {e.filename}{where}: {e.msg}") from None
+        raise ConfigError(f"{path}{where}: syntax error: {e.msg}") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read the config ({type(e).__name__}: {e.strerror or e})") from None
+    except Exception as e:  # whatever the file's own code raises while it is imported
+        raise ConfigError(f"{path}{_where(e, path)}: {_describe(e, 'loading the file')}") from None
+    get_config = getattr(module, "get_config", None)
+    if not callable(get_config):
+        raise ConfigError(f"{path}: a config file must define get_config()")
+    try:
+        cfg = get_config()
+    except Exception as e:
+        raise ConfigError(f"{path}{_where(e, path)}: {_describe(e, 'get_config()')}") from None
     if not isinstance(cfg, Config):
-        raise ValueError(f"{path}: get_config() must return ctxjax.config.Config")
-    return cfg
+        raise ConfigError(f"{path}: get_config() must return ctxjax.config.Config, got {type(cfg).__name__}")
+    try:
+        return validate(cfg)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None

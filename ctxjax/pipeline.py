@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ctxjax.config import Config, to_json
-from ctxjax.train import Trainer, train
-from data_prep import formats, noise, shards
+from ctxjax.config import Config, to_json, validate
+from ctxjax.train import NonFinitePredictionError, Trainer, train
+from data_prep import formats, noise, shards, tensors
 from data_prep import prepare as prep
 from data_prep.load import prepare_raw
 from data_prep.tracks import write_tracks_csv
@@ -28,12 +28,30 @@ def _data_key(cfg: Config) -> str:
     return json.dumps(parts, sort_keys=True)
 
 
+def check_splits(splits: dict, names: dict, values: bool = True) -> None:
+    """TensorFileError naming the split's file (names[split]) unless every split has windows and, with
+    values, usable values (data_prep.tensors.check_values; tensors.load has checked the .npz files already)."""
+    for split in prep.SPLITS:
+        arrays, meta = splits[split]
+        n = int(arrays["label"].shape[0])
+        if n == 0:
+            raise tensors.TensorFileError(f"{names[split]}: the {split} split has 0 agent-windows "
+                                          f"(training, model selection and the test table each need some)")
+        if values:
+            tensors.check_values(arrays, meta, str(names[split]))
+
+
 def load_data(cfg: Config, workdir: Path, log=print, progress: bool = False) -> tuple[dict, str]:
-    """{split: (arrays, meta)} and a description of the training data."""
+    """{split: (arrays, meta)} and a description of the training data; every split checked (check_splits)
+    before it is used or written."""
     if cfg.data.source == "prepared":
-        return prep.load_prepared(cfg.data.path), str(Path(cfg.data.path).resolve())
+        splits = prep.load_prepared(cfg.data.path)
+        check_splits(splits, {s: Path(cfg.data.path) / f"{s}.npz" for s in prep.SPLITS}, values=False)
+        return splits, str(Path(cfg.data.path).resolve())
     if cfg.data.source == "shards":  # python -m data_prep shard: train read lazily, val and test into memory
-        return shards.load_sharded(cfg.data.path), str(Path(cfg.data.path).resolve())
+        splits = shards.load_sharded(cfg.data.path)
+        check_splits(splits, {s: Path(cfg.data.path) / s for s in prep.SPLITS})
+        return splits, str(Path(cfg.data.path).resolve())
     data_dir = workdir / "data"
     key_path = data_dir / "prep_key.json"
     if key_path.exists() and key_path.read_text() == _data_key(cfg) and all(
@@ -41,7 +59,9 @@ def load_data(cfg: Config, workdir: Path, log=print, progress: bool = False) -> 
     ):
         log(f"data: reusing {data_dir}")
         source = "simulated" if cfg.data.source == "sim" else cfg.data.path
-        return prep.load_prepared(data_dir), source
+        splits = prep.load_prepared(data_dir)
+        check_splits(splits, {s: data_dir / f"{s}.npz" for s in prep.SPLITS}, values=False)
+        return splits, source
     kinds = None
     if cfg.data.source == "sim":
         from data_prep.simulate import simulate
@@ -62,6 +82,7 @@ def load_data(cfg: Config, workdir: Path, log=print, progress: bool = False) -> 
         source = str(Path(cfg.data.path).resolve())
         t0 = time.time()
         splits = prepare_raw(cfg.data, progress=progress, log=log, noise_cfg=cfg.noise)
+    check_splits(splits, {s: f"{source} ({s} split)" for s in prep.SPLITS})
     prep.write_prepared(data_dir, splits)
     key_path.write_text(_data_key(cfg))
     log(f"data: prepared in {time.time() - t0:.1f} s -> {data_dir}\n" + prep.summary(splits))
@@ -69,17 +90,21 @@ def load_data(cfg: Config, workdir: Path, log=print, progress: bool = False) -> 
 
 
 def run(cfg: Config, workdir: str | Path, progress: bool = True, log=print) -> dict:
-    """Run the whole job in workdir (resumable); returns {"table", "exports", "agreement"}."""
-    workdir = Path(workdir)
-    workdir.mkdir(parents=True, exist_ok=True)
+    """Run the whole job in workdir (resumable); returns {"table", "exports", "agreement"}.
+
+    The config is validated and the data checked before anything is written; the models are exported and
+    the table written only once every model has trained and predicted finite values on the test split."""
+    validate(cfg)
     noise.check_config(cfg.noise, cfg.data.t_obs)
-    (workdir / "config.json").write_text(to_json(cfg))
+    workdir = Path(workdir)
     splits, source = load_data(cfg, workdir, log, progress)
+    workdir.mkdir(parents=True, exist_ok=True)
+    (workdir / "config.json").write_text(to_json(cfg))
     (tr, meta), (va, _), (te, _) = splits["train"], splits["val"], splits["test"]
     t_pred = meta["t_pred"]
 
     predictions = {"constant velocity": (baselines.constant_velocity(te["obs_xy"], te["obs_mask"], t_pred), None)}
-    exports = {}
+    trained = {}
     for kind in cfg.models:
         kcfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, kind=kind))
         t0 = time.time()
@@ -90,8 +115,16 @@ def run(cfg: Config, workdir: str | Path, progress: bool = True, log=print) -> d
         pred, logits = trainer.predict(state["best_params"], state["norm"], te)
         name = "context-based" if kind == "context" else "context-free"
         predictions[name] = (pred, logits if kind == "context" else None)
-        exports[kind] = export_model(workdir / "export" / f"{kind}.npz", kcfg, state["best_params"], state["norm"],
-                                     meta, training_data=source)
+        trained[kind] = (kcfg, state)
+    for name, (pred, _) in predictions.items():  # finite inputs (checked) but not finite outputs: refuse, not NaN rows
+        bad = ~np.isfinite(pred).all(axis=-1) & te["fut_mask"]
+        if bad.any():
+            raise NonFinitePredictionError(
+                f"{name} model: non-finite predictions for {int(bad.any(axis=1).sum())} of {bad.shape[0]} test "
+                f"windows (first: window {int(np.argwhere(bad)[0][0])}); nothing exported")
+    exports = {kind: export_model(workdir / "export" / f"{kind}.npz", kcfg, state["best_params"], state["norm"], meta,
+                                  training_data=source)
+               for kind, (kcfg, state) in trained.items()}
 
     table = evaluate.evaluate(te, predictions, cfg.eval)
     out = workdir / "eval"

@@ -29,6 +29,10 @@ class NonFiniteLossError(FloatingPointError):
     pass
 
 
+class NonFinitePredictionError(NonFiniteLossError):
+    """The model's predictions are not finite (no epoch gave a finite val ADE, or NaN test predictions)."""
+
+
 def make_optimizer(cfg: Config, total_steps: int):
     """Adam at cfg.train.lr; with the cosine schedule the rate decays to lr_final * lr at total_steps.
 
@@ -213,9 +217,16 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
     t_obs, t_pred, n_feat = train_arrays["obs_xy"].shape[1], train_arrays["fut_xy"].shape[1], train_arrays["ctx"].shape[2]
     n = train_arrays["label"].shape[0]
     bs = cfg.train.batch_size
+    if bs < 1 or cfg.train.epochs < 1:
+        raise ValueError(f"train.batch_size and train.epochs must be >= 1, got {bs} and {cfg.train.epochs}")
     steps_per_epoch = n // bs
     if steps_per_epoch == 0:
         raise ValueError(f"training split has {n} agent-windows, fewer than one batch of {bs}")
+    if not np.asarray(val_arrays["fut_mask"]).any():  # else val ADE is 0 / 0 and no checkpoint is selected on it
+        raise ValueError(f"validation split has {val_arrays['label'].shape[0]} agent-windows and no known future "
+                         f"position (fut_mask all False); a model cannot be selected on it")
+    if not isinstance(train_arrays, shards.ShardedSplit) and not np.asarray(train_arrays["fut_mask"]).any():
+        raise ValueError("training split has no known future position (fut_mask all False): nothing to learn")
     total = steps_per_epoch * cfg.train.epochs
     parallel.maybe_initialize_distributed(cfg)
     trainer = Trainer(cfg, t_obs, t_pred, n_feat, total_steps=total)
@@ -293,4 +304,17 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
         bar.close()
         mngr.wait_until_finished()
         mngr.close()
+    if step >= total and not np.isfinite(float(state["best_val_ade"])):  # best_params would be the initial weights
+        raise NonFinitePredictionError(
+            f"no epoch of the {cfg.model.kind} model gave a finite val ADE (last: {_last_val_ade(metrics_path)}) "
+            f"in {workdir}; the weights were never selected, nothing to export")
     return state
+
+
+def _last_val_ade(metrics_path: Path) -> str:
+    """The last logged val ADE of metrics.jsonl, as text ("none" if no epoch was logged)."""
+    try:
+        lines = [ln for ln in metrics_path.read_text().splitlines() if ln.strip()]
+        return str(json.loads(lines[-1])["val_ade"]) if lines else "none"
+    except (OSError, ValueError, KeyError):
+        return "unknown"

@@ -173,6 +173,8 @@ def check_config(noise_cfg, t_obs: int) -> None:
         raise ValueError(f"noise: p_off must be in [0, 1], got {noise_cfg.p_off}")
     if not 0 <= noise_cfg.short_history <= 1:
         raise ValueError(f"noise: short_history must be in [0, 1], got {noise_cfg.short_history}")
+    if not 0 <= noise_cfg.clean_short_history <= 1:
+        raise ValueError(f"noise: clean_short_history must be in [0, 1], got {noise_cfg.clean_short_history}")
     check_level(Level(noise_cfg.white_sigma_m, noise_cfg.ar_sigma_m, noise_cfg.ar_tau_s, noise_cfg.p_missing), t_obs)
 
 
@@ -180,6 +182,15 @@ def augmentation(noise_cfg, replica: int, scene: int) -> Perturbation:
     """The perturbation of replica r (1..copies) of scene s: its own stream and a level drawn from it."""
     rng = np.random.default_rng([int(noise_cfg.seed), int(replica), int(scene)])
     return Perturbation(sample_level(noise_cfg, rng), rng, noise_cfg.short_history)
+
+
+def clean_copy(noise_cfg, scene: int):
+    """The perturbation of the clean copy of scene s: None (the windows as they are) unless
+    noise_cfg.clean_short_history > 0, then only that fraction of its windows cut to short histories."""
+    if noise_cfg.clean_short_history <= 0:
+        return None
+    rng = np.random.default_rng([int(noise_cfg.seed), 0, int(scene)])  # replica 0: the clean copy's own stream
+    return Perturbation(Level(), rng, noise_cfg.clean_short_history)
 
 
 def describe(level: Level) -> str:

@@ -177,15 +177,19 @@ AUGMENTED_SPLITS = ("train", "val")  # the splits noise augmentation adds pertur
 
 
 def augment_replicas(noise_cfg):
-    """replicas(split, scene) for _scene_blocks: the clean windows, plus noise_cfg.copies perturbed
-    replicas (data_prep.noise.augmentation) in the train and val splits; None when augmentation is off."""
+    """replicas(split, scene) for _scene_blocks: the clean windows (in train and val with
+    noise_cfg.clean_short_history of them cut short, data_prep.noise.clean_copy), plus noise_cfg.copies
+    perturbed replicas (data_prep.noise.augmentation) in the train and val splits; None when augmentation
+    is off."""
     copies = noise_cfg.copies if noise_cfg is not None else 0
     if not copies:
         return None
 
     def replicas(split, scene):
-        extra = range(1, copies + 1) if split in AUGMENTED_SPLITS else ()
-        return [None] + [noise.augmentation(noise_cfg, r, scene) for r in extra]
+        if split not in AUGMENTED_SPLITS:
+            return [None]
+        return [noise.clean_copy(noise_cfg, scene)] + [noise.augmentation(noise_cfg, r, scene)
+                                                        for r in range(1, copies + 1)]
 
     return replicas
 

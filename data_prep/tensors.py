@@ -26,6 +26,7 @@ Loaded with allow_pickle=False; no pickle anywhere.
 from __future__ import annotations
 
 import json
+import numbers
 from pathlib import Path
 
 import numpy as np
@@ -63,8 +64,29 @@ def _expected_shape(shape, dims):
     return tuple(dims[s] if isinstance(s, str) else s for s in shape)
 
 
+def check_meta(meta, source: str) -> None:
+    """Raise TensorFileError unless meta has every META_KEYS entry with a usable type."""
+    if not isinstance(meta, dict):
+        raise TensorFileError(f"{source}: metadata must be a JSON object, got {type(meta).__name__}")
+    missing = [k for k in META_KEYS if k not in meta]
+    if missing:
+        raise TensorFileError(f"{source}: metadata missing {missing}")
+    for key in ("t_obs", "t_pred", "k_neighbours"):
+        v = meta[key]
+        if not isinstance(v, numbers.Integral) or isinstance(v, bool) or v < (0 if key == "k_neighbours" else 1):
+            raise TensorFileError(f"{source}: metadata {key} must be an integer >= {0 if key == 'k_neighbours' else 1}, "
+                                  f"got {v!r}")
+    rate = meta["rate_hz"]
+    if not isinstance(rate, numbers.Real) or isinstance(rate, bool) or not np.isfinite(rate) or rate <= 0:
+        raise TensorFileError(f"{source}: metadata rate_hz must be a number > 0, got {rate!r}")
+    for key in ("feature_names", "context_classes", "kinds", "scenes"):
+        if not isinstance(meta[key], (list, tuple)):
+            raise TensorFileError(f"{source}: metadata {key} must be a list, got {type(meta[key]).__name__}")
+
+
 def check_arrays(arrays: dict, meta: dict, source: str) -> None:
     """Raise TensorFileError unless arrays match ARRAYS and meta exactly (names, dtypes, shapes)."""
+    check_meta(meta, source)
     missing = [k for k in ARRAYS if k not in arrays]
     extra = [k for k in arrays if k not in ARRAYS]
     if missing or extra:
@@ -83,6 +105,49 @@ def check_arrays(arrays: dict, meta: dict, source: str) -> None:
             raise TensorFileError(f"{source}: array '{name}' is {a.dtype}{a.shape}, expected {np.dtype(dtype)}{want}")
     if dims["N"] and not arrays["obs_mask"][:, -1].all():
         raise TensorFileError(f"{source}: obs_mask must be True at the present step (T_obs-1) of every window")
+
+
+# float arrays the model reads -> the mask of their valid entries, and what indexes their second axis
+VALUE_MASKS = {"obs_xy": ("obs_mask", "step"), "ctx": ("obs_mask", "step"), "fut_xy": ("fut_mask", "step"),
+               "nbr": ("nbr_mask", "neighbour")}
+CHECK_ROWS = 65536  # rows per chunk of check_values (a sharded split is checked without reading it whole)
+
+
+def check_values(arrays, meta: dict, source: str, chunk_rows: int = CHECK_ROWS) -> None:
+    """Raise TensorFileError (naming source and the array) unless the values are usable for training and
+    evaluation: obs_xy, ctx, fut_xy and nbr finite everywhere (valid entries are data, padded ones must be 0),
+    label and kind within their classes (meta), and, in a split with windows, at least one known future
+    position (fut_mask). `arrays` is a dict of arrays or any mapping whose arrays take row slices
+    (data_prep.shards.ShardedSplit): it is read `chunk_rows` rows at a time."""
+    n = int(arrays["label"].shape[0])
+    limits = {"label": len(meta["context_classes"]), "kind": len(meta["kinds"])}
+    any_future = False
+    for lo in range(0, n, chunk_rows):
+        hi = min(n, lo + chunk_rows)
+        for name, (mask_name, axis) in VALUE_MASKS.items():
+            a = np.asarray(arrays[name][lo:hi])
+            bad = ~np.isfinite(a).all(axis=-1)  # (rows, T or K)
+            if not bad.any():
+                continue
+            valid = np.asarray(arrays[mask_name][lo:hi], bool)
+            where = bad & valid
+            kind = f"where {mask_name} is True"
+            if not where.any():
+                where, kind = bad, f"in padded entries ({mask_name} False; padding must be 0)"
+            w, t = (int(i) for i in np.argwhere(where)[0])
+            raise TensorFileError(f"{source}: array '{name}' has non-finite values {kind}, "
+                                  f"first at window {lo + w}, {axis} {t}")
+        for name, k in limits.items():
+            v = np.asarray(arrays[name][lo:hi])
+            out = (v < -1) | (v >= k)
+            if out.any():
+                i = int(np.flatnonzero(out)[0])
+                raise TensorFileError(f"{source}: array '{name}' has value {int(v[i])} at window {lo + i}, "
+                                      f"outside -1 .. {k - 1} (meta has {k} classes)")
+        any_future = any_future or bool(np.asarray(arrays["fut_mask"][lo:hi]).any())
+    if n and not any_future:
+        raise TensorFileError(f"{source}: array 'fut_mask' is False everywhere: none of the {n} windows has a "
+                              f"known future position")
 
 
 def save(path: str | Path, arrays: dict, meta: dict) -> None:
@@ -107,7 +172,8 @@ def save(path: str | Path, arrays: dict, meta: dict) -> None:
 
 
 def load(path: str | Path) -> tuple[dict, dict]:
-    """Read one split: (arrays, meta). Raises TensorFileError on anything unexpected."""
+    """Read one split: (arrays, meta). Raises TensorFileError on anything unexpected (check_arrays: names,
+    dtypes, shapes; check_values: non-finite values, labels out of range, no known future position)."""
     path = Path(path)
     if not path.is_file():
         raise TensorFileError(f"{path}: file not found")
@@ -122,6 +188,8 @@ def load(path: str | Path) -> tuple[dict, dict]:
         meta = json.loads(bytes(data.pop("meta")).decode("utf-8"))
     except ValueError as e:
         raise TensorFileError(f"{path}: metadata is not valid JSON ({e})") from None
+    if not isinstance(meta, dict):
+        raise TensorFileError(f"{path}: metadata must be a JSON object, got {type(meta).__name__}")
     if meta.get("format") != FORMAT:
         raise TensorFileError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
     if meta.get("format_version") != FORMAT_VERSION:
@@ -130,4 +198,5 @@ def load(path: str | Path) -> tuple[dict, dict]:
             f"prepare the data again)"
         )
     check_arrays(data, meta, str(path))
+    check_values(data, meta, str(path))
     return data, meta

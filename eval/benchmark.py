@@ -87,7 +87,11 @@ def main(argv=None) -> int:
         print(f"error: unknown folds {bad}" if bad else f"error: {args.data}: ETH/UCY root not found", file=sys.stderr)
         return 2
     t0 = time.time()
-    base = config_lib.load(args.config)
+    try:
+        base = config_lib.load(args.config)
+    except (FileNotFoundError, ValueError) as e:  # config_lib.ConfigError is a ValueError naming the file and field
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     if args.seed is not None:
         base = dataclasses.replace(base, train=dataclasses.replace(base.train, seed=args.seed))
     per_fold, counts = {}, {}

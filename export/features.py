@@ -201,6 +201,17 @@ def _sq_to(P, c):
 # ---------------------------------------------------------------- DBSCAN
 
 
+def _check_dbscan(eps, min_samples):
+    """eps as float; ValueError unless eps > 0 (eps = -1 would act as 1,
+    being squared; NaN would make everyone noise) and min_samples >= 1."""
+    eps = float(eps)
+    if not eps > 0:
+        raise ValueError("DBSCAN eps must be > 0, got {!r}".format(eps))
+    if not min_samples >= 1:
+        raise ValueError("DBSCAN min_samples must be >= 1, got {!r}".format(min_samples))
+    return eps
+
+
 def _batch_dbscan(sq, eps, min_samples):
     """(labels (B, n) int64, n_clusters (B,) int64) of B frames of n >= 1
     points from their squared distances sq (B, n, n); per frame the labels
@@ -211,7 +222,8 @@ def _batch_dbscan(sq, eps, min_samples):
     point's cluster is the lowest root among the cores within eps of it,
     and clusters are numbered in the order of their roots."""
     B, n = sq.shape[:2]
-    neigh = sq <= float(eps) * float(eps)                 # (B, n, n)
+    eps = _check_dbscan(eps, min_samples)
+    neigh = sq <= eps * eps                               # (B, n, n)
     core = neigh.sum(axis=2) >= min_samples               # (B, n)
     link = neigh & core[:, :, None] & core[:, None, :]   # core-core within eps
     index = np.arange(n)
@@ -233,6 +245,7 @@ def dbscan(X, eps, min_samples):
     """DBSCAN labels (n,) int64, -1 = noise; identical to
     sklearn.cluster.DBSCAN(eps=eps, min_samples=min_samples).fit(X).labels_
     """
+    _check_dbscan(eps, min_samples)
     X = _as_points(X)
     if X.shape[0] == 0:
         return np.full(0, -1, dtype=np.int64)
@@ -401,6 +414,7 @@ def cluster_frames(points, eps, min_samples):
     calinski_harabasz, dunn], score_sum (B,) float64 of frame_structure);
     frame b's values are those of dbscan / frame_indices / frame_structure
     on points[b], bitwise, whatever the other frames."""
+    _check_dbscan(eps, min_samples)
     P = np.asarray(points, dtype=np.float64)
     B, n = P.shape[:2]
     labels = np.full((B, n), -1, np.int64)
@@ -500,6 +514,7 @@ def grid_features(xy, mask, dt, eps, min_samples, vel_weight_s, cache=None,
     differences only.  Cluster indices for frames >= from_frame, reused
     from `cache` (a dict kept by the caller) where a frame's inputs are
     bitwise those of a cached frame."""
+    _check_dbscan(eps, min_samples)
     disp, safe, mask = _backward_displacements(xy, mask)
     F, A = mask.shape
     out = np.zeros((F, A, len(FEATURE_NAMES)), np.float64)

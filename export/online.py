@@ -20,10 +20,36 @@ update(stamp, tracks)
     (1e7 m: no map frame is that large; such values are a unit or decoding fault), are skipped and
     counted in `fallbacks["implausible position"]`; if an id appears twice in one update, its last row
     wins.
+    A row whose id is not equal to itself (a float or numpy NaN: it would start a new track at every
+    update) is skipped and counted in `fallbacks["invalid id"]`. An unhashable id, an x or y
+    that is not a number, or a stamp that is not a number is a ValueError and leaves the predictor
+    unchanged.
     A stamp older than the latest one is ignored (counted in `n_ignored`); so is a non-finite stamp.
     A clock that jumps back (a bag replayed again, a simulator restart) therefore needs reset().
     A stamp equal to the latest one replaces that stamp's data: the samples of the earlier update at
     that stamp are removed (a track then left without samples is dropped) and the new ones taken.
+Stamps are seconds
+    The grid is in seconds at the model rate (0.4 s at 2.5 Hz); milli- or nanosecond stamps would
+    silently give nothing but standing people. So update() refuses stamps that cannot be seconds with
+    a one-line ValueError naming the likely unit and the fix ("stamps look like nanoseconds
+    (successive updates 66,666,667 apart: 15 Hz in nanoseconds, slower than any tracker in seconds);
+    pass seconds: stamp * 1e-9"),
+    rather than rescaling them (a guess that the caller's own stamps would then disagree with):
+    - a stamp with |stamp| > MAX_STAMP_S (1e11 s, the year 5138): every clock since 1970 in ms, us
+      or ns; refused from the first update;
+    - the last UNIT_GAPS (3) gaps between successive stamps all >= UNIT_GAP (5): a tracker publishes
+      at 1-100 Hz, 0.01-1 s apart in seconds, 10-1000 in ms, 1e7-1e9 in ns (no overlap); this catches
+      small stamps in ms, us or ns (a simulator clock from 0, a monotonic clock) at the 4th update
+      (the first three are taken: every track then holds its latest sample only, a standing person,
+      as at the start of any stream). The unit named is the one that makes the rate nearest 10 Hz.
+    A stream in seconds at 1-100 Hz is never refused: unix stamps (~1.7e9 s) are far below 1e11, and
+    its gaps are < 5 s; a pause (one long gap, or two) is no refusal either, and any gap < 5 s ends a
+    run of long ones. (A seconds stream that stalls for three gaps >= 5 s in a row is refused while it
+    does: slower than any tracker; with the default stale_after_s every track is stale at each such
+    update anyway.) Refused stamps count in the gaps (so a ms stream stays refused), and on a refusal
+    the tracks held are dropped (they came in the wrong unit), so predict() returns {}; after fixing
+    the caller, reset().
+    export/ros_messages.py converts the message stamps (sec, nanosec) to seconds itself.
 Bounded state (nothing grows without bound however long it runs)
     History: after each update, only samples newer than latest - ((t_obs + 1) / rate + history_margin_s)
     are kept (strictly newer), and at most MAX_SAMPLES_PER_TRACK per track (the oldest go first; only
@@ -107,7 +133,8 @@ Threads
     update() and predict() may be called from different threads (a rospy subscriber and a timer): the
     state is guarded by a lock; predict() takes a snapshot under it and runs the model outside it.
 Also: reset() forgets everything; grid() returns the resampled grid (times, ids, xy, mask) predict()
-uses; n_samples (samples held), n_ignored (updates ignored), fallbacks (counts per reason, above), latest_stamp. Predictor(...,
+uses; n_samples (samples held), n_ignored (updates ignored), fallbacks (counts per reason, above: "implausible
+position", "invalid id", "non-finite model output", "non-finite output dropped"), latest_stamp. Predictor(...,
 resample="fit" | "interpolate") picks the resampling rule (above); a ValueError for another value.
 """
 from __future__ import print_function
@@ -127,7 +154,12 @@ MAX_SAMPLES_PER_TRACK = 2048  # hard cap per track, whatever the tracker's rate
 SNAP_S = 1e-6  # a sample this close to a grid time [s] is taken as is (float rounding of stamps ~1.7e9 s: 2.4e-7 s)
 CV_FIT_STEPS = 2.0  # the constant-velocity fallback fits its velocity over the last this many grid steps
 MAX_ABS_POSITION_M = 1e7  # rows with |x| or |y| above this are skipped (UTM northings reach 1e7 m)
-FALLBACK_REASONS = ("implausible position", "non-finite model output", "non-finite output dropped")
+FALLBACK_REASONS = ("implausible position", "invalid id", "non-finite model output", "non-finite output dropped")
+# stamps in another unit than seconds (module docstring, "Stamps are seconds"):
+MAX_STAMP_S = 1e11  # [s] no clock in seconds reads this (the year 5138); milli-, micro- and nanoseconds since 1970 do
+UNIT_GAP = 5.0  # successive stamps this far apart or more are slower than any tracker when read as seconds
+UNIT_GAPS = 3  # this many such gaps in a row (and no shorter one between): the stamps are not seconds
+STAMP_UNITS = (("milliseconds", 1e-3, "1e-3"), ("microseconds", 1e-6, "1e-6"), ("nanoseconds", 1e-9, "1e-9"))
 RESAMPLE_RULES = ("fit", "interpolate")  # Predictor(resample=...): local line fit (default) or the two-sample rule
 
 TrackPrediction = collections.namedtuple("TrackPrediction", ["track_id", "t", "xy", "source", "context"])
@@ -191,6 +223,8 @@ class Predictor(object):
             self._seq = 0
             self.n_ignored = 0
             self.fallbacks = dict.fromkeys(FALLBACK_REASONS, 0)  # counts since the last reset (module docstring)
+            self._unit_prev = None  # the newest stamp seen, a refused one included (the unit rule)
+            self._unit_gaps = collections.deque(maxlen=UNIT_GAPS)  # the gaps between the latest stamps seen
 
     @property
     def n_tracks(self):
@@ -210,22 +244,60 @@ class Predictor(object):
     # ------------------------------------------------------------------ update
 
     def update(self, stamp, tracks):
-        """Take the tracker's tracks at `stamp` (see the module docstring for the rules)."""
-        stamp = float(stamp)
+        """Take the tracker's tracks at `stamp` [s] (see the module docstring for the rules).
+
+        A ValueError, the predictor unchanged, for a row that is not (id, x, y[, heading]) with a hashable
+        id and numbers x, y, or a stamp that is not a number; a ValueError for stamps that are not
+        seconds (milli-, micro-, nanoseconds: "Stamps are seconds" in the module docstring), the tracks
+        held then dropped so that predict() returns {} until updates in seconds come (after reset())."""
+        try:
+            stamp = float(stamp)
+        except (TypeError, ValueError, OverflowError):  # None, a str, a ROS time object, an int beyond float
+            raise ValueError("stamp must be a number of seconds (a ROS time: stamp.to_sec()), got {}".format(
+                repr(stamp)[:80])) from None
         rows = collections.OrderedDict()
-        bad = 0
+        bad = invalid = 0
+        try:
+            tracks = iter(tracks)
+        except TypeError:
+            raise ValueError("tracks must be an iterable of (id, x, y[, heading]) rows, got {}".format(
+                repr(tracks)[:80])) from None
         for row in tracks:
-            row = tuple(row)
+            try:
+                row = tuple(row)
+            except TypeError:
+                row = (row,)  # not a sequence: refused below as a row of one value
             if len(row) not in (3, 4):
-                raise ValueError("a track must be (id, x, y) or (id, x, y, heading), got {!r}".format(row))
-            x, y = float(row[1]), float(row[2])
-            if math.isfinite(x) and math.isfinite(y) and abs(x) <= MAX_ABS_POSITION_M and abs(y) <= MAX_ABS_POSITION_M:
-                rows.pop(row[0], None)  # the last row of an id wins, at its position
-                rows[row[0]] = (x, y)
+                raise ValueError("a track must be (id, x, y) or (id, x, y, heading), got {}".format(repr(row)[:200]))
+            tid = row[0]
+            try:
+                hash(tid)
+            except TypeError:
+                raise ValueError("a track id must be hashable (an int or a str), got {}".format(repr(tid)[:80])) from None
+            try:
+                x, y = float(row[1]), float(row[2])
+            except (TypeError, ValueError, OverflowError):
+                raise ValueError("track {}: x and y must be numbers [m], got {}, {}".format(
+                    repr(tid)[:80], repr(row[1])[:80], repr(row[2])[:80])) from None
+            try:  # NaN (float or numpy): never equal to itself, it would start a new track every update
+                invalid_id = not bool(tid == tid)
+            except (TypeError, ValueError):  # an equality without a truth value (pandas.NA)
+                invalid_id = True
+            if invalid_id:
+                invalid += 1
+            elif math.isfinite(x) and math.isfinite(y) and abs(x) <= MAX_ABS_POSITION_M and abs(y) <= MAX_ABS_POSITION_M:
+                rows.pop(tid, None)  # the last row of an id wins, at its position
+                rows[tid] = (x, y)
             elif not (math.isnan(x) or math.isnan(y)):  # NaN: the tracker's "no position"; inf / huge: a fault
                 bad += 1
         with self._lock:
+            if math.isfinite(stamp):
+                unit = self._stamp_unit(stamp)
+                if unit is not None:
+                    self._tracks, self._present = {}, []  # taken in that unit: nothing of it may be predicted
+                    raise ValueError(unit)
             self.fallbacks["implausible position"] += bad
+            self.fallbacks["invalid id"] += invalid
             if not math.isfinite(stamp) or (self._latest is not None and stamp < self._latest):
                 self.n_ignored += 1
                 return
@@ -246,6 +318,28 @@ class Predictor(object):
             self._latest = stamp
             self._prune()
             self._present = [tid for tid in rows if tid in self._tracks]
+
+    def _stamp_unit(self, stamp):
+        """None for stamps in seconds, else the message naming their likely unit (rule: module docstring,
+        "Stamps are seconds"). Keeps the gaps between the newest stamps seen, refused ones included."""
+        if self._unit_prev is not None and stamp > self._unit_prev:
+            self._unit_gaps.append(stamp - self._unit_prev)
+        if self._unit_prev is None or stamp > self._unit_prev:
+            self._unit_prev = stamp
+        gaps = sorted(self._unit_gaps)
+        slow = len(gaps) == UNIT_GAPS and gaps[0] >= UNIT_GAP
+        if abs(stamp) <= MAX_STAMP_S and not slow:
+            return None
+        if gaps and gaps[0] >= UNIT_GAP:  # the unit whose update rate is nearest 10 Hz (the middle of 1-100 Hz)
+            gap = gaps[len(gaps) // 2]
+            name, scale, factor = min(STAMP_UNITS, key=lambda u: abs(math.log10(gap * u[1]) + 1.0))
+            shown = "{:,.0f}".format(gap) if gap >= 1000 else "{:.3g}".format(gap)
+            return ("stamps look like {} (successive updates {} apart: {:.3g} Hz in {}, slower than any tracker "
+                    "in seconds); pass seconds: stamp * {}".format(name, shown, 1.0 / (gap * scale), name, factor))
+        # the unit whose reading is nearest a unix time now (1.7e9 s)
+        name, _, factor = min(STAMP_UNITS, key=lambda u: abs(math.log10(abs(stamp) * u[1]) - math.log10(1.7e9)))
+        return ("stamp {:.6g} is not in seconds (no clock in seconds reads more than {:g}); it looks like {} "
+                "since 1970; pass seconds: stamp * {}".format(stamp, MAX_STAMP_S, name, factor))
 
     def _prune(self):
         cutoff = self._latest - self.history_s

@@ -15,8 +15,9 @@ One `.npz` (a zip of `.npy` arrays, read with allow_pickle=False) holding:
                                         nbr_mean, nbr_std (4,), (7,) with nbr_interaction (models with neighbours)
 header keys: magic ("CTXJAX-MODEL"), format_version (1: the plain network, every model option below
   at its MODEL_DEFAULTS value; 2: any option set; 3: cv_base "kalman" or "mix" (norm/kf_q, norm/kf_r (1,) hold
-  the filter's fitted noise parameters) or "adaptive" (norm/kf_q (1,), norm/kf_r (J,) the bank); the writer writes the lowest that describes the file, so that
-  an older runtime refuses a file with options it does not know instead of silently ignoring them),
+  the filter's fitted noise parameters) or "adaptive" (norm/kf_q (1,), norm/kf_r (J,) the bank); the writer
+  writes the lowest that describes the file, so that an older runtime refuses a file with options it does
+  not know instead of silently ignoring them; this runtime refuses a file whose options its version does not allow),
   model_kind ("context" | "free"),
   rate_hz, t_obs, t_pred, feature_names, context_classes, clustering {eps, min_samples, vel_weight_s},
   model (ctxjax.config.ModelConfig without dropout: lstm_hidden, lstm_layers, ctx_hidden, ctx_clip,
@@ -44,8 +45,39 @@ decoder "lstm": an LSTM run over the T_pred future steps with the summary as inp
   from their mix by sigmoid(Dense(1)) "base_gate" of the summary after the dense layers ("mix"), or
   from kalman_bank's adaptive state ("adaptive"; its posterior (B, J) over the noise hypotheses is
   concatenated to the summary after the neighbours, before the layer norm and the dense layers).
-A file with another magic, an unknown format version, missing tensors, a truncated zip, non-finite
-weights or statistics, or a standard deviation <= 0 is refused with ModelFileError naming the file.
+  smooth_inputs (with cv_base "adaptive"): the LSTM's inputs are the filter bank's track instead of the
+  raw one (filtered positions relative to the present filtered one, filtered velocities instead of
+  the raw displacements), and the heading frame is that of the filtered present velocity; the
+  context features and the neighbours stay raw.
+
+What Model.load refuses (one ModelFileError "PATH: problem", naming the header key or the tensor)
+------------------------------------------------------------------------------------------------
+Nothing it cannot use gets past the load: no TypeError / KeyError, no failure later in predict(), and
+no file that would compute another network than the one trained.
+  The archive: a missing or unreadable file, not a zip (a lone .npy: said so), a cut or damaged zip
+  or member (bad CRC), a member that is not a .npy, appears twice, or is not listed in header tensors;
+  a member larger than its listed shape needs (4 bytes per float32 plus NPY_HEADER_MAX bytes) or a
+  header above MAX_HEADER_BYTES, refused from the zip directory before anything is read; a member
+  whose own .npy header has another dtype (header: 1-D uint8, tensors: float32) or shape than listed,
+  refused before its data is read. Arrays are read with np.load(allow_pickle=False).
+  The header: not UTF-8 JSON or not an object; another magic; a format_version outside 1..FORMAT_VERSION;
+  a missing key; model_kind not "context" | "free"; rate_hz not a finite number in (0, MAX_RATE_HZ];
+  t_obs not an int in 2..MAX_STEPS, t_pred not in 1..MAX_STEPS, min_obs (optional, default 2) not in
+  1..t_obs; feature_names other than export/features.py's FEATURE_NAMES (the columns this runtime
+  computes and rotates); context_classes not 3 strings; clustering not exactly {eps > 0, min_samples
+  int >= 1, vel_weight_s >= 0} (finite numbers); tensors not {name: [int >= 0, ...]}.
+  The model options (header model): a key this runtime does not know (MODEL_DEFAULTS, MODEL_REQUIRED,
+  kind: a newer writer's option, or dropout, which the writer leaves out), a missing MODEL_REQUIRED key,
+  kind other than model_kind, a value of another type or range (OPTION_RULES: sizes ints >= 1,
+  lstm_layers and len(dense_hidden) <= MAX_LAYERS, neighbours 0..MAX_NEIGHBOURS, frame "world" |
+  "heading", decoder "dense" | "lstm", cv_base in CV_BASES, ctx_clip null or > 0, flags true | false;
+  an option without a rule: the type of its MODEL_DEFAULTS value), and an option the file's
+  format_version does not allow (format_version_for: version 1 with any option away from its
+  default, version 2 with a VERSION_3_OPTIONS option set).
+  The tensors: not those the options need (model_tensors: one missing, a weight the options do not use,
+  or another shape; numpy would broadcast some silently; an unused statistic is allowed); non-finite
+  weights or statistics; a standard deviation <= 0; filter parameters kf_q not one value >= 0, kf_r
+  not > 0, or a bank of fewer than two.
 """
 from __future__ import print_function
 
@@ -53,6 +85,7 @@ import json
 import zipfile
 
 import numpy as np
+from numpy.lib import format as npy_format
 
 try:  # the runtime works as `export.runtime` in the project and as a lone `runtime.py` on the robot
     from export import features
@@ -69,10 +102,10 @@ LAYER_NORM_EPS = 1e-6  # flax.linen.LayerNorm's default epsilon
 MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "nbr_interaction": False,
                   "decoder": "dense", "decoder_hidden": 64, "layer_norm": False, "ctx_clip": None,
                   "residual_gate": False, "mirror_average": False, "ensemble": 1,
-                  "cv_base": "last"}  # header["model"] keys absent from older files
+                  "cv_base": "last", "smooth_inputs": False}  # header["model"] keys absent from older files
 
 
-VERSION_3_OPTIONS = ("cv_base",)  # options that runtimes reading up to version 2 do not know
+VERSION_3_OPTIONS = ("cv_base", "smooth_inputs")  # options that runtimes reading up to version 2 do not know
 
 
 def format_version_for(model):
@@ -182,19 +215,23 @@ def _stack(a, b):
     return None if a is None else np.concatenate([a, b], axis=0)
 
 
-def local_inputs(obs_xy, obs_mask, ctx, nbr, frame):
+def local_inputs(obs_xy, obs_mask, ctx, nbr, frame, track=None):
     """The model's input vectors in its frame: (rel (B,T,2), ctx (B,T,F), nbr (B,K,4) or None, cos, sin).
 
     rel = position - present position; ctx's vector columns and nbr's (relative position, relative
-    velocity) rotated for frame "heading". Masked entries must already be 0 (they stay 0).
+    velocity) rotated for frame "heading". Masked entries must already be 0 (they stay 0; rel is not
+    masked here, the callers multiply by the mask). track (smooth_inputs): (positions, velocities)
+    (B, T, 2) of the adaptive filter, which then give rel and the present heading instead of the raw
+    positions and the last raw displacement.
     """
-    rel = obs_xy - obs_xy[:, -1:, :]
+    pos, heading = (obs_xy, ctx[:, -1, 0:2]) if track is None else (track[0], track[1][:, -1])
+    rel = pos - pos[:, -1:, :]
     if frame == "world":
         cos, sin = np.ones(obs_xy.shape[0]), np.zeros(obs_xy.shape[0])
         return rel, ctx, nbr, cos, sin
     if frame != "heading":
         raise ValueError("model frame must be 'world' or 'heading', got {!r}".format(frame))
-    cos, sin = heading_frame(ctx[:, -1, 0:2])
+    cos, sin = heading_frame(heading)
     ctx = np.array(ctx, copy=True)
     for i, j in VECTOR_COLUMNS:
         ctx[..., [i, j]] = to_local(ctx[..., [i, j]], cos, sin)
@@ -252,7 +289,7 @@ def neighbour_inputs(lnbr, horizon, with_interaction, xp=np):
     return xp.concatenate([lnbr, interaction(lnbr, horizon, xp)], axis=-1) if with_interaction else lnbr
 
 
-def cv_kalman(obs_xy, obs_mask, q, r, xp=np, loglik=False):
+def cv_kalman(obs_xy, obs_mask, q, r, xp=np, loglik=False, sequence=False):
     """Present state of a constant-velocity Kalman filter over each window's valid observed steps:
     (position (B, 2), velocity (B, 2) [m/step]).
 
@@ -267,6 +304,8 @@ def cv_kalman(obs_xy, obs_mask, q, r, xp=np, loglik=False):
     float64 (numpy) agree; a diffuse prior does not.) q and r: scalars, (1,) or one per window (B,).
     loglik: also return the innovations' Gaussian log-likelihood (B,) over the updates after the
     two-point start (constant 2 log 2 pi per update left out; 0 with fewer than three valid steps).
+    sequence: also return the filtered state after every step, positions and velocities (B, T, 2) each
+    (0 before a row's first valid step; the prediction at a masked step).
     Written here rather than taken from a library (filterpy, pykalman) because it must run batched,
     masked and identical in jax.numpy (ctxjax/model.py passes xp=jnp) and on the robot's bare numpy.
     """
@@ -280,6 +319,7 @@ def cv_kalman(obs_xy, obs_mask, q, r, xp=np, loglik=False):
     first_z, first_t = pos, zero
     p00, p01, p11 = zero, zero, zero
     count = xp.zeros((b,), obs_xy.dtype)  # valid steps seen so far (0, 1, 2 = two or more)
+    seq_pos, seq_vel = [], []
     for t in range(obs_xy.shape[1]):
         z = obs_xy[:, t, :]
         valid = obs_mask[:, t]
@@ -310,9 +350,13 @@ def cv_kalman(obs_xy, obs_mask, q, r, xp=np, loglik=False):
         first_z = xp.where(c1, z, first_z)
         first_t = xp.where(init1, float(t) + zero, first_t)
         count = xp.minimum(count + xp.where(valid, 1.0, 0.0), 2.0)
-    if loglik:
-        return pos, vel, ll
-    return pos, vel
+        if sequence:
+            seq_pos.append(pos)
+            seq_vel.append(vel)
+    out = (pos, vel) + ((ll,) if loglik else ())
+    if sequence:
+        out = out + (xp.stack(seq_pos, axis=1), xp.stack(seq_vel, axis=1))
+    return out
 
 
 # [m] the measurement-noise hypotheses of the adaptive filter (cv_base "adaptive"): from an annotated track
@@ -320,25 +364,31 @@ def cv_kalman(obs_xy, obs_mask, q, r, xp=np, loglik=False):
 KF_BANK_R = (0.005, 0.02, 0.05, 0.1, 0.2, 0.4)
 
 
-def kalman_bank(obs_xy, obs_mask, q, rs, xp=np):
+def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False):
     """An adaptive constant-velocity Kalman filter: cv_kalman run once per measurement-noise hypothesis
     r_j of rs (J,) with the same q, each window's states mixed by the posterior of the hypotheses under
     their innovations' likelihood (equal priors; multiple-model adaptive estimation). A clean track
     puts the weight on the small r (close to the last step), a jittery one on the large r (smoothing),
     without being told the noise level. Returns (position (B, 2), velocity (B, 2) [m/step],
     posterior (B, J)); with fewer than three valid steps there is no innovation and the posterior is
-    uniform (every hypothesis then gives the same two-point state)."""
+    uniform (every hypothesis then gives the same two-point state). sequence: also the filtered
+    positions and velocities after every step (B, T, 2), mixed by the same (final) posterior."""
     rs = xp.asarray(rs, obs_xy.dtype).reshape(-1)
     j, b = rs.shape[0], obs_xy.shape[0]
     tiled_xy = xp.concatenate([obs_xy] * j, axis=0)  # (J*B, T, 2), hypothesis-major
     tiled_mask = xp.concatenate([obs_mask] * j, axis=0)
-    pos, vel, ll = cv_kalman(tiled_xy, tiled_mask, q, xp.repeat(rs, b), xp, loglik=True)
-    ll = ll.reshape(j, b)
+    run = cv_kalman(tiled_xy, tiled_mask, q, xp.repeat(rs, b), xp, loglik=True, sequence=sequence)
+    ll = run[2].reshape(j, b)
     w = xp.exp(ll - xp.max(ll, axis=0, keepdims=True))
     w = w / xp.sum(w, axis=0, keepdims=True)  # (J, B)
-    pos = xp.sum(w[..., None] * pos.reshape(j, b, 2), axis=0)
-    vel = xp.sum(w[..., None] * vel.reshape(j, b, 2), axis=0)
-    return pos, vel, xp.transpose(w)
+    pos = xp.sum(w[..., None] * run[0].reshape(j, b, 2), axis=0)
+    vel = xp.sum(w[..., None] * run[1].reshape(j, b, 2), axis=0)
+    if not sequence:
+        return pos, vel, xp.transpose(w)
+    t = obs_xy.shape[1]
+    seq_pos = xp.sum(w[..., None, None] * run[3].reshape(j, b, t, 2), axis=0)
+    seq_vel = xp.sum(w[..., None, None] * run[4].reshape(j, b, t, 2), axis=0)
+    return pos, vel, xp.transpose(w), seq_pos, seq_vel
 
 
 CV_BASES = ("last", "kalman", "mix", "adaptive")
@@ -416,10 +466,352 @@ def grid_from_tracks(t, ids, x, y, rate_hz, source="tracks"):
     return xy, mask, uid, (k0 + np.arange(n_frames)) / rate_hz
 
 
+# ------------------------------------------------------------------------------------ model file checks
+# Everything Model.load reads is checked before it is used, so that a bad file is one ModelFileError
+# "PATH: problem" at load time, never a TypeError / KeyError, a failure in predict(), or a network
+# other than the one trained (the module docstring lists the refusals).
+
+MAX_HEADER_BYTES = 1 << 20  # [bytes] the JSON header (the writer's is ~5 kB, the full training config included)
+NPY_HEADER_MAX = 1024  # [bytes] a .npy member's own header (~128 for the shapes here): the slack of the size bound
+MAX_RATE_HZ = 1000.0  # [Hz] model rates above this are refused (no tracker publishes that fast)
+MAX_STEPS = 10000  # t_obs, t_pred above this are refused (4000 s at 2.5 Hz; the default model: 8 and 12)
+MAX_NEIGHBOURS = 1000  # model option neighbours above this is refused (the windows are (B, k, 4))
+MAX_LAYERS = 100  # model options lstm_layers, len(dense_hidden) above this are refused (the default: 3, 3)
+N_CONTEXT_CLASSES = 3
+MODEL_KINDS = ("context", "free")
+MODEL_REQUIRED = ("lstm_hidden", "lstm_layers", "ctx_hidden", "dense_hidden", "residual_cv")  # in every file
+HEADER_REQUIRED = ("model_kind", "rate_hz", "t_obs", "t_pred", "feature_names", "context_classes", "clustering",
+                   "model", "tensors")  # besides magic and format_version; min_obs is optional (default 2)
+CLUSTERING_KEYS = ("eps", "min_samples", "vel_weight_s")
+
+
+def _is_int(v):
+    return isinstance(v, int) and not isinstance(v, bool)  # JSON true is no count
+
+
+def _is_finite(v):
+    """v is a JSON number (not a bool), finite (NaN and Infinity parse as floats) and within float range."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    return abs(v) <= 1e300 if isinstance(v, int) else (v == v and abs(v) <= 1e300)
+
+
+def _int_in(lo, hi=None):
+    return lambda v: _is_int(v) and v >= lo and (hi is None or v <= hi)
+
+
+def _short(v):
+    """v for a one-line message: its repr, cut at 80 characters."""
+    text = repr(v)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _json_type(v):
+    for kinds, name in ((bool, "a boolean"), (dict, "an object"), (list, "a list"), (str, "a string"),
+                        ((int, float), "a number")):
+        if isinstance(v, kinds):
+            return name
+    return "null" if v is None else type(v).__name__
+
+
+# model option -> (test, what it must be); an option of MODEL_DEFAULTS without a rule here must have the
+# type of its default (so that a new boolean option is checked as one without an entry)
+OPTION_RULES = {
+    "lstm_hidden": (_int_in(1), "an int >= 1"), "lstm_layers": (_int_in(1, MAX_LAYERS), "an int in 1..{}".format(MAX_LAYERS)),
+    "ctx_hidden": (_int_in(1), "an int >= 1"), "nbr_hidden": (_int_in(1), "an int >= 1"),
+    "decoder_hidden": (_int_in(1), "an int >= 1"), "ensemble": (_int_in(1), "an int >= 1 (members)"),
+    "neighbours": (_int_in(0, MAX_NEIGHBOURS), "an int in 0..{}".format(MAX_NEIGHBOURS)),
+    "dense_hidden": (lambda v: isinstance(v, (list, tuple)) and len(v) <= MAX_LAYERS and all(_int_in(1)(w) for w in v),
+                     "a list of at most {} ints >= 1".format(MAX_LAYERS)),
+    "ctx_clip": (lambda v: v is None or (_is_finite(v) and v > 0), "null or a finite number > 0"),
+    "frame": (lambda v: isinstance(v, str) and v in ("world", "heading"), "'world' or 'heading'"),
+    "decoder": (lambda v: isinstance(v, str) and v in ("dense", "lstm"), "'dense' or 'lstm'"),
+    "cv_base": (lambda v: isinstance(v, str) and v in CV_BASES, "one of {}".format(", ".join(map(repr, CV_BASES)))),
+    "residual_cv": (lambda v: isinstance(v, bool), "true or false"),
+}
+
+
+def _option_rule(key):
+    if key in OPTION_RULES:
+        return OPTION_RULES[key]
+    default = MODEL_DEFAULTS[key]
+    if isinstance(default, bool):
+        return (lambda v: isinstance(v, bool)), "true or false"
+    return (lambda v: type(v) is type(default)), "of the type of its default {!r}".format(default)
+
+
+def check_header(header, path):
+    """Refuse a header this runtime cannot use: a ModelFileError "PATH: header KEY ..." at the first problem.
+
+    Every key the runtime reads is checked for presence, type and range; model options that this runtime
+    does not know, or that the file's format_version does not allow, are refused (an older runtime must
+    not silently compute another network than the one trained, and neither may this one)."""
+    if not isinstance(header, dict):
+        raise ModelFileError("{}: header must be a JSON object, got {}".format(path, _json_type(header)))
+    if header.get("magic") != MAGIC:
+        raise ModelFileError("{}: magic {}, expected {!r}".format(path, _short(header.get("magic")), MAGIC))
+    version = header.get("format_version")
+    if not _is_int(version) or not 1 <= version <= FORMAT_VERSION:
+        raise ModelFileError("{}: format version {} is not supported (this runtime reads 1 to {})".format(
+            path, _short(version), FORMAT_VERSION))
+    for key in HEADER_REQUIRED:
+        if key not in header:
+            raise ModelFileError("{}: header {} is missing".format(path, key))
+
+    def refuse(key, want, got):
+        raise ModelFileError("{}: header {} must be {}, got {}".format(path, key, want, _short(got)))
+
+    h = header
+    if not isinstance(h["model_kind"], str) or h["model_kind"] not in MODEL_KINDS:
+        refuse("model_kind", "'context' or 'free'", h["model_kind"])
+    if not (_is_finite(h["rate_hz"]) and 0 < h["rate_hz"] <= MAX_RATE_HZ):
+        refuse("rate_hz", "a finite number > 0 (at most {:g} Hz)".format(MAX_RATE_HZ), h["rate_hz"])
+    if not _int_in(2, MAX_STEPS)(h["t_obs"]):
+        refuse("t_obs", "an int in 2..{} (observed steps)".format(MAX_STEPS), h["t_obs"])
+    if not _int_in(1, MAX_STEPS)(h["t_pred"]):
+        refuse("t_pred", "an int in 1..{} (predicted steps)".format(MAX_STEPS), h["t_pred"])
+    if "min_obs" in h and not _int_in(1, h["t_obs"])(h["min_obs"]):
+        refuse("min_obs", "an int in 1..t_obs ({})".format(h["t_obs"]), h["min_obs"])
+    names = h["feature_names"]  # a list from JSON; a tuple in a header built in memory
+    if not (isinstance(names, (list, tuple)) and list(names) == list(features.FEATURE_NAMES)):  # the columns computed
+        refuse("feature_names", "{} (the features of export/features.py)".format(list(features.FEATURE_NAMES)),
+               h["feature_names"])
+    cc = h["context_classes"]
+    if not (isinstance(cc, (list, tuple)) and len(cc) == N_CONTEXT_CLASSES and all(isinstance(c, str) for c in cc)):
+        refuse("context_classes", "a list of {} strings".format(N_CONTEXT_CLASSES), cc)
+    cl = h["clustering"]
+    if not isinstance(cl, dict):
+        refuse("clustering", "an object {eps, min_samples, vel_weight_s}", cl)
+    for key in sorted(cl):
+        if key not in CLUSTERING_KEYS:
+            raise ModelFileError("{}: header clustering key {} is not a clustering parameter (they are {})".format(
+                path, _short(key), ", ".join(CLUSTERING_KEYS)))
+    for key, test, want in (("eps", lambda v: _is_finite(v) and v > 0, "a finite number > 0 [m]"),
+                            ("min_samples", _int_in(1), "an int >= 1"),
+                            ("vel_weight_s", lambda v: _is_finite(v) and v >= 0, "a finite number >= 0 [s]")):
+        if key not in cl:
+            raise ModelFileError("{}: header clustering.{} is missing".format(path, key))
+        if not test(cl[key]):
+            refuse("clustering." + key, want, cl[key])
+    check_model_options(h["model"], h["model_kind"], version, path)
+    tensors = h["tensors"]
+    if not isinstance(tensors, dict):
+        refuse("tensors", "an object {name: shape}", tensors)
+    for name in sorted(tensors):
+        shape = tensors[name]
+        if not (isinstance(shape, (list, tuple)) and len(shape) <= 8 and all(_int_in(0, 2 ** 40)(d) for d in shape)):
+            refuse("tensors[{}]".format(_short(name)), "a shape (a list of ints >= 0)", shape)
+
+
+def check_model_options(model, kind, version, path):
+    """header["model"]: known options only, each of its type and range, none beyond the file's format_version."""
+    if not isinstance(model, dict):
+        raise ModelFileError("{}: header model must be an object (the model options), got {}".format(
+            path, _json_type(model)))
+    known = set(MODEL_DEFAULTS) | set(MODEL_REQUIRED) | {"kind"}
+    for key in sorted(model):
+        if key not in known:
+            raise ModelFileError("{}: header model option {} is unknown to this runtime (a newer writer's option "
+                                 "it cannot compute; use the runtime.py of the project that wrote the file)".format(
+                                     path, _short(key)))
+    for key in MODEL_REQUIRED:
+        if key not in model:
+            raise ModelFileError("{}: header model.{} is missing".format(path, key))
+    if "kind" in model and model["kind"] != kind:
+        raise ModelFileError("{}: header model.kind {} disagrees with model_kind {!r}".format(
+            path, _short(model["kind"]), kind))
+    for key in sorted(model):
+        if key == "kind":
+            continue
+        test, want = _option_rule(key)
+        if not test(model[key]):
+            raise ModelFileError("{}: header model.{} must be {}, got {}".format(path, key, want, _short(model[key])))
+    need = format_version_for(model)
+    if need > version:
+        limited = MODEL_DEFAULTS if version == 1 else VERSION_3_OPTIONS
+        key = next(k for k in sorted(limited) if model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k])
+        raise ModelFileError("{}: header model.{}={} needs format version {}, the file says {} (a runtime of "
+                             "version {} would silently compute another network)".format(
+                                 path, key, _short(model[key]), need, version, version))
+
+
+def model_tensors(header, bank=None):
+    """{name: shape} of every tensor the forward pass of a checked header reads, no more and no less:
+    the weights follow from the model options (ctxjax/model.py's layers), the statistics from t_pred,
+    feature_names and the options. bank: the size J of the filter bank, the length of the file's norm/kf_r
+    (cv_base "adaptive": the summary then holds its posterior (J,); None: KF_BANK_R's). A model option
+    that adds or reshapes weights must be added here."""
+    m = dict(MODEL_DEFAULTS, **header["model"])
+    t_obs, t_pred, n_feat = header["t_obs"], header["t_pred"], len(header["feature_names"])
+    norm = {"traj_mean": [4], "traj_std": [4], "ctx_mean": [n_feat], "ctx_std": [n_feat],
+            "tgt_mean": [t_pred, 2], "tgt_std": [t_pred, 2]}
+    params = {}
+
+    def dense(name, n_in, n_out):
+        params[name + "/kernel"], params[name + "/bias"] = [n_in, n_out], [n_out]
+
+    def lstm(name, n_in, hidden):  # flax LSTMCell: input kernels ii.. without bias, hidden kernels hi.. with
+        for g in "ifgo":
+            params["{}/cell/i{}/kernel".format(name, g)] = [n_in, hidden]
+            params["{}/cell/h{}/kernel".format(name, g)] = [hidden, hidden]
+            params["{}/cell/h{}/bias".format(name, g)] = [hidden]
+
+    hidden = m["lstm_hidden"]
+    for i in range(m["lstm_layers"]):
+        lstm("lstm_{}".format(i), 4 if i == 0 else hidden, hidden)
+    width = hidden  # of the summary
+    if header["model_kind"] == "context":
+        dense("ctx_dense", t_obs * (n_feat + 1), m["ctx_hidden"])
+        width += m["ctx_hidden"]
+    if m["neighbours"]:
+        n_in = 7 if m["nbr_interaction"] else 4
+        norm["nbr_mean"], norm["nbr_std"] = [n_in], [n_in]
+        dense("nbr_dense_0", n_in, m["nbr_hidden"])
+        dense("nbr_dense_1", m["nbr_hidden"], m["nbr_hidden"])
+        width += m["nbr_hidden"]
+    if m["cv_base"] != "last":
+        norm["kf_q"], norm["kf_r"] = [1], [1]
+        if m["cv_base"] == "adaptive":
+            bank = len(KF_BANK_R) if bank is None else bank
+            norm["kf_r"] = [bank]
+            width += bank
+    if m["layer_norm"]:
+        params["layer_norm/scale"], params["layer_norm/bias"] = [width], [width]
+    for i, w in enumerate(m["dense_hidden"]):
+        dense("dense_{}".format(i), width, w)
+        width = w
+    if m["decoder"] == "lstm":
+        lstm("decoder", width, m["decoder_hidden"])
+        dense("traj_head", m["decoder_hidden"], 2)
+    else:
+        dense("traj_head", width, t_pred * 2)
+    if m["cv_base"] == "mix":
+        dense("base_gate", width, 1)
+    if m["residual_gate"]:
+        dense("gate", width, 1)
+    if header["model_kind"] == "context":
+        dense("ctx_head", width, N_CONTEXT_CLASSES)
+    lead = [m["ensemble"]] if m["ensemble"] > 1 else []  # an ensemble's weights: its members stacked
+    out = dict(("params/" + k, lead + v) for k, v in params.items())
+    out.update(("norm/" + k, v) for k, v in norm.items())
+    return out
+
+
+def check_tensors(header, shapes, path):
+    """Refuse tensors (shapes: {name: shape}) that are not those of the header's model: one missing, a
+    weight the options do not use (options and weights disagree: the file was edited), or one of another
+    shape (numpy would broadcast some of them silently). A statistic the options do not use is allowed
+    (export.bench writes nbr_mean, nbr_std for every model): it changes nothing the network computes."""
+    bank = shapes.get("norm/kf_r")
+    if dict(MODEL_DEFAULTS, **header["model"])["cv_base"] == "adaptive" and bank is not None:
+        if len(bank) != 1 or bank[0] < 2:
+            raise ModelFileError("{}: tensor norm/kf_r has shape {}; cv_base 'adaptive' needs the filter bank's "
+                                 "noise levels, (J,) with J >= 2".format(path, list(bank)))
+    want = model_tensors(header, bank[0] if bank is not None and len(bank) == 1 else None)
+    missing = sorted(n for n in want if n not in shapes)
+    if missing:
+        raise ModelFileError("{}: tensors missing: {}".format(path, missing[:5]))
+    extra = sorted(n for n in shapes if n not in want and not n.startswith("norm/"))
+    if extra:
+        raise ModelFileError("{}: tensor {} is not part of the header's model (its options and weights "
+                             "disagree)".format(path, _short(extra[0])))
+    for name in sorted(want):
+        if list(shapes[name]) != want[name]:
+            raise ModelFileError("{}: tensor {} has shape {}, the header's model needs {}".format(
+                path, name, list(shapes[name]), want[name]))
+
+
+def _starts_with(path, prefix):
+    try:
+        with open(path, "rb") as f:
+            return f.read(len(prefix)) == prefix
+    except (IOError, OSError):
+        return False
+
+
+def _unreadable(path, e, member=None):
+    where = "" if member is None else " at {}".format(member)
+    return ModelFileError("{}: not a readable model file{} ({}: {})".format(
+        path, where, type(e).__name__, " ".join(str(e).split())[:200]))
+
+
+def _read_member(zf, info, path, name, kind, shape):
+    """One .npy member: its own header first (dtype, shape), then the array with np.load(allow_pickle=False).
+    kind "header": a 1-D uint8 array; "tensor": float32 of `shape`."""
+    try:
+        with zf.open(info) as f:
+            version = npy_format.read_magic(f)
+            if version == (1, 0):
+                got_shape, _, dtype = npy_format.read_array_header_1_0(f)
+            elif version == (2, 0):
+                got_shape, _, dtype = npy_format.read_array_header_2_0(f)
+            else:
+                raise ValueError(".npy format version {}.{} (the writer uses 1.0)".format(*version))
+    except Exception as e:  # a damaged member fails in zipfile, zlib or numpy's .npy reader, each its own way
+        raise _unreadable(path, e, name) from None
+    if kind == "header":
+        if not (dtype.kind == "u" and dtype.itemsize == 1 and len(got_shape) == 1):
+            raise ModelFileError("{}: header must be a 1-D uint8 array (UTF-8 JSON), got {} {}".format(
+                path, dtype, list(got_shape)))
+    else:
+        if not (dtype.kind == "f" and dtype.itemsize == 4):
+            raise ModelFileError("{}: tensor {} must be float32, got {}".format(path, name, dtype))
+        if list(got_shape) != list(shape):
+            raise ModelFileError("{}: tensor {} has shape {}, header says {}".format(path, name, list(got_shape), shape))
+    try:
+        with zf.open(info) as f:
+            return np.load(f, allow_pickle=False)
+    except Exception as e:  # as above: truncated data, a bad CRC
+        raise _unreadable(path, e, name) from None
+
+
+def _read_model_file(zf, path):
+    """(header, {name: array}) of an open model archive, every check before the data it guards is read."""
+    members = {}
+    for info in zf.infolist():
+        name = info.filename
+        if not name.endswith(".npy"):
+            raise ModelFileError("{}: archive member {} is not a .npy array".format(path, _short(name)))
+        if name[:-4] in members:
+            raise ModelFileError("{}: archive member {} appears twice".format(path, _short(name)))
+        members[name[:-4]] = info
+    if "header" not in members:
+        raise ModelFileError("{}: no header; not a ctxjax model file".format(path))
+    info = members.pop("header")
+    if info.file_size > MAX_HEADER_BYTES + NPY_HEADER_MAX:
+        raise ModelFileError("{}: header is {} bytes, more than the {} a header may have".format(
+            path, info.file_size, MAX_HEADER_BYTES))
+    blob = _read_member(zf, info, path, "header", "header", None)
+    try:
+        header = json.loads(blob.tobytes().decode("utf-8"))
+    except (ValueError, RecursionError) as e:  # RecursionError: nesting deeper than the parser's stack
+        raise ModelFileError("{}: header is not valid JSON ({})".format(path, " ".join(str(e).split())[:200])) from None
+    check_header(header, path)
+    listed = header["tensors"]
+    unlisted = sorted(n for n in members if n not in listed)
+    if unlisted:  # every byte read is accounted for by the header
+        raise ModelFileError("{}: archive member {} is not listed in header tensors".format(path, _short(unlisted[0])))
+    missing = sorted(n for n in listed if n not in members)
+    if missing:
+        raise ModelFileError("{}: tensors missing: {}".format(path, missing[:5]))
+    check_tensors(header, listed, path)
+    for name in sorted(listed):  # sizes from the zip directory, before anything is read
+        n = 4
+        for d in listed[name]:
+            n *= d
+        if members[name].file_size > n + NPY_HEADER_MAX:
+            raise ModelFileError("{}: tensor {} is {} bytes in the archive, its shape {} needs at most {}".format(
+                path, name, members[name].file_size, listed[name], n + NPY_HEADER_MAX))
+    return header, {name: _read_member(zf, members[name], path, name, "tensor", listed[name]) for name in sorted(listed)}
+
+
 class Model(object):
     """An exported predictor: `Model.load(path)`, then `predict(...)` or `predict_tracks(...)`."""
 
     def __init__(self, header, params, norm, source="<memory>"):
+        check_header(header, source)  # Model.load has checked it already; a header built in memory is checked here
+        check_tensors(header, dict([("params/" + k, list(np.shape(v))) for k, v in params.items()]
+                                   + [("norm/" + k, list(np.shape(v))) for k, v in norm.items()]), source)
         self.header = header
         self.params = params
         self.norm = norm
@@ -433,8 +825,6 @@ class Model(object):
         self.dtype = np.float64  # inputs, positions and outputs
         self.net_dtype = np.float32  # LSTM and dense arithmetic, as trained in JAX
         self.model_cfg = dict(MODEL_DEFAULTS, **header["model"])
-        if self.model_cfg["cv_base"] not in CV_BASES:
-            raise ModelFileError("{}: unknown model cv_base {!r}".format(source, self.model_cfg["cv_base"]))
         for group, arrays in (("params", params), ("norm", norm)):  # NaN weights would give NaN trajectories
             for name in sorted(arrays):
                 if not np.all(np.isfinite(arrays[name])):
@@ -445,6 +835,9 @@ class Model(object):
                     source, name, float(np.min(norm[name]))))
         if self.model_cfg["cv_base"] != "last" and not all(k in norm for k in ("kf_q", "kf_r")):
             raise ModelFileError("{}: cv_base {!r} needs norm/kf_q and norm/kf_r".format(source, self.model_cfg["cv_base"]))
+        if self.model_cfg["smooth_inputs"] and self.model_cfg["cv_base"] != "adaptive":
+            raise ModelFileError("{}: smooth_inputs needs cv_base 'adaptive', got {!r}".format(
+                source, self.model_cfg["cv_base"]))
         if self.model_cfg["cv_base"] != "last":
             kq, kr = np.asarray(norm["kf_q"]), np.asarray(norm["kf_r"])
             if kq.size != 1 or not kr.size or not (np.all(np.isfinite(kq)) and np.all(np.isfinite(kr))
@@ -471,31 +864,20 @@ class Model(object):
 
     @classmethod
     def load(cls, path):
+        """The model of an exported file; a ModelFileError "PATH: problem" for a file it cannot use (the
+        refusals: the module docstring). The zip directory and every member's own .npy header are checked
+        against the header before any array is read, so a bad file cannot make it read or allocate more
+        than its header accounts for."""
         path = str(path)
         try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except (IOError, OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
-            raise ModelFileError("{}: not a readable model file ({}: {})".format(path, type(e).__name__, e)) from None
-        if "header" not in data:
-            raise ModelFileError("{}: no header; not a ctxjax model file".format(path))
-        try:
-            header = json.loads(bytes(bytearray(data.pop("header"))).decode("utf-8"))
-        except ValueError as e:
-            raise ModelFileError("{}: header is not valid JSON ({})".format(path, e)) from None
-        if header.get("magic") != MAGIC:
-            raise ModelFileError("{}: magic {!r}, expected {!r}".format(path, header.get("magic"), MAGIC))
-        version = header.get("format_version")
-        if not isinstance(version, int) or isinstance(version, bool) or not 1 <= version <= FORMAT_VERSION:
-            raise ModelFileError("{}: format version {!r} is not supported (this runtime reads 1 to {})".format(
-                path, version, FORMAT_VERSION))
-        missing = [n for n in header.get("tensors", {}) if n not in data]
-        if missing:
-            raise ModelFileError("{}: tensors missing: {}".format(path, missing[:5]))
-        for name, shape in header["tensors"].items():
-            if list(data[name].shape) != list(shape):
-                raise ModelFileError("{}: tensor {} has shape {}, header says {}".format(
-                    path, name, data[name].shape, shape))
+            zf = zipfile.ZipFile(path)
+        except Exception as e:  # a missing file, a directory, not a zip (or a cut one): each its own exception
+            if isinstance(e, zipfile.BadZipFile) and _starts_with(path, b"\x93NUMPY"):
+                raise ModelFileError("{}: a single .npy array, not a model file (an .npz archive of the exporter)".format(
+                    path)) from None
+            raise _unreadable(path, e) from None
+        with zf:
+            header, data = _read_model_file(zf, path)
         params = {k[len("params/"):]: v.astype(np.float64) for k, v in data.items() if k.startswith("params/")}
         norm = {k[len("norm/"):]: v.astype(np.float64) for k, v in data.items() if k.startswith("norm/")}
         return cls(header, params, norm, source=path)
@@ -529,10 +911,16 @@ class Model(object):
 
     def _members_mean(self, obs_xy, obs_mask, ctx, nbr, nbr_mask):
         """The network's (pred, logits), or the mean over an ensemble's members."""
-        rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, obs_mask, ctx, nbr, self.model_cfg["frame"])
+        mcfg = self.model_cfg
+        bank = None  # the adaptive filter (cv_base "adaptive"): state, posterior [, filtered track]
+        if mcfg["cv_base"] == "adaptive":
+            bank = kalman_bank(obs_xy, obs_mask, self.norm["kf_q"], self.norm["kf_r"], sequence=mcfg["smooth_inputs"])
+        track = bank[3:] if mcfg["smooth_inputs"] else None
+        rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, obs_mask, ctx, nbr, mcfg["frame"], track)
         if lnbr is not None:  # the encoder's inputs, (B, K, 4 or 7)
-            lnbr = neighbour_inputs(lnbr, self.t_pred, self.model_cfg["nbr_interaction"])
-        local = rel, lctx, lnbr, cos, sin  # shared by the members
+            lnbr = neighbour_inputs(lnbr, self.t_pred, mcfg["nbr_interaction"])
+        disp = lctx[..., 0:2] if track is None else to_local(track[1], cos, sin)  # the LSTM's displacement input
+        local = rel, lctx, lnbr, cos, sin, disp, bank  # shared by the members
         outs = [self._forward(m, obs_xy, obs_mask, ctx, nbr_mask, local) for m in self._members]
         if len(outs) == 1:
             return outs[0]
@@ -540,12 +928,13 @@ class Model(object):
 
     def _forward(self, member, obs_xy, obs_mask, ctx, nbr_mask, local):
         """One network (`member`: _prepare's weights) on inputs whose padded entries are zero; `local`:
-        local_inputs() of them, the neighbours already as neighbour_inputs()."""
+        (rel, ctx, nbr, cos, sin) of local_inputs() of them, the neighbours already as neighbour_inputs(), the
+        LSTM's displacement input (B, T, 2) and kalman_bank()'s outputs (None unless cv_base "adaptive")."""
         p, nm, mcfg, nd = member["net"], self.norm, self.model_cfg, self.net_dtype
         mk = obs_mask[..., None]
         k = self.k_neighbours
-        rel, lctx, lnbr, cos, sin = local
-        traj = np.concatenate([rel * mk, lctx[..., 0:2] * mk], axis=-1)  # (B, T, 4)
+        rel, lctx, lnbr, cos, sin, disp, bank = local
+        traj = np.concatenate([rel * mk, disp * mk], axis=-1)  # (B, T, 4)
         h = ((traj - nm["traj_mean"]) / nm["traj_std"] * mk).astype(nd)
         for fused in member["lstm"]:
             h = lstm_layer_fused(fused, h, obs_mask) * mk  # (B, T, H)
@@ -563,10 +952,9 @@ class Model(object):
             e = np.maximum(_dense(p, "nbr_dense_1", e), 0.0) * nm_k
             z = np.concatenate([z, e.max(axis=1)], axis=-1)  # ReLU >= 0: absent slots (0) never win
         state = None
-        if mcfg["cv_base"] == "adaptive":  # the filter bank's state, and its posterior (B, J) as a noise estimate
-            kpos, kvel, post = kalman_bank(obs_xy, obs_mask, nm["kf_q"], nm["kf_r"])
-            state = (kpos, kvel)
-            z = np.concatenate([z, post.astype(nd)], axis=-1)
+        if bank is not None:  # the filter bank's state, and its posterior (B, J) as a noise estimate
+            state = bank[:2]
+            z = np.concatenate([z, bank[2].astype(nd)], axis=-1)
         if mcfg["layer_norm"]:
             z = _layer_norm(p, "layer_norm", z)
         for i in range(len(mcfg["dense_hidden"])):

@@ -108,7 +108,21 @@ def test_runtime_refuses_bad_files(exported, tmp_path):
         runtime.Model.load(tmp_path / "trunc.npz")
 
 
-def test_runtime_refuses_unusable_filter_parameters(exported, tmp_path):
+def _with_filter(data, h, base, q, r):
+    """The arrays of a model file turned into one with cv_base `base` and the filter parameters q, r, its
+    header and weights consistent: the "adaptive" summary holds the bank's posterior (len(r),), so the first
+    dense layer gets as many (zero) input rows."""
+    d = dict(data, **{"norm/kf_q": np.asarray(q, np.float32), "norm/kf_r": np.asarray(r, np.float32)})
+    if base == "adaptive" and len(r) > 1:
+        k = d["params/dense_0/kernel"]
+        d["params/dense_0/kernel"] = np.concatenate([k, np.zeros((len(r), k.shape[1]), np.float32)])
+    tensors = {n: list(v.shape) for n, v in d.items() if n != "header"}
+    d["header"] = np.frombuffer(json.dumps(dict(h, format_version=3, model=dict(h["model"], cv_base=base),
+                                                tensors=tensors)).encode(), np.uint8)
+    return d
+
+
+def test_runtime_refuses_unusable_filter_parameters(exported, tmp_path, smoke_splits):
     _, _, _, path = exported
     with np.load(path, allow_pickle=False) as z:
         data = {k: z[k] for k in z.files}
@@ -116,18 +130,15 @@ def test_runtime_refuses_unusable_filter_parameters(exported, tmp_path):
     cases = {"nan_q": ("adaptive", [np.nan], [0.1, 0.2]), "zero_r": ("adaptive", [1e-3], [0.0, 0.2]),
              "one_r": ("adaptive", [1e-3], [0.1]), "bank_for_kalman": ("kalman", [1e-3], [0.1, 0.2])}
     for name, (base, q, r) in cases.items():
-        d = dict(data, **{"norm/kf_q": np.asarray(q, np.float32), "norm/kf_r": np.asarray(r, np.float32)})
-        hh = dict(h, format_version=3, model=dict(h["model"], cv_base=base),
-                  tensors=dict(h["tensors"], **{"norm/kf_q": [len(q)], "norm/kf_r": [len(r)]}))
-        d["header"] = np.frombuffer(json.dumps(hh).encode(), np.uint8)
-        np.savez(tmp_path / f"{name}.npz", **d)
+        np.savez(tmp_path / f"{name}.npz", **_with_filter(data, h, base, q, r))
         with pytest.raises(runtime.ModelFileError, match=r"{}\.npz: .*kf_[qr]".format(name)):
             runtime.Model.load(tmp_path / f"{name}.npz")
-    d = dict(data, **{"norm/kf_q": np.asarray([1e-3], np.float32), "norm/kf_r": np.asarray(runtime.KF_BANK_R, np.float32)})
-    d["header"] = np.frombuffer(json.dumps(dict(h, format_version=3, model=dict(h["model"], cv_base="adaptive"))).encode(),
-                                np.uint8)
-    np.savez(tmp_path / "ok.npz", **d)
-    assert runtime.Model.load(tmp_path / "ok.npz").model_cfg["cv_base"] == "adaptive"
+    np.savez(tmp_path / "ok.npz", **_with_filter(data, h, "adaptive", [1e-3], runtime.KF_BANK_R))
+    model = runtime.Model.load(tmp_path / "ok.npz")
+    assert model.model_cfg["cv_base"] == "adaptive"
+    arrays, _ = smoke_splits["test"]
+    pred, _ = model.predict(arrays["obs_xy"][:4], arrays["obs_mask"][:4], arrays["ctx"][:4])  # it runs, too
+    assert pred.shape == (4, model.t_pred, 2) and np.all(np.isfinite(pred))
 
 
 def test_runtime_imports_only_numpy_and_stdlib():
@@ -188,7 +199,7 @@ def test_format_version_is_the_lowest_that_describes_the_file():
     assert runtime.format_version_for({}) == 1 and runtime.format_version_for(dict(runtime.MODEL_DEFAULTS)) == 1
     changed = {"frame": "heading", "neighbours": 2, "nbr_hidden": 16, "nbr_interaction": True, "decoder": "lstm",
                "decoder_hidden": 8, "layer_norm": True, "ctx_clip": 3.0, "residual_gate": True, "mirror_average": True,
-               "ensemble": 2, "cv_base": "kalman"}
+               "ensemble": 2, "cv_base": "kalman", "smooth_inputs": True}
     assert set(changed) == set(runtime.MODEL_DEFAULTS), "a new model option needs a version rule"
     for key, value in changed.items():
         want = 3 if key in runtime.VERSION_3_OPTIONS else 2

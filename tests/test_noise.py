@@ -268,6 +268,30 @@ def test_augmentation_adds_replicas_to_train_and_val_only(smoke_tracks, smoke_cf
         np.testing.assert_array_equal(v, smoke_splits["test"][0][k])
 
 
+def test_clean_short_histories_cut_the_clean_copy_only(smoke_tracks, smoke_cfg, smoke_splits):
+    tracks, kinds = smoke_tracks
+    nz = NoiseConfig(copies=1, white_sigma_m=0.2, clean_short_history=0.5)
+    aug = prep.prepare(tracks, smoke_cfg.data, "simulated", kinds, noise_cfg=nz)
+    clean = smoke_splits["train"][0]
+    n = clean["label"].shape[0]
+    got = aug["train"][0]
+    # the clean copy comes first in every scene: find its windows by their (clean) futures
+    first = np.concatenate([np.flatnonzero(got["scene"] == s)[:int(np.sum(clean["scene"] == s))]
+                            for s in np.unique(clean["scene"])])
+    assert got["label"].shape[0] == 2 * n and first.size == n
+    before, after = clean["obs_mask"].sum(1), got["obs_mask"][first].sum(1)
+    cut = after < before
+    assert 0.35 < cut.mean() < 0.65 and np.all(after[cut] >= 2) and np.all(after[cut] <= clean["obs_mask"].shape[1] - 1)
+    kept = got["obs_mask"][first]
+    np.testing.assert_array_equal(got["obs_xy"][first][kept], clean["obs_xy"][kept])  # positions untouched
+    np.testing.assert_array_equal(got["fut_xy"][first], clean["fut_xy"])
+    for k, v in aug["test"][0].items():
+        np.testing.assert_array_equal(v, smoke_splits["test"][0][k])
+    assert noise.clean_copy(NoiseConfig(copies=1), 0) is None
+    with pytest.raises(ValueError, match="clean_short_history"):
+        noise.check_config(NoiseConfig(copies=1, clean_short_history=1.5), 8)
+
+
 def test_kalman_model_fits_its_filter_on_the_training_split(smoke_splits):
     arrays, _ = smoke_splits["train"]
     norm = normalize.fit(arrays, True, cv_base="kalman")
@@ -370,7 +394,9 @@ def test_robot_ablation_configs_change_what_they_say():
     root = ROOT / "configs"
     best = config_lib.to_dict(config_lib.load(root / "robot_ethucy.py"))
     expected = {"kalman": {("model", "cv_base"), ("noise", "p_off"), ("noise", "short_history")},
-                "kalman_p_off": {("model", "cv_base")}}
+                "kalman_p_off": {("model", "cv_base")}, "adaptive": {("model", "cv_base")},
+                "adaptive_smooth": {("model", "cv_base"), ("model", "smooth_inputs")},
+                "smooth_clean_short": {("model", "cv_base"), ("model", "smooth_inputs"), ("noise", "clean_short_history")}}
     assert sorted(p.stem for p in (root / "robot_ablation").glob("*.py")) == sorted(expected)
     for name, fields in expected.items():
         cfg = config_lib.to_dict(config_lib.load(root / "robot_ablation" / f"{name}.py"))

@@ -1,4 +1,5 @@
 """export/online.py: the streaming predictor against the offline runtime, and its bookkeeping rules."""
+import re
 import shutil
 import subprocess
 import sys
@@ -307,6 +308,81 @@ def test_implausible_positions_are_skipped_and_counted(pred):
     assert all(np.all(np.isfinite(p.xy)) for p in pred.predict().values())
     pred.reset()
     assert pred.fallbacks["implausible position"] == 0
+
+
+def test_nan_ids_are_skipped_and_counted(pred):
+    """A NaN id is never equal to itself: taken, it would start a new track at every update."""
+    nans = [float("nan"), np.float64("nan"), np.float32("nan")]
+    for k in range(5):
+        pred.update(k * 0.4, [_walk(0, k * 0.4)] + [(i, 1.0, 1.0) for i in nans])
+    assert pred.n_tracks == 1 and list(pred.predict()) == [0]
+    assert pred.fallbacks["invalid id"] == 15 and pred.fallbacks["implausible position"] == 0
+    pred.reset()
+    assert pred.fallbacks["invalid id"] == 0
+
+
+def test_rows_and_stamps_that_are_not_numbers_are_a_value_error(pred):
+    pred.update(0.0, [(0, 1.0, 2.0)])
+    for stamp, rows, pattern in ((0.4, None, r"tracks must be an iterable of \(id, x, y\[, heading\]\) rows"),
+                                 (0.4, [5], r"a track must be \(id, x, y\)"),
+                                 (0.4, [([1], 1.0, 2.0)], r"track id must be hashable"),
+                                 (0.4, [(1, None, 2.0)], r"track 1: x and y must be numbers"),
+                                 (0.4, [(1, "1.0m", 2.0)], r"track 1: x and y must be numbers"),
+                                 (0.4, [(1, 10 ** 400, 2.0)], r"track 1: x and y must be numbers"),
+                                 (None, [(1, 1.0, 2.0)], r"stamp must be a number of seconds"),
+                                 ("now", [(1, 1.0, 2.0)], r"stamp must be a number of seconds"),
+                                 (object(), [(1, 1.0, 2.0)], r"stamp must be a number of seconds \(a ROS time")):
+        with pytest.raises(ValueError, match=pattern) as info:
+            pred.update(stamp, rows)
+        assert "\n" not in str(info.value) and len(str(info.value)) < 300
+        assert pred.latest_stamp == 0.0 and pred.n_samples == 1  # unchanged
+
+
+UNITS = [("milliseconds", 1e-3, "1e-3"), ("microseconds", 1e-6, "1e-6"), ("nanoseconds", 1e-9, "1e-9")]
+
+
+@pytest.mark.parametrize("unit, scale, factor", UNITS, ids=[u[0] for u in UNITS])
+@pytest.mark.parametrize("rate", [1.0, 15.0, 100.0])
+@pytest.mark.parametrize("origin", [0.0, 1.7e9], ids=["simulator", "unix"])
+def test_stamps_in_other_units_are_refused(context_model, unit, scale, factor, rate, origin):
+    """ms / us / ns stamps: refused with the unit and the fix, from the first update (unix time) or the
+    fourth (a clock from 0: the gaps); the tracks taken before are dropped, so nothing of them is predicted."""
+    pred = online.Predictor(context_model)
+    rng = np.random.RandomState(int(rate))
+    t, taken = origin, 0
+    with pytest.raises(ValueError) as info:
+        for _ in range(online.UNIT_GAPS + 1):
+            pred.update(t / scale, [_walk(0, t - origin), _walk(1, t - origin)])
+            taken += 1
+            t += rng.uniform(0.8, 1.2) / rate  # an irregular tracker
+    msg = str(info.value)
+    assert re.search(r"looks? like {}".format(unit), msg) and msg.endswith("pass seconds: stamp * " + factor), msg
+    assert taken == (0 if origin else online.UNIT_GAPS)
+    assert pred.predict() == {} and pred.n_tracks == 0
+    with pytest.raises(ValueError, match=unit):  # and so it stays
+        pred.update(t / scale, [_walk(0, t - origin)])
+    pred.reset()  # the caller fixed: seconds from now on
+    pred.update(t, [_walk(0, t - origin)])
+    assert list(pred.predict()) == [0]
+
+
+@pytest.mark.parametrize("rate", [1.0, 2.5, 15.0, 100.0])
+@pytest.mark.parametrize("origin", [0.0, 1.7e9], ids=["simulator", "unix"])
+def test_seconds_streams_are_never_refused_nor_changed(context_model, rate, origin):
+    """Seconds at 1-100 Hz, jittered, with dropped messages and pauses (one of 60 s, then two of 6 s in a
+    row): every update taken, at its own stamp."""
+    pred = online.Predictor(context_model)
+    rng = np.random.RandomState(int(rate))
+    t = origin
+    for k in range(120):
+        gap = rng.uniform(0.8, 1.2) / rate * (3 if k % 17 == 5 else 1)  # now and then two messages lost
+        gap = {40: 60.0, 80: 6.0, 81: 6.0}.get(k, gap)
+        t += gap
+        pred.update(t, [_walk(0, t - origin), _walk(1, t - origin)])
+        assert pred.latest_stamp == t
+    got = pred.predict()
+    assert list(got) == [0, 1] and pred.n_ignored == 0
+    np.testing.assert_allclose(got[0].t, t + np.arange(1, pred.t_pred + 1) / pred.rate_hz, rtol=0, atol=1e-6)
 
 
 def test_non_finite_model_output_falls_back_to_constant_velocity(pred, monkeypatch):
