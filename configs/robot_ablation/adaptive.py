@@ -1,4 +1,5 @@
-"""configs/robot_ethucy.py with the adaptive filter bank as the base (cv_base="adaptive") instead of the learned mix."""
+"""configs/robot_ethucy.py with the adaptive filter as the base only: raw inputs (smooth_inputs=False), no clean
+short histories."""
 import dataclasses
 
 from configs.robot_ethucy import get_config as base
@@ -6,4 +7,5 @@ from configs.robot_ethucy import get_config as base
 
 def get_config():
     cfg = base()
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, cv_base="adaptive"))
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, smooth_inputs=False),
+                               noise=dataclasses.replace(cfg.noise, clean_short_history=0.0))

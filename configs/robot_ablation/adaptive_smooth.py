@@ -1,5 +1,4 @@
-"""configs/robot_ethucy.py with the adaptive filter bank as the base and as the LSTM's input track
-(cv_base="adaptive", smooth_inputs=True)."""
+"""configs/robot_ethucy.py without clean short histories (noise.clean_short_history=0): adaptive base, smoothed inputs."""
 import dataclasses
 
 from configs.robot_ethucy import get_config as base
@@ -7,4 +6,4 @@ from configs.robot_ethucy import get_config as base
 
 def get_config():
     cfg = base()
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, cv_base="adaptive", smooth_inputs=True))
+    return dataclasses.replace(cfg, noise=dataclasses.replace(cfg.noise, clean_short_history=0.0))

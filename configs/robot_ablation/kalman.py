@@ -1,5 +1,5 @@
-"""configs/robot_ethucy.py as first built: the Kalman base alone (cv_base="kalman"), every replica with all
-three noises, a quarter of the windows with short histories (its runs: README "On a robot's own tracks")."""
+"""configs/robot_ethucy.py as first built: the Kalman base alone (cv_base="kalman"), raw inputs, every replica
+with all three noises, a quarter of the windows with short histories (its runs: README "On a robot's own tracks")."""
 import dataclasses
 
 from configs.robot_ethucy import get_config as base
@@ -7,5 +7,6 @@ from configs.robot_ethucy import get_config as base
 
 def get_config():
     cfg = base()
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, cv_base="kalman"),
-                               noise=dataclasses.replace(cfg.noise, p_off=0.0, short_history=0.25))
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, cv_base="kalman", smooth_inputs=False),
+                               noise=dataclasses.replace(cfg.noise, p_off=0.0, short_history=0.25,
+                                                         clean_short_history=0.0))

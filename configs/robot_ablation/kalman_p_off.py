@@ -1,4 +1,4 @@
-"""configs/robot_ethucy.py with the Kalman base alone (cv_base="kalman") instead of the learned mix."""
+"""configs/robot_ethucy.py with the Kalman base alone (cv_base="kalman"), raw inputs, no clean short histories."""
 import dataclasses
 
 from configs.robot_ethucy import get_config as base
@@ -6,4 +6,5 @@ from configs.robot_ethucy import get_config as base
 
 def get_config():
     cfg = base()
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, cv_base="kalman"))
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, cv_base="kalman", smooth_inputs=False),
+                               noise=dataclasses.replace(cfg.noise, clean_short_history=0.0))

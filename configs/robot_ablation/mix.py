@@ -1,0 +1,11 @@
+"""configs/robot_ethucy.py as chosen before the adaptive filter: the learned mix of the last step and one Kalman
+filter (cv_base="mix"), raw inputs, no clean short histories."""
+import dataclasses
+
+from configs.robot_ethucy import get_config as base
+
+
+def get_config():
+    cfg = base()
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, cv_base="mix", smooth_inputs=False),
+                               noise=dataclasses.replace(cfg.noise, clean_short_history=0.0))
