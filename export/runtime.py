@@ -289,7 +289,7 @@ def neighbour_inputs(lnbr, horizon, with_interaction, xp=np):
     return xp.concatenate([lnbr, interaction(lnbr, horizon, xp)], axis=-1) if with_interaction else lnbr
 
 
-def cv_kalman(obs_xy, obs_mask, q, r, xp=np, loglik=False, sequence=False):
+def cv_kalman(obs_xy, obs_mask, q, r, xp=np, loglik=False, sequence=False, fast=True):
     """Present state of a constant-velocity Kalman filter over each window's valid observed steps:
     (position (B, 2), velocity (B, 2) [m/step]).
 
@@ -306,11 +306,15 @@ def cv_kalman(obs_xy, obs_mask, q, r, xp=np, loglik=False, sequence=False):
     two-point start (constant 2 log 2 pi per update left out; 0 with fewer than three valid steps).
     sequence: also return the filtered state after every step, positions and velocities (B, T, 2) each
     (0 before a row's first valid step; the prediction at a masked step).
+    fast: with numpy and every step valid (the robot's usual tick), the same arithmetic without the
+    per-row branches (_cv_kalman_full; bitwise equal, tested), about 2x faster.
     Written here rather than taken from a library (filterpy, pykalman) because it must run batched,
     masked and identical in jax.numpy (ctxjax/model.py passes xp=jnp) and on the robot's bare numpy.
     """
     q = xp.asarray(q, obs_xy.dtype).reshape(-1)  # (1,) or (B,)
     r2 = xp.asarray(r, obs_xy.dtype).reshape(-1) ** 2
+    if fast and xp is np and obs_xy.shape[1] >= 2 and bool(np.all(obs_mask)):
+        return _cv_kalman_full(obs_xy, q, r2, loglik, sequence)
     b = obs_xy.shape[0]
     zero = xp.zeros((b,), obs_xy.dtype)
     ll = zero
@@ -356,6 +360,41 @@ def cv_kalman(obs_xy, obs_mask, q, r, xp=np, loglik=False, sequence=False):
     out = (pos, vel) + ((ll,) if loglik else ())
     if sequence:
         out = out + (xp.stack(seq_pos, axis=1), xp.stack(seq_vel, axis=1))
+    return out
+
+
+def _cv_kalman_full(obs_xy, q, r2, loglik, sequence):
+    """cv_kalman's arithmetic when every step of every window is valid: the first step initialises,
+    the second is the two-point start (g = 1), every later one predicts and updates."""
+    b = obs_xy.shape[0]
+    zero = np.zeros((b,), obs_xy.dtype)
+    first_z = obs_xy[:, 0, :]
+    pos, vel = first_z, 0.0 * first_z
+    p00, p01, p11 = r2 + zero, zero, zero
+    ll = zero
+    seq_pos, seq_vel = [pos], [vel]
+    for t in range(1, obs_xy.shape[1]):
+        z = obs_xy[:, t, :]
+        if t == 1:  # two-point start, g = 1 step
+            pos, vel = z, (z - first_z) / 1.0
+            p00, p01, p11 = r2 + zero, r2 / 1.0 + zero, 2.0 * r2 / (1.0 * 1.0) + zero
+        else:
+            pp = pos + vel
+            a00 = p00 + 2.0 * p01 + p11 + 0.25 * q
+            a01 = p01 + p11 + 0.5 * q
+            a11 = p11 + q
+            s = a00 + r2
+            k0, k1 = a00 / s, a01 / s
+            innov = z - pp
+            if loglik:
+                ll = ll + -0.5 * (np.sum(innov * innov, axis=-1) / s + 2.0 * np.log(s))
+            pos, vel = pp + k0[:, None] * innov, vel + k1[:, None] * innov
+            p00, p01, p11 = a00 - k0 * a00, a01 - k0 * a01, a11 - k1 * a01
+        seq_pos.append(pos)
+        seq_vel.append(vel)
+    out = (pos, vel) + ((ll,) if loglik else ())
+    if sequence:
+        out = out + (np.stack(seq_pos, axis=1), np.stack(seq_vel, axis=1))
     return out
 
 

@@ -406,3 +406,17 @@ def test_robot_ablation_configs_change_what_they_say():
         assert changed == fields, name
     robot = config_lib.load(root / "robot.py")
     assert robot.model == config_lib.load(root / "robot_ethucy.py").model and robot.noise.copies == 2
+
+
+def test_kalman_fast_path_is_bitwise_the_general_one():
+    w = _noisy_walkers(200, sigma=0.1, seed=7)
+    xy = w["obs_xy"]
+    q = np.full(200, 1e-3)
+    r = np.repeat(np.asarray(runtime.KF_BANK_R[:4]), 50)
+    fast = runtime.cv_kalman(xy, w["obs_mask"], q, r, loglik=True, sequence=True)
+    general = runtime.cv_kalman(xy, w["obs_mask"], q, r, loglik=True, sequence=True, fast=False)
+    for a, b in zip(fast, general):
+        np.testing.assert_array_equal(a, b)
+    for scalar in ((1e-3, 0.1), (0.0, 1.0)):
+        np.testing.assert_array_equal(np.asarray(runtime.cv_kalman(xy, w["obs_mask"], *scalar)),
+                                      np.asarray(runtime.cv_kalman(xy, w["obs_mask"], *scalar, fast=False)))
