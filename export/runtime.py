@@ -414,18 +414,20 @@ def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False):
     positions and velocities after every step (B, T, 2), mixed by the same (final) posterior."""
     rs = xp.asarray(rs, obs_xy.dtype).reshape(-1)
     j, b = rs.shape[0], obs_xy.shape[0]
+    origin = obs_xy[:, -1:, :]  # the present position (always valid): the filter runs on small relative
+    obs_xy = obs_xy - origin  # coordinates, so float32 keeps mm precision however large the map frame is
     tiled_xy = xp.concatenate([obs_xy] * j, axis=0)  # (J*B, T, 2), hypothesis-major
     tiled_mask = xp.concatenate([obs_mask] * j, axis=0)
     run = cv_kalman(tiled_xy, tiled_mask, q, xp.repeat(rs, b), xp, loglik=True, sequence=sequence)
     ll = run[2].reshape(j, b)
     w = xp.exp(ll - xp.max(ll, axis=0, keepdims=True))
     w = w / xp.sum(w, axis=0, keepdims=True)  # (J, B)
-    pos = xp.sum(w[..., None] * run[0].reshape(j, b, 2), axis=0)
+    pos = xp.sum(w[..., None] * run[0].reshape(j, b, 2), axis=0) + origin[:, 0, :]
     vel = xp.sum(w[..., None] * run[1].reshape(j, b, 2), axis=0)
     if not sequence:
         return pos, vel, xp.transpose(w)
     t = obs_xy.shape[1]
-    seq_pos = xp.sum(w[..., None, None] * run[3].reshape(j, b, t, 2), axis=0)
+    seq_pos = xp.sum(w[..., None, None] * run[3].reshape(j, b, t, 2), axis=0) + origin
     seq_vel = xp.sum(w[..., None, None] * run[4].reshape(j, b, t, 2), axis=0)
     return pos, vel, xp.transpose(w), seq_pos, seq_vel
 
@@ -952,8 +954,13 @@ class Model(object):
         """The network's (pred, logits), or the mean over an ensemble's members."""
         mcfg = self.model_cfg
         bank = None  # the adaptive filter (cv_base "adaptive"): state, posterior [, filtered track]
-        if mcfg["cv_base"] == "adaptive":
-            bank = kalman_bank(obs_xy, obs_mask, self.norm["kf_q"], self.norm["kf_r"], sequence=mcfg["smooth_inputs"])
+        if mcfg["cv_base"] == "adaptive":  # in float32 as in JAX: the posterior is exp of likelihood differences
+            # of up to ~1e3, so float64 here against float32 there would differ by ~1e-5 m (runs on relative
+            # coordinates, see kalman_bank); the outputs go on in float64
+            f32 = np.float32
+            bank = kalman_bank(obs_xy.astype(f32), obs_mask, self.norm["kf_q"].astype(f32),
+                               self.norm["kf_r"].astype(f32), sequence=mcfg["smooth_inputs"])
+            bank = tuple(np.asarray(a, self.dtype) for a in bank)
         track = bank[3:] if mcfg["smooth_inputs"] else None
         rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, obs_mask, ctx, nbr, mcfg["frame"], track)
         if lnbr is not None:  # the encoder's inputs, (B, K, 4 or 7)
