@@ -5,7 +5,7 @@
 The robot runs export/runtime.py + export/features.py under ROS Noetic (Python 3.8, an old numpy). This
 script installs an old numpy wheel into a temporary folder (`pip install --target`), builds a small
 context and a small context-free model and a context model with every option of
-ctxjax.config.ModelConfig on (heading frame, neighbours, LSTM decoder, layer norm, gate, Kalman mix base) here (JAX, a
+ctxjax.config.ModelConfig on (heading frame, neighbours, LSTM decoder, layer norm, gate, adaptive Kalman base, smoothed inputs) here (JAX, a
 few Adam steps on the smoke data), saves the model files, windows (including padded histories), raw
 tracks and the JAX predictions to a temp dir, then
 runs `python -I -S` with sys.path = [old numpy folder, a folder holding only copies of runtime.py and
