@@ -44,7 +44,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from data_prep.tracks import RAW_COLUMNS, TrackFileError
+from data_prep.tracks import RAW_COLUMNS, TrackFileError, id_rule, integer_ids
 
 EDGE_TOL = 1e-9  # grid points this close (in units of k) outside a part's span count as inside
 
@@ -74,15 +74,11 @@ def _columns(tracks: pd.DataFrame, source: str):
     t = _float_col(tracks, "t", source)
     x = _float_col(tracks, "x", source)
     y = _float_col(tracks, "y", source)
-    ids_f = pd.to_numeric(tracks["id"], errors="coerce").to_numpy(dtype=np.float64)
-    bad = ~np.isfinite(ids_f) | (ids_f != np.round(ids_f))
+    ids, bad = integer_ids(tracks["id"])  # exact int64, even above 2**53
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
-        raise TrackFileError(f"{source}: column 'id' must hold integers (data row {row + 1}: {str(tracks['id'].iloc[row])!r})")
-    if pd.api.types.is_integer_dtype(tracks["id"].dtype):
-        ids = tracks["id"].to_numpy(dtype=np.int64)  # exact, even above 2**53
-    else:
-        ids = ids_f.astype(np.int64)
+        raise TrackFileError(f"{source}: column 'id' must hold integers ({id_rule(tracks['id'].iloc[row])}; "
+                             f"data row {row + 1}: {str(tracks['id'].iloc[row])!r})")
     heading = _float_col(tracks, "heading", source) if "heading" in tracks.columns else None
     return scene, t, ids, x, y, heading
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from data_prep.tracks import TrackFileError
+from data_prep.tracks import TrackFileError, exact_int
 
 NAME = "eth_ucy"
 HELP = "ETH/UCY text files (frame ped_id x y, tab-separated) or the leave-one-out root <root>/<fold>/<split>/*.txt"
@@ -96,7 +96,10 @@ def read_file(path, fps: float = DEFAULT_FPS) -> pd.DataFrame:
                 raise TrackFileError(f"{where}: column '{name}' is not finite: {field!r}")
             values.append(v)
         frame = _integer(values[0], "frame", where)
-        ped = _integer(values[1], "ped_id", where)
+        _integer(values[1], "ped_id", where)
+        ped = exact_int(fields[1])  # from the text, exactly: float64 would merge ids above 2**53
+        if ped is None:
+            raise TrackFileError(f"{where}: ped_id {fields[1]} is beyond the int64 range -2**63 .. 2**63-1")
         key = (frame, ped)
         if key in first_line:
             raise TrackFileError(f"{where}: duplicated (frame {frame}, ped_id {ped}), first at line {first_line[key]}")

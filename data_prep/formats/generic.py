@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from data_prep.tracks import TrackFileError, read_text
+from data_prep.tracks import TrackFileError, id_rule, integer_ids, read_text
 
 NAME = "generic"
 HELP = "any CSV/TSV/whitespace table; column mapping, units and rate given with --columns, --unit, --time-unit"
@@ -168,15 +168,14 @@ def id_column(table: TextTable, col, label: str) -> np.ndarray:
     """One column of integer ids (written as 12, 12.0 or 1.2e1) as int64; anything else raises 'unknown id format'."""
     idx = table.column_index(col)
     strings = table.data[idx].str.strip()
-    values = pd.to_numeric(strings, errors="coerce").to_numpy(dtype=np.float64)
-    bad = ~np.isfinite(values) | (values != np.round(values)) | (np.abs(values) >= 2.0**53)
+    values, bad = integer_ids(strings)  # exact int64 (text never goes through float64 above 2**53)
     if bad.any():
         rows = np.flatnonzero(bad)
         row = int(rows[0])
         more = f" ({rows.size} such rows)" if rows.size > 1 else ""
         raise TrackFileError(f"{table.where(row)}: unknown id format {strings.iloc[row]!r} in column '{label}' "
-                             f"(ids must be integers){more}")
-    return values.astype(np.int64)
+                             f"({id_rule(strings.iloc[row])}){more}")
+    return values
 
 
 def check_metres(where_fn, x: np.ndarray, y: np.ndarray, hint: str = "this format is in metres") -> None:

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from data_prep.tracks import TrackFileError
+from data_prep.tracks import TrackFileError, exact_int
 
 NAME = "jrdb"
 HELP = "JRDB labels_3d JSON (one file per sequence, or a folder of them): pedestrian boxes, robot-centric metres"
@@ -107,7 +107,9 @@ def read_file(path, label_rate: float = DEFAULT_LABEL_RATE) -> pd.DataFrame:
             if m is None:
                 shown = label_id if isinstance(label_id, str) else repr(label_id)
                 raise TrackFileError(f"{path}: unknown id format '{shown}' in frame {key} (expected 'pedestrian:<int>')")
-            pid = int(m.group(1))
+            pid = exact_int(m.group(1))
+            if pid is None:
+                raise TrackFileError(f"{path}: id {m.group(1)} of '{label_id}' in frame {key} is beyond the int64 range -2**63 .. 2**63-1")
             where = f"{path}: frame {key}, {label_id}"
             if pid in in_frame:
                 raise TrackFileError(f"{path}: frame {key}: {label_id} appears twice")

@@ -44,7 +44,7 @@ import numpy as np
 import pandas as pd
 
 from data_prep.formats.generic import check_metres
-from data_prep.tracks import TrackFileError, read_text
+from data_prep.tracks import TrackFileError, id_rule, exact_int, read_text
 
 NAME = "trajnetpp"
 HELP = "TrajNet++ ndjson ({'scene': ...} / {'track': {f, p, x, y}} lines); t = f / (fps x frame step)"
@@ -73,9 +73,10 @@ def _number(obj: dict, key: str, where: str, what: str) -> float:
 
 def _integer_id(obj: dict, key: str, where: str, what: str) -> int:
     v = obj[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v != int(v):
-        raise TrackFileError(f"{where}: unknown id format {v!r} for {what} '{key}' (ids must be integers)")
-    return int(v)
+    i = None if isinstance(v, bool) or not isinstance(v, (int, float)) else exact_int(v)
+    if i is None:
+        raise TrackFileError(f"{where}: unknown id format {v!r} for {what} '{key}' ({id_rule(v)})")
+    return i
 
 
 def _need(obj, keys, where: str, what: str) -> None:
