@@ -37,25 +37,30 @@ def base_prediction(obs_xy: np.ndarray, ctx: np.ndarray, t_pred: int, residual_c
 KF_FIT_ROWS = 8000  # windows (evenly spaced) the Kalman parameters are fitted on
 
 
-def _kf_ade(obs_xy, obs_mask, fut_xy, fut_mask, q, r):
-    pred = runtime.base_prediction(obs_xy, obs_mask, None, fut_xy.shape[1], True, "kalman", q, r)
+def _base_ade(obs_xy, obs_mask, fut_xy, fut_mask, cv_base, q, r):
+    pred = runtime.base_prediction(obs_xy, obs_mask, None, fut_xy.shape[1], True, cv_base, q, r)
     err = np.sqrt(np.sum((pred - fut_xy) ** 2, axis=-1))
     return float(np.sum(err * fut_mask) / max(fut_mask.sum(), 1))
+
+
+def _fit_rows(obs_xy, obs_mask, fut_xy, fut_mask, max_rows):
+    """At most max_rows evenly spaced windows, padded entries zeroed, in float64: (obs, mask, fut, fut_mask)."""
+    n = obs_xy.shape[0]
+    idx = np.linspace(0, n - 1, min(n, max_rows)).astype(np.int64) if n > max_rows else np.arange(n)
+    m = np.asarray(obs_mask, bool)[idx]
+    fm = np.asarray(fut_mask, bool)[idx]
+    return (np.where(m[..., None], np.asarray(obs_xy, np.float64)[idx], 0.0), m,
+            np.where(fm[..., None], np.asarray(fut_xy, np.float64)[idx], 0.0), fm)
 
 
 def fit_kalman(obs_xy, obs_mask, fut_xy, fut_mask, max_rows: int = KF_FIT_ROWS) -> tuple:
     """(q [m^2/step^4], r [m]) of export.runtime.cv_kalman with the lowest ADE of its constant-velocity
     extrapolation on these windows: a log grid (q 1e-6..1, r 3e-3..1), then a finer one around the best (within those bounds).
     Deterministic; at most max_rows evenly spaced windows are used."""
-    n = obs_xy.shape[0]
-    idx = np.linspace(0, n - 1, min(n, max_rows)).astype(np.int64) if n > max_rows else np.arange(n)
-    m = np.asarray(obs_mask, bool)[idx]
-    o = np.where(m[..., None], np.asarray(obs_xy, np.float64)[idx], 0.0)
-    fm = np.asarray(fut_mask, bool)[idx]
-    f = np.where(fm[..., None], np.asarray(fut_xy, np.float64)[idx], 0.0)
+    rows = _fit_rows(obs_xy, obs_mask, fut_xy, fut_mask, max_rows)
     lq, lr = np.linspace(-6, 0, 9), np.linspace(-2.5, 0, 9)
     for _ in range(2):
-        scores = np.array([[_kf_ade(o, m, f, fm, 10 ** a, 10 ** b) for b in lr] for a in lq])
+        scores = np.array([[_base_ade(*rows, "kalman", 10 ** a, 10 ** b) for b in lr] for a in lq])
         i, j = np.unravel_index(np.argmin(scores), scores.shape)
         dq, dr = lq[1] - lq[0], lr[1] - lr[0]
         best = lq[i], lr[j]
@@ -64,25 +69,14 @@ def fit_kalman(obs_xy, obs_mask, fut_xy, fut_mask, max_rows: int = KF_FIT_ROWS) 
     return float(10 ** best[0]), float(10 ** best[1])
 
 
-def _bank_ade(obs_xy, obs_mask, fut_xy, fut_mask, q, rs):
-    pred = runtime.base_prediction(obs_xy, obs_mask, None, fut_xy.shape[1], True, "adaptive", q, rs)
-    err = np.sqrt(np.sum((pred - fut_xy) ** 2, axis=-1))
-    return float(np.sum(err * fut_mask) / max(fut_mask.sum(), 1))
-
-
 def fit_kalman_bank(obs_xy, obs_mask, fut_xy, fut_mask, rs=runtime.KF_BANK_R, max_rows: int = KF_FIT_ROWS) -> float:
     """q [m^2/step^4] of export.runtime.kalman_bank (the r hypotheses rs fixed) with the lowest ADE of its
     constant-velocity extrapolation on these windows: a log grid 1e-6..1, then a finer one around the best.
     Deterministic; at most max_rows evenly spaced windows are used."""
-    n = obs_xy.shape[0]
-    idx = np.linspace(0, n - 1, min(n, max_rows)).astype(np.int64) if n > max_rows else np.arange(n)
-    m = np.asarray(obs_mask, bool)[idx]
-    o = np.where(m[..., None], np.asarray(obs_xy, np.float64)[idx], 0.0)
-    fm = np.asarray(fut_mask, bool)[idx]
-    f = np.where(fm[..., None], np.asarray(fut_xy, np.float64)[idx], 0.0)
+    rows = _fit_rows(obs_xy, obs_mask, fut_xy, fut_mask, max_rows)
     lq = np.linspace(-6, 0, 13)
     for _ in range(2):
-        scores = [_bank_ade(o, m, f, fm, 10 ** a, rs) for a in lq]
+        scores = [_base_ade(*rows, "adaptive", 10 ** a, rs) for a in lq]
         best, dq = lq[int(np.argmin(scores))], lq[1] - lq[0]
         lq = np.linspace(max(best - dq, -6.0), min(best + dq, 0.0), 5)
     return float(10 ** best)
@@ -110,15 +104,21 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
         kf = (fit_kalman_bank(obs_xy, obs_mask, train["fut_xy"], fut_mask), np.asarray(runtime.KF_BANK_R))
     if smooth_inputs and cv_base != "adaptive":
         raise ValueError(f"model smooth_inputs needs cv_base 'adaptive', got {cv_base!r}")
-    track = None
-    if smooth_inputs:  # in float32 like the stored kf_q, kf_r the runtime and the model use
-        track = runtime.kalman_bank(obs_xy, obs_mask, np.float32(kf[0]), np.asarray(kf[1], np.float32), sequence=True)[3:]
+    bank = track = None
+    if cv_base == "adaptive":  # run once: the base's state and (smooth_inputs) the input track; with the
+        # stored float32 kf_q, kf_r that the runtime and the model use
+        bank = runtime.kalman_bank(obs_xy, obs_mask, np.float32(kf[0]), np.asarray(kf[1], np.float32),
+                                   sequence=smooth_inputs)
+        track = bank[3:] if smooth_inputs else None
     rel, lctx, lnbr, cos, sin = runtime.local_inputs(obs_xy, obs_mask, ctx, nbr, frame, track)
     disp = lctx[..., 0:2] if track is None else runtime.to_local(track[1], cos, sin)
     traj = np.concatenate([rel * m, disp * m], axis=-1)
     traj_mean, traj_std = _mean_std(traj, m, (0, 1))
     ctx_mean, ctx_std = _mean_std(lctx, m, (0, 1))
-    base = base_prediction(obs_xy, ctx, fut_mask.shape[1], residual_cv, obs_mask, cv_base, kf)
+    if bank is not None:
+        base = runtime.base_prediction(obs_xy, obs_mask, ctx, fut_mask.shape[1], residual_cv, cv_base, state=bank[:2])
+    else:
+        base = base_prediction(obs_xy, ctx, fut_mask.shape[1], residual_cv, obs_mask, cv_base, kf)
     tgt = runtime.to_local((train["fut_xy"] - base) * fut_mask[..., None], cos, sin)
     tgt_mean, tgt_std = _mean_std(tgt, fut_mask[..., None], (0,))
     out = {

@@ -167,6 +167,18 @@ TrackPrediction.__doc__ = """One track's prediction: t (T_pred,) absolute stamps
 source "model" or "constant_velocity", context (scene context class; None for a context-free model or CV)."""
 
 
+def _since(samples, t0):
+    """The samples (stamp, x, y) with stamp >= t0, oldest first: walked from the newest end, since a
+    track holds its whole history (up to MAX_SAMPLES_PER_TRACK) and the fallback needs its last 0.8 s."""
+    out = []
+    for r in reversed(samples):
+        if r[0] < t0:
+            break
+        out.append(r)
+    out.reverse()
+    return out
+
+
 class _Track(object):
     __slots__ = ("samples", "seq")
 
@@ -448,7 +460,7 @@ class Predictor(object):
         with self._lock:  # a consistent snapshot; the model runs outside the lock (update() may come meanwhile)
             latest, present = self._latest, list(self._present)
             fit_from = (latest or 0.0) - CV_FIT_STEPS / self.rate_hz - self.snap_s
-            recent = {tid: [r for r in self._tracks[tid].samples if r[0] >= fit_from] for tid in present}
+            recent = {tid: _since(self._tracks[tid].samples, fit_from) for tid in present}
             times, ids, xy, mask = self.grid()
         out = {}
         if not present:

@@ -357,10 +357,7 @@ def cv_kalman(obs_xy, obs_mask, q, r, xp=np, loglik=False, sequence=False, fast=
         if sequence:
             seq_pos.append(pos)
             seq_vel.append(vel)
-    out = (pos, vel) + ((ll,) if loglik else ())
-    if sequence:
-        out = out + (xp.stack(seq_pos, axis=1), xp.stack(seq_vel, axis=1))
-    return out
+    return _kalman_outputs(pos, vel, ll, seq_pos, seq_vel, loglik, sequence, xp)
 
 
 def _cv_kalman_full(obs_xy, q, r2, loglik, sequence):
@@ -392,9 +389,14 @@ def _cv_kalman_full(obs_xy, q, r2, loglik, sequence):
             p00, p01, p11 = a00 - k0 * a00, a01 - k0 * a01, a11 - k1 * a01
         seq_pos.append(pos)
         seq_vel.append(vel)
+    return _kalman_outputs(pos, vel, ll, seq_pos, seq_vel, loglik, sequence, np)
+
+
+def _kalman_outputs(pos, vel, ll, seq_pos, seq_vel, loglik, sequence, xp):
+    """cv_kalman's return value: (pos, vel) [+ (ll,)] [+ (positions, velocities) (B, T, 2)]."""
     out = (pos, vel) + ((ll,) if loglik else ())
     if sequence:
-        out = out + (np.stack(seq_pos, axis=1), np.stack(seq_vel, axis=1))
+        out = out + (xp.stack(seq_pos, axis=1), xp.stack(seq_vel, axis=1))
     return out
 
 

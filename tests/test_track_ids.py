@@ -5,21 +5,14 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from _util import refused
 
 from data_prep.formats import eth_ucy, generic, jrdb, trajnetpp
 from data_prep.resample import resample
-from data_prep.tracks import TrackFileError, read_tracks_csv, validate_tracks
+from data_prep.tracks import read_tracks_csv, validate_tracks
 
 BIG = 2**53          # float64(2**53 + 1) == float64(2**53): the two ids would merge through float
 TOO_BIG = 2**63      # one past int64
-
-
-def refused(fn, *args, **kw) -> str:
-    with pytest.raises(TrackFileError) as e:
-        fn(*args, **kw)
-    msg = str(e.value)
-    assert "\n" not in msg
-    return msg
 
 
 def two_people() -> pd.DataFrame:
