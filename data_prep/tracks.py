@@ -19,6 +19,13 @@ class TrackFileError(ValueError):
 
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 
+# absurd magnitudes (data_prep/plausibility.py documents them; defined here, which it imports, to avoid a cycle)
+MAX_ABS_POSITION_M = 1e8  # UTM coordinates stay below 1e7 m
+MAX_ABS_TIME_S = 1e10     # 317 years; unix seconds are 1.7e9, unix milliseconds 1.7e12
+LIMITS = {"t": (MAX_ABS_TIME_S, "s"), "x": (MAX_ABS_POSITION_M, "m"), "y": (MAX_ABS_POSITION_M, "m")}
+WHY = {"t": "not a time in seconds (milliseconds, microseconds or nanoseconds?)",
+       "x": "not a position in metres", "y": "not a position in metres"}
+
 
 def id_rule(value) -> str:
     """Why value is not a usable id: 'ids must be integers', or the int64 range for an integer beyond it."""
@@ -96,7 +103,10 @@ def validate_tracks(df: pd.DataFrame, source: str) -> pd.DataFrame:
     """Check a raw-track table and return it typed and sorted by (scene, t, id).
 
     Rejected (TrackFileError naming `source`): missing columns, no rows, non-numeric or
-    non-finite t/x/y, non-integer ids, duplicated (scene, t, id) rows. Extra columns are dropped.
+    non-finite t/x/y, absurd magnitudes (|x| or |y| above 1e8 m, |t| above 1e10 s:
+    data_prep/plausibility.py), non-integer ids, duplicated (scene, t, id) rows. Extra columns are
+    dropped. (The speed rules of data_prep/plausibility.py are the readers' job: read_tracks_csv and
+    every converter apply them to what they read.)
     """
     missing = [c for c in RAW_COLUMNS if c not in df.columns]
     if missing:
@@ -112,6 +122,14 @@ def validate_tracks(df: pd.DataFrame, source: str) -> pd.DataFrame:
             raise TrackFileError(
                 f"{source}: {int(bad.sum())} non-finite or non-numeric values in column '{col}' "
                 f"(first at data row {row + 1}: {str(df[col].iloc[row])!r})"
+            )
+        limit, unit = LIMITS[col]
+        bad = np.abs(values) > limit
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise TrackFileError(
+                f"{source}: {int(bad.sum())} values beyond ±{limit:g} {unit} in column '{col}' "
+                f"(first at data row {row + 1}: {str(df[col].iloc[row])!r}): {WHY[col]}"
             )
         out[col] = values
     ids, bad = integer_ids(df["id"])
@@ -132,7 +150,15 @@ def validate_tracks(df: pd.DataFrame, source: str) -> pd.DataFrame:
 
 
 def read_tracks_csv(path: str | Path) -> pd.DataFrame:
-    """Read and validate a raw-track CSV (header row with at least scene,t,id,x,y)."""
+    """Read and validate a raw-track CSV (header row with at least scene,t,id,x,y).
+
+    Besides validate_tracks' rules: a row with fewer fields than the header (a file cut inside its
+    last line, say) is refused naming its line, and the rules of data_prep/plausibility.py apply --
+    absurd magnitudes, people impossibly fast or slow for metres and seconds, and a file without a
+    final newline whose last field is shorter than that column in every other row (cut short).
+    """
+    from data_prep import plausibility
+
     path = Path(path)
     if not path.is_file():
         raise TrackFileError(f"{path}: file not found")
@@ -142,7 +168,86 @@ def read_tracks_csv(path: str | Path) -> pd.DataFrame:
         raise TrackFileError(f"{path}: empty file (no header, no rows)") from None
     except (pd.errors.ParserError, UnicodeDecodeError) as e:
         raise TrackFileError(f"{path}: not a readable CSV ({str(e).splitlines()[0]})") from None
-    return validate_tracks(df, str(path))
+    needed = [c for c in RAW_COLUMNS if c in df.columns]
+    if len(df) and df[needed].isna().to_numpy().any():
+        _refuse_short_rows(path, len(df.columns))
+    if len(df) > 1 and not plausibility.ends_with_newline(path):
+        _check_final_field(path)
+    numeric = {c: pd.to_numeric(df[c], errors="coerce").to_numpy(np.float64) for c in ("t", "x", "y") if c in df}
+    plausibility.check_magnitudes(lambda row: f"{path}:{_line_of(path, row)}", numeric)
+    out = validate_tracks(df, str(path))
+    plausibility.check_speeds(out, str(path), "the raw-track table is in metres and seconds")
+    return out
+
+
+def _csv_rows(path: Path):
+    """(line number, fields) of every non-blank row of a CSV, the header included (csv module rules)."""
+    import csv
+
+    with open(path, encoding="utf-8-sig", newline="") as f:
+        reader = csv.reader(f)
+        start = 1
+        for fields in reader:
+            if fields and any(v.strip() for v in fields):
+                yield start, fields
+            start = reader.line_num + 1
+
+
+def _line_of(path: Path, row: int) -> int:
+    """The file line of data row `row` (0-based; blank lines skipped, as pandas does)."""
+    rows = _csv_rows(path)
+    next(rows, None)  # the header
+    for i, (lineno, _) in enumerate(rows):
+        if i == row:
+            return lineno
+    return row + 2
+
+
+def _refuse_short_rows(path: Path, n_header: int) -> None:
+    """TrackFileError naming the first data row with fewer fields than the header, if there is one."""
+    from data_prep.plausibility import CUT_HINT, ends_with_newline
+
+    rows = _csv_rows(path)
+    next(rows, None)  # the header
+    last = None
+    for lineno, fields in rows:
+        if len(fields) < n_header:
+            last = (lineno, len(fields))
+            break
+    if last is None:
+        return
+    lineno, n = last
+    cut = CUT_HINT if not ends_with_newline(path) and next(rows, None) is None else ""
+    raise TrackFileError(f"{path}:{lineno}: expected {n_header} fields like the header, found {n}{cut}")
+
+
+def _check_final_field(path: Path) -> None:
+    """The final-field rule of data_prep/plausibility.py on a CSV that does not end with a newline: its last
+    line's last field against the first FINAL_FIELD_SAMPLE rows (the file is not parsed whole)."""
+    import csv
+
+    from data_prep.plausibility import FINAL_FIELD_SAMPLE, check_final_field
+
+    newlines = 0
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            newlines += block.count(b"\n")
+        size = f.tell()
+        f.seek(max(0, size - 65536))
+        tail = f.read().decode("utf-8", errors="replace").splitlines()
+    if not tail or not tail[-1].strip():
+        return
+    last_line = newlines + 1
+    last = next(csv.reader([tail[-1]]))
+    col = len(last) - 1
+    others = []
+    for i, (lineno, fields) in enumerate(_csv_rows(path)):
+        if lineno >= last_line or len(others) >= FINAL_FIELD_SAMPLE:
+            break
+        if i > 0 and len(fields) > col:  # i == 0: the header
+            others.append(fields[col])
+    if others:
+        check_final_field(f"{path}:{last_line}", last[col], others)
 
 
 def read_text(path: Path) -> str:

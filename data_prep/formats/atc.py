@@ -33,8 +33,14 @@ Rules:
 Refused, with TrackFileError "<file>[:<line>]: <problem>": a row without exactly 8 fields,
 a non-numeric or non-finite value (a header row included), a person_id that is not an integer,
 an empty file; "coordinates look like metres; ATC is in millimetres" when every |x| and |y| of
-the first 10,000 rows is below 100; with --rate-hz also a row earlier than the one before it
-and a person with two rows at the same time but different positions.
+the first 10,000 rows is below 100; an absurd value (|x|, |y| above 1e11 mm, time - first time
+above 1e10 s, |angle_of_motion| above 1e6 rad); people impossibly fast or slow for millimetres and
+seconds over the first 1,000,000 rows of the table (data_prep/plausibility.py: "median walking
+speed ...: positions look like micrometres, not millimetres", "... positions look like metres, not
+millimetres"); a last line cut short (too few fields, "(the last line has no newline: file cut
+short?)", or a last value with fewer decimal places than every one of the first 10,000 rows in
+that column); with --rate-hz also a row earlier than the one before it and a person with two rows
+at the same time but different positions.
 """
 from __future__ import annotations
 
@@ -46,6 +52,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from data_prep import plausibility
+from data_prep.plausibility import CUT_HINT, FINAL_FIELD_SAMPLE, check_final_field, ends_with_newline
 from data_prep.tracks import TrackFileError
 
 NAME = "atc"
@@ -97,12 +105,15 @@ def _field_problem(text: str) -> str | None:
 
 def _bad_line_error(path: Path, first: int, fallback: str, count: int) -> TrackFileError:
     """Find the first malformed line among `count` lines from `first` on and describe it."""
-    for lineno, text in itertools.islice(_raw_lines(path, first), count):
+    lines = _raw_lines(path, first)
+    for lineno, text in itertools.islice(lines, count):
         if not text.strip():
             continue
         problem = _field_problem(text)
         if problem is not None:
             hint = " (ATC files have no header row)" if lineno == 1 and "not a number" in problem else ""
+            if len(text.split(",")) < len(COLUMNS) and not ends_with_newline(path) and next(lines, None) is None:
+                hint = CUT_HINT
             return TrackFileError(f"{path}:{lineno}: {problem}{hint}")
     return TrackFileError(f"{path}:{first}: {fallback}")
 
@@ -290,7 +301,9 @@ def read_file(path, rate_hz: float | None = None, max_gap_s: float = DEFAULT_MAX
     parts: dict[str, list] = {"t": [], "id": [], "x": [], "y": [], "heading": []}
     t0 = None
     units_rows, units_max = 0, 0.0
+    last_line = 0
     for lines, block in _blocks(path, int(chunksize)):
+        last_line = int(lines[-1])
         pid = block[:, 1]
         bad = np.flatnonzero((pid != np.round(pid)) | (np.abs(pid) >= _MAX_EXACT_ID))
         if bad.size:
@@ -306,6 +319,9 @@ def read_file(path, rate_hz: float | None = None, max_gap_s: float = DEFAULT_MAX
             t0 = float(block[0, 0])
         cols = {"t": block[:, 0] - t0, "id": pid.astype(np.int64), "x": block[:, 2] / 1000.0,
                 "y": block[:, 3] / 1000.0, "heading": block[:, 6].copy()}
+        plausibility.check_magnitudes(lambda i, lines=lines: f"{path}:{int(lines[i])}", {
+            "t": (cols["t"], "time - first time"), "x": (cols["x"], "x / 1000"), "y": (cols["y"], "y / 1000"),
+            "heading": (cols["heading"], "angle_of_motion")})
         if resampler is not None:
             resampler.add({"line": lines, **cols})
         else:
@@ -315,13 +331,38 @@ def read_file(path, rate_hz: float | None = None, max_gap_s: float = DEFAULT_MAX
         raise TrackFileError(f"{path}: empty file (no data rows)")
     if units_rows < UNITS_CHECK_ROWS:
         _check_units(path, units_rows, units_max)
+    if not ends_with_newline(path):
+        _check_final_field(path, last_line)
     if resampler is not None:
-        return resampler.finish()
-    data = {"scene": scene}
-    for k in ("t", "id", "x", "y", "heading"):
-        data[k] = np.concatenate(parts[k]) if len(parts[k]) > 1 else parts[k][0]
-        parts[k] = None  # free the chunk arrays column by column
-    return pd.DataFrame(data, copy=False)
+        out = resampler.finish()
+    else:
+        data = {"scene": scene}
+        for k in ("t", "id", "x", "y", "heading"):
+            data[k] = np.concatenate(parts[k]) if len(parts[k]) > 1 else parts[k][0]
+            parts[k] = None  # free the chunk arrays column by column
+        out = pd.DataFrame(data, copy=False)
+    plausibility.check_speeds(out, str(path), "ATC is in millimetres and seconds", max_rows=plausibility.MAX_SPEED_ROWS,
+                              unit="mm")
+    return out
+
+
+def _check_final_field(path: Path, last_line: int) -> None:
+    """The final-field rule of data_prep/plausibility.py: the last line's last field against the first rows'
+    (the file is not read whole: its first FINAL_FIELD_SAMPLE lines and its tail)."""
+    with open(path, "rb") as f:
+        size = f.seek(0, 2)
+        f.seek(max(0, size - 4096))
+        tail = f.read().decode("utf-8", errors="replace").splitlines()
+    if not tail or not tail[-1].strip():
+        return
+    others = []
+    for lineno, text in _raw_lines(path, 1):
+        if lineno >= last_line or len(others) >= FINAL_FIELD_SAMPLE:
+            break
+        if text.strip():
+            others.append(text.split(",")[-1])
+    if others:
+        check_final_field(f"{path}:{last_line}", tail[-1].split(",")[-1], others)
 
 
 def _check_units(path: Path, rows: int, max_abs_mm: float) -> None:

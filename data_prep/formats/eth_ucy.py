@@ -11,9 +11,15 @@ PATH is either one such .txt file or the leave-one-out root ``<root>/<fold>/{tra
 holds .txt files itself is read whole. Every file is one scene named after its stem
 (``biwi_eth``, ``students001_train``, ...).
 
-Refused, with TrackFileError "<file>:<line>: <problem>": a row without exactly 4 columns, a
-non-numeric or non-finite value, a frame or id that is not an integer, a (frame, id) pair that
-occurs twice; "<file>: empty file" when there is no data row. Blank lines are ignored.
+Refused, with TrackFileError "<file>:<line>: <problem>": a row without exactly 4 columns (for the
+last line of a file without a final newline: "... (the last line has no newline: file cut
+short?)"), a non-numeric or non-finite value, an absurd one (|x|, |y| above 1e8 m, frame / fps
+above 1e10 s, e.g. 1e300), a frame or id that is not an integer, a (frame, id) pair that occurs
+twice, a last y value cut short in a file without a final newline (fewer decimal places than every
+other row's); "<file>: empty file" when there is no data row; "<file>: median walking speed ...
+m/s: positions look like millimetres, not metres" and "<file>: people move at most ... m/s ...:
+positions look like kilometres, not metres" for people impossibly fast or slow
+(data_prep/plausibility.py). Blank lines are ignored.
 """
 from __future__ import annotations
 
@@ -23,6 +29,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from data_prep import plausibility
+from data_prep.plausibility import CUT_HINT, FINAL_FIELD_SAMPLE, check_final_field, check_value
 from data_prep.tracks import TrackFileError, exact_int
 
 NAME = "eth_ucy"
@@ -77,15 +85,18 @@ def read_file(path, fps: float = DEFAULT_FPS) -> pd.DataFrame:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError as e:
         raise TrackFileError(f"{path}: not a text file ({e.reason} at byte {e.start})") from None
-    frames, ids, xs, ys = [], [], [], []
+    frames, ids, xs, ys, lines, last_fields = [], [], [], [], [], []
     first_line = {}
-    for lineno, line in enumerate(text.splitlines(), start=1):
+    all_lines = text.splitlines()
+    cut = not text.endswith(("\n", "\r"))  # the last line has no newline
+    for lineno, line in enumerate(all_lines, start=1):
         fields = line.split()
         if not fields:
             continue
         where = f"{path}:{lineno}"
         if len(fields) != 4:
-            raise TrackFileError(f"{where}: expected 4 columns (frame ped_id x y), found {len(fields)}")
+            hint = CUT_HINT if cut and lineno == len(all_lines) and len(fields) < 4 else ""
+            raise TrackFileError(f"{where}: expected 4 columns (frame ped_id x y), found {len(fields)}{hint}")
         values = []
         for name, field in zip(COLUMNS, fields):
             try:
@@ -104,19 +115,30 @@ def read_file(path, fps: float = DEFAULT_FPS) -> pd.DataFrame:
         if key in first_line:
             raise TrackFileError(f"{where}: duplicated (frame {frame}, ped_id {ped}), first at line {first_line[key]}")
         first_line[key] = lineno
+        check_value(values[2], "x", where)
+        check_value(values[3], "y", where)
         frames.append(frame)
         ids.append(ped)
         xs.append(values[2])
         ys.append(values[3])
+        lines.append(lineno)
+        if len(last_fields) < FINAL_FIELD_SAMPLE:
+            last_fields.append(fields[3])
     if not frames:
         raise TrackFileError(f"{path}: empty file (no data rows)")
-    return pd.DataFrame({
+    if cut and lines[-1] == len(all_lines) and len(lines) > 1:
+        others = last_fields if len(lines) > len(last_fields) else last_fields[:-1]  # not the last line itself
+        check_final_field(f"{path}:{lines[-1]}", all_lines[-1].split()[3], others)
+    out = pd.DataFrame({
         "scene": path.stem,
         "t": np.asarray(frames, np.float64) / fps,
         "id": np.asarray(ids, np.int64),
         "x": np.asarray(xs, np.float64),
         "y": np.asarray(ys, np.float64),
     })
+    plausibility.check_magnitudes(lambda i: f"{path}:{lines[i]}", {"t": (out["t"].to_numpy(), "frame / fps")})
+    plausibility.check_speeds(out, str(path), f"ETH/UCY files are in metres, t = frame / {fps:g} s (--fps)")
+    return out
 
 
 def read(path, fold: str | None = None, split: str = "test", fps: float = DEFAULT_FPS, **_) -> pd.DataFrame:

@@ -18,7 +18,15 @@ whose number of columns differs from the header's (or, without a header, from th
 column; a non-numeric value (empty fields included) or a non-finite one in t, x, y or heading; an id
 that is not an integer ("unknown id format"); coordinates that cannot be metres (|x| or |y| above
 1000 m after the unit conversion: "coordinates up to 45210 look like millimetres", unless
---allow-large-coordinates, e.g. for UTM coordinates).
+--allow-large-coordinates, e.g. for UTM coordinates); and the plausibility rules of
+data_prep/plausibility.py, whatever the options: absurd values (|x|, |y| above 1e8 m, |t| above
+1e10 s, |heading| above 1e6 rad, e.g. 1e300: "<file>:<line>: x value 1e+300 is beyond ..."), people
+impossibly fast or slow for the given --unit and --time-unit ("median walking speed 1000 m/s ...:
+positions look like millimetres, not metres"; --unit mm on a metre file: "... positions look like
+metres, not millimetres"), and a last line cut short: too few columns ("... found 3 (the last line
+has no newline: file cut short?)"), or, in a file without a final newline, a last value with fewer
+decimal places than that column has in every other row. A last value cut inside a column written
+with varying precision cannot be detected and is read as written.
 
 The helpers below (read_text_table, float_column, id_column, check_metres) are shared by the other
 text converters (thor, magni), so all of them word their errors the same way.
@@ -34,6 +42,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from data_prep import plausibility
+from data_prep.plausibility import CUT_HINT, FINAL_FIELD_SAMPLE, check_final_field
 from data_prep.tracks import TrackFileError, id_rule, integer_ids, read_text
 
 NAME = "generic"
@@ -120,12 +130,15 @@ def read_text_table(path, delimiter: str | None = "auto", header: bool = True, n
     else:
         ref = ""
     bad = np.flatnonzero(counts != n_columns)
+    newline = text.endswith(("\n", "\r"))
     if bad.size:
         row = int(bad[0])
         more = f"; {bad.size} such lines" if bad.size > 1 else ""
         ref_txt = f" like {ref} line {keep[0] + 1}" if ref and row > 0 else ""
         extra = f" {describe}" if describe else ""
-        raise TrackFileError(f"{path}:{keep[row] + 1}: expected {n_columns} columns{extra}{ref_txt}, found {counts[row]}{more}")
+        cut = CUT_HINT if not newline and keep[row] == len(lines) - 1 and counts[row] < n_columns else ""
+        raise TrackFileError(f"{path}:{keep[row] + 1}: expected {n_columns} columns{extra}{ref_txt}, found "
+                             f"{counts[row]}{more}{cut}")
     names = None
     if header:
         first = body[0]
@@ -142,6 +155,9 @@ def read_text_table(path, delimiter: str | None = "auto", header: bool = True, n
                        names=list(range(n_columns)))
     if len(data) != len(body):  # cannot happen after the count check; guard against silent loss
         raise TrackFileError(f"{path}: read {len(data)} rows from {len(body)} data lines")
+    if not newline and keep[-1] == len(lines) - 1 and len(data) > 1:  # a value cut at the end of the file?
+        last = data[n_columns - 1]
+        check_final_field(f"{path}:{keep[-1] + 1}", last.iloc[-1], last.iloc[:-1].iloc[:FINAL_FIELD_SAMPLE].tolist())
     return TextTable(path, names, data, np.asarray(keep, np.int64) + 1, delim)
 
 
@@ -279,6 +295,11 @@ def read(path, columns: str = "t=t,id=id,x=x,y=y", no_header: bool = False, deli
     scale = LENGTH_UNITS[unit]
     x = float_column(table, mapping["x"], str(mapping["x"])) * scale
     y = float_column(table, mapping["y"], str(mapping["y"])) * scale
+    columns = {"t": (t, str(mapping["t"])), "x": (x, str(mapping["x"])), "y": (y, str(mapping["y"]))}
+    heading = float_column(table, mapping["heading"], str(mapping["heading"])) if "heading" in mapping else None
+    if heading is not None:
+        columns["heading"] = (heading, str(mapping["heading"]))
+    plausibility.check_magnitudes(table.where, columns)
     if not allow_large_coordinates:
         hint = (f"--unit {unit} gives metres above {MAX_METRES:g}; pass the right --unit "
                 f"(or --allow-large-coordinates for e.g. UTM)")
@@ -299,7 +320,9 @@ def read(path, columns: str = "t=t,id=id,x=x,y=y", no_header: bool = False, deli
     else:
         scenes = scene if scene is not None else path.stem
     out = pd.DataFrame({"scene": scenes, "t": t, "id": ids, "x": x, "y": y})
-    if "heading" in mapping:
-        out["heading"] = float_column(table, mapping["heading"], str(mapping["heading"]))
+    if heading is not None:
+        out["heading"] = heading
     out["scene"] = out["scene"].astype(str)
+    plausibility.check_speeds(out, str(path), f"pass the right --unit (now {unit}) and --time-unit (now {time_unit}"
+                              + (f", --frame-rate {frame_rate:g}" if time_unit == "frame" else "") + ")", unit=unit)
     return out

@@ -23,7 +23,9 @@ Rules:
 Refused, with TrackFileError "<file>: <problem>": truncated or invalid JSON (with line and column),
 no top-level "labels" object, a frame key without a frame number, a frame whose labels are not a
 list, a label_id that is not ``pedestrian:<int>``, a missing box or a box without cx, cy or rot_z,
-a non-numeric or non-finite box value, the same id twice in one frame, a file with no labels at all.
+a non-numeric or non-finite box value, an absurd one (|cx|, |cy| above 1e8 m, |rot_z| above 1e6
+rad, a frame number beyond 1e10 s), the same id twice in one frame, a file with no labels at all,
+and people impossibly fast or slow for metres and --label-rate (data_prep/plausibility.py).
 """
 from __future__ import annotations
 
@@ -35,6 +37,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from data_prep import plausibility
+from data_prep.plausibility import MAX_ABS_TIME_S, check_value
 from data_prep.tracks import TrackFileError, exact_int
 
 NAME = "jrdb"
@@ -54,7 +58,11 @@ def add_arguments(parser) -> None:
 def _number(value, what: str, where: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise TrackFileError(f"{where}: box field '{what}' is not a number: {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # a JSON integer with hundreds of digits
+        raise TrackFileError(f"{where}: box field '{what}' is not finite: {str(value)[:12]}... "
+                             f"({len(str(value))} digits)") from None
     if not math.isfinite(v):
         raise TrackFileError(f"{where}: box field '{what}' is not finite: {value!r}")
     return v
@@ -87,7 +95,11 @@ def read_file(path, label_rate: float = DEFAULT_LABEL_RATE) -> pd.DataFrame:
         m = _FRAME_KEY.match(str(key))
         if m is None:
             raise TrackFileError(f"{path}: frame key {key!r} has no frame number (expected e.g. '000012.pcd')")
-        frames_of.append((int(m.group(1)), key))
+        frame = int(m.group(1))
+        if frame > MAX_ABS_TIME_S * label_rate:  # compared as int: a huge number never goes through float
+            raise TrackFileError(f"{path}: frame key {key!r}: frame {frame} / {label_rate:g} Hz is beyond "
+                                 f"{MAX_ABS_TIME_S:g} s: not a frame number")
+        frames_of.append((frame, key))
     frames_of.sort()
     seen_frames: dict[int, str] = {}
     frames, ids, xs, ys, headings = [], [], [], [], []
@@ -122,12 +134,12 @@ def read_file(path, label_rate: float = DEFAULT_LABEL_RATE) -> pd.DataFrame:
                 raise TrackFileError(f"{where}: box lacks {', '.join(repr(f) for f in missing)}")
             frames.append(frame)
             ids.append(pid)
-            xs.append(_number(box["cx"], "cx", where))
-            ys.append(_number(box["cy"], "cy", where))
-            headings.append(_number(box["rot_z"], "rot_z", where))
+            xs.append(check_value(_number(box["cx"], "cx", where), "x", where, "box field 'cx'"))
+            ys.append(check_value(_number(box["cy"], "cy", where), "y", where, "box field 'cy'"))
+            headings.append(check_value(_number(box["rot_z"], "rot_z", where), "heading", where, "box field 'rot_z'"))
     if not frames:
         raise TrackFileError(f"{path}: no labels (the file has {len(labels)} frames, none with a pedestrian)")
-    return pd.DataFrame({
+    out = pd.DataFrame({
         "scene": path.stem,
         "t": np.asarray(frames, np.float64) / label_rate,
         "id": np.asarray(ids, np.int64),
@@ -135,6 +147,8 @@ def read_file(path, label_rate: float = DEFAULT_LABEL_RATE) -> pd.DataFrame:
         "y": np.asarray(ys, np.float64),
         "heading": np.asarray(headings, np.float64),
     })
+    plausibility.check_speeds(out, str(path), f"JRDB boxes are in metres, t = frame / {label_rate:g} Hz (--label-rate)")
+    return out
 
 
 def read(path, label_rate: float = DEFAULT_LABEL_RATE, **_) -> pd.DataFrame:

@@ -31,8 +31,9 @@ Refused with TrackFileError "<file>[:<line>]: <problem>": a missing or empty fil
 one of the needed columns, a line whose number of columns differs from the header's, a non-numeric
 or non-finite Time, x or y, a tracklet_id that is not an integer or an ag_id without a number
 ("unknown id format"), a tracklet whose rows are not contiguous, belong to two agents or go back in
-time, and coordinates above 1000 in magnitude ("... look like millimetres; this format is in
-metres").
+time, coordinates above 1000 in magnitude ("... look like millimetres; this format is in
+metres"), and the rules of data_prep/plausibility.py: absurd values (1e300), people impossibly
+fast or slow for metres and seconds, a last line cut short.
 """
 from __future__ import annotations
 
@@ -42,6 +43,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from data_prep import plausibility
 from data_prep.formats.generic import check_metres, float_column, id_column, read_text_table
 from data_prep.tracks import TrackFileError
 
@@ -133,10 +135,13 @@ def read(path, ids: str = "tracklet", **_) -> pd.DataFrame:
     t = float_column(table, col["Time"], "Time")
     x = float_column(table, col["x"], "x")
     y = float_column(table, col["y"], "y")
+    plausibility.check_magnitudes(table.where, {"t": (t, "Time"), "x": x, "y": y})
     check_metres(table.where, x, y)
     tracklet = id_column(table, col["tracklet_id"], "tracklet_id")
     agent = _agent_numbers(table, col["ag_id"])
     run = infer_runs(tracklet, agent, t, table.where)
     n_digits = max(2, len(str(int(run.max()) + 1)))
     scene = np.array([f"{path.stem}_run{r + 1:0{n_digits}d}" for r in range(int(run.max()) + 1)], dtype=object)[run]
-    return pd.DataFrame({"scene": scene, "t": t, "id": tracklet if ids == "tracklet" else agent, "x": x, "y": y})
+    out = pd.DataFrame({"scene": scene, "t": t, "id": tracklet if ids == "tracklet" else agent, "x": x, "y": y})
+    plausibility.check_speeds(out, str(path), "THÖR-MAGNI is in metres and seconds")
+    return out

@@ -28,8 +28,10 @@ Refused, with TrackFileError "<file>: <problem>": not an MCAP file (a ROS 1 .bag
 such); "truncated or corrupt MCAP (<why>)" for a file cut short (no closing magic) or with
 unreadable records; "no topic '/x'; topics in the file: /a, /b"; a topic of another message type
 or encoding; a schema that cannot be parsed; "message N on /topic: <why>" for a message that does
-not decode or holds a non-finite position or a track_id beyond int64; the same track_id twice at
-one header.stamp; a topic with no messages or no tracked persons at all.
+not decode or holds a non-finite or absurd position (|x| or |y| above 1e8 m) or a track_id beyond
+int64; the same track_id twice at one header.stamp; a topic with no messages or no tracked persons
+at all; "<file>: topic /t: median walking speed ... m/s ...: positions look like millimetres, not
+metres" and the other speed rules of data_prep/plausibility.py (positions that are not metres).
 """
 from __future__ import annotations
 
@@ -44,6 +46,8 @@ from mcap.stream_reader import StreamReader
 from mcap_ros1.decoder import DecoderFactory as Ros1DecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
+from data_prep import plausibility
+from data_prep.plausibility import check_value
 from data_prep.tracks import TrackFileError
 
 NAME = "mcap"
@@ -196,6 +200,8 @@ def read_file(path, topic: str = DEFAULT_TOPIC, skip_occluded: bool = False) -> 
                     x, y = float(pos.x), float(pos.y)
                     if not (math.isfinite(x) and math.isfinite(y)):
                         raise TrackFileError(f"{where}: track_id {tid} has a non-finite position ({x}, {y})")
+                    check_value(x, "x", f"{where}: track_id {tid}", "position x")
+                    check_value(y, "y", f"{where}: track_id {tid}", "position y")
                     qx, qy, qz, qw = float(q.x), float(q.y), float(q.z), float(q.w)
                     stamps.append(stamp)
                     msg_no.append(n_messages)
@@ -229,6 +235,7 @@ def read_file(path, topic: str = DEFAULT_TOPIC, skip_occluded: bool = False) -> 
         raise TrackFileError(f"{path}: track_id {df['id'].iat[first]} appears twice at header.stamp "
                              f"{stamp_arr[first] // 1_000_000_000}.{stamp_arr[first] % 1_000_000_000:09d} "
                              f"({where} on {topic})")
+    plausibility.check_speeds(df, f"{path}: topic {topic}", "the tracker's positions must be metres (ROS REP 103)")
     return df
 
 

@@ -17,8 +17,11 @@ are refused.
 
 Refused with TrackFileError "<file>[:<line>]: <problem>": a missing or empty file, a line without
 exactly 6 columns ("expected 6 columns (...), found 5"), a non-numeric or non-finite time, x, y or
-motion_angle, a person_id that is not an integer ("unknown id format"), and coordinates above
-1000 in magnitude ("... look like millimetres; this format is in metres").
+motion_angle, a person_id that is not an integer ("unknown id format"), coordinates above
+1000 in magnitude ("... look like millimetres; this format is in metres"), and the rules of
+data_prep/plausibility.py: absurd values (1e300), people impossibly fast or slow for metres and
+seconds, a last line cut short. The THÖR CSVs end without a newline; their last value is read as
+written (their precision varies, so a value cut short there cannot be detected).
 """
 from __future__ import annotations
 
@@ -26,6 +29,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from data_prep import plausibility
 from data_prep.formats.generic import check_metres, float_column, id_column, read_text_table
 from data_prep.tracks import TrackFileError
 
@@ -49,10 +53,15 @@ def read_file(path, no_heading: bool = False) -> pd.DataFrame:
     ids = id_column(table, 1, "person_id")
     x = float_column(table, 2, "x")
     y = float_column(table, 3, "y")
+    columns = {"t": (t, "time"), "x": x, "y": y}
+    if not no_heading:
+        columns["heading"] = (float_column(table, 5, "motion_angle"), "motion_angle")
+    plausibility.check_magnitudes(table.where, columns)
     check_metres(table.where, x, y)
     out = pd.DataFrame({"scene": path.stem, "t": t, "id": ids, "x": x, "y": y})
     if not no_heading:
-        out["heading"] = float_column(table, 5, "motion_angle")
+        out["heading"] = columns["heading"][0]
+    plausibility.check_speeds(out, str(path), "THÖR is in metres and seconds")
     return out
 
 

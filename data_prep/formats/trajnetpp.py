@@ -31,8 +31,10 @@ Refused with TrackFileError "<file>:<line>: <problem>": invalid or truncated JSO
 not a {"scene": {...}} or {"track": {...}} object, a missing key, a non-numeric or non-finite f, x,
 y (or s, e, fps), a pedestrian id that is not an integer ("unknown id format"), a track row of a
 prediction file (with prediction_number), coordinates above 1000 in magnitude ("... look like
-millimetres; this format is in metres"); "<file>: ..." for an empty file, a file without track rows,
-scene lines that disagree on fps, and a frame step that cannot be inferred.
+millimetres; this format is in metres"), an absurd t or coordinate (data_prep/plausibility.py); "<file>:
+..." for an empty file, a file without track rows, scene lines that disagree on fps, a frame step
+that cannot be inferred, and people impossibly fast or slow for metres and the frame rate
+(data_prep/plausibility.py: "median walking speed 1000 m/s ...: positions look like millimetres").
 """
 from __future__ import annotations
 
@@ -43,8 +45,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from data_prep import plausibility
 from data_prep.formats.generic import check_metres
-from data_prep.tracks import TrackFileError, id_rule, exact_int, read_text
+from data_prep.tracks import TrackFileError, exact_int, id_rule, read_text
 
 NAME = "trajnetpp"
 HELP = "TrajNet++ ndjson ({'scene': ...} / {'track': {f, p, x, y}} lines); t = f / (fps x frame step)"
@@ -66,8 +69,13 @@ def _number(obj: dict, key: str, where: str, what: str) -> float:
     v = obj[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise TrackFileError(f"{where}: non-numeric value {v!r} for {what} '{key}'")
-    if not math.isfinite(v):
-        raise TrackFileError(f"{where}: non-finite value {v!r} for {what} '{key}'")
+    try:
+        finite = math.isfinite(v)
+    except OverflowError:  # a JSON integer with hundreds of digits
+        finite = False
+    if not finite:
+        shown = v if isinstance(v, float) else f"{str(v)[:12]}... ({len(str(v))} digits)"
+        raise TrackFileError(f"{where}: non-finite value {shown} for {what} '{key}'")
     return float(v)
 
 
@@ -173,5 +181,10 @@ def read(path, fps: float = DEFAULT_FPS, frame_rate: float | None = None, **_) -
         rate = row_fps * step
     line = rows["line"].to_numpy()
     x, y = rows["x"].to_numpy(), rows["y"].to_numpy()
+    t = rows["f"].to_numpy() / rate
+    plausibility.check_magnitudes(lambda i: f"{path}:{line[i]}", {"t": (t, "t = f / frame rate"), "x": x, "y": y})
     check_metres(lambda i: f"{path}:{line[i]}", x, y)
-    return pd.DataFrame({"scene": path.stem, "t": rows["f"].to_numpy() / rate, "id": rows["p"].to_numpy(), "x": x, "y": y})
+    out = pd.DataFrame({"scene": path.stem, "t": t, "id": rows["p"].to_numpy(), "x": x, "y": y})
+    plausibility.check_speeds(out, str(path), f"TrajNet++ is in metres; t = f / {rate:g} (pass --frame-rate if "
+                              f"that rate is wrong)")
+    return out
