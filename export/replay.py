@@ -19,7 +19,13 @@ Noetic messages; ROS 2 (profile ros2, ``ros2msg``/``cdr``) with fully qualified 
 pkg/msg/Type, std_msgs/Header with builtin_interfaces/Time, and the Humble visualization_msgs/Marker.
 
 Bad input stops with one line "error: <file>: <problem>" (exit 2) and nothing is written: the
-output goes to a temporary file in the output folder, renamed when complete.
+output goes to a temporary file in the output folder, renamed when complete. Before the predictor
+sees a message, check_units reads the tracked persons of the first UNIT_SAMPLE_ROWS rows (1e6, the
+bound data_prep/plausibility.py gives the atc reader) and applies the speed rule of
+data_prep/plausibility.py with mcap_tracks.read_file's message: a recording in millimetres (or
+centimetres, kilometres, or with stamps not in seconds) is refused as "<file>: topic <topic>: median
+walking speed ... m/s ...: positions look like millimetres, not metres, ...", exactly as
+the converter (data_prep/formats/mcap_tracks.py) refuses it (for files within the sample).
 """
 from __future__ import annotations
 
@@ -29,11 +35,15 @@ import os
 import re
 import sys
 import time
+from array import array
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 from mcap.reader import NonSeekingReader, make_reader
 from tqdm import tqdm
 
+from data_prep import plausibility
 from data_prep.formats import mcap_tracks
 from data_prep.tracks import TrackFileError, atomic_write
 from export import online, ros_messages
@@ -50,6 +60,8 @@ TYPES = {
     "markers": "visualization_msgs/MarkerArray",
 }
 SEP = "=" * 80
+UNIT_SAMPLE_ROWS = plausibility.MAX_SPEED_ROWS  # tracked-person rows check_units reads at most
+UNIT_HINT = "the tracker's positions must be metres (ROS REP 103)"  # mcap_tracks.read_file's
 
 # ---------------------------------------------------------------------------------- message definitions
 # One body per type, fully qualified, without comments (neither changes decoding nor the ROS 1 md5).
@@ -222,6 +234,59 @@ class Recording:
         self.close()
 
 
+def _layout_error(path, topic, n, e) -> TrackFileError:
+    return TrackFileError(f"{path}: message {n} on {topic}: unexpected message layout ({type(e).__name__}: {e})")
+
+
+def check_units(rec, skip_occluded=False, max_rows=None, progress=False) -> None:
+    """Refuse a recording whose positions are not metres (or stamps not seconds) before anything is replayed.
+
+    Reads the messages of `rec` (a Recording) in log-time order up to max_rows (default UNIT_SAMPLE_ROWS)
+    tracked-person rows -- those the predictor gets: finite positions, occluded ones unless skip_occluded --
+    and applies data_prep.plausibility.check_speeds to (t, id, x, y) as mcap_tracks.read_file does (t from
+    header.stamp in integer nanoseconds, the same source and hint), so the one-line TrackFileError is
+    read_file's own for a file within the sample. Kept in typed arrays (32 bytes a row: 32 MB at most);
+    a message that does not decode or lacks the fields used is refused as the replay would refuse it. Costs one
+    more decoding of the sample's messages (measured: ROS 1 ~0.13 ms, ROS 2 ~0.8 ms a message of 10 persons,
+    i.e. up to ~80 s for a ROS 2 sample of 1e6 rows); progress shows a bar meanwhile.
+    """
+    max_rows = UNIT_SAMPLE_ROWS if max_rows is None else max_rows
+    path, topic, get = rec.path, rec.topic, ros_messages._get
+    stamps, ids, xs, ys = array("q"), array("Q"), array("d"), array("d")
+    it = rec.messages()
+    bar = tqdm(unit="msg", desc=f"{path.name}: checking units", disable=not progress, leave=False)
+    try:
+        for n, _, _, msg in it:
+            bar.update(1)
+            try:
+                sec, nsec = ros_messages.stamp_to_sec_nanosec(get(get(msg, "header"), "stamp"))
+                ns = sec * 1_000_000_000 + nsec
+                for track, _, x, y in ros_messages._kept_tracks(msg, skip_occluded):
+                    tid = int(get(track, "track_id"))
+                    if 0 <= tid < 2**64 and -2**63 <= ns < 2**63:  # else not a row the sample can hold
+                        stamps.append(ns)
+                        ids.append(tid)
+                        xs.append(x)
+                        ys.append(y)
+            except (AttributeError, KeyError) as e:  # a TrackedPersons without the fields used
+                raise _layout_error(path, topic, n, e) from None
+            if len(ids) >= max_rows:
+                break
+    finally:
+        bar.close()
+        it.close()
+    if len(ids) < 2:
+        return
+    stamp_arr = np.frombuffer(stamps, np.int64)
+    df = pd.DataFrame({
+        "t": (stamp_arr - stamp_arr.min()).astype(np.float64) / 1e9,
+        "id": np.frombuffer(ids, np.uint64).view(np.int64),  # ids beyond int64 wrap: grouping is all that counts
+        "x": np.frombuffer(xs, np.float64),
+        "y": np.frombuffer(ys, np.float64),
+    })
+    plausibility.check_speeds(df, f"{path}: topic {topic}", UNIT_HINT, max_rows=max_rows)
+
+
 # ---------------------------------------------------------------------------------------- the output
 
 class _Ros1Out:
@@ -267,6 +332,7 @@ def replay(model, input_path, out_path, topic=mcap_tracks.DEFAULT_TOPIC, max_gap
     t_start = time.perf_counter()
     with Recording(src, topic) as rec:
         s["encoding"] = "ros1" if rec.encoding == "ros1" else "ros2"
+        check_units(rec, skip_occluded, progress=progress)  # millimetres and the like: refused before anything runs or is written
 
         def write(tmp):
             with open(tmp, "wb") as f:
@@ -277,8 +343,7 @@ def replay(model, input_path, out_path, topic=mcap_tracks.DEFAULT_TOPIC, max_gap
                         try:
                             tick = ros_messages.process_tracked_persons(predictor, msg, jump_back_s, skip_occluded)
                         except (AttributeError, KeyError) as e:  # a TrackedPersons without the fields used
-                            raise TrackFileError(f"{src}: message {n} on {topic}: unexpected message layout "
-                                                 f"({type(e).__name__}: {e})") from None
+                            raise _layout_error(src, topic, n, e) from None
                         s["messages"] += 1
                         bar.update(1)
                         s["resets"] += int(tick.reset)

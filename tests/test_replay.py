@@ -472,7 +472,7 @@ def test_bad_input_is_refused_as_mcap_tracks_does(model_path, tmp_path):
         w.finish()
     assert refused(replay.replay, model_path, bad, out, progress=False).startswith(
         f"{bad}: message 2 on {TOPIC}: cannot decode (")
-    assert list(out.parent.iterdir()) == []  # no output, no temporary file
+    assert not out.parent.exists()  # no output, no temporary file, not even the folder (atomic_write removes it)
     empty = tmp_path / "empty.mcap"
     with open(empty, "wb") as f:
         w = McapWriter(f)
@@ -506,3 +506,84 @@ def test_cli(model_path, tmp_path, capsys):
 
     r = subprocess.run([sys.executable, "-m", "export.replay", "--help"], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0 and "--max-gap-s" in r.stdout
+
+
+# ------------------------------------------------------------------------------ units (issue 15 item 3)
+
+def scaled(msgs, factor):
+    """scenario() messages with every position times factor (1000: the recording in millimetres)."""
+    return [(stamp, log_time, [(tid, occl, x * factor, y * factor, yaw) for tid, occl, x, y, yaw in rows])
+            for stamp, log_time, rows in msgs]
+
+
+@pytest.mark.parametrize("enc,factor,unit", [("ros1", 1000.0, "millimetres"), ("ros2", 1000.0, "millimetres"),
+                                             ("ros1", 100.0, "centimetres"), ("ros2", 1e-3, "kilometres")])
+def test_wrong_units_are_refused_before_anything_runs(model_path, tmp_path, monkeypatch, capsys, enc, factor, unit):
+    rec = WRITERS[enc](tmp_path / "tiago_mm.mcap", scaled(scenario(2.5), factor))
+    out = tmp_path / "out" / "pred.mcap"
+
+    def boom(*a, **k):
+        raise AssertionError("the predictor ran")
+
+    monkeypatch.setattr(replay.ros_messages, "process_tracked_persons", boom)
+    msg = refused(replay.replay, model_path, rec, out, progress=False, **KW)
+    assert msg == refused(mcap_tracks.read_file, rec)  # data_prep's own line, word for word
+    assert msg.startswith(f"{rec}: topic {TOPIC}: ") and f"positions look like {unit}, not metres" in msg
+    assert msg.endswith("the tracker's positions must be metres (ROS REP 103)")
+    assert not out.parent.exists()
+    assert replay.main(["--model", str(model_path), "--input", str(rec), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err == f"error: {msg}\n" and not out.parent.exists()
+
+
+def test_unit_check_follows_skip_occluded_and_its_sample(model_path, tmp_path, monkeypatch):
+    """The sample is the rows the predictor gets (occluded ones left out with skip_occluded) and at most
+    UNIT_SAMPLE_ROWS of them: millimetres after the sample are not looked at, as the atc reader does."""
+    msgs = scenario(2.5)
+    # everyone but person 1 occluded and in millimetres: refused as read_file refuses it, unless skip_occluded
+    # leaves those rows out (of the predictor's input, of read_file's table and of the sample alike)
+    occl = [(st, lt, [(tid, True, x * 1000, y * 1000, yaw) if tid != 1 else (tid, False, x, y, yaw)
+                      for tid, _, x, y, yaw in rows]) for st, lt, rows in msgs]
+    rec = write_ros1(tmp_path / "occl.mcap", occl)
+    out = tmp_path / "occl_out.mcap"
+    assert refused(replay.replay, model_path, rec, out, progress=False, **KW) == refused(mcap_tracks.read_file, rec)
+    assert not out.exists()
+    mcap_tracks.read_file(rec, skip_occluded=True)
+    assert replay.replay(model_path, rec, out, progress=False, skip_occluded=True, **KW)["messages"] == len(msgs)
+    # metres for the first 10 messages, millimetres after: refused with the default sample, accepted when the
+    # sample ends before the millimetres
+    mixed = msgs[:10] + scaled(msgs[10:], 1000.0)
+    rec = write_ros2(tmp_path / "mixed.mcap", mixed)
+    out = tmp_path / "mixed_out.mcap"
+    assert "positions look like millimetres" in refused(replay.replay, model_path, rec, out, progress=False, **KW)
+    assert not out.exists()
+    rows = sum(len(r) for _, _, r in msgs[:10])
+    monkeypatch.setattr(replay, "UNIT_SAMPLE_ROWS", rows)
+    assert replay.replay(model_path, rec, out, progress=False, **KW)["messages"] == len(msgs)
+
+
+def test_failure_while_writing_leaves_nothing(model_path, tmp_path, monkeypatch):
+    """A message past the unit sample that does not decode stops the replay mid-write: no output, no temporary
+    file, no folder made for it."""
+    good = write_ros1(tmp_path / "good.mcap", scenario(2.5)[:4])
+    with open(good, "rb") as f:
+        reader = make_reader(f)
+        schema = next(iter(reader.get_summary().schemas.values()))
+        first = next(reader.iter_messages())[2].data
+    bad = tmp_path / "garbage.mcap"
+    with open(bad, "wb") as f:
+        w = McapWriter(f)
+        w.start(profile="ros1")
+        cid = w.register_channel(TOPIC, "ros1", w.register_schema(schema.name, schema.encoding, schema.data))
+        w.add_message(cid, log_time=1, publish_time=1, data=first)
+        w.add_message(cid, log_time=2, publish_time=2, data=first[:30])
+        w.finish()
+    monkeypatch.setattr(replay, "UNIT_SAMPLE_ROWS", 1)  # the check reads message 1 only
+    calls = []
+    real = replay.ros_messages.process_tracked_persons
+    monkeypatch.setattr(replay.ros_messages, "process_tracked_persons", lambda *a, **k: calls.append(1) or real(*a, **k))
+    out = tmp_path / "out" / "pred.mcap"
+    assert refused(replay.replay, model_path, bad, out, progress=False).startswith(
+        f"{bad}: message 2 on {TOPIC}: cannot decode (")
+    assert calls == [1]  # message 1 was replayed: the failure came while writing
+    assert not out.parent.exists()
