@@ -9,8 +9,9 @@ prepare_shards(files, out_dir, cfg) writes out_dir/{train,val,test}/ (index.json
    scene is cut in time into three blocks by the same fractions).
 3. windows: a pool of `workers` processes (spawned), one task per file. A worker reads its file
    (tracks.read_tracks_csv: validated as the serial path does), and for each of its scenes in
-   sorted order runs prepare.scene_grid and, per block, prepare.scene_windows -- the serial code;
-   the context features are computed there in batches of frames (export.features.grid_features).
+   sorted order runs prepare.scene_rows and prepare.scene_block_windows -- the serial code: the
+   scene's grid whole or in time chunks of at most prepare.GRID_CELLS cells; the context features
+   are computed there in batches of frames (export.features.grid_features).
    Its windows go to shards of at most `shard_rows` rows, written as they fill.
 4. index: the parent orders the shards, names them shard-00000, ... and writes index.json.
 
@@ -20,10 +21,11 @@ shard never holds the scenes of two files and holds only scenes that are consecu
 within its split, so the shards sorted by their first scene (then by their place in the file)
 give exactly this order, however the scenes are spread over the files.
 
-Memory: the parent holds scene names and shard sizes only. A worker holds one file's tracks, one
-scene's grid and windows, and per split at most `shard_rows` rows plus one scene's windows before
-it writes them. So peak memory is about workers x (one file + one scene + shard_rows rows), not the
-data set.
+Memory: the parent holds scene names, origins and shard sizes only. A worker holds one file's
+tracks, one grid chunk (at most prepare.GRID_CELLS frames x tracks, however long the scene or
+however many its tracks) and one scene's windows, and per split at most `shard_rows` rows plus one
+scene's windows before it writes them. So peak memory is about workers x (one file + one chunk +
+one scene's windows + shard_rows rows), not the data set.
 
 Nothing half-written: everything goes to a temporary directory in out_dir, and each split replaces
 out_dir/<split> only when all files are done (an existing out_dir/<split> must be a sharded split).
@@ -181,22 +183,26 @@ def prepare_file(task: FileTask) -> dict:
         if found != [s[0] for s in task.scenes]:
             raise TrackFileError(f"{path}: scenes {found[:5]}... differ from the scan's; was the file changed?")
         out = {split: _SplitShards(task, split) for split in prep.SPLITS}
-        for (_, df), (_, si, kind, ranks) in zip(tracks.groupby("scene", sort=True), task.scenes):
-            xy, mask, ids, times = prep.scene_grid(df, task.cfg.rate_hz, str(path))
+        origins = {}
+        for (name, df), (_, si, kind, ranks) in zip(tracks.groupby("scene", sort=True), task.scenes):
+            rows = prep.scene_rows(df, task.cfg.rate_hz, str(path), task.cfg.t_obs + task.cfg.t_pred)
+            origins[name] = list(rows.origin)
             split_of = None if task.by_time else next(iter(ranks))
-            for split, lo, hi in _blocks(split_of, task.by_time, xy.shape[0], task.cfg.split):
-                w = prep.scene_windows(xy, mask, ids, times, task.cfg, lo, hi)
+            blocks = _blocks(split_of, task.by_time, rows.n_frames, task.cfg.split)
+            for split, w in prep.scene_block_windows(rows, task.cfg, blocks):  # bounded memory (prepare.GRID_CELLS)
                 n = w["label"].shape[0]
                 w["scene"] = np.full(n, si, np.int32)
                 w["kind"] = np.full(n, kind, np.int32)
                 out[split].add(ranks[split], si, w)
+            del rows
         for s in out.values():
             s.flush()
     except TrackFileError:
         raise
     except Exception as e:  # anything else still names the file
         raise TrackFileError(f"{path}: {type(e).__name__}: {e}") from None
-    return {"shards": {split: s.written for split, s in out.items()}, "peak_rss_kib": peak_rss_kib()}
+    return {"shards": {split: s.written for split, s in out.items()}, "peak_rss_kib": peak_rss_kib(),
+            "origins": origins}
 
 
 def _pool_map(fn, tasks, workers: int, progress: bool, desc: str):
@@ -285,6 +291,7 @@ def prepare_shards(files, out_dir: str | Path, cfg: DataConfig, kinds: dict | No
 
         # 3. windows
         results = _pool_map(prepare_file, tasks, workers, progress, "prepare")
+        origins = {name: o for r in results for name, o in r["origins"].items()}  # every scene's (prepare.scene_origin)
 
         # 4. index
         indexes = {}
@@ -300,7 +307,7 @@ def prepare_shards(files, out_dir: str | Path, cfg: DataConfig, kinds: dict | No
                 os.replace(tmp / split / p["name"], tmp / split / name)
                 entries.append({"name": name, "rows": p["rows"], "scenes": p["scenes"]})
             indexes[split] = shards.write_index(tmp / split, entries,
-                                                prep.split_meta(cfg, source, split, scenes, split_by))
+                                                prep.split_meta(cfg, source, split, scenes, split_by, origins))
         old = tmp / "replaced"
         old.mkdir()
         for split in prep.SPLITS:

@@ -24,6 +24,9 @@ Cleaning, in this order (every refusal is a TrackFileError naming `source`):
    present, is unwrapped along the part (steps taken the short way round, so 3.1 -> -3.1 passes
    through pi, not 0), interpolated, and wrapped back to (-pi, pi]. A part that covers no grid
    point (e.g. a single sample between two grid points) is dropped.
+6. Bounded output: if the grid points of all parts would exceed MAX_UPSAMPLING (1000) per input
+   row plus 1e7, the table is refused before they are allocated, naming the scene and id of the
+   longest part (two samples a stray stamp apart with a max_gap_s as large as that, say).
 
 Ids of split tracks: within a scene, the first surviving part of a track keeps the track's id;
 every further surviving part gets a fresh id max_id + 1, max_id + 2, ... where max_id is the largest
@@ -47,6 +50,8 @@ import pandas as pd
 from data_prep.tracks import RAW_COLUMNS, TrackFileError, id_rule, integer_ids
 
 EDGE_TOL = 1e-9  # grid points this close (in units of k) outside a part's span count as inside
+MAX_UPSAMPLING = 1000  # resampling refuses to make more than this many rows per input row (+ the floor below)
+MAX_UPSAMPLING_FLOOR = 10_000_000
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -143,6 +148,13 @@ def resample(tracks: pd.DataFrame, rate_hz: float, max_gap_s: float, source: str
     n_k = np.maximum(k_hi - k_lo + 1, 0)
     alive = n_k > 0
     total = int(n_k.sum())
+    if total > MAX_UPSAMPLING * t.size + MAX_UPSAMPLING_FLOOR:  # before anything of that size is allocated
+        j = int(np.argmax(n_k))
+        raise TrackFileError(
+            f"{source}: resampling to {rate_hz:g} Hz would make {total:,} rows out of {t.size:,}: scene "
+            f"{scene_names[scene_code[p_start[j]]]}, id {int(ids[p_start[j]])} alone spans t={float(t[p_start[j]])!r} .. "
+            f"{float(t[p_end[j]])!r} ({int(n_k[j]):,} grid points from {int(p_end[j] - p_start[j] + 1)} samples, no gap "
+            f"over max_gap_s={max_gap_s:g} s between them): a stray stamp, or a max_gap_s too large?")
     q_part = np.repeat(np.arange(n_parts), n_k)
     first_q = np.cumsum(n_k) - n_k
     k = k_lo[q_part] + (np.arange(total) - first_q[q_part])

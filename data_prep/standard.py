@@ -26,6 +26,10 @@ grid frame, backward differences) and looked up at each window's frames; the lab
 score of everyone present over the window's 12 future frames. obs_mask and fut_mask are all True;
 kind is -1. With ``features=False`` ctx and nbr are zero (nbr_mask False), label -1 (label_score 0) and
 no grid is built.
+
+Positions are relative to the file's origin (data_prep/prepare.py: (0, 0) for a file within 1 km of
+(0, 0), as every ETH/UCY file; else the rounded centre of its positions), subtracted in float64 after
+the rounding; meta["scene_origins"] holds it per file.
 """
 from __future__ import annotations
 
@@ -35,8 +39,9 @@ import numpy as np
 import pandas as pd
 
 from ctxjax.config import DataConfig
+from data_prep import prepare as prep
 from data_prep.formats import eth_ucy
-from data_prep.prepare import KINDS, _empty_windows, scene_grid, window_neighbours
+from data_prep.prepare import KINDS, _empty_windows, scene_grid, scene_origin, window_neighbours
 from data_prep.tracks import TrackFileError
 from export import features as feat
 
@@ -44,9 +49,13 @@ MIN_AGENTS = 2  # Social-GAN: num_peds_considered > min_ped with min_ped = 1
 
 
 def sgan_presence(tracks: pd.DataFrame):
-    """(times (U,) sorted unique times, ids (A,) sorted, xy (U, A, 2) NaN where absent, mask (U, A))."""
+    """(times (U,) sorted unique times, ids (A,) sorted, xy (U, A, 2) NaN where absent, mask (U, A)); more
+    than prepare.MAX_WHOLE_CELLS cells (U x A) is refused."""
     times, fi = np.unique(tracks["t"].to_numpy(np.float64), return_inverse=True)
     ids, ai = np.unique(tracks["id"].to_numpy(np.int64), return_inverse=True)
+    if times.size * ids.size > prep.MAX_WHOLE_CELLS:
+        raise TrackFileError(f"scene {tracks['scene'].iloc[0]}: {times.size} annotated frames x {ids.size} people "
+                             f"is too large for the Social-GAN presence matrix ({prep.MAX_WHOLE_CELLS} cells at most)")
     fi, ai = fi.reshape(-1), ai.reshape(-1)
     if np.unique(fi * len(ids) + ai).size != fi.size:
         raise TrackFileError(f"scene {tracks['scene'].iloc[0]}: duplicated (t, id) rows")
@@ -70,6 +79,12 @@ def sgan_select(mask, seq_len: int, min_agents: int = MIN_AGENTS):
     return starts, agents
 
 
+def standard_origin(tracks: pd.DataFrame, decimals: int | None = 4) -> tuple:
+    """The origin (ox, oy) [m] of one file's standard windows: prepare.scene_origin of its rounded positions."""
+    x, y = (tracks[c].to_numpy(np.float64) for c in ("x", "y"))
+    return scene_origin(x, y) if decimals is None else scene_origin(np.around(x, decimals), np.around(y, decimals))
+
+
 def standard_windows(tracks: pd.DataFrame, t_obs: int = 8, t_pred: int = 12, rate_hz: float = 2.5,
                      data_cfg: DataConfig | None = None, features: bool = True, *,
                      scene_index: int = 0, min_agents: int = MIN_AGENTS, decimals: int | None = 4,
@@ -78,7 +93,7 @@ def standard_windows(tracks: pd.DataFrame, t_obs: int = 8, t_pred: int = 12, rat
 
     data_cfg gives the clustering parameters (dbscan_eps, dbscan_min_samples, cluster_vel_weight_s);
     t_obs, t_pred, rate_hz are the window and grid; features=False leaves ctx 0 and label -1;
-    decimals: Social-GAN's rounding of positions (None: none).
+    decimals: Social-GAN's rounding of positions (None: none). Positions relative to standard_origin.
     perturb (data_prep.noise.Perturbation, needs features=True): the windows are those of the clean
     tracks; their observed positions, context features and neighbours come from the perturbed grid, and
     then lose steps of their history; futures and labels stay clean.
@@ -89,9 +104,13 @@ def standard_windows(tracks: pd.DataFrame, t_obs: int = 8, t_pred: int = 12, rat
     if tracks["scene"].nunique() != 1:
         raise TrackFileError(f"{source}: standard_windows takes one scene, got {tracks['scene'].nunique()}")
     seq_len = t_obs + t_pred
+    origin = standard_origin(tracks, decimals)
     if decimals is not None:
         tracks = tracks.assign(x=np.around(tracks["x"].to_numpy(np.float64), decimals),
                                y=np.around(tracks["y"].to_numpy(np.float64), decimals))
+    if origin != (0.0, 0.0):  # float64, before any float32 (prepare.scene_origin)
+        tracks = tracks.assign(x=tracks["x"].to_numpy(np.float64) - origin[0],
+                               y=tracks["y"].to_numpy(np.float64) - origin[1])
     times, ids, xy, mask = sgan_presence(tracks)
     starts, agents = sgan_select(mask, seq_len, min_agents)
     n_feat = len(feat.FEATURE_NAMES)
@@ -161,10 +180,11 @@ def standard_split(root, fold: str, split: str = "test", data_cfg: DataConfig | 
     cfg = data_cfg or DataConfig()
     files = eth_ucy.list_files(root, fold, split)
     source = f"{Path(root).resolve()} [{fold}/{split}]"
-    parts, scenes = [], []
+    parts, scenes, origins = [], [], []
     for i, path in enumerate(files):
         tracks = eth_ucy.read_file(path, fps)
         scenes.append(tracks["scene"].iloc[0])
+        origins.append(list(standard_origin(tracks)))
         parts.append(standard_windows(tracks, cfg.t_obs, cfg.t_pred, cfg.rate_hz, cfg, features=features,
                                       scene_index=i, source=f"{path}"))
     arrays = {k: np.concatenate([w[k] for w in parts]) for k in parts[0]}
@@ -179,6 +199,7 @@ def standard_split(root, fold: str, split: str = "test", data_cfg: DataConfig | 
         "context_classes": list(feat.CONTEXT_CLASSES),
         "kinds": list(KINDS),
         "scenes": scenes,
+        "scene_origins": origins,
         "source": source,
         "split": split,
         "split_by": "leave-one-out",

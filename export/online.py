@@ -128,7 +128,20 @@ Parity with the offline pipeline
     clustering features of the earlier window frames offline; the default 3.0 s meets this up to
     t_obs = 8 at 2.5 Hz, the default model's 2.8 s) and max_gap_s < 2 / rate where the rows have
     holes (offline, a missing grid row is absent; here a hole of one frame would be interpolated, as
-    data_prep's resampling does). This holds for both resample rules (one sample per window).
+    data_prep's resampling does). This holds for both resample rules (one sample per window), for
+    positions within 1 km of (0, 0); beyond, predict() works relative to its origin (below) and
+    predict_tracks on the absolute positions does not.
+Map frames far from (0, 0) (UTM, say)
+    Positions stay float64 here; the network runs in float32, where a UTM northing (5e6 m) is 0.5 m
+    coarse. So predict() subtracts an origin from the grid (in float64) before the windows go to the
+    runtime and adds it back to the model's predictions: (0, 0) while every position held lies within
+    LOCAL_EXTENT_M (1 km) of it -- streams near (0, 0) are computed exactly as without it -- and
+    otherwise the centre of the held positions' bounding box rounded to whole metres, kept until a
+    position lies more than 1 km from it (so that the frame cache of the runtime keeps working). The
+    predictions of a stream shifted by a UTM offset are those of the unshifted stream plus the offset
+    (to ~1e-5 m, float32 rounding; 2.5 m apart without the origin, with the adaptive Kalman base:
+    tests/test_utm.py); the offline prepared data use the same rule per scene (data_prep/prepare.py).
+    The constant-velocity fallback works relative to the latest sample anyway.
 Threads
     update() and predict() may be called from different threads (a rospy subscriber and a timer): the
     state is guarded by a lock; predict() takes a snapshot under it and runs the model outside it.
@@ -154,6 +167,7 @@ MAX_SAMPLES_PER_TRACK = 2048  # hard cap per track, whatever the tracker's rate
 SNAP_S = 1e-6  # a sample this close to a grid time [s] is taken as is (float rounding of stamps ~1.7e9 s: 2.4e-7 s)
 CV_FIT_STEPS = 2.0  # the constant-velocity fallback fits its velocity over the last this many grid steps
 MAX_ABS_POSITION_M = 1e7  # rows with |x| or |y| above this are skipped (UTM northings reach 1e7 m)
+LOCAL_EXTENT_M = 1000.0  # [m] positions within this of the origin keep it (data_prep/prepare.py's rule)
 FALLBACK_REASONS = ("implausible position", "invalid id", "non-finite model output", "non-finite output dropped")
 # stamps in another unit than seconds (module docstring, "Stamps are seconds"):
 MAX_STAMP_S = 1e11  # [s] no clock in seconds reads this (the year 5138); milli-, micro- and nanoseconds since 1970 do
@@ -235,6 +249,7 @@ class Predictor(object):
             self._seq = 0
             self.n_ignored = 0
             self.fallbacks = dict.fromkeys(FALLBACK_REASONS, 0)  # counts since the last reset (module docstring)
+            self._origin = (0.0, 0.0)  # subtracted from the grid before the network (module docstring)
             self._unit_prev = None  # the newest stamp seen, a refused one included (the unit rule)
             self._unit_gaps = collections.deque(maxlen=UNIT_GAPS)  # the gaps between the latest stamps seen
 
@@ -462,6 +477,7 @@ class Predictor(object):
             fit_from = (latest or 0.0) - CV_FIT_STEPS / self.rate_hz - self.snap_s
             recent = {tid: _since(self._tracks[tid].samples, fit_from) for tid in present}
             times, ids, xy, mask = self.grid()
+            ox, oy = origin = self._local_origin(xy[mask])
         out = {}
         if not present:
             return out
@@ -469,10 +485,15 @@ class Predictor(object):
         f, a = np.nonzero(mask)  # the grid as rows on the k / rate grid (k <= 0), agents by index
         if f.size:
             t_rows = (f - self.t_obs) / self.rate_hz
-            w = self.model.windows_from_tracks(t_rows, a, xy[f, a, 0], xy[f, a, 1], self.min_obs)
+            x, y = xy[f, a, 0], xy[f, a, 1]
+            if origin != (0.0, 0.0):  # float64, before the runtime's float32 (module docstring)
+                x, y = x - ox, y - oy
+            w = self.model.windows_from_tracks(t_rows, a, x, y, self.min_obs)
             sel = w["ids"]
             if sel.size:
                 pred, logits = self.model.predict_windows(w)
+                if origin != (0.0, 0.0):
+                    pred = pred + np.array([ox, oy])
                 for i, ai in enumerate(sel.tolist()):
                     context = None
                     if self.model.kind == "context":
@@ -504,6 +525,20 @@ class Predictor(object):
                 continue
             out[tid] = TrackPrediction(tid, t_future.copy(), xy_cv, "constant_velocity", None)
         return out
+
+    def _local_origin(self, pts):
+        """The origin for the held positions pts (n, 2) (module docstring, "Map frames far from (0, 0)"); under the lock."""
+        if pts.shape[0] == 0:
+            return self._origin
+        ox, oy = self._origin
+        if max(np.max(np.abs(pts[:, 0] - ox)), np.max(np.abs(pts[:, 1] - oy))) <= LOCAL_EXTENT_M:
+            return self._origin
+        if np.max(np.abs(pts)) <= LOCAL_EXTENT_M:
+            self._origin = (0.0, 0.0)
+        else:
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
+            self._origin = (float(np.round(0.5 * (lo[0] + hi[0]))), float(np.round(0.5 * (lo[1] + hi[1]))))
+        return self._origin
 
     def _count(self, reason):
         with self._lock:

@@ -1,0 +1,113 @@
+"""Issue 15, item 5: UTM-sized coordinates keep their precision (float32 is 0.5 m coarse at 5e6 m).
+
+Prepared windows are stored relative to a per-scene origin (meta["scene_origins"]); the online
+predictor subtracts one in float64 before the runtime. A scene shifted by a UTM offset gives the
+windows and predictions of the unshifted one; scenes near (0, 0) keep origin (0, 0) and their values.
+"""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ctxjax import normalize
+from ctxjax.train import Trainer
+from data_prep import prepare as prep
+from data_prep.standard import standard_windows
+from export import online, runtime
+from export.writer import export_model
+
+SHIFT = np.array([500000.0, 5000000.0])  # a UTM easting and northing [m]
+REL_TOL = 1e-4  # [m] relative quantities, shifted vs unshifted
+ABS_TOL = 1e-3  # [m] origin + stored position vs the absolute one
+
+
+def _shifted(tracks, d=SHIFT):
+    return tracks.assign(x=tracks["x"] + d[0], y=tracks["y"] + d[1])
+
+
+def _assert_relative_equal(a, b):
+    """Windows a (unshifted) and b (shifted): the same windows, the same inputs relative to the present position."""
+    for k in ("obs_mask", "fut_mask", "nbr_mask", "label", "agent_id", "t_last", "scene", "kind"):
+        assert np.array_equal(a[k], b[k]), k
+    om, fm = a["obs_mask"][..., None], a["fut_mask"][..., None]
+    for w in (a, b):
+        w["_obs"] = np.where(om, w["obs_xy"].astype(np.float64) - w["obs_xy"][:, -1:].astype(np.float64), 0.0)
+        w["_fut"] = np.where(fm, w["fut_xy"].astype(np.float64) - w["obs_xy"][:, -1:].astype(np.float64), 0.0)
+    for k in ("_obs", "_fut", "ctx", "nbr", "label_score"):
+        assert np.max(np.abs(a[k].astype(np.float64) - b[k].astype(np.float64))) <= REL_TOL, k
+
+
+def test_prepared_windows_of_a_utm_scene(smoke_cfg, smoke_tracks):
+    tracks, kinds = smoke_tracks
+    ref = prep.prepare(tracks, smoke_cfg.data, "sim", kinds)
+    got = prep.prepare(_shifted(tracks), smoke_cfg.data, "sim", kinds)
+    for split in prep.SPLITS:
+        a, meta_a = ref[split]
+        b, meta_b = got[split]
+        assert meta_a["scene_origins"] == [[0.0, 0.0]] * len(meta_a["scenes"])
+        origins = np.array(meta_b["scene_origins"])
+        assert np.all(np.abs(origins - SHIFT) < 100.0)  # the scenes' centres, in whole metres
+        assert np.array_equal(origins, np.round(origins))
+        _assert_relative_equal(a, b)
+        # stored + origin = absolute, where float32 of the absolute value would be off by up to 0.25 m
+        o = origins[b["scene"]][:, None, :]
+        for key, mask in (("obs_xy", "obs_mask"), ("fut_xy", "fut_mask")):
+            m = b[mask]
+            absolute = a[key].astype(np.float64) + SHIFT  # the unshifted scene's positions are small: float32-exact to ~1e-6
+            assert np.max(np.abs((b[key] + o)[m] - absolute[m])) <= ABS_TOL
+        assert np.max(np.abs(a["obs_xy"].astype(np.float32).astype(np.float64)[a["obs_mask"]]
+                             + SHIFT[1] - np.float32(a["obs_xy"][a["obs_mask"]] + SHIFT[1]))) > 0.1
+
+
+def test_small_coordinates_keep_origin_zero_and_their_values(smoke_cfg, smoke_tracks):
+    """Within 1 km of (0, 0) nothing is subtracted: obs_xy are the float32 of the tracks' own positions."""
+    tracks, kinds = smoke_tracks
+    near = _shifted(tracks, np.array([960.0, -960.0]))
+    assert near["x"].abs().max() <= 1000 and near["y"].abs().max() <= 1000
+    got = prep.prepare(near, smoke_cfg.data, "sim", kinds)
+    for a, meta in got.values():
+        assert meta["scene_origins"] == [[0.0, 0.0]] * len(meta["scenes"])
+        scenes = np.array(meta["scenes"])[a["scene"]]
+        idx = near.set_index(["scene", "id", "t"])
+        rows = idx.loc[list(zip(scenes[:50], a["agent_id"][:50], a["t_last"][:50]))]
+        assert np.array_equal(a["obs_xy"][:50, -1], rows[["x", "y"]].to_numpy().astype(np.float32))
+
+
+def test_standard_windows_of_a_utm_file(smoke_cfg, smoke_tracks):
+    tracks, _ = smoke_tracks
+    one = tracks[tracks["scene"] == tracks["scene"].iloc[0]]
+    a = standard_windows(one, 4, 3, 2.5, smoke_cfg.data, decimals=None)
+    b = standard_windows(_shifted(one), 4, 3, 2.5, smoke_cfg.data, decimals=None)
+    assert a["label"].shape[0] > 50
+    _assert_relative_equal(a, b)
+
+
+@pytest.fixture(scope="module")
+def adaptive_model(tmp_path_factory, smoke_cfg, smoke_splits):
+    """A context model with the adaptive Kalman base (it runs a float32 filter on the observed positions)."""
+    arrays, meta = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, cv_base="adaptive", neighbours=2))
+    trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
+    state = trainer.init_state(normalize.fit_for(arrays, cfg.model))
+    return runtime.Model.load(export_model(tmp_path_factory.mktemp("utm") / "m.npz", cfg, state["params"],
+                                           state["norm"], meta))
+
+
+def test_online_predictions_of_a_utm_stream(adaptive_model, smoke_tracks):
+    """The same stream shifted by a UTM offset: the same predictions plus the offset (to 1e-3 m)."""
+    tracks, _ = smoke_tracks
+    df = tracks[tracks["scene"] == sorted(tracks["scene"].unique())[1]]
+    near, far = online.Predictor(adaptive_model), online.Predictor(adaptive_model)
+    n_model = 0
+    for t, g in df.groupby("t", sort=True):
+        ids, x, y = g["id"].tolist(), g["x"].to_numpy(), g["y"].to_numpy()
+        near.update(float(t), list(zip(ids, x, y)))
+        far.update(float(t), list(zip(ids, x + SHIFT[0], y + SHIFT[1])))
+        p, q = near.predict(), far.predict()
+        assert p.keys() == q.keys()
+        for k in p:
+            assert p[k].source == q[k].source and p[k].context == q[k].context
+            assert np.max(np.abs(q[k].xy - SHIFT - p[k].xy)) <= ABS_TOL
+            n_model += p[k].source == "model"
+    assert n_model > 50
+    assert near._origin == (0.0, 0.0) and np.all(np.abs(np.array(far._origin) - SHIFT) < 100.0)
