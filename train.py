@@ -18,6 +18,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     from ctxjax import config as config_lib
+    from ctxjax.checkpoints import CheckpointError
     from ctxjax.pipeline import run
     from ctxjax.train import NonFiniteLossError
     from data_prep.tensors import TensorFileError
@@ -27,8 +28,9 @@ def main(argv=None) -> int:
     try:
         cfg = config_lib.load(args.config)
         result = run(cfg, args.workdir, progress=not args.no_progress)
-    except (TrackFileError, TensorFileError, NonFiniteLossError, OSError, ValueError) as e:
-        # every input problem (config, data, a training that produced no usable model): one line, exit 2
+    except (TrackFileError, TensorFileError, CheckpointError, NonFiniteLossError, OSError, ValueError) as e:
+        # every input problem (config, data, a training that produced no usable model, a work dir whose checkpoints
+        # cannot be used or that another training holds, an output that cannot be written): one line, exit 2
         print(f"error: {' '.join(str(e).split()) or type(e).__name__}", file=sys.stderr)
         return 2
     print("\nTest split:\n" + to_markdown(result["table"]))

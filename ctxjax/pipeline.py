@@ -13,7 +13,7 @@ from ctxjax.train import NonFinitePredictionError, Trainer, train
 from data_prep import formats, noise, shards, tensors
 from data_prep import prepare as prep
 from data_prep.load import prepare_raw
-from data_prep.tracks import write_tracks_csv
+from data_prep.tracks import atomic_write, write_tracks_csv
 from eval import baselines, evaluate
 from export.writer import export_model
 
@@ -63,13 +63,16 @@ def load_data(cfg: Config, workdir: Path, log=print, progress: bool = False) -> 
         check_splits(splits, {s: data_dir / f"{s}.npz" for s in prep.SPLITS}, values=False)
         return splits, source
     kinds = None
+    if key_path.is_file():  # the folder is rewritten below: never reused half-rewritten by a run killed meanwhile
+        key_path.unlink(missing_ok=True)
     if cfg.data.source == "sim":
         from data_prep.simulate import simulate
 
         t0 = time.time()
         tracks, kinds = simulate(cfg.sim, progress=progress)
-        write_tracks_csv(tracks, data_dir / "raw_tracks.csv")
-        (data_dir / "kinds.json").write_text(prep.kinds_to_json(kinds))
+        text = prep.kinds_to_json(kinds)
+        write_tracks_csv(tracks, data_dir / "raw_tracks.csv",
+                         extra={data_dir / "kinds.json": lambda tmp: Path(tmp).write_text(text)})
         source = "simulated"
         log(f"data: simulated {tracks['scene'].nunique()} scenes, {tracks.groupby('scene')['id'].nunique().sum()} tracks "
             f"in {time.time() - t0:.1f} s -> {data_dir / 'raw_tracks.csv'}")
@@ -83,8 +86,9 @@ def load_data(cfg: Config, workdir: Path, log=print, progress: bool = False) -> 
         t0 = time.time()
         splits = prepare_raw(cfg.data, progress=progress, log=log, noise_cfg=cfg.noise)
     check_splits(splits, {s: f"{source} ({s} split)" for s in prep.SPLITS})
-    prep.write_prepared(data_dir, splits)
-    key_path.write_text(_data_key(cfg))
+    prep.write_prepared(data_dir, splits)  # all splits or none (tracks.output_folder)
+    key = _data_key(cfg)
+    atomic_write(key_path, lambda tmp: Path(tmp).write_text(key))  # last: the data are complete
     log(f"data: prepared in {time.time() - t0:.1f} s -> {data_dir}\n" + prep.summary(splits))
     return splits, source
 
@@ -98,8 +102,8 @@ def run(cfg: Config, workdir: str | Path, progress: bool = True, log=print) -> d
     noise.check_config(cfg.noise, cfg.data.t_obs)
     workdir = Path(workdir)
     splits, source = load_data(cfg, workdir, log, progress)
-    workdir.mkdir(parents=True, exist_ok=True)
-    (workdir / "config.json").write_text(to_json(cfg))
+    text = to_json(cfg)
+    atomic_write(workdir / "config.json", lambda tmp: Path(tmp).write_text(text))
     (tr, meta), (va, _), (te, _) = splits["train"], splits["val"], splits["test"]
     t_pred = meta["t_pred"]
 
@@ -108,7 +112,7 @@ def run(cfg: Config, workdir: str | Path, progress: bool = True, log=print) -> d
     for kind in cfg.models:
         kcfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, kind=kind))
         t0 = time.time()
-        state = train(kcfg, tr, va, workdir / "models" / kind, progress=progress)
+        state = train(kcfg, tr, va, workdir / "models" / kind, progress=progress)  # its warnings: stderr
         log(f"train {kind}: best val ADE {float(state['best_val_ade']):.3f} m at step {int(state['best_step'])} "
             f"({time.time() - t0:.1f} s)")
         trainer = Trainer(kcfg, meta["t_obs"], t_pred, te["ctx"].shape[2])

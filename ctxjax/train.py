@@ -10,16 +10,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import orbax.checkpoint as ocp
 from tqdm.auto import tqdm
 
+from ctxjax import checkpoints, normalize, parallel
 from ctxjax import loss as loss_lib
-from ctxjax import normalize, parallel
 from ctxjax.augment import rotate_reflect
 from ctxjax.config import Config
 from ctxjax.model import init_params, make_model, member_keys
 from ctxjax.model import predict as model_predict
 from data_prep import shards
+from data_prep.tracks import atomic_write, output_error
 
 BATCH_KEYS = ("obs_xy", "obs_mask", "ctx", "fut_xy", "fut_mask", "label")
 OPTIONAL_KEYS = ("nbr", "nbr_mask")  # neighbours (data_prep/tensors.py); batched when the arrays have them
@@ -197,23 +197,23 @@ def _val_metrics(trainer: Trainer, state, val: dict) -> dict:
     return out
 
 
-def _trim_metrics(path: Path, max_step: int) -> None:
-    """Drop log lines written after the checkpoint we resume from (they will be written again)."""
-    if not path.exists():
-        return
-    keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= max_step]
-    path.write_text("".join(ln + "\n" for ln in keep))
-
-
 def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path, stop_at_step: int | None = None,
-          progress: bool = True) -> dict:
+          progress: bool = True, log=None) -> dict:
     """Train one model (cfg.model.kind) in workdir, resuming from its latest checkpoint if there is one.
 
     Returns the final state (with best_params selected on val ADE). stop_at_step ends the run early
-    after writing a checkpoint there, exactly as an interrupted run would leave it.
+    after writing a checkpoint there, exactly as an interrupted run would leave it. The work dir is
+    locked for the run (a second training in it is refused); a resumed run logs what it does (one line;
+    `log`, default stderr): where it resumes and up to which step, with more epochs than the run that
+    wrote the checkpoint also how the learning-rate schedule changes. Unreadable checkpoints, metrics
+    and locks: ctxjax/checkpoints.py (CheckpointError naming the file).
     """
+    log = log or checkpoints.warn
     workdir = Path(workdir)
-    workdir.mkdir(parents=True, exist_ok=True)
+    try:
+        workdir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:  # a file, no permission: one line naming it
+        raise output_error(workdir, e) from None
     t_obs, t_pred, n_feat = train_arrays["obs_xy"].shape[1], train_arrays["fut_xy"].shape[1], train_arrays["ctx"].shape[2]
     n = train_arrays["label"].shape[0]
     bs = cfg.train.batch_size
@@ -229,34 +229,56 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
         raise ValueError("training split has no known future position (fut_mask all False): nothing to learn")
     total = steps_per_epoch * cfg.train.epochs
     parallel.maybe_initialize_distributed(cfg)
-    trainer = Trainer(cfg, t_obs, t_pred, n_feat, total_steps=total)
-    mesh = trainer.mesh
-    rows = parallel.process_rows(bs, mesh)  # this process's part of every global batch
-    primary = jax.process_index() == 0  # writes metrics and config (orbax coordinates the checkpoint itself)
-    norm = (shards.fit_norm_streaming(train_arrays, cfg.model) if isinstance(train_arrays, shards.ShardedSplit)
-            else normalize.fit_for(train_arrays, cfg.model))  # a sharded split: in chunks, never whole
-    state = parallel.replicate(trainer.init_state(norm), mesh)
+    primary = jax.process_index() == 0  # writes metrics and config, holds the lock (orbax coordinates the checkpoint)
+    lock = checkpoints.WorkDirLock(workdir).acquire() if primary else None
+    ckpts = None
+    try:
+        trainer = Trainer(cfg, t_obs, t_pred, n_feat, total_steps=total)
+        mesh = trainer.mesh
+        rows = parallel.process_rows(bs, mesh)  # this process's part of every global batch
+        norm = (shards.fit_norm_streaming(train_arrays, cfg.model) if isinstance(train_arrays, shards.ShardedSplit)
+                else normalize.fit_for(train_arrays, cfg.model))  # a sharded split: in chunks, never whole
+        state = parallel.replicate(trainer.init_state(norm), mesh)
 
-    mngr = ocp.CheckpointManager(
-        (workdir / "ckpt").absolute(), options=ocp.CheckpointManagerOptions(
-            max_to_keep=2, create=True,
-            # synchronous: a checkpoint is on disk before the next step, so a killed run loses at most
-            # checkpoint_every steps (async saves were lost by a SIGKILL right after them)
-            enable_async_checkpointing=False),
-    )
-    metrics_path = workdir / "metrics.jsonl"
-    start = 0
-    if mngr.latest_step() is not None:
-        abstract = parallel.abstract_replicated(state, mesh)  # restores onto this mesh, whatever it was saved on
-        state = mngr.restore(mngr.latest_step(), args=ocp.args.StandardRestore(abstract))
-        start = int(state["step"])
+        ckpts = checkpoints.Checkpoints(workdir, primary=primary, log=log)
+        metrics_path = workdir / "metrics.jsonl"
+        start = 0
+        # restores onto this mesh, whatever it was saved on; an unreadable latest step falls back to the one before
+        restored = ckpts.restore(parallel.abstract_replicated(state, mesh), cfg)
+        if restored is not None:
+            state = restored
+            start = int(state["step"])
+            plan = checkpoints.resume_plan(workdir, cfg, start, steps_per_epoch, total)
+            if primary:
+                for line in plan:
+                    log(line)
+                checkpoints.trim_metrics(metrics_path, start, log)
+        elif primary:
+            atomic_write(metrics_path, lambda tmp: Path(tmp).write_text(""))
         if primary:
-            _trim_metrics(metrics_path, start)
-    elif primary:
-        metrics_path.write_text("")
-    if primary:
-        (workdir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2, sort_keys=True))
+            text = json.dumps(dataclasses.asdict(cfg), indent=2, sort_keys=True)
+            atomic_write(workdir / "config.json", lambda tmp: Path(tmp).write_text(text))
+        state, step = _train_loop(cfg, trainer, state, ckpts, train_arrays, val_arrays, workdir, start, total,
+                                  steps_per_epoch, rows, primary, stop_at_step, progress)
+    finally:
+        if ckpts is not None:
+            ckpts.close()
+        if lock is not None:
+            lock.release()
+    if step >= total and not np.isfinite(float(state["best_val_ade"])):  # best_params would be the initial weights
+        raise NonFinitePredictionError(
+            f"no epoch of the {cfg.model.kind} model gave a finite val ADE (last: {_last_val_ade(metrics_path)}) "
+            f"in {workdir}; the weights were never selected, nothing to export")
+    return state
 
+
+def _train_loop(cfg, trainer, state, ckpts, train_arrays, val_arrays, workdir, start, total, steps_per_epoch, rows,
+                primary, stop_at_step, progress):
+    """Steps start .. total (or stop_at_step): validation and a metrics record at every epoch end, checkpoints at
+    epoch ends, every checkpoint_every steps and at the last step; returns (state, step reached)."""
+    mesh = trainer.mesh
+    n, bs = train_arrays["label"].shape[0], cfg.train.batch_size
+    metrics_path = workdir / "metrics.jsonl"
     dropout_key = jax.random.fold_in(jax.random.PRNGKey(cfg.train.seed), 1)
     t0 = time.time()
     run_sums = {"loss": 0.0, "rmse": 0.0, "ce": 0.0, "n": 0}
@@ -274,7 +296,7 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
             if not np.isfinite(loss):
                 raise NonFiniteLossError(
                     f"non-finite loss ({loss}) at step {step} (epoch {epoch}) of the {cfg.model.kind} model in {workdir}; "
-                    f"last checkpoint: step {mngr.latest_step()}"
+                    f"last checkpoint: step {ckpts.latest_step()}"
                 )
             for k in ("loss", "rmse", "ce"):
                 run_sums[k] += float(m[k])
@@ -297,24 +319,18 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
                         f.write(json.dumps(record) + "\n")
                 bar.set_postfix(val_ade=f"{record['val_ade']:.3f}")
             if epoch_end or step % cfg.train.checkpoint_every == 0 or step == total or step == stop_at_step:
-                mngr.save(step, args=ocp.args.StandardSave(state), force=True)
+                ckpts.save(step, state)
             if stop_at_step is not None and step >= stop_at_step:
                 break
     finally:
         bar.close()
-        mngr.wait_until_finished()
-        mngr.close()
-    if step >= total and not np.isfinite(float(state["best_val_ade"])):  # best_params would be the initial weights
-        raise NonFinitePredictionError(
-            f"no epoch of the {cfg.model.kind} model gave a finite val ADE (last: {_last_val_ade(metrics_path)}) "
-            f"in {workdir}; the weights were never selected, nothing to export")
-    return state
+    return state, step
 
 
 def _last_val_ade(metrics_path: Path) -> str:
     """The last logged val ADE of metrics.jsonl, as text ("none" if no epoch was logged)."""
     try:
-        lines = [ln for ln in metrics_path.read_text().splitlines() if ln.strip()]
-        return str(json.loads(lines[-1])["val_ade"]) if lines else "none"
+        records = checkpoints.read_metrics(metrics_path, log=lambda msg: None)
+        return str(records[-1]["val_ade"]) if records else "none"
     except (OSError, ValueError, KeyError):
         return "unknown"

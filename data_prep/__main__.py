@@ -6,6 +6,10 @@
   shard     raw-track CSV files -> DIR/{train,val,test}/ shards read lazily in training, a worker per file
   simulate  write the embedded crowd simulation as a raw-track CSV (+ kinds JSON)
   info      print the metadata and array shapes of a prepared .npz or of a sharded split folder
+
+Outputs are all or nothing: written in a temporary file or folder beside --out and moved into place when
+complete (an existing --out folder keeps its other files), with the mode the umask gives (022: 0644). An
+--out that cannot be written (a file, no permission, a full disk) is one line naming it and the cause, exit 2.
 """
 from __future__ import annotations
 
@@ -23,16 +27,47 @@ def _cfg(path):
     return config_lib.load(path) if path else config_lib.Config()
 
 
+def _kinds(path):
+    """The {scene: kind} JSON of --kinds, or None; TrackFileError naming the file when it is not one."""
+    from data_prep.tracks import TrackFileError, read_text
+
+    if not path:
+        return None
+    try:
+        kinds = json.loads(read_text(Path(path)))
+    except ValueError as e:
+        if isinstance(e, TrackFileError):
+            raise
+        raise TrackFileError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(kinds, dict):
+        raise TrackFileError(f"{path}: must be a JSON object {{scene: kind}}, got {type(kinds).__name__}")
+    return kinds
+
+
+def _check_out(out, folder: bool = True) -> None:
+    """Refuse an --out that cannot be one before the work rather than after it: a file where the output folder
+    goes, a folder where the output file goes, or a file among its parents (tracks.OutputError, one line)."""
+    from data_prep.tracks import OutputError
+
+    out = Path(out)
+    if out.exists() and out.is_dir() != folder:
+        raise OutputError(f"{out}: cannot write (it is a {'file, not a folder' if folder else 'folder'})")
+    above = next((p for p in out.parents if p.exists()), None)
+    if above is not None and not above.is_dir():
+        raise OutputError(f"{out}: cannot write ({above} is a file, not a folder)")
+
+
 def cmd_simulate(args) -> None:
     from data_prep.simulate import simulate
-    from data_prep.tracks import atomic_write, write_tracks_csv
+    from data_prep.tracks import write_tracks_csv
 
     cfg = _cfg(args.config)
+    _check_out(args.out, folder=False)
     tracks, kinds = simulate(cfg.sim, progress=True)
     out = Path(args.out)
-    write_tracks_csv(tracks, out)
     kinds_path = out.with_suffix(".kinds.json")
-    atomic_write(kinds_path, lambda tmp: Path(tmp).write_text(json.dumps(kinds, indent=1, sort_keys=True)))
+    text = json.dumps(kinds, indent=1, sort_keys=True)
+    write_tracks_csv(tracks, out, extra={kinds_path: lambda tmp: Path(tmp).write_text(text)})  # both or neither
     print(f"{out}: {len(tracks)} rows, {tracks['scene'].nunique()} scenes, "
           f"{tracks.groupby('scene')['id'].nunique().sum()} tracks at {cfg.sim.rate_hz} Hz; kinds in {kinds_path}")
 
@@ -50,9 +85,10 @@ def cmd_prepare(args) -> None:
     from data_prep.tracks import read_tracks_csv
 
     cfg = _cfg(args.config)
+    _check_out(args.out)
     t0 = time.time()
     tracks = read_tracks_csv(args.input)
-    kinds = json.loads(Path(args.kinds).read_text()) if args.kinds else None
+    kinds = _kinds(args.kinds)
     splits = prep.prepare(tracks, cfg.data, str(Path(args.input).resolve()), kinds, progress=True)
     paths = prep.write_prepared(args.out, splits)
     t = tracks["t"]
@@ -66,9 +102,10 @@ def cmd_shard(args) -> None:
     from data_prep import parallel
 
     cfg = _cfg(args.config)
+    _check_out(args.out)
     t0 = time.time()
     files = parallel.input_files(args.input)
-    kinds = json.loads(Path(args.kinds).read_text()) if args.kinds else None
+    kinds = _kinds(args.kinds)
     res = parallel.prepare_shards(files, args.out, cfg.data, kinds, workers=args.workers, shard_rows=args.shard_rows,
                                   progress=True)
     print(f"{len(files)} files, rate {cfg.data.rate_hz} Hz, windows {cfg.data.t_obs}+{cfg.data.t_pred} steps, "
@@ -104,6 +141,7 @@ def cmd_format(args) -> None:
                                                 "test_windows") if getattr(args, k) is not None}
     options = {d: getattr(args, d) for d in args.format_dests if d not in COMMON}
     data_cfg = dataclasses.replace(cfg, source=args.format_module.NAME, path=str(args.input), options=options, **overrides)
+    _check_out(args.out)
     t0 = time.time()
     splits = prepare_raw(data_cfg, progress=True, log=lambda m: print(f"{args.input}: {m}"))
     paths = prep.write_prepared(args.out, splits)
@@ -181,8 +219,10 @@ def main(argv=None) -> int:
 
     try:
         args.fn(args)
-    except (TrackFileError, TensorFileError, FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
+    except (TrackFileError, TensorFileError, OSError, ValueError) as e:
+        # OSError: tracks.OutputError ("<out>: cannot write (<cause>)": a file where the output folder should be,
+        # no permission, a full disk; nothing was left behind) or an input the system refused to read
+        print(f"error: {' '.join(str(e).split()) or type(e).__name__}", file=sys.stderr)
         return 2
     return 0
 

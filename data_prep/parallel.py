@@ -51,7 +51,7 @@ from tqdm.auto import tqdm
 from ctxjax.config import DataConfig
 from data_prep import prepare as prep
 from data_prep import shards
-from data_prep.tracks import RAW_COLUMNS, TrackFileError, read_tracks_csv
+from data_prep.tracks import RAW_COLUMNS, TrackFileError, output_error, read_tracks_csv
 
 SHARD_ROWS = 65536  # rows per shard (about 40 MB at the default shapes)
 SCAN_ROWS = 1_000_000  # CSV rows read at a time by scan_scenes
@@ -199,6 +199,10 @@ def prepare_file(task: FileTask) -> dict:
             s.flush()
     except TrackFileError:
         raise
+    except OSError as e:  # writing the shards (a full disk): the parent names out_dir (tracks.output_error)
+        if e.filename is not None and not str(e.filename).startswith(str(task.tmp_dir)):
+            raise TrackFileError(f"{path}: {type(e).__name__}: {e}") from None
+        raise
     except Exception as e:  # anything else still names the file
         raise TrackFileError(f"{path}: {type(e).__name__}: {e}") from None
     return {"shards": {split: s.written for split, s in out.items()}, "peak_rss_kib": peak_rss_kib(),
@@ -277,8 +281,11 @@ def prepare_shards(files, out_dir: str | Path, cfg: DataConfig, kinds: dict | No
     def kind_of(s):
         return prep.KINDS.index(kinds[s]) if s in kinds else -1
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out_dir, prefix=".shards-"))
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=out_dir, prefix=".shards-"))
+    except OSError as e:  # out_dir a file, no permission: one line naming out_dir
+        raise output_error(out_dir, e) from None
     try:
         check_meta = {split: prep.split_meta(cfg, source, split, [], split_by) for split in prep.SPLITS}
         tasks = []
@@ -314,6 +321,8 @@ def prepare_shards(files, out_dir: str | Path, cfg: DataConfig, kinds: dict | No
             if (out_dir / split).exists():
                 os.replace(out_dir / split, old / split)
             os.replace(tmp / split, out_dir / split)
+    except OSError as e:  # a full disk, in a worker or here: OutputError naming out_dir (an unreadable input stays itself)
+        raise output_error(out_dir, e, [tmp]) from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return {"splits": indexes, "worker_peak_rss_kib": [r["peak_rss_kib"] for r in results]}

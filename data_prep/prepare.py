@@ -608,18 +608,27 @@ def prepare_presplit(tracks_by_split: dict, cfg: DataConfig, source: str, progre
 
 
 def write_prepared(out_dir: str | Path, splits: dict) -> dict:
-    """Write {split}.npz for every split into out_dir; returns {split: path}."""
+    """Write {split}.npz for every split into out_dir, all or nothing; returns {split: path}.
+
+    The splits are written into a temporary folder beside out_dir and moved in when all are written
+    (tracks.output_folder): a new out_dir is that folder renamed; in an existing one each {split}.npz is
+    replaced (atomically) and its other files stay. A split that fails its checks, out_dir being a file, no
+    permission or a full disk leave nothing (OutputError naming out_dir and the cause)."""
+    from data_prep.tracks import output_folder
+
     out_dir = Path(out_dir)
-    paths = {}
-    for split, (arrays, meta) in splits.items():
-        paths[split] = out_dir / f"{split}.npz"
-        tensors.save(paths[split], arrays, meta)
+    paths = {split: out_dir / f"{split}.npz" for split in splits}
+    with output_folder(out_dir) as tmp:
+        for split, (arrays, meta) in splits.items():
+            tensors.save(tmp / paths[split].name, arrays, meta, name=paths[split])
     return paths
 
 
 def load_prepared(data_dir: str | Path) -> dict:
     """{split: (arrays, meta)} from a prepared dir; all splits must agree on rate, horizons and features."""
     data_dir = Path(data_dir)
+    if data_dir.exists() and not data_dir.is_dir():
+        raise tensors.TensorFileError(f"{data_dir}: a file, not a folder of {{train,val,test}}.npz")
     out = {s: tensors.load(data_dir / f"{s}.npz") for s in SPLITS}
     ref = out["train"][1]
     for split, (_, meta) in out.items():

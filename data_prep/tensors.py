@@ -150,14 +150,17 @@ def check_values(arrays, meta: dict, source: str, chunk_rows: int = CHECK_ROWS) 
                               f"known future position")
 
 
-def save(path: str | Path, arrays: dict, meta: dict) -> None:
-    """Write one split atomically, after checking it; padded entries are zeroed here."""
+def save(path: str | Path, arrays: dict, meta: dict, name: str | Path | None = None) -> None:
+    """Write one split atomically (tracks.atomic_write: mode of the umask, OutputError naming the path when it
+    cannot be written), after checking it; padded entries are zeroed here. `name` is the file the messages name
+    (the final path when `path` is in a temporary folder: prepare.write_prepared)."""
+    name = str(name or path)
     missing = [k for k in META_KEYS if k not in meta]
     if missing:
-        raise TensorFileError(f"{path}: metadata missing {missing}")
+        raise TensorFileError(f"{name}: metadata missing {missing}")
     meta = dict(meta, format=FORMAT, format_version=FORMAT_VERSION, n_windows=int(arrays["label"].shape[0]))
     arrays = {k: np.asarray(v) for k, v in arrays.items()}
-    check_arrays(arrays, meta, str(path))
+    check_arrays(arrays, meta, name)
     arrays["obs_xy"] = np.where(arrays["obs_mask"][..., None], arrays["obs_xy"], 0).astype(np.float32)
     arrays["ctx"] = np.where(arrays["obs_mask"][..., None], arrays["ctx"], 0).astype(np.float32)
     arrays["fut_xy"] = np.where(arrays["fut_mask"][..., None], arrays["fut_xy"], 0).astype(np.float32)

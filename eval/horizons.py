@@ -62,10 +62,7 @@ import argparse
 import dataclasses
 import json
 import math
-import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -589,25 +586,19 @@ def figure(results: list, path: Path) -> None:
 
 
 def write(results: list, out: Path) -> dict:
-    """Write horizons.md, horizons.csv and horizons.png into out: rendered in a temporary folder beside it, then moved."""
+    """Write horizons.md, horizons.csv and horizons.png into out, all or nothing: rendered in a temporary folder
+    beside it, then moved in (data_prep.tracks.output_folder; OutputError naming out when it cannot be written)."""
     import pandas as pd
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}-"))
-    try:
+    from data_prep.tracks import output_folder
+
+    with output_folder(out) as tmp:
         md = markdown(results)
         (tmp / "horizons.md").write_text(md)
         rows = [r for res in results for r in result_rows(res)] + cited_rows()
         pd.DataFrame(rows).to_csv(tmp / "horizons.csv", index=False)
         figure(results, tmp / "horizons.png")
-        out.mkdir(parents=True, exist_ok=True)
-        paths = {}
-        for name in ("horizons.md", "horizons.csv", "horizons.png"):
-            paths[name] = out / name
-            os.replace(tmp / name, paths[name])
-        return paths
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    return {name: out / name for name in ("horizons.md", "horizons.csv", "horizons.png")}
 
 
 # ---------------------------------------------------------------- CLI
