@@ -174,6 +174,15 @@ _SECTIONS = {"sim": SimConfig, "data": DataConfig, "model": ModelConfig, "train"
 # the string choices of the config (ctxjax/model.py, ctxjax/train.py, data_prep/load.py check them again where used)
 MODEL_KINDS = ("context", "free")
 CV_BASES = ("last", "kalman", "mix", "adaptive")  # export.runtime.CV_BASES (not imported: config stays light)
+# data.source: the main job's own sources and data_prep.formats' NAMEs (tests/test_bad_input_audit.py checks both)
+DATA_SOURCES = ("sim", "prepared", "shards", "tracks_csv", "multi",
+                "eth_ucy", "thor", "magni", "trajnetpp", "generic", "jrdb", "atc", "mcap")
+# what export.runtime.Model.load accepts (its MAX_STEPS, MAX_RATE_HZ, MAX_NEIGHBOURS, MAX_LAYERS): a config beyond
+# them would train a model the robot's runtime refuses, so it is refused on load
+MAX_STEPS = 10000
+MAX_RATE_HZ = 1000.0
+MAX_NEIGHBOURS = 1000
+MAX_LAYERS = 100
 CHOICES = {
     "data.test_windows": ("train", "standard"),
     "model.kind": MODEL_KINDS,
@@ -299,11 +308,13 @@ def validate(cfg: Config) -> Config:
     at_least("sim.n_people", 1)
     at_least("sim.seed", 0)
 
-    need(d.source != "", "data.source", "a source name")
+    need(d.source in DATA_SOURCES, "data.source", f"one of {list(DATA_SOURCES)}")
     positive("data.rate_hz")
+    need(d.rate_hz <= MAX_RATE_HZ, "data.rate_hz", f"at most {MAX_RATE_HZ:g} Hz (what the runtime loads)")
     need(d.max_gap_s > 0, "data.max_gap_s", "> 0")
-    at_least("data.t_obs", 1)
-    at_least("data.t_pred", 1)
+    for key in ("t_obs", "t_pred"):
+        at_least(f"data.{key}", 1)
+        need(getattr(d, key) <= MAX_STEPS, f"data.{key}", f"at most {MAX_STEPS} steps (what the runtime loads)")
     need(2 <= d.min_obs <= d.t_obs, "data.min_obs", f"in 2 .. data.t_obs ({d.t_obs})")
     at_least("data.stride", 1)
     need(all(_finite(x) and x > 0 for x in d.split), "data.split", "three fractions > 0 (train, val, test)")
@@ -311,7 +322,7 @@ def validate(cfg: Config) -> Config:
     positive("data.dbscan_eps")
     at_least("data.dbscan_min_samples", 1)
     need(_finite(d.cluster_vel_weight_s) and d.cluster_vel_weight_s >= 0, "data.cluster_vel_weight_s", ">= 0")
-    at_least("data.k_neighbours", 0)
+    in_range("data.k_neighbours", 0, MAX_NEIGHBOURS)
     at_least("data.seed", 0)
 
     for key in ("lstm_hidden", "lstm_layers", "ctx_hidden", "nbr_hidden", "decoder_hidden", "ensemble"):
@@ -319,6 +330,8 @@ def validate(cfg: Config) -> Config:
     in_range("model.dropout", 0.0, 1.0, hi_open=True)
     need(m.ctx_clip is None or (_finite(m.ctx_clip) and m.ctx_clip > 0), "model.ctx_clip", "None or > 0")
     need(all(h >= 1 for h in m.dense_hidden), "model.dense_hidden", "layer sizes >= 1")
+    need(m.lstm_layers <= MAX_LAYERS and len(m.dense_hidden) <= MAX_LAYERS, "model.lstm_layers" if
+         m.lstm_layers > MAX_LAYERS else "model.dense_hidden", f"at most {MAX_LAYERS} layers (what the runtime loads)")
     need(0 <= m.neighbours <= d.k_neighbours, "model.neighbours", f"in 0 .. data.k_neighbours ({d.k_neighbours})")
 
     positive("train.lr")

@@ -51,12 +51,14 @@ def prepare_multi(cfg: DataConfig, progress: bool = False, log=print, noise_cfg=
     An eth_ucy entry with options {"fold": "all"} (path: the leave-one-out root) gives train and val only:
     the train and val parts of every recording (eth_ucy_all); the other entries give all three splits
     by their own rules (a single recording cut in time). When no entry gives a test split, val is
-    also scored as test (meta test_is_val)."""
+    also scored as test (meta test_is_val). meta scene_origins: the sources' scene origins in the same order
+    (data_prep/prepare.py: positions are stored relative to them)."""
     entries = cfg.options.get("sources") or []
     if not entries:
         raise ValueError("data.source='multi' needs options={'sources': [{'source': ..., 'path': ...}, ...]}")
     collected = {s: [] for s in prep.SPLITS}
-    names, offset = [], 0
+    names = {s: [] for s in prep.SPLITS}  # each split's scene list (a presplit source has one per split)
+    origins = {s: [] for s in prep.SPLITS}
     for i, e in enumerate(entries):
         unknown = set(e) - {"source", "path", "options"}
         if unknown or "source" not in e or "path" not in e:
@@ -72,23 +74,24 @@ def prepare_multi(cfg: DataConfig, progress: bool = False, log=print, noise_cfg=
             splits = prep.prepare_presplit(tables, sub, src, progress=progress, noise_cfg=noise_cfg)
         else:
             splits = prepare_raw(sub, progress=progress, log=log, noise_cfg=noise_cfg)
-        scenes = None
-        for split, (arrays, meta) in splits.items():
+        for split, (arrays, meta) in splits.items():  # scene indices index that split's meta scenes
             scenes = meta["scenes"]
-            collected[split].append(dict(arrays, scene=arrays["scene"] + offset))
-        names += [f"{i}:{sc}" for sc in scenes]
-        offset += len(scenes)
+            scene_origins = meta.get("scene_origins") or [[0.0, 0.0]] * len(scenes)  # absent: stored as they are
+            collected[split].append(dict(arrays, scene=arrays["scene"] + len(names[split])))
+            names[split] += [f"{i}:{sc}" for sc in scenes]
+            origins[split] += [list(o) for o in scene_origins]
         log(f"source {i} ({e['source']}): " + ", ".join(f"{s} {a['label'].shape[0]}" for s, (a, _) in splits.items()))
     test_is_val = not collected["test"]
     if test_is_val:  # e.g. ETH/UCY fold "all" alone: scored on val, said in the metadata and the log
         log("data.source='multi': no source gives a test split; the val split is scored as test")
-        collected["test"] = collected["val"]
+        collected["test"], names["test"], origins["test"] = collected["val"], names["val"], origins["val"]
     out = {}
     for split in prep.SPLITS:
         if not collected[split]:
             raise ValueError(f"data.source='multi': no source gives a '{split}' split")
         arrays = {k: np.concatenate([a[k] for a in collected[split]]) for k in collected[split][0]}
-        meta = prep.split_meta(cfg, "multi: " + ", ".join(str(e["path"]) for e in entries), split, names, "per source")
+        meta = prep.split_meta(cfg, "multi: " + ", ".join(str(e["path"]) for e in entries), split, names[split],
+                               "per source", origins[split])
         out[split] = (arrays, dict(meta, test_is_val=test_is_val))
     return prep.with_noise_meta(out, noise_cfg)
 

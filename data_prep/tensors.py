@@ -20,13 +20,17 @@ steps, F context features); every padded entry is 0 and masked:
     meta       uint8   (bytes,)       UTF-8 JSON metadata (below)
 
 meta: format ("ctxjax-windows"), format_version (2; 1 had no neighbours), rate_hz, t_obs, t_pred, k_neighbours, feature_names,
-context_classes, kinds, scenes, source, split, n_windows, prep (the data config used).
+context_classes, kinds, scenes, source, split, n_windows, prep (the data config used); optional scene_origins
+([[x, y], ...] [m], finite, one per entry of scenes): obs_xy and fut_xy of a window of scene s are relative to
+scene_origins[s] (absolute = stored + origin; data_prep/prepare.py: (0, 0) for scenes within 1 km of (0, 0),
+else the rounded centre of the scene, so that float32 keeps mm precision at UTM magnitudes); absent: (0, 0).
 Loaded with allow_pickle=False; no pickle anywhere.
 """
 from __future__ import annotations
 
 import json
 import numbers
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -65,7 +69,8 @@ def _expected_shape(shape, dims):
 
 
 def check_meta(meta, source: str) -> None:
-    """Raise TensorFileError unless meta has every META_KEYS entry with a usable type."""
+    """Raise TensorFileError unless meta has every META_KEYS entry with a usable type, and scene_origins, when
+    present, is a list of finite [x, y] pairs as long as scenes (check_scene_origins)."""
     if not isinstance(meta, dict):
         raise TensorFileError(f"{source}: metadata must be a JSON object, got {type(meta).__name__}")
     missing = [k for k in META_KEYS if k not in meta]
@@ -82,6 +87,33 @@ def check_meta(meta, source: str) -> None:
     for key in ("feature_names", "context_classes", "kinds", "scenes"):
         if not isinstance(meta[key], (list, tuple)):
             raise TensorFileError(f"{source}: metadata {key} must be a list, got {type(meta[key]).__name__}")
+    if "scene_origins" in meta:
+        check_scene_origins(meta["scene_origins"], len(meta["scenes"]), source)
+
+
+def _finite_number(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and bool(np.isfinite(float(v)))
+
+
+def check_scene_origins(origins, n_scenes: int, source: str) -> None:
+    """Raise TensorFileError unless origins (meta["scene_origins"]) is a list of n_scenes finite [x, y] pairs."""
+    want = f"a list of {n_scenes} finite [x, y] pairs (one per scene)"
+    if not isinstance(origins, (list, tuple)):
+        raise TensorFileError(f"{source}: metadata scene_origins must be {want}, got {type(origins).__name__}")
+    if len(origins) != n_scenes:
+        raise TensorFileError(f"{source}: metadata scene_origins must be {want}, got {len(origins)} entries")
+    for i, o in enumerate(origins):
+        try:
+            ok = isinstance(o, (list, tuple)) and len(o) == 2 and all(_finite_number(v) for v in o)
+        except OverflowError:  # a JSON integer beyond float range
+            ok = False
+        if not ok:
+            raise TensorFileError(f"{source}: metadata scene_origins must be {want}; entry {i} is {_short(o)}")
+
+
+def _short(v, limit: int = 60) -> str:
+    text = repr(v)
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def check_arrays(arrays: dict, meta: dict, source: str) -> None:
@@ -180,11 +212,17 @@ def load(path: str | Path) -> tuple[dict, dict]:
     path = Path(path)
     if not path.is_file():
         raise TensorFileError(f"{path}: file not found")
+    if not zipfile.is_zipfile(path):  # else np.load reads it as a lone .npy, or offers to unpickle it
+        with open(path, "rb") as f:
+            lone = f.read(6) == b"\x93NUMPY"
+        what = "a single .npy array" if lone else "not a zip archive, or one cut short"
+        raise TensorFileError(f"{path}: not a readable .npz ({what}; prepared data are .npz archives written by "
+                              "python -m data_prep)")
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
     except Exception as e:  # zipfile/npy errors differ by numpy version; all mean "not this format"
-        raise TensorFileError(f"{path}: not a readable .npz ({type(e).__name__}: {e})") from None
+        raise TensorFileError(f"{path}: not a readable .npz ({type(e).__name__}: {' '.join(str(e).split())})") from None
     if "meta" not in data:
         raise TensorFileError(f"{path}: no 'meta' entry; not a ctxjax prepared-data file")
     try:

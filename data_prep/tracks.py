@@ -137,8 +137,9 @@ def validate_tracks(df: pd.DataFrame, source: str) -> pd.DataFrame:
     ids, bad = integer_ids(df["id"])
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
-        raise TrackFileError(f"{source}: column 'id' must hold integers ({id_rule(df['id'].iloc[row])}; "
-                             f"data row {row + 1}: {str(df['id'].iloc[row])!r})")
+        value = df["id"].iloc[row]
+        shown = "empty or NaN" if pd.isna(value) else repr(str(value))  # pandas reads '' and 'nan' alike
+        raise TrackFileError(f"{source}: column 'id' must hold integers ({id_rule(value)}; data row {row + 1}: {shown})")
     out["id"] = ids
     out = out[list(RAW_COLUMNS)]
     dup = out.duplicated(["scene", "t", "id"], keep=False)

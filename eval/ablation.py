@@ -14,12 +14,12 @@ scene and AVG, seeds, and the AVG's min and max).
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from ctxjax.checkpoints import CheckpointError, read_metrics
 from eval.benchmark import FOLDS
 
 CV = "constant velocity"
@@ -62,17 +62,31 @@ def read_run(bench_dir: Path) -> dict:
 
 def read_val(bench_dir: Path, net: str):
     """(ADE, FDE) on val of the selected checkpoint, mean over the folds, from each fold's
-    models/<kind>/metrics.jsonl (the record with the lowest val_ade); None if a fold lacks it."""
+    models/<kind>/metrics.jsonl (the record with the lowest finite val_ade); None if a fold lacks it.
+
+    Read with ctxjax.checkpoints.read_metrics, as the training reads it: a last line cut short (no final
+    newline) is dropped with a warning; any other line that is not a record, or a record without numeric
+    val_ade / val_fde, is an AblationError naming the file (and the line)."""
     kind = "context" if net == "context-based" else "free"
     out = []
     for f in FOLDS:
         path = bench_dir / f / "models" / kind / "metrics.jsonl"
         if not path.is_file():
             return None
-        records = [json.loads(ln) for ln in path.read_text().splitlines() if ln.strip()]
+        try:  # the training's own reader: a last line cut short (a run killed while appending) is dropped
+            records = read_metrics(path)
+        except CheckpointError as e:
+            raise AblationError(str(e)) from None
         if not records:
             return None
-        best = min(records, key=lambda r: r["val_ade"])
+        for r in records:
+            if not all(isinstance(r.get(k), (int, float)) and not isinstance(r.get(k), bool)
+                       for k in ("val_ade", "val_fde")):
+                raise AblationError(f"{path}: the record of step {r['step']} has no numeric val_ade and val_fde")
+        finite = [r for r in records if np.isfinite(r["val_ade"]) and np.isfinite(r["val_fde"])]
+        if not finite:  # the training refuses such a run; a file edited by hand, say
+            raise AblationError(f"{path}: no record with a finite val_ade and val_fde")
+        best = min(finite, key=lambda r: r["val_ade"])
         out.append((best["val_ade"], best["val_fde"]))
     return np.mean(out, axis=0)
 
@@ -125,17 +139,18 @@ def _row(model: str, seeds: list) -> dict:
 
 
 def write(runs: dict, out: Path) -> tuple[Path, Path]:
-    """Build the table and write DIR/ablation.{md,csv}; nothing is written if a run is refused."""
+    """Build the table and write DIR/ablation.{md,csv}, all or nothing (data_prep.tracks.output_folder:
+    nothing is written if a run is refused, and an out that cannot be written is an OutputError naming it)."""
+    from data_prep.tracks import output_folder
     from eval.evaluate import to_markdown
 
     df = ablation_table(runs)
-    out.mkdir(parents=True, exist_ok=True)
-    csv, md = out / "ablation.csv", out / "ablation.md"
-    df.to_csv(csv, index=False)
     shown = df.drop(columns=[c for c in df.columns if c.startswith("AVG ") and c != "AVG"])
     lines = ["# Ablation (ETH/UCY leave-one-out, standard windows, ADE/FDE [m])", "",
              "Each cell: mean over the seeds; AVG = mean of the 5 scenes, ± half the range over the seeds.",
              "Runs: " + "; ".join(f"{n} = {', '.join(str(d) for d in ds)}" for n, ds in runs.items()), "",
              to_markdown(shown), ""]
-    md.write_text("\n".join(lines))
-    return md, csv
+    with output_folder(out) as tmp:
+        df.to_csv(tmp / "ablation.csv", index=False)
+        (tmp / "ablation.md").write_text("\n".join(lines))
+    return out / "ablation.md", out / "ablation.csv"

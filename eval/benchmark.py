@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     from ctxjax.pipeline import run
     from data_prep.prepare import load_prepared
     from data_prep.tensors import TensorFileError
-    from data_prep.tracks import TrackFileError
+    from data_prep.tracks import TrackFileError, atomic_write_all
     from eval.evaluate import to_markdown
 
     folds = [f.strip() for f in args.folds.split(",") if f.strip()]
@@ -106,15 +106,21 @@ def main(argv=None) -> int:
             per_fold[fold] = fold_rows(res, test)
             counts[fold] = int(test["label"].shape[0])
             print(f"{fold}: done in {time.time() - tf:.0f} s", flush=True)
-    except (TrackFileError, TensorFileError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
+    except (TrackFileError, TensorFileError, ValueError, FloatingPointError, OSError) as e:
+        # FloatingPointError: ctxjax.train.NonFiniteLossError (a training without a usable model); OSError:
+        # tracks.OutputError, a work dir that cannot be written ("<path>: cannot write (<cause>)")
+        print(f"error: {' '.join(str(e).split()) or type(e).__name__}", file=sys.stderr)
         return 2
     df = table(per_fold, counts)
     out = Path(args.workdir)
-    df.to_csv(out / "benchmark.csv", index=False)
     md = (f"ETH/UCY leave-one-out, standard windows (8 observed / 12 predicted at 2.5 Hz), ADE/FDE [m]; "
           f"AVG = mean of the 5 scenes. Wall time {time.time() - t0:.0f} s.\n\n" + to_markdown(df) + "\n")
-    (out / "benchmark.md").write_text(md)
+    try:  # both or neither
+        atomic_write_all({out / "benchmark.csv": lambda tmp: df.to_csv(tmp, index=False),
+                          out / "benchmark.md": lambda tmp: Path(tmp).write_text(md)})
+    except OSError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print(md)
     print(f"wrote {out / 'benchmark.md'} and {out / 'benchmark.csv'}; wall time {time.time() - t0:.0f} s")
     return 0

@@ -83,7 +83,11 @@ def main(argv=None) -> int:
     if not root.is_dir():
         print(f"error: ETH/UCY data not found at {root}", file=sys.stderr)
         return 2
-    counts, table = evaluate(root)
+    try:
+        counts, table = evaluate(root)
+    except ValueError as e:  # data_prep.tracks.TrackFileError: one line naming the file and the problem
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     cols = [*FOLDS, "AVG"]
     print(f"standard ETH/UCY test windows ({root}), ADE/FDE [m]")
     print(f"| {'model':8s} | " + " | ".join(f"{c:>11s}" for c in cols) + " |")

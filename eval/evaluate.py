@@ -51,10 +51,12 @@ def to_markdown(df: pd.DataFrame, floatfmt: str = ".3f") -> str:
 
 
 def write_table(df: pd.DataFrame, path_base: Path, index: bool = False) -> tuple[Path, Path]:
-    """Write df as path_base.csv and path_base.md."""
-    path_base.parent.mkdir(parents=True, exist_ok=True)
+    """Write df as path_base.csv and path_base.md, both or neither (data_prep.tracks.atomic_write_all; OutputError
+    naming the file when it cannot be written)."""
+    from data_prep.tracks import atomic_write_all
+
     csv = path_base.with_suffix(".csv")
     md = path_base.with_suffix(".md")
-    df.to_csv(csv, index=index)
-    md.write_text(to_markdown(df.reset_index() if index else df) + "\n")
+    text = to_markdown(df.reset_index() if index else df) + "\n"
+    atomic_write_all({csv: lambda tmp: df.to_csv(tmp, index=index), md: lambda tmp: Path(tmp).write_text(text)})
     return csv, md

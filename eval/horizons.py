@@ -618,7 +618,11 @@ def main(argv=None) -> int:
     except HorizonError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    paths = write(results, Path(args.out))
+    try:
+        paths = write(results, Path(args.out))  # all or nothing
+    except OSError as e:  # data_prep.tracks.OutputError: "<out>: cannot write (<cause>)"
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print(paths["horizons.md"].read_text())
     print("wrote " + ", ".join(str(p) for p in paths.values()))
     return 0

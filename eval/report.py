@@ -577,7 +577,16 @@ def combined_tables(results: list) -> dict:
 
 
 def write_report(results: list, out: Path) -> Path:
-    out.mkdir(parents=True, exist_ok=True)
+    """Write report.md and its CSVs and figures into out, all or nothing: rendered in a temporary folder beside it,
+    then moved in (data_prep.tracks.output_folder; OutputError naming out when it cannot be written)."""
+    from data_prep.tracks import output_folder
+
+    with output_folder(out) as tmp:
+        _write_report(results, tmp)
+    return out / "report.md"
+
+
+def _write_report(results: list, out: Path) -> Path:
     if len(results) == 1:
         res = results[0]
         body = [headline(_ade_fde(res), _where(res)), "", section(res, out, "", 2)]
@@ -630,7 +639,7 @@ def main(argv=None) -> int:
         try:
             runs = dict(ablation.parse_spec(s) for s in args.ablation)
             md, csv = ablation.write(runs, Path(args.out))
-        except ablation.AblationError as e:
+        except (ablation.AblationError, OSError) as e:  # OSError: tracks.OutputError, one line naming --out
             print(f"error: {e}", file=sys.stderr)
             return 2
         print(md.read_text())
@@ -646,7 +655,11 @@ def main(argv=None) -> int:
     except ReportError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    path = write_report(results, out)
+    try:
+        path = write_report(results, out)
+    except OSError as e:  # tracks.OutputError: "<out>: cannot write (<cause>)"; nothing of the report is left
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print(path.read_text().split("\n\n", 1)[0])
     print(f"wrote {path}")
     return 0

@@ -368,16 +368,22 @@ def main(argv=None) -> int:
     except (TrackFileError, TensorFileError, ModelFileError, FileNotFoundError, FloatingPointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    from data_prep.tracks import output_folder
+
     df = pd.DataFrame(rows)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    df.to_csv(out / "robustness.csv", index=False)
-    df.insert(1, "split", args.split)
-    md = markdown(df, time.time() - t0, args.seeds)
-    if args.split == "val":
-        md = "**Validation windows** (for choosing a recipe; report the test split).\n\n" + md
-    (out / "robustness.md").write_text(md)
-    plot(df, out / "robustness.png")
+    try:
+        with output_folder(out) as tmp:  # all or nothing; tracks.OutputError naming out when it cannot be written
+            df.to_csv(tmp / "robustness.csv", index=False)
+            df.insert(1, "split", args.split)
+            md = markdown(df, time.time() - t0, args.seeds)
+            if args.split == "val":
+                md = "**Validation windows** (for choosing a recipe; report the test split).\n\n" + md
+            (tmp / "robustness.md").write_text(md)
+            plot(df, tmp / "robustness.png")
+    except OSError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print(md)
     print(f"wrote {out / 'robustness.md'}, {out / 'robustness.csv'} and {out / 'robustness.png'}")
     return 0

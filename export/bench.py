@@ -512,7 +512,18 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", type=int, metavar="N", help="also cProfile the numpy runtime at N people")
     ap.add_argument("--budget-ms", type=float, default=10.0, help="target median numpy tick at 20 people [ms]")
     args = ap.parse_args(argv)
-    people = [int(s) for s in args.people.split(",") if s.strip()]
+    try:
+        people = [int(s) for s in args.people.split(",") if s.strip()]
+    except ValueError:
+        ap.error(f"--people must be comma-separated whole numbers, got {args.people!r}")
+    if not people or min(people) < 1 or args.ticks < 1:
+        ap.error("--people needs numbers >= 1 and --ticks a number >= 1")
+    if args.model:  # a file the runtime refuses: its one line, before anything runs
+        try:
+            runtime.Model.load(args.model)
+        except runtime.ModelFileError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
 
     for line in environment_report():
         print(line)

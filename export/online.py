@@ -129,8 +129,8 @@ Parity with the offline pipeline
     t_obs = 8 at 2.5 Hz, the default model's 2.8 s) and max_gap_s < 2 / rate where the rows have
     holes (offline, a missing grid row is absent; here a hole of one frame would be interpolated, as
     data_prep's resampling does). This holds for both resample rules (one sample per window), for
-    positions within 1 km of (0, 0); beyond, predict() works relative to its origin (below) and
-    predict_tracks on the absolute positions does not.
+    positions within 1 km of (0, 0); beyond, each works relative to its own origin (predict() the one
+    below, predict_tracks runtime.tracks_origin per call), so the two agree to float32 rounding only.
 Map frames far from (0, 0) (UTM, say)
     Positions stay float64 here; the network runs in float32, where a UTM northing (5e6 m) is 0.5 m
     coarse. So predict() subtracts an origin from the grid (in float64) before the windows go to the

@@ -482,12 +482,58 @@ def _scope(params, prefix):
     return {k[n:]: v for k, v in params.items() if k.startswith(prefix + "/")}
 
 
+ORIGIN_EXTENT_M = 1000.0  # [m] rows all within this of (0, 0) are used as they are (data_prep/prepare.py's rule)
+ORIGIN_GRID_M = 100.0  # [m] beyond: the origin is the mean present position rounded to a multiple of this
+MAX_ABS_POSITION_M = 1e8  # [m] |x|, |y| above this are no positions in metres (UTM stays below 1e7; data_prep's limit)
+MAX_ABS_TIME_S = 1e10  # [s] |t| above this is no time in seconds (unix seconds are 1.7e9; data_prep's limit)
+_ROW_LIMITS = (("t", MAX_ABS_TIME_S, "s", "not a time in seconds (milliseconds, microseconds or nanoseconds?)"),
+               ("x", MAX_ABS_POSITION_M, "m", "not a position in metres"),
+               ("y", MAX_ABS_POSITION_M, "m", "not a position in metres"))
+
+
+def check_rows(t, ids, x, y, source="tracks"):
+    """ValueError naming the first bad row ("SOURCE: row I: x = nan is not finite"): t, x, y not finite or
+    beyond MAX_ABS_TIME_S / MAX_ABS_POSITION_M (float64 cannot carry a walk at 1e200 m, and such values are
+    other units or garbage), or a float id that is NaN or infinite (NaN ids never compare equal: every row
+    would be a person of its own). t, x, y: float64 arrays of one length."""
+    for (name, limit, unit, why), v in zip(_ROW_LIMITS, (t, x, y)):
+        bad = ~np.isfinite(v)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError("{}: row {}: {} = {} is not finite".format(source, i, name, v[i]))
+        bad = np.abs(v) > limit
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError("{}: row {}: {} = {:g} is beyond +-{:g} {}: {}".format(source, i, name, v[i], limit, unit, why))
+    ids = np.asarray(ids)
+    if ids.dtype.kind in "fc":
+        bad = ~np.isfinite(ids)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError("{}: row {}: id = {} is not a track id".format(source, i, ids[i]))
+
+
+def tracks_origin(x, y, present):
+    """(ox, oy) [m] float64 that Model.windows_from_tracks subtracts from the positions x, y (float64 (R,), finite)
+    before anything else: (0.0, 0.0) when every |x|, |y| <= ORIGIN_EXTENT_M (so that positions near (0, 0) are
+    computed exactly as they are), else the mean of the rows `present` (bool (R,), the present frame's) rounded to a
+    multiple of ORIGIN_GRID_M. The network runs in float32, 0.5 m coarse at a UTM northing (5e6 m); relative to this
+    origin the positions are small and keep sub-mm precision, and being rounded it stays the same from one tick to
+    the next (the frame cache of features.grid_features keeps working) unless the people move 100 m."""
+    if x.size == 0 or max(np.max(np.abs(x)), np.max(np.abs(y))) <= ORIGIN_EXTENT_M:
+        return (0.0, 0.0)
+    return tuple(float(np.round(np.mean(v[present]) / ORIGIN_GRID_M) * ORIGIN_GRID_M) for v in (x, y))
+
+
 def grid_from_tracks(t, ids, x, y, rate_hz, source="tracks"):
     """Tracks on the rate grid -> (xy (F, A, 2) NaN where absent, mask (F, A), unique ids (A,), times (F,)).
 
-    t [s], ids, x, y [m] are 1-D arrays of equal length; every t must lie on the k / rate_hz grid.
+    t [s], ids, x, y [m] are 1-D arrays of equal length; every t must lie on the k / rate_hz grid, and the rows
+    must pass check_rows (ValueError naming the row otherwise: NaN marks absence in xy). Positions are taken as
+    given (float64); Model.windows_from_tracks subtracts tracks_origin() first.
     """
     t = np.asarray(t, np.float64)
+    check_rows(t, ids, np.asarray(x, np.float64), np.asarray(y, np.float64), source)
     k_float = t * rate_hz
     k = np.round(k_float).astype(np.int64)
     off = np.abs(k_float - k)
@@ -1029,16 +1075,27 @@ class Model(object):
     def windows_from_tracks(self, t, ids, x, y, min_obs=None):
         """Windows ending at the latest time in the tracks, for every agent present then with >= min_obs steps.
 
-        Returns {"ids" (B,), "obs_xy", "obs_mask", "ctx", "nbr" (B, k, 4), "nbr_mask" (B, k), "t_last"} with
-        k = the model's neighbours (the arguments of predict()). Uses T_obs + 1 frames of history: the
+        Returns {"ids" (B,), "obs_xy", "obs_mask", "ctx", "nbr" (B, k, 4), "nbr_mask" (B, k), "t_last", "origin"}
+        with k = the model's neighbours (the arguments of predict()). Uses T_obs + 1 frames of history: the
         extra frame gives the displacement at the first observed step, as in the offline preparation.
+        Positions: obs_xy are relative to "origin" (2,) float64 [m] (absolute = obs_xy + origin; predictions of
+        predict_windows alike), tracks_origin() of the rows used, subtracted in float64 before anything else:
+        (0, 0) for rows within 1 km of (0, 0), so that float32 keeps sub-mm precision at UTM magnitudes.
+        The rows must pass check_rows (finite, in seconds and metres; ValueError naming the row), and there must
+        be at least one (ValueError; predict_tracks returns {} for none).
         """
         min_obs = int(self.header.get("min_obs", 2)) if min_obs is None else min_obs
-        t = np.asarray(t, np.float64)
+        t, x, y = (np.asarray(v, np.float64) for v in (t, x, y))
+        check_rows(t, ids, x, y)
+        if t.size == 0:
+            raise ValueError("tracks: no rows (windows end at the latest time of the rows)")
         t_last = float(np.max(t))
         keep = t >= t_last - (self.t_obs + 0.5) / self.rate_hz
-        xy, mask, uid, _ = grid_from_tracks(t[keep], np.asarray(ids)[keep], np.asarray(x)[keep],
-                                            np.asarray(y)[keep], self.rate_hz)
+        x, y = x[keep], y[keep]
+        origin = tracks_origin(x, y, t[keep] >= t_last - 0.5 / self.rate_hz)
+        if origin != (0.0, 0.0):  # float64, before any float32 (the filter bank, the network)
+            x, y = x - origin[0], y - origin[1]
+        xy, mask, uid, _ = grid_from_tracks(t[keep], np.asarray(ids)[keep], x, y, self.rate_hz)
         cache = self._frame_cache
         feats = features.grid_features(xy, mask, 1.0 / self.rate_hz, eps=self.clustering["eps"],
                                        min_samples=self.clustering["min_samples"],
@@ -1057,19 +1114,28 @@ class Model(object):
         nbr, nbr_mask = neighbours(np.nan_to_num(xy[-1]), mask[-1], feats[-1, :, 0:2], np.flatnonzero(sel),
                                    self.k_neighbours)
         return {"ids": uid[sel], "obs_xy": obs_xy, "obs_mask": mask[:, sel].T,
-                "ctx": np.transpose(feats[:, sel], (1, 0, 2)), "nbr": nbr, "nbr_mask": nbr_mask, "t_last": t_last}
+                "ctx": np.transpose(feats[:, sel], (1, 0, 2)), "nbr": nbr, "nbr_mask": nbr_mask, "t_last": t_last,
+                "origin": np.array(origin, np.float64)}
 
     def predict_windows(self, w):
         """predict() on the dict of windows_from_tracks (or of a prepared split)."""
         return self.predict(w["obs_xy"], w["obs_mask"], w["ctx"], w.get("nbr"), w.get("nbr_mask"))
 
     def predict_tracks(self, t, ids, x, y, min_obs=None):
-        """Raw tracks (on the model's rate grid) -> {id: {"t": (T_pred,), "xy": (T_pred, 2), "context": str}}."""
+        """Raw tracks (on the model's rate grid) -> {id: {"t": (T_pred,), "xy": (T_pred, 2), "context": str}}.
+
+        Positions in and out are absolute: computed relative to windows_from_tracks' origin and moved back in
+        float64, so tracks shifted by a UTM offset give the predictions of the unshifted ones plus the offset.
+        No rows: {}. Rows that fail check_rows: ValueError naming the row."""
+        if np.size(t) == 0:
+            return {}
         w = self.windows_from_tracks(t, ids, x, y, min_obs)
         uid, t_last = w["ids"], w["t_last"]
         if uid.size == 0:
             return {}
         pred, logits = self.predict_windows(w)
+        if np.any(w["origin"] != 0.0):
+            pred = pred + w["origin"]
         times = t_last + np.arange(1, self.t_pred + 1) / self.rate_hz
         out = {}
         for i, a in enumerate(uid.tolist()):

@@ -90,3 +90,38 @@ def test_ablation_val_column_from_metrics(tmp_path):
     df = ablation.ablation_table({"full": [a]}).set_index("model")
     assert df.loc["full: context-based", "val AVG"] == "0.500/0.600"  # best records: 0.3..0.7 -> 0.5, fde 0.6
     assert df.loc["constant velocity", "val AVG"] == ""
+
+
+def test_ablation_val_column_tolerates_a_cut_last_line(tmp_path, capsys):
+    """metrics.jsonl is read as the training reads it (ctxjax.checkpoints.read_metrics): a last line cut short by a
+    killed run is dropped with a warning; a broken line before it, or a record without val_ade, is one line and exit 2."""
+    import json
+
+    a = _bench(tmp_path / "a", {"constant velocity": (0.5, 1.0), "context-based": (0.4, 0.8)})
+    paths = []
+    for f in FOLDS:
+        d = a / f / "models" / "context"
+        d.mkdir(parents=True)
+        paths.append(d / "metrics.jsonl")
+        paths[-1].write_text(json.dumps({"step": 1, "val_ade": 0.5, "val_fde": 1.0}) + "\n" + '{"step": 2, "val_a')
+    df = ablation.ablation_table({"full": [a]}).set_index("model")
+    assert df.loc["full: context-based", "val AVG"] == "0.500/1.000"
+    assert "metrics.jsonl: line 2 is cut short" in capsys.readouterr().err
+    for path in paths:
+        path.write_text(json.dumps({"step": 1, "val_ade": 0.5, "val_fde": 1.0}) + "\n")
+    paths[2].write_text('{"step": 1, "val_a\n' + json.dumps({"step": 2, "val_ade": 0.5, "val_fde": 1.0}) + "\n")
+    assert report.main(["--ablation", f"full={a}", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {paths[2]}: line 1: not a JSON record") and err.count("\n") == 1
+    paths[2].write_text(json.dumps({"step": 1, "val_ade": 0.5}) + "\n")
+    assert report.main(["--ablation", f"full={a}", "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err == f"error: {paths[2]}: the record of step 1 has no numeric val_ade and val_fde\n"
+    assert not (tmp_path / "o").exists()
+
+
+def test_ablation_out_that_cannot_be_written(tmp_path, capsys):
+    a = _bench(tmp_path / "a", {"constant velocity": (0.5, 1.0), "context-based": (0.4, 0.8)})
+    (tmp_path / "o").write_text("mine")
+    assert report.main(["--ablation", f"full={a}", "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err == f"error: {tmp_path / 'o'}: cannot write (it is a file, not a folder)\n"
+    assert (tmp_path / "o").read_text() == "mine" and sorted(p.name for p in tmp_path.iterdir()) == ["a", "o"]

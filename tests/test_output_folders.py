@@ -261,3 +261,118 @@ def test_prepared_data_half_rewritten_is_never_reused(tmp_path, smoke_cfg, smoke
     with pytest.raises(KeyboardInterrupt):
         pipeline.load_data(smoke_cfg, tmp_path, log=lambda m: None)
     assert not (data / "prep_key.json").exists()
+
+
+# ---------------------------------------------------------------- the eval commands: one line, nothing partial
+
+
+def _half_written_then_full(path):
+    Path(path).write_text("half")
+    raise ENOSPC
+
+
+def test_horizons_command_out_that_cannot_be_written(tmp_path, monkeypatch, capsys):
+    from eval import horizons
+
+    monkeypatch.setattr(horizons, "evaluate_all", lambda *a, **k: [])
+    (tmp_path / "h").write_text("mine")
+    assert horizons.main(["wd", "--out", str(tmp_path / "h"), "--no-progress"]) == 2
+    assert _errors(capsys) == [f"error: {tmp_path / 'h'}: cannot write (it is a file, not a folder)"]
+    assert _listing(tmp_path) == ["h"]
+    monkeypatch.setattr(horizons, "figure", lambda results, path: _half_written_then_full(path))
+    monkeypatch.setattr(horizons, "markdown", lambda results: "md")
+    assert horizons.main(["wd", "--out", str(tmp_path / "new" / "h"), "--no-progress"]) == 2
+    assert _errors(capsys) == [f"error: {tmp_path / 'new' / 'h'}: cannot write (No space left on device)"]
+    assert _listing(tmp_path) == ["h"]  # no horizons.md beside a missing figure, no temporary folder
+
+
+def test_report_command_out_that_cannot_be_written(tmp_path, monkeypatch, capsys):
+    from eval import report
+
+    monkeypatch.setattr(report, "run_all", lambda *a, **k: ["a result"])
+    (tmp_path / "r").write_text("mine")
+    assert report.main(["wd", "--out", str(tmp_path / "r"), "--no-progress"]) == 2
+    assert _errors(capsys) == [f"error: {tmp_path / 'r'}: cannot write (it is a file, not a folder)"]
+
+    def half(results, out):  # the CSVs and a figure written, then the disk is full
+        (out / "metrics.csv").write_text("x")
+        _half_written_then_full(out / "horizon.png")
+
+    monkeypatch.setattr(report, "_write_report", half)
+    old = tmp_path / "wd" / "report"
+    old.mkdir(parents=True)
+    (old / "report.md").write_text("the previous report")
+    assert report.main([str(tmp_path / "wd"), "--no-progress"]) == 2
+    assert _errors(capsys) == [f"error: {old}: cannot write (No space left on device)"]
+    assert _listing(tmp_path) == ["r", "wd", "wd/report", "wd/report/report.md"]  # the previous report as it was
+    assert (old / "report.md").read_text() == "the previous report"
+
+
+def test_robustness_command_out_that_cannot_be_written(tmp_path, monkeypatch, capsys):
+    import types
+
+    from eval import robustness
+
+    monkeypatch.setattr(robustness, "load_scenes", lambda *a, **k: [types.SimpleNamespace(dataset="thor", name="s")])
+    monkeypatch.setattr(robustness, "evaluate_scene", lambda *a, **k: [
+        {"dataset": "thor", "scene": "s", "level": "clean", "method": "m", "ADE": 1.0, "FDE": 2.0}])
+    monkeypatch.setattr(robustness, "markdown", lambda *a, **k: "md")
+    monkeypatch.setattr(robustness, "plot", lambda df, path: _half_written_then_full(path))
+    (tmp_path / "data").mkdir()
+    args = ["--data", str(tmp_path / "data"), "--datasets", "thor", "--no-progress", "--out"]
+    assert robustness.main(args + [str(tmp_path / "new" / "out")]) == 2
+    assert _errors(capsys) == [f"error: {tmp_path / 'new' / 'out'}: cannot write (No space left on device)"]
+    assert _listing(tmp_path) == ["data"]  # no robustness.csv without its figure
+    (tmp_path / "out").write_text("mine")
+    assert robustness.main(args + [str(tmp_path / "out")]) == 2
+    assert _errors(capsys) == [f"error: {tmp_path / 'out'}: cannot write (it is a file, not a folder)"]
+
+
+def test_benchmark_command_errors_are_one_line(tmp_path, monkeypatch, capsys):
+    import pandas as pd
+
+    from ctxjax import pipeline
+    from ctxjax.train import NonFiniteLossError
+    from eval import benchmark
+
+    (tmp_path / "eth_ucy").mkdir()
+    args = ["--data", str(tmp_path / "eth_ucy"), "--workdir", str(tmp_path / "wd"), "--folds", "eth",
+            "--config", SMOKE, "--no-progress"]
+
+    def nan_loss(*a, **k):
+        raise NonFiniteLossError("context model: the training loss became NaN at step 3")
+
+    monkeypatch.setattr(pipeline, "run", nan_loss)
+    assert benchmark.main(args) == 2
+    assert _errors(capsys) == ["error: context model: the training loss became NaN at step 3"]
+
+    def full(*a, **k):
+        raise OutputError(f"{tmp_path / 'wd' / 'eth' / 'data'}: cannot write (No space left on device)")
+
+    monkeypatch.setattr(pipeline, "run", full)
+    assert benchmark.main(args) == 2
+    assert _errors(capsys) == [f"error: {tmp_path / 'wd' / 'eth' / 'data'}: cannot write (No space left on device)"]
+    # the tables: both or neither
+    monkeypatch.setattr(pipeline, "run", lambda *a, **k: {})
+    monkeypatch.setattr("data_prep.prepare.load_prepared", lambda d: {"test": ({"label": np.zeros(3)}, {})})
+    monkeypatch.setattr(benchmark, "fold_rows", lambda res, test: {})
+    monkeypatch.setattr(benchmark, "table", lambda per_fold, counts: pd.DataFrame({"model": ["cv"], "eth": ["1/2"]}))
+    (tmp_path / "wd" / "benchmark.md").mkdir(parents=True)
+    assert benchmark.main(args) == 2
+    assert _errors(capsys) == [f"error: {tmp_path / 'wd' / 'benchmark.md'}: cannot write (it is a folder)"]
+    assert _listing(tmp_path / "wd") == ["benchmark.md"]
+
+
+def test_results_table_both_files_or_neither(tmp_path):
+    import pandas as pd
+
+    from eval.evaluate import write_table
+
+    df = pd.DataFrame({"model": ["cv"], "ADE": [0.5]})
+    (tmp_path / "results.md").mkdir()
+    with pytest.raises(OutputError, match=r"results.md: cannot write \(it is a folder\)"):
+        write_table(df, tmp_path / "results")
+    assert _listing(tmp_path) == ["results.md"]
+    (tmp_path / "results.md").rmdir()
+    csv, md = write_table(df, tmp_path / "e" / "results")
+    assert pd.read_csv(csv).equals(df) and "| cv | 0.500 |" in md.read_text()

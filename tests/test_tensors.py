@@ -92,3 +92,34 @@ def test_windows_by_hand():
     np.testing.assert_allclose(w["obs_xy"][1], [[0, 0], [10, 10], [10, 11]])
     np.testing.assert_allclose(w["ctx"][0, :, 0], [0, 1, 1])  # dx: no previous frame at frame 0
     assert w["t_last"].tolist() == [2.0, 2.0]
+
+
+def test_scene_origins_are_checked(tmp_path, smoke_splits):
+    """meta scene_origins (optional): one finite [x, y] per scene; anything else is one line naming the file and the
+    key, on save (nothing written) and on load."""
+    arrays, meta = smoke_splits["val"]
+    n = len(meta["scenes"])
+    assert meta["scene_origins"] == [[0.0, 0.0]] * n
+    good = dict(meta, scene_origins=[[500000.0, 5000000.0]] * n)
+    tensors.save(tmp_path / "ok.npz", arrays, good)
+    assert tensors.load(tmp_path / "ok.npz")[1]["scene_origins"] == good["scene_origins"]
+    no_key = {k: v for k, v in meta.items() if k != "scene_origins"}
+    tensors.save(tmp_path / "old.npz", arrays, no_key)  # absent: stored as they are (origin (0, 0))
+    bad = {"nan": [[float("nan"), 0.0]] * n, "short list": [[0.0, 0.0]] * (n - 1), "triple": [[0.0, 0.0, 0.0]] * n,
+           "text": [["1", "2"]] * n, "bool": [[True, 0.0]] * n, "dict": {"a": [0, 0]}, "none": None,
+           "huge int": [[10 ** 400, 0]] * n}
+    for what, origins in bad.items():
+        path = tmp_path / f"{what}.npz"
+        with pytest.raises(tensors.TensorFileError, match=rf"^{path}: metadata scene_origins must be a list of {n} "
+                                                          r"finite \[x, y\] pairs") as e:
+            tensors.save(path, arrays, dict(meta, scene_origins=origins))
+        assert "\n" not in str(e.value) and not path.exists(), what
+    # a file written with a bad key (by hand) is refused on load
+    with np.load(tmp_path / "ok.npz") as z:
+        data = {k: z[k] for k in z.files}
+    m = json.loads(bytes(data["meta"]).decode())
+    m["scene_origins"] = [[0.0, None]] * n
+    data["meta"] = np.frombuffer(json.dumps(m).encode(), np.uint8)
+    np.savez(tmp_path / "hand.npz", **data)
+    with pytest.raises(tensors.TensorFileError, match=r"hand.npz: metadata scene_origins must be .*; entry 0 is"):
+        tensors.load(tmp_path / "hand.npz")

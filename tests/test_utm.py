@@ -111,3 +111,92 @@ def test_online_predictions_of_a_utm_stream(adaptive_model, smoke_tracks):
             n_model += p[k].source == "model"
     assert n_model > 50
     assert near._origin == (0.0, 0.0) and np.all(np.abs(np.array(far._origin) - SHIFT) < 100.0)
+
+
+@pytest.mark.parametrize("shift", [SHIFT, SHIFT + np.array([123.456, -987.654])])
+def test_predict_tracks_of_utm_tracks(adaptive_model, smoke_tracks, shift):
+    """runtime.Model.predict_tracks (the robot's offline call) on tracks shifted by a UTM offset: the predictions of the
+    unshifted tracks plus the offset, to 1e-4 m (a per-call float64 origin before the float32 filter bank and network;
+    without it 0.5 m apart), for an offset on the origin's 100 m grid and one off it."""
+    tracks, _ = smoke_tracks
+    df = tracks[tracks["scene"] == sorted(tracks["scene"].unique())[1]]
+    model = adaptive_model
+    times = np.sort(df["t"].unique())
+    n = 0
+    for t_now in times[model.t_obs::6]:
+        past = df[df["t"] <= t_now]
+        t, ids, x, y = (past[c].to_numpy() for c in ("t", "id", "x", "y"))
+        near = model.predict_tracks(t, ids, x, y)
+        far = model.predict_tracks(t, ids, x + shift[0], y + shift[1])
+        w = model.windows_from_tracks(t, ids, x + shift[0], y + shift[1])
+        assert np.all(np.abs(w["origin"] - shift) <= 50.0 + 20.0) and np.array_equal(w["origin"] % 100.0, [0.0, 0.0])
+        assert model.windows_from_tracks(t, ids, x, y)["origin"].tolist() == [0.0, 0.0]
+        assert near.keys() == far.keys()
+        for k in near:
+            assert near[k]["context"] == far[k]["context"]
+            assert np.max(np.abs(far[k]["xy"] - shift - near[k]["xy"])) <= REL_TOL
+            n += 1
+    assert n > 40
+    # what the origin prevents: the float32 cast of the absolute positions before the filter bank
+    w = model.windows_from_tracks(t, ids, x, y)
+    moved = dict(w, obs_xy=w["obs_xy"] + shift)
+    lost = np.max(np.abs(model.predict_windows(moved)[0] - shift - model.predict_windows(w)[0]))
+    assert lost > 0.01
+
+
+def test_tracks_rows_are_checked(adaptive_model):
+    """predict_tracks / windows_from_tracks / grid_from_tracks refuse a row that is not finite, beyond 1e8 m or 1e10 s
+    (other units or garbage: at 1e200 m float64 holds no walk), or a NaN id, naming the row; no rows: no predictions."""
+    m = adaptive_model
+    t = np.arange(10) / m.rate_hz
+    ids, x, y = np.ones(10, np.int64), np.linspace(0, 5, 10), np.zeros(10)
+    cases = [(dict(t=np.where(t > 1, np.nan, t)), r"row 3: t = nan is not finite"),
+             (dict(x=np.where(x > 3, np.inf, x)), r"row 6: x = inf is not finite"),
+             (dict(y=np.full(10, np.nan)), r"row 0: y = nan is not finite"),
+             (dict(x=np.where(x > 4, 1e200, x)), r"row 8: x = 1e\+200 is beyond \+-1e\+08 m: not a position in metres"),
+             (dict(t=t * 1000 + 1.7e12), r"row 0: t = 1.7e\+12 is beyond \+-1e\+10 s: not a time in seconds"),
+             (dict(ids=np.where(t > 2, np.nan, 1.0)), r"row 6: id = nan is not a track id")]
+    for bad, pattern in cases:
+        a = dict(dict(t=t, ids=ids, x=x, y=y), **bad)
+        for fn in (m.predict_tracks, m.windows_from_tracks):
+            with pytest.raises(ValueError, match=r"^tracks: " + pattern):
+                fn(a["t"], a["ids"], a["x"], a["y"])
+        with pytest.raises(ValueError, match=pattern):
+            runtime.grid_from_tracks(a["t"], a["ids"], a["x"], a["y"], m.rate_hz)
+    assert m.predict_tracks(t[:0], ids[:0], x[:0], y[:0]) == {}
+    with pytest.raises(ValueError, match=r"^tracks: no rows"):
+        m.windows_from_tracks(t[:0], ids[:0], x[:0], y[:0])
+    assert set(m.predict_tracks(t, ids.astype(np.float64), x + 9.9e7, y - 9.9e7)) == {1.0}  # within the limits
+
+
+def test_multi_source_keeps_the_scene_origins(tmp_path, smoke_cfg, smoke_tracks):
+    """data.source "multi" concatenates its sources' splits with their scene origins (one per scene, same order):
+    a source near (0, 0) and the same tracks shifted by a UTM offset give the same relative windows, and stored +
+    origin is the absolute position for both; the metadata passes tensors.check_meta and saves."""
+    from data_prep import tensors
+    from data_prep.load import prepare_raw
+    from data_prep.tracks import write_tracks_csv
+
+    tracks, _ = smoke_tracks
+    write_tracks_csv(tracks, tmp_path / "near.csv")
+    write_tracks_csv(_shifted(tracks), tmp_path / "far.csv")
+    sources = [{"source": "tracks_csv", "path": str(tmp_path / f"{n}.csv")} for n in ("near", "far")]
+    cfg = dataclasses.replace(smoke_cfg.data, source="multi", path="", options={"sources": sources})
+    got = prepare_raw(cfg, log=lambda m: None)
+    for split in prep.SPLITS:
+        a, meta = got[split]
+        n_scenes = len(meta["scenes"]) // 2
+        origins = np.array(meta["scene_origins"])
+        assert origins.shape == (2 * n_scenes, 2)
+        assert np.all(origins[:n_scenes] == 0.0) and np.all(np.abs(origins[n_scenes:] - SHIFT) < 100.0)
+        first = a["scene"] < n_scenes
+        near = {k: v[first] for k, v in a.items()}
+        far = {k: v[~first] for k, v in a.items()}
+        far["scene"] = far["scene"] - n_scenes
+        _assert_relative_equal(near, far)
+        o = origins[a["scene"]][:, None, :]
+        m = a["obs_mask"][~first]
+        absolute = near["obs_xy"].astype(np.float64) + SHIFT
+        assert np.max(np.abs((a["obs_xy"][~first] + o[~first])[m] - absolute[m])) <= ABS_TOL
+        tensors.check_meta(meta, split)
+    tensors.save(tmp_path / "train.npz", *got["train"])

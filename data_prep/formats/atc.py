@@ -31,7 +31,8 @@ Rules:
 - Blank lines are skipped.
 
 Refused, with TrackFileError "<file>[:<line>]: <problem>": a row without exactly 8 fields,
-a non-numeric or non-finite value (a header row included), a person_id that is not an integer,
+a non-numeric or non-finite value (a header row included), a person_id that is not an integer
+or not below 2**53 in magnitude (the rows are parsed as float64, exact below that),
 an empty file; "coordinates look like metres; ATC is in millimetres" when every |x| and |y| of
 the first 10,000 rows is below 100; an absurd value (|x|, |y| above 1e11 mm, time - first time
 above 1e10 s, |angle_of_motion| above 1e6 rad); people impossibly fast or slow for millimetres and
@@ -308,6 +309,10 @@ def read_file(path, rate_hz: float | None = None, max_gap_s: float = DEFAULT_MAX
         bad = np.flatnonzero((pid != np.round(pid)) | (np.abs(pid) >= _MAX_EXACT_ID))
         if bad.size:
             i = int(bad[0])
+            if pid[i] == np.round(pid[i]):  # integral, but not exact in the float64 the rows are read as
+                raise TrackFileError(f"{path}:{int(lines[i])}: person_id {_raw_field(path, int(lines[i]), 1)} is not an id "
+                                     f"this reader keeps exact (it parses the rows as float64: |id| < 2**53; ATC's are "
+                                     f"below 10**10)")
             raise TrackFileError(f"{path}:{int(lines[i])}: person_id {float(pid[i])!r} is not an integer")
         if units_rows < UNITS_CHECK_ROWS:
             head = block[: UNITS_CHECK_ROWS - units_rows]
@@ -344,6 +349,15 @@ def read_file(path, rate_hz: float | None = None, max_gap_s: float = DEFAULT_MAX
     plausibility.check_speeds(out, str(path), "ATC is in millimetres and seconds", max_rows=plausibility.MAX_SPEED_ROWS,
                               unit="mm")
     return out
+
+
+def _raw_field(path: Path, line: int, column: int) -> str:
+    """Field `column` of line `line` as written (for messages; the rows are parsed as float64)."""
+    for lineno, text in _raw_lines(path, line):
+        if lineno == line:
+            fields = text.split(",")
+            return fields[column].strip() if column < len(fields) else "?"
+    return "?"
 
 
 def _check_final_field(path: Path, last_line: int) -> None:
