@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 from pathlib import Path
@@ -33,17 +34,32 @@ class NonFinitePredictionError(NonFiniteLossError):
     """The model's predictions are not finite (no epoch gave a finite val ADE, or NaN test predictions)."""
 
 
-def make_optimizer(cfg: Config, total_steps: int):
+def cosine_schedule(lr: float, total_steps, alpha: float):
+    """optax.cosine_decay_schedule(lr, total_steps, alpha) with total_steps a traced value as well as a number,
+    so that one compiled train step serves every run length. Bitwise equal to optax's in a jitted step (tested):
+    XLA turns optax's division by the constant total_steps into a product with its reciprocal, written so here."""
+    def schedule(count):
+        t = jnp.asarray(total_steps, jnp.float32)
+        count = jnp.minimum(count, t)
+        return lr * ((1 - alpha) * (0.5 * (1 + jnp.cos(jnp.pi * count * (1.0 / t)))) + alpha)
+
+    return schedule
+
+
+def make_optimizer(cfg: Config, total_steps):
     """Adam at cfg.train.lr; with the cosine schedule the rate decays to lr_final * lr at total_steps.
 
     The decay matters: at a constant 1e-3 the validation error wanders by +-5 % from epoch to epoch
-    and the short horizons stay noisier than constant velocity.
+    and the short horizons stay noisier than constant velocity. total_steps may be traced (the
+    optimiser state does not depend on it).
     """
     t = cfg.train
     if t.lr_schedule == "constant":
         return optax.adam(t.lr)
     if t.lr_schedule == "cosine":
-        return optax.adam(optax.cosine_decay_schedule(t.lr, max(total_steps, 1), alpha=t.lr_final))
+        if isinstance(total_steps, (int, np.integer)):
+            total_steps = max(int(total_steps), 1)
+        return optax.adam(cosine_schedule(t.lr, total_steps, t.lr_final))
     raise ValueError(f"train.lr_schedule must be 'constant' or 'cosine', got {t.lr_schedule!r}")
 
 
@@ -69,81 +85,108 @@ def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
     return np.random.default_rng([seed, epoch]).permutation(n)
 
 
+def _step_key(cfg: Config, t_pred: int, mesh) -> tuple:
+    """What the compiled train step and predictor depend on: the model, the loss and optimiser settings, the
+    horizon and the mesh (not the seed, the run length, the batch size or the data, which are inputs)."""
+    run_only = dict(batch_size=0, epochs=0, checkpoint_every=0, seed=0, coordinator_address="", num_processes=0,
+                    process_id=-1)
+    return cfg.model, dataclasses.replace(cfg.train, **run_only), cfg.data.k_neighbours, t_pred, mesh
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled(key: tuple):
+    """(jitted train step, jitted predict, model) for one _step_key, built once per process: every Trainer of
+    the same configuration (both trainings of a job, every fold and test) reuses the compilations."""
+    model_cfg, train_cfg, k_neighbours, t_pred, mesh = key
+    cfg = Config(model=model_cfg, train=train_cfg)
+    model = make_model(model_cfg, t_pred)
+    use_ctx = model_cfg.kind == "context"
+    ce_weight = train_cfg.ce_weight
+    loss_space = train_cfg.loss_space
+    if loss_space not in ("metres", "standardised"):
+        raise ValueError(f"train.loss_space must be 'metres' or 'standardised', got {loss_space!r}")
+    loss_kind, loss_horizon = train_cfg.loss, train_cfg.loss_horizon
+    if loss_kind not in ("rmse", "ade") or loss_horizon not in ("full", "final"):
+        raise ValueError(f"train.loss must be 'rmse' or 'ade' and train.loss_horizon 'full' or 'final', "
+                         f"got {loss_kind!r}, {loss_horizon!r}")
+    final_weight = train_cfg.loss_final_weight
+    if final_weight < 0 or (final_weight and loss_horizon != "full"):
+        raise ValueError(f"train.loss_final_weight must be >= 0 and needs train.loss_horizon 'full', "
+                         f"got {final_weight!r} with {loss_horizon!r}")
+    if model_cfg.neighbours > k_neighbours:
+        raise ValueError(f"model.neighbours={model_cfg.neighbours} exceeds data.k_neighbours={k_neighbours}")
+    ema_decay = train_cfg.ema_decay
+    if not 0.0 <= ema_decay < 1.0:
+        raise ValueError(f"train.ema_decay must be in [0, 1), got {ema_decay!r}")
+    augment = train_cfg.augment
+    if augment not in ("none", "rotate"):
+        raise ValueError(f"train.augment must be 'none' or 'rotate', got {augment!r}")
+    make_optimizer(cfg, 1)  # validates lr_schedule now, not at the first step
+
+    def loss_fn(params, norm, batch, key):
+        if augment == "rotate":
+            key, k_aug = jax.random.split(key)
+            batch = rotate_reflect(batch, k_aug)
+        pred, logits = model.apply(
+            {"params": params}, norm, batch["obs_xy"], batch["obs_mask"], batch["ctx"], batch.get("nbr"),
+            batch.get("nbr_mask"), train=True, rngs={"dropout": key},
+        )
+        scale = norm["tgt_std"] if loss_space == "standardised" else None
+        return loss_lib.total_loss(pred, logits, batch, ce_weight, use_ctx, step_scale=scale, kind=loss_kind,
+                                   horizon=loss_horizon, final_weight=final_weight)
+
+    members = model_cfg.ensemble
+
+    def ensemble_loss(params, norm, batch, key):
+        """The sum of the members' own losses (so each member's gradient is its own); parts averaged."""
+        losses, parts = jax.vmap(loss_fn, in_axes=(0, None, None, 0))(params, norm, batch, member_keys(key, members))
+        return jnp.sum(losses), jax.tree.map(jnp.mean, parts)
+
+    objective = loss_fn if members == 1 else ensemble_loss
+
+    def train_step(state, batch, key, total_steps):
+        """Pure: (state, batch, key, run length) -> (state, metrics); the reported loss is the members' mean."""
+        tx = make_optimizer(cfg, total_steps)
+        (loss, parts), grads = jax.value_and_grad(objective, has_aux=True)(state["params"], state["norm"], batch, key)
+        updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
+        params = optax.apply_updates(state["params"], updates)
+        new = dict(state, params=params, opt_state=opt_state, step=state["step"] + 1)
+        if ema_decay:
+            d = ema_weight(ema_decay, state["step"])
+            new["ema_params"] = jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, state["ema_params"], params)
+        return new, {"loss": loss / members, **parts}
+
+    def predict(params, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None):
+        return model_predict(model, params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask)
+
+    repl, rows = parallel.replicated(mesh), parallel.batch_sharding(mesh)
+    step = jax.jit(train_step, donate_argnums=0, in_shardings=(repl, rows, repl, repl), out_shardings=(repl, repl))
+    return step, jax.jit(predict), model
+
+
 class Trainer:
     """Holds the jitted functions of one model; all state lives in the `state` pytree.
 
     The train step runs data-parallel on `mesh` (default: all devices, ctxjax/parallel.py): state and
     key replicated, batch rows split over the devices; with one device it is the plain jitted step.
+    The jitted functions are shared by every Trainer of the same configuration and mesh (_compiled).
     """
 
     def __init__(self, cfg: Config, t_obs: int, t_pred: int, n_features: int, total_steps: int = 1, mesh=None):
         self.cfg = cfg
         self.mesh = parallel.make_mesh() if mesh is None else mesh
         self.t_obs, self.t_pred, self.n_features = t_obs, t_pred, n_features
-        self.model = make_model(cfg.model, t_pred)
+        self._step, self.predict_fn, self.model = _compiled(_step_key(cfg, t_pred, self.mesh))
         self.tx = make_optimizer(cfg, total_steps)
-        use_ctx = cfg.model.kind == "context"
-        ce_weight = cfg.train.ce_weight
-        loss_space = cfg.train.loss_space
-        if loss_space not in ("metres", "standardised"):
-            raise ValueError(f"train.loss_space must be 'metres' or 'standardised', got {loss_space!r}")
+        self._total = parallel.replicate(np.asarray(max(int(total_steps), 1), np.int32), self.mesh)
 
-        loss_kind, loss_horizon = cfg.train.loss, cfg.train.loss_horizon
-        if loss_kind not in ("rmse", "ade") or loss_horizon not in ("full", "final"):
-            raise ValueError(f"train.loss must be 'rmse' or 'ade' and train.loss_horizon 'full' or 'final', "
-                             f"got {loss_kind!r}, {loss_horizon!r}")
-        final_weight = cfg.train.loss_final_weight
-        if final_weight < 0 or (final_weight and loss_horizon != "full"):
-            raise ValueError(f"train.loss_final_weight must be >= 0 and needs train.loss_horizon 'full', "
-                             f"got {final_weight!r} with {loss_horizon!r}")
-        if cfg.model.neighbours > cfg.data.k_neighbours:
-            raise ValueError(f"model.neighbours={cfg.model.neighbours} exceeds data.k_neighbours={cfg.data.k_neighbours}")
-        ema_decay = cfg.train.ema_decay
-        if not 0.0 <= ema_decay < 1.0:
-            raise ValueError(f"train.ema_decay must be in [0, 1), got {ema_decay!r}")
-        augment = cfg.train.augment
-        if augment not in ("none", "rotate"):
-            raise ValueError(f"train.augment must be 'none' or 'rotate', got {augment!r}")
+    def train_step(self, state, batch, key):
+        """(state, metrics) after one step; state is donated (its buffers are reused)."""
+        return self._step(state, batch, key, self._total)
 
-        def loss_fn(params, norm, batch, key):
-            if augment == "rotate":
-                key, k_aug = jax.random.split(key)
-                batch = rotate_reflect(batch, k_aug)
-            pred, logits = self.model.apply(
-                {"params": params}, norm, batch["obs_xy"], batch["obs_mask"], batch["ctx"], batch.get("nbr"),
-                batch.get("nbr_mask"), train=True, rngs={"dropout": key},
-            )
-            scale = norm["tgt_std"] if loss_space == "standardised" else None
-            return loss_lib.total_loss(pred, logits, batch, ce_weight, use_ctx, step_scale=scale, kind=loss_kind,
-                                       horizon=loss_horizon, final_weight=final_weight)
-
-        members = cfg.model.ensemble
-
-        def ensemble_loss(params, norm, batch, key):
-            """The sum of the members' own losses (so each member's gradient is its own); parts averaged."""
-            losses, parts = jax.vmap(loss_fn, in_axes=(0, None, None, 0))(params, norm, batch, member_keys(key, members))
-            return jnp.sum(losses), jax.tree.map(jnp.mean, parts)
-
-        objective = loss_fn if members == 1 else ensemble_loss
-
-        def train_step(state, batch, key):
-            """Pure: (state, batch, key) -> (state, metrics); the reported loss is the members' mean."""
-            (loss, parts), grads = jax.value_and_grad(objective, has_aux=True)(state["params"], state["norm"], batch, key)
-            updates, opt_state = self.tx.update(grads, state["opt_state"], state["params"])
-            params = optax.apply_updates(state["params"], updates)
-            new = dict(state, params=params, opt_state=opt_state, step=state["step"] + 1)
-            if ema_decay:
-                d = ema_weight(ema_decay, state["step"])
-                new["ema_params"] = jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, state["ema_params"], params)
-            return new, {"loss": loss / members, **parts}
-
-        def predict(params, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None):
-            return model_predict(self.model, params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask)
-
-        repl, rows = parallel.replicated(self.mesh), parallel.batch_sharding(self.mesh)
-        self.train_step = jax.jit(train_step, donate_argnums=0, in_shardings=(repl, rows, repl),
-                                  out_shardings=(repl, repl))
-        self.predict_fn = jax.jit(predict)
+    def lower(self, state, batch, key):
+        """The train step lowered for these arguments (jax.stages.Lowered: .compile().as_text() is its HLO)."""
+        return self._step.lower(state, batch, key, self._total)
 
     def init_state(self, norm: dict) -> dict:
         key = jax.random.PRNGKey(self.cfg.train.seed)
