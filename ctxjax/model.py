@@ -43,111 +43,28 @@ from export.runtime import (
 N_CONTEXT_CLASSES = 3
 
 
-GATES = "ifgo"  # flax.linen.LSTMCell's gates: input, forget, cell (tanh), output
-
-
-class _Kernel(nn.Module):
-    """One gate's weights, named and initialised as in flax.linen.LSTMCell (so its parameter tree and init are)."""
-
-    features: int
-    recurrent: bool
-
-    @nn.compact
-    def __call__(self, n_in: int):
-        init = nn.initializers.orthogonal() if self.recurrent else nn.linear.default_kernel_init
-        kernel = self.param("kernel", init, (n_in, self.features), jnp.float32)
-        if not self.recurrent:  # the input and recurrent products are summed, so only one has a bias
-            return kernel, None
-        return kernel, self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32)
-
-
-class _CellParams(nn.Module):
-    """flax.linen.LSTMCell's parameters (cell/ii, .../hi with bias), returned fused: W (D, 4H), U (H, 4H), b (4H,)."""
-
-    features: int
-
-    @nn.compact
-    def __call__(self, n_in: int):
-        w = [_Kernel(self.features, False, name="i" + g)(n_in)[0] for g in GATES]
-        u, b = zip(*[_Kernel(self.features, True, name="h" + g)(self.features) for g in GATES])
-        return jnp.concatenate(w, axis=1), jnp.concatenate(u, axis=1), jnp.concatenate(b)
-
-
-def _recurrence_fwd(xz_BxTx4H, m_BxT, u_Hx4H):
-    """The LSTM recurrence over time-major pre-activations; returns (h (T,B,H), residuals for the backward pass)."""
-    hidden = u_Hx4H.shape[0]
-    xz = jnp.swapaxes(xz_BxTx4H, 0, 1)  # (T, B, 4H)
-    m = jnp.swapaxes(m_BxT, 0, 1)[..., None].astype(xz.dtype)  # (T, B, 1)
-    zeros = jnp.zeros(xz.shape[1:2] + (hidden,), xz.dtype)
-
-    def step(carry, inputs):
-        h, c = carry
-        xz_t, m_t = inputs
-        z = xz_t + h @ u_Hx4H
-        i, f = jax.nn.sigmoid(z[:, :hidden]), jax.nn.sigmoid(z[:, hidden:2 * hidden])
-        g, o = jnp.tanh(z[:, 2 * hidden:3 * hidden]), jax.nn.sigmoid(z[:, 3 * hidden:])
-        c_new = f * c + i * g
-        tc = jnp.tanh(c_new)
-        h_new = o * tc
-        h_out, c_out = h + m_t * (h_new - h), c + m_t * (c_new - c)  # held at masked steps (m_t = 0)
-        return (h_out, c_out), (h_out, h, c, i, f, g, o, tc)
-
-    _, (hs, *res) = jax.lax.scan(step, (zeros, zeros), (xz, m))
-    return hs, (m, u_Hx4H, *res)
-
-
-@jax.custom_vjp
-def _recurrence(xz_BxTx4H, m_BxT, u_Hx4H):
-    return jnp.swapaxes(_recurrence_fwd(xz_BxTx4H, m_BxT, u_Hx4H)[0], 0, 1)
-
-
-def _recurrence_vjp_fwd(xz_BxTx4H, m_BxT, u_Hx4H):
-    hs, res = _recurrence_fwd(xz_BxTx4H, m_BxT, u_Hx4H)
-    return jnp.swapaxes(hs, 0, 1), res
-
-
-def _recurrence_vjp_bwd(res, dh_BxTxH):
-    """Backward through time by hand: per step one (B, 4H) x (4H, H) product; U's gradient after the loop in one
-    (H, T*B) x (T*B, 4H) product (autodiff of the scan would do a small product per step for it)."""
-    m, u, h_prev, c_prev, i, f, g, o, tc = res
-    hidden = u.shape[0]
-
-    def step(carry, inputs):
-        dh_next, dc_next = carry
-        dh_out, m_t, c_t, i_t, f_t, g_t, o_t, tc_t = inputs
-        dh = dh_out + dh_next
-        dh_new = m_t * dh  # the new state only counts where the step is valid
-        dc_new = m_t * dc_next + dh_new * o_t * (1.0 - tc_t * tc_t)
-        dz = jnp.concatenate([dc_new * g_t * i_t * (1.0 - i_t), dc_new * c_t * f_t * (1.0 - f_t),
-                              dc_new * i_t * (1.0 - g_t * g_t), dh_new * tc_t * o_t * (1.0 - o_t)], axis=-1)
-        return (dh - dh_new + dz @ u.T, dc_next - m_t * dc_next + dc_new * f_t), dz
-
-    zeros = jnp.zeros(h_prev.shape[1:], h_prev.dtype)
-    _, dz = jax.lax.scan(step, (zeros, zeros), (jnp.swapaxes(dh_BxTxH, 0, 1), m, c_prev, i, f, g, o, tc), reverse=True)
-    du = h_prev.reshape(-1, hidden).T @ dz.reshape(-1, 4 * hidden)
-    return jnp.swapaxes(dz, 0, 1), None, du
-
-
-_recurrence.defvjp(_recurrence_vjp_fwd, _recurrence_vjp_bwd)
-
-
 class MaskedLSTM(nn.Module):
-    """One LSTM layer over time whose carry is held (not updated) at masked steps.
-
-    The parameters are flax.linen.LSTMCell's (same names, shapes and initialisation). The input products of
-    all steps are one matmul; the recurrence has a hand-written backward pass (_recurrence). x (B, T, D), or
-    (B, D): the same input at every step of mask (B, T) (the decoder), whose product is then computed once.
-    """
+    """One LSTM layer over time whose carry is held (not updated) at masked steps."""
 
     hidden: int
 
     @nn.compact
-    def __call__(self, x, mask_BxT):
-        w, u, b = _CellParams(self.hidden, name="cell")(x.shape[-1])
-        xz = x @ w + b  # (B, T, 4H), or (B, 4H) for a constant input
-        if xz.ndim == 2:
-            xz = jnp.broadcast_to(xz[:, None, :], (xz.shape[0], mask_BxT.shape[1], xz.shape[-1]))
-        return _recurrence(xz, mask_BxT, u)
+    def __call__(self, x_BxTxD, mask_BxT):
+        cell = nn.LSTMCell(self.hidden, name="cell")
+        b = x_BxTxD.shape[0]
+        carry = (jnp.zeros((b, self.hidden), x_BxTxD.dtype), jnp.zeros((b, self.hidden), x_BxTxD.dtype))
+
+        def step(cell, carry, inputs):
+            x_BxD, m_B = inputs
+            new_carry, _ = cell(carry, x_BxD)
+            carry = jax.tree.map(lambda n, o: jnp.where(m_B[:, None], n, o), new_carry, carry)
+            return carry, carry[1]
+
+        scan = nn.scan(step, variable_broadcast="params", split_rngs={"params": False}, in_axes=1, out_axes=1)
+        _, h_BxTxH = scan(cell, carry, (x_BxTxD, mask_BxT))
+        return h_BxTxH
+
+
 
 
 def heading_frame(disp_Bx2):
@@ -268,8 +185,8 @@ class Predictor(nn.Module):
         for i, width in enumerate(cfg.dense_hidden):
             z = nn.relu(nn.Dense(width, name=f"dense_{i}")(z))
         if cfg.decoder == "lstm":
-            # the summary is the input at every future step
-            hd = MaskedLSTM(cfg.decoder_hidden, name="decoder")(z, jnp.ones((z.shape[0], self.t_pred), bool))
+            seq = jnp.repeat(z[:, None, :], self.t_pred, axis=1)  # the summary at every future step
+            hd = MaskedLSTM(cfg.decoder_hidden, name="decoder")(seq, jnp.ones(seq.shape[:2], bool))
             out = nn.Dense(2, name="traj_head")(hd)  # (B,P,2)
         else:
             out = nn.Dense(self.t_pred * 2, name="traj_head")(z).reshape(-1, self.t_pred, 2)

@@ -34,32 +34,17 @@ class NonFinitePredictionError(NonFiniteLossError):
     """The model's predictions are not finite (no epoch gave a finite val ADE, or NaN test predictions)."""
 
 
-def cosine_schedule(lr: float, total_steps, alpha: float):
-    """optax.cosine_decay_schedule(lr, total_steps, alpha) with total_steps a traced value as well as a number,
-    so that one compiled train step serves every run length. Bitwise equal to optax's in a jitted step (tested):
-    XLA turns optax's division by the constant total_steps into a product with its reciprocal, written so here."""
-    def schedule(count):
-        t = jnp.asarray(total_steps, jnp.float32)
-        count = jnp.minimum(count, t)
-        return lr * ((1 - alpha) * (0.5 * (1 + jnp.cos(jnp.pi * count * (1.0 / t)))) + alpha)
-
-    return schedule
-
-
-def make_optimizer(cfg: Config, total_steps):
+def make_optimizer(cfg: Config, total_steps: int):
     """Adam at cfg.train.lr; with the cosine schedule the rate decays to lr_final * lr at total_steps.
 
     The decay matters: at a constant 1e-3 the validation error wanders by +-5 % from epoch to epoch
-    and the short horizons stay noisier than constant velocity. total_steps may be traced (the
-    optimiser state does not depend on it).
+    and the short horizons stay noisier than constant velocity.
     """
     t = cfg.train
     if t.lr_schedule == "constant":
         return optax.adam(t.lr)
     if t.lr_schedule == "cosine":
-        if isinstance(total_steps, (int, np.integer)):
-            total_steps = max(int(total_steps), 1)
-        return optax.adam(cosine_schedule(t.lr, total_steps, t.lr_final))
+        return optax.adam(optax.cosine_decay_schedule(t.lr, max(total_steps, 1), alpha=t.lr_final))
     raise ValueError(f"train.lr_schedule must be 'constant' or 'cosine', got {t.lr_schedule!r}")
 
 
@@ -85,19 +70,22 @@ def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
     return np.random.default_rng([seed, epoch]).permutation(n)
 
 
-def _step_key(cfg: Config, t_pred: int, mesh) -> tuple:
+def _step_key(cfg: Config, t_pred: int, total_steps: int, mesh) -> tuple:
     """What the compiled train step and predictor depend on: the model, the loss and optimiser settings, the
-    horizon and the mesh (not the seed, the run length, the batch size or the data, which are inputs)."""
+    horizon, the run length (a constant of the schedule: XLA folds it, so that a traced length would change
+    the rounding of the learning rate and every trained number) and the mesh; not the seed, the epochs or
+    the batch size (the batch shape is the input's) or the data."""
     run_only = dict(batch_size=0, epochs=0, checkpoint_every=0, seed=0, coordinator_address="", num_processes=0,
                     process_id=-1)
-    return cfg.model, dataclasses.replace(cfg.train, **run_only), cfg.data.k_neighbours, t_pred, mesh
+    return (cfg.model, dataclasses.replace(cfg.train, **run_only), cfg.data.k_neighbours, t_pred,
+            max(int(total_steps), 1), mesh)
 
 
 @functools.lru_cache(maxsize=32)
 def _compiled(key: tuple):
-    """(jitted train step, jitted predict, model) for one _step_key, built once per process: every Trainer of
-    the same configuration (both trainings of a job, every fold and test) reuses the compilations."""
-    model_cfg, train_cfg, k_neighbours, t_pred, mesh = key
+    """(jitted train step, model) for one _step_key, built once per process: every Trainer of the same
+    configuration and run length reuses the compilation."""
+    model_cfg, train_cfg, k_neighbours, t_pred, total_steps, mesh = key
     cfg = Config(model=model_cfg, train=train_cfg)
     model = make_model(model_cfg, t_pred)
     use_ctx = model_cfg.kind == "context"
@@ -121,7 +109,7 @@ def _compiled(key: tuple):
     augment = train_cfg.augment
     if augment not in ("none", "rotate"):
         raise ValueError(f"train.augment must be 'none' or 'rotate', got {augment!r}")
-    make_optimizer(cfg, 1)  # validates lr_schedule now, not at the first step
+    tx = make_optimizer(cfg, total_steps)
 
     def loss_fn(params, norm, batch, key):
         if augment == "rotate":
@@ -144,9 +132,8 @@ def _compiled(key: tuple):
 
     objective = loss_fn if members == 1 else ensemble_loss
 
-    def train_step(state, batch, key, total_steps):
-        """Pure: (state, batch, key, run length) -> (state, metrics); the reported loss is the members' mean."""
-        tx = make_optimizer(cfg, total_steps)
+    def train_step(state, batch, key):
+        """Pure: (state, batch, key) -> (state, metrics); the reported loss is the members' mean."""
         (loss, parts), grads = jax.value_and_grad(objective, has_aux=True)(state["params"], state["norm"], batch, key)
         updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
         params = optax.apply_updates(state["params"], updates)
@@ -156,12 +143,23 @@ def _compiled(key: tuple):
             new["ema_params"] = jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, state["ema_params"], params)
         return new, {"loss": loss / members, **parts}
 
-    def predict(params, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None):
-        return model_predict(model, params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask)
-
     repl, rows = parallel.replicated(mesh), parallel.batch_sharding(mesh)
-    step = jax.jit(train_step, donate_argnums=0, in_shardings=(repl, rows, repl, repl), out_shardings=(repl, repl))
-    return step, jax.jit(predict), model
+    step = jax.jit(train_step, donate_argnums=0, in_shardings=(repl, rows, repl), out_shardings=(repl, repl))
+    return step, model
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled_predict(model):
+    """The jitted predictor of a model (shared by every Trainer of it, whatever its run length)."""
+    return jax.jit(lambda params, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None: model_predict(
+        model, params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask))
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled_init(model, t_obs: int, n_features: int):
+    """init_params jitted, once per model and input shape (eagerly it is hundreds of small compilations;
+    jitted it gives bitwise the same weights, tested)."""
+    return jax.jit(lambda key, norm: init_params(model, key, norm, t_obs, n_features))
 
 
 class Trainer:
@@ -169,29 +167,23 @@ class Trainer:
 
     The train step runs data-parallel on `mesh` (default: all devices, ctxjax/parallel.py): state and
     key replicated, batch rows split over the devices; with one device it is the plain jitted step.
-    The jitted functions are shared by every Trainer of the same configuration and mesh (_compiled).
+    The jitted functions are shared by every Trainer of the same configuration and mesh (_compiled: the train
+    step per run length too; _compiled_predict; _compiled_init), so a job, a benchmark or a test session
+    compiles each once.
     """
 
     def __init__(self, cfg: Config, t_obs: int, t_pred: int, n_features: int, total_steps: int = 1, mesh=None):
         self.cfg = cfg
         self.mesh = parallel.make_mesh() if mesh is None else mesh
         self.t_obs, self.t_pred, self.n_features = t_obs, t_pred, n_features
-        self._step, self.predict_fn, self.model = _compiled(_step_key(cfg, t_pred, self.mesh))
+        self.train_step, self.model = _compiled(_step_key(cfg, t_pred, total_steps, self.mesh))
+        self.predict_fn = _compiled_predict(self.model)
         self.tx = make_optimizer(cfg, total_steps)
-        self._total = parallel.replicate(np.asarray(max(int(total_steps), 1), np.int32), self.mesh)
-
-    def train_step(self, state, batch, key):
-        """(state, metrics) after one step; state is donated (its buffers are reused)."""
-        return self._step(state, batch, key, self._total)
-
-    def lower(self, state, batch, key):
-        """The train step lowered for these arguments (jax.stages.Lowered: .compile().as_text() is its HLO)."""
-        return self._step.lower(state, batch, key, self._total)
 
     def init_state(self, norm: dict) -> dict:
         key = jax.random.PRNGKey(self.cfg.train.seed)
         norm = jax.tree.map(jnp.asarray, norm)
-        params = init_params(self.model, jax.random.fold_in(key, 0), norm, self.t_obs, self.n_features)
+        params = _compiled_init(self.model, self.t_obs, self.n_features)(jax.random.fold_in(key, 0), norm)
         return {
             "params": params,
             "opt_state": self.tx.init(params),
@@ -315,6 +307,9 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
     return state
 
 
+SYNC_EVERY = 16  # steps whose metrics are fetched (and checked finite) together; between, dispatch runs ahead
+
+
 def _train_loop(cfg, trainer, state, ckpts, train_arrays, val_arrays, workdir, start, total, steps_per_epoch, rows,
                 primary, stop_at_step, progress):
     """Steps start .. total (or stop_at_step): validation and a metrics record at every epoch end, checkpoints at
@@ -325,6 +320,23 @@ def _train_loop(cfg, trainer, state, ckpts, train_arrays, val_arrays, workdir, s
     dropout_key = jax.random.fold_in(jax.random.PRNGKey(cfg.train.seed), 1)
     t0 = time.time()
     run_sums = {"loss": 0.0, "rmse": 0.0, "ce": 0.0, "n": 0}
+    pending = []  # (step, epoch, metrics still on the device) of steps dispatched but not yet checked
+
+    def check_pending():
+        """Fetch the pending steps' metrics (waits for them), stop at the first non-finite loss, sum them in order."""
+        fetched = jax.device_get([m for _, _, m in pending])
+        for (s, ep, _), m in zip(pending, fetched):
+            loss = float(m["loss"])
+            if not np.isfinite(loss):
+                raise NonFiniteLossError(
+                    f"non-finite loss ({loss}) at step {s} (epoch {ep}) of the {cfg.model.kind} model in {workdir}; "
+                    f"last checkpoint: step {ckpts.latest_step()}"
+                )
+            for k in ("loss", "rmse", "ce"):
+                run_sums[k] += float(m[k])
+            run_sums["n"] += 1
+        pending.clear()
+
     bar = tqdm(total=total, initial=start, desc=f"train {cfg.model.kind}", unit="step", disable=not progress, leave=False)
     step = start
     try:
@@ -334,19 +346,15 @@ def _train_loop(cfg, trainer, state, ckpts, train_arrays, val_arrays, workdir, s
             idx = order[pos * bs:(pos + 1) * bs]
             batch = parallel.put_batch(batch_slice(train_arrays, idx[rows], rows.stop - rows.start), mesh, bs)
             key = parallel.replicate(jax.random.fold_in(dropout_key, step), mesh)
+            # dispatched, not awaited: the host builds the next batches while the device computes this step
             state, m = trainer.train_step(state, batch, key)
-            loss = float(m["loss"])
-            if not np.isfinite(loss):
-                raise NonFiniteLossError(
-                    f"non-finite loss ({loss}) at step {step} (epoch {epoch}) of the {cfg.model.kind} model in {workdir}; "
-                    f"last checkpoint: step {ckpts.latest_step()}"
-                )
-            for k in ("loss", "rmse", "ce"):
-                run_sums[k] += float(m[k])
-            run_sums["n"] += 1
+            pending.append((step, epoch, m))
             step += 1
             bar.update(1)
             epoch_end = step % steps_per_epoch == 0
+            save = epoch_end or step % cfg.train.checkpoint_every == 0 or step == total or step == stop_at_step
+            if len(pending) >= SYNC_EVERY or save:  # never validate or save a state after an unchecked step
+                check_pending()
             if epoch_end:
                 val = _val_metrics(trainer, parallel.local_copy(state), val_arrays)  # on this host's replica
                 record = {"step": step, "epoch": step // steps_per_epoch, **val}
@@ -361,7 +369,7 @@ def _train_loop(cfg, trainer, state, ckpts, train_arrays, val_arrays, workdir, s
                     with metrics_path.open("a") as f:
                         f.write(json.dumps(record) + "\n")
                 bar.set_postfix(val_ade=f"{record['val_ade']:.3f}")
-            if epoch_end or step % cfg.train.checkpoint_every == 0 or step == total or step == stop_at_step:
+            if save:
                 ckpts.save(step, state)
             if stop_at_step is not None and step >= stop_at_step:
                 break

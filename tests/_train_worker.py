@@ -95,7 +95,7 @@ def compare_steps(cfg, arrays: dict, n_steps: int) -> dict:
             key = parallel.replicate(jax.random.PRNGKey(100 + i), mesh)
             if i == 0:
                 out[f"{name}/batch_devices"] = np.asarray(len(batch["obs_xy"].sharding.device_set))
-                hlo = trainer.lower(state, batch, key).compile().as_text()
+                hlo = trainer.train_step.lower(state, batch, key).compile().as_text()
                 out[f"{name}/has_all_reduce"] = np.asarray("all-reduce" in hlo)
             state, m = trainer.train_step(state, batch, key)
             losses.append(float(m["loss"]))
