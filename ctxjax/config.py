@@ -111,7 +111,9 @@ class TrainConfig:
     loss_horizon: str = "full"  # "full": every future step; "final": the last step only
     loss_final_weight: float = 0.0  # "full" only: add this times the last step's error to the loss (0: off)
     ce_weight: float = 0.1  # weight of the context cross-entropy against the trajectory RMSE [1/m]
-    checkpoint_every: int = 200  # steps between checkpoints (and at every epoch end)
+    # steps between checkpoints (and at every epoch end); a save takes ~0.4 s here, so 1000 steps (~20 s of
+    # training) costs ~2 % and a killed run loses at most that
+    checkpoint_every: int = 1000
     seed: int = 0  # parameter init, dropout and shuffling all derive from this key
     # multi-host data parallelism (ctxjax/parallel.py); unset fields fall back to the environment variables
     coordinator_address: str = ""  # host:port of process 0 ("": $JAX_COORDINATOR_ADDRESS, else single process)
