@@ -247,11 +247,14 @@ class TorchTrainer:
         self.model = TorchPredictor(cfg, t_pred, params, norm)
         t = cfg.train
         self.opt = torch.optim.Adam(self.model.parameters(), lr=t.lr, betas=(0.9, 0.999), eps=1e-8)
-        if t.lr_schedule == "cosine":  # optax.cosine_decay_schedule(lr, total_steps, alpha=lr_final)
-            steps = max(total_steps, 1)
-            factor = lambda s: (1 - t.lr_final) * 0.5 * (1 + math.cos(math.pi * min(s, steps) / steps)) + t.lr_final
-        else:
-            factor = lambda s: 1.0
+        steps = max(total_steps, 1)
+        cosine = t.lr_schedule == "cosine"
+
+        def factor(s):  # optax.cosine_decay_schedule(lr, total_steps, alpha=lr_final) / lr, or 1 (constant)
+            if not cosine:
+                return 1.0
+            return (1 - t.lr_final) * 0.5 * (1 + math.cos(math.pi * min(s, steps) / steps)) + t.lr_final
+
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, factor)
         self.gen = torch.Generator().manual_seed(seed)
 

@@ -6,9 +6,10 @@
 
 Each measurement runs in its own subprocess (XLA_FLAGS=--xla_force_host_platform_device_count=N
 must be set before jax starts, JAX_PLATFORMS=cpu). A step is timed as ctxjax.train.train runs it:
-host batch -> device (split over the mesh) -> jitted step -> loss fetched to the host. The first
---warmup steps (compilation included) are not timed; the median of --repeats timed runs of --steps
-steps is reported. Forced host devices share the machine's cores, so more devices need not be faster.
+host batch -> device (split over the mesh) -> jitted step, the losses fetched to the host every
+ctxjax.train.SYNC_EVERY steps (so batch building and dispatch overlap the device, as in training).
+The first --warmup steps (compilation included) are not timed; the median of --repeats timed runs
+of --steps steps is reported. Forced host devices share the machine's cores, so more devices need not be faster.
 
 --torch (needs the optional CPU build of torch: pip install torch==2.13.0) runs the same network in
 PyTorch eager (ctxjax/bench_torch.py: built from the JAX model's initial weights, the same masks,
@@ -76,33 +77,25 @@ def _norm(arrays, cfg) -> dict:
     return normalize.fit(arrays, m.residual_cv, m.frame, m.neighbours, m.nbr_interaction, m.cv_base, m.smooth_inputs)
 
 
-def worker(batch_size: int, steps: int, warmup: int, repeats: int, config: str = "default") -> dict:
-    """Time the train step on a mesh of all (forced) devices of this process; returns the measurements."""
-    import jax
-
-    from ctxjax import parallel
-    from ctxjax.train import Trainer, batch_slice
-    from export.features import FEATURE_NAMES
-
-    cfg = bench_config(config)
-    t_obs, t_pred = cfg.data.t_obs, cfg.data.t_pred
-    n_batches = N_BATCHES
-    arrays = bench_arrays(cfg, batch_size)
-    mesh = parallel.make_mesh()
-    parallel.check_batch_size(batch_size, mesh)
-    trainer = Trainer(cfg, t_obs, t_pred, len(FEATURE_NAMES), total_steps=warmup + steps * repeats, mesh=mesh)
-    state = parallel.replicate(trainer.init_state(_norm(arrays, cfg)), mesh)
-    key = jax.random.PRNGKey(0)
-
-    def run(first_step: int, n_steps: int):
-        nonlocal state
-        for step in range(first_step, first_step + n_steps):
-            lo = (step % n_batches) * batch_size
-            batch = parallel.put_batch(batch_slice(arrays, np.arange(lo, lo + batch_size), batch_size), mesh, batch_size)
-            state, m = trainer.train_step(state, batch, parallel.replicate(jax.random.fold_in(key, step), mesh))
-            loss = float(m["loss"])
+def timed_rates(one_step, batch_size: int, steps: int, warmup: int, repeats: int, sync_every: int = 1) -> list:
+    """steps/s of `repeats` timed runs of `steps` calls one_step(step, first row) -> loss, after `warmup` untimed
+    calls. The losses are fetched to the host every `sync_every` steps and at the end of a run, as
+    ctxjax.train.train does (ctxjax.train.SYNC_EVERY; torch's eager step is synchronous anyway); a non-finite
+    loss stops the benchmark."""
+    def check(pending):
+        for step, loss in pending:
+            loss = float(loss)
             if not np.isfinite(loss):
                 raise FloatingPointError(f"non-finite loss {loss} at step {step}")
+        pending.clear()
+
+    def run(first_step: int, n_steps: int):
+        pending = []
+        for step in range(first_step, first_step + n_steps):
+            pending.append((step, one_step(step, (step % N_BATCHES) * batch_size)))
+            if len(pending) >= sync_every:
+                check(pending)
+        check(pending)
 
     run(0, warmup)
     rates = []
@@ -110,6 +103,33 @@ def worker(batch_size: int, steps: int, warmup: int, repeats: int, config: str =
         t0 = time.perf_counter()
         run(warmup + r * steps, steps)
         rates.append(steps / (time.perf_counter() - t0))
+    return rates
+
+
+def worker(batch_size: int, steps: int, warmup: int, repeats: int, config: str = "default") -> dict:
+    """Time the train step on a mesh of all (forced) devices of this process; returns the measurements."""
+    import jax
+
+    from ctxjax import parallel
+    from ctxjax.train import SYNC_EVERY, Trainer, batch_slice
+    from export.features import FEATURE_NAMES
+
+    cfg = bench_config(config)
+    t_obs, t_pred = cfg.data.t_obs, cfg.data.t_pred
+    arrays = bench_arrays(cfg, batch_size)
+    mesh = parallel.make_mesh()
+    parallel.check_batch_size(batch_size, mesh)
+    trainer = Trainer(cfg, t_obs, t_pred, len(FEATURE_NAMES), total_steps=warmup + steps * repeats, mesh=mesh)
+    state = parallel.replicate(trainer.init_state(_norm(arrays, cfg)), mesh)
+    key = jax.random.PRNGKey(0)
+
+    def one_step(step: int, lo: int) -> float:
+        nonlocal state
+        batch = parallel.put_batch(batch_slice(arrays, np.arange(lo, lo + batch_size), batch_size), mesh, batch_size)
+        state, m = trainer.train_step(state, batch, parallel.replicate(jax.random.fold_in(key, step), mesh))
+        return m["loss"]
+
+    rates = timed_rates(one_step, batch_size, steps, warmup, repeats, SYNC_EVERY)
     return {"framework": "jax", "devices": mesh.size, "batch_size": batch_size, "steps_per_s": rates,
             "device_kind": jax.devices()[0].device_kind, "jax": jax.__version__}
 
@@ -132,19 +152,10 @@ def torch_worker(batch_size: int, steps: int, warmup: int, repeats: int, config:
     trainer = TorchTrainer(cfg, jax.tree.map(np.asarray, state["params"]), jax.tree.map(np.asarray, state["norm"]),
                            cfg.data.t_pred, total, seed=cfg.train.seed)
 
-    def run(first_step: int, n_steps: int):
-        for step in range(first_step, first_step + n_steps):
-            lo = (step % N_BATCHES) * batch_size
-            loss = trainer.train_step(to_torch(batch_slice(arrays, np.arange(lo, lo + batch_size), batch_size)))
-            if not np.isfinite(loss):
-                raise FloatingPointError(f"non-finite loss {loss} at step {step}")
+    def one_step(step: int, lo: int) -> float:
+        return trainer.train_step(to_torch(batch_slice(arrays, np.arange(lo, lo + batch_size), batch_size)))
 
-    run(0, warmup)
-    rates = []
-    for r in range(repeats):
-        t0 = time.perf_counter()
-        run(warmup + r * steps, steps)
-        rates.append(steps / (time.perf_counter() - t0))
+    rates = timed_rates(one_step, batch_size, steps, warmup, repeats)
     return {"framework": "torch", "devices": 1, "batch_size": batch_size, "steps_per_s": rates,
             "torch": torch.__version__, "threads": torch.get_num_threads()}
 

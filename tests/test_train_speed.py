@@ -42,11 +42,7 @@ def test_trainers_share_compilations_and_keep_their_own_schedule():
         tx = optax.adam(optax.cosine_decay_schedule(cfg.train.lr, total, alpha=cfg.train.lr_final))
         opt = tx.init(params)
 
-        @jax.jit
-        def reference_step(params, opt, key):
-            grads = jax.grad(lambda p: _loss(trainer, p, state["norm"], batch, key))(params)
-            updates, opt = tx.update(grads, opt, params)
-            return optax.apply_updates(params, updates), opt
+        reference_step = _reference_step(trainer, state["norm"], batch, tx)
 
         for step in range(3):
             key = jax.random.PRNGKey(step)
@@ -72,6 +68,17 @@ def test_jitted_init_gives_the_eager_weights():
                             10)
         for x, y in zip(jax.tree.leaves(trainer.init_state(norm)["params"]), jax.tree.leaves(eager)):
             np.testing.assert_array_equal(x, y)
+
+
+def _reference_step(trainer, norm, batch, tx):
+    """One jitted Adam step of optax's own schedule on the trainer's loss."""
+    @jax.jit
+    def step(params, opt, key):
+        grads = jax.grad(lambda p: _loss(trainer, p, norm, batch, key))(params)
+        updates, opt = tx.update(grads, opt, params)
+        return optax.apply_updates(params, updates), opt
+
+    return step
 
 
 def _loss(trainer, params, norm, batch, key):
