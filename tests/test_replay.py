@@ -188,6 +188,23 @@ def replayed(request, model_path, tmp_path_factory):
     return enc, model, msgs, rec, out, summary
 
 
+def garbage_second_message(good, bad):
+    """A copy of good's first message, then that message cut to 30 bytes (it cannot decode), written to bad;
+    returns (bad, good's schema)."""
+    with open(good, "rb") as f:
+        reader = make_reader(f)
+        schema = next(iter(reader.get_summary().schemas.values()))
+        first = next(reader.iter_messages())[2].data
+    with open(bad, "wb") as f:
+        w = McapWriter(f)
+        w.start(profile="ros1")
+        cid = w.register_channel(TOPIC, "ros1", w.register_schema(schema.name, schema.encoding, schema.data))
+        w.add_message(cid, log_time=1, publish_time=1, data=first)
+        w.add_message(cid, log_time=2, publish_time=2, data=first[:30])
+        w.finish()
+    return bad, schema
+
+
 def test_output_equals_offline_pipeline(replayed):
     enc, model, msgs, _, out, summary = replayed
     topics, _, profile = read_output(out)
@@ -458,18 +475,7 @@ def test_bad_input_is_refused_as_mcap_tracks_does(model_path, tmp_path):
         want = refused(mcap_tracks.read_file, path, **kw)
         assert refused(replay.replay, model_path, path, out, progress=False, **kw) == want
     # message 2 does not decode: refused while writing; nothing is left behind
-    with open(good, "rb") as f:
-        reader = make_reader(f)
-        schema = next(iter(reader.get_summary().schemas.values()))
-        first = next(reader.iter_messages())[2].data
-    bad = tmp_path / "garbage.mcap"
-    with open(bad, "wb") as f:
-        w = McapWriter(f)
-        w.start(profile="ros1")
-        cid = w.register_channel(TOPIC, "ros1", w.register_schema(schema.name, schema.encoding, schema.data))
-        w.add_message(cid, log_time=1, publish_time=1, data=first)
-        w.add_message(cid, log_time=2, publish_time=2, data=first[:30])
-        w.finish()
+    bad, schema = garbage_second_message(good, tmp_path / "garbage.mcap")
     assert refused(replay.replay, model_path, bad, out, progress=False).startswith(
         f"{bad}: message 2 on {TOPIC}: cannot decode (")
     assert not out.parent.exists()  # no output, no temporary file, not even the folder (atomic_write removes it)
@@ -566,18 +572,7 @@ def test_failure_while_writing_leaves_nothing(model_path, tmp_path, monkeypatch)
     """A message past the unit sample that does not decode stops the replay mid-write: no output, no temporary
     file, no folder made for it."""
     good = write_ros1(tmp_path / "good.mcap", scenario(2.5)[:4])
-    with open(good, "rb") as f:
-        reader = make_reader(f)
-        schema = next(iter(reader.get_summary().schemas.values()))
-        first = next(reader.iter_messages())[2].data
-    bad = tmp_path / "garbage.mcap"
-    with open(bad, "wb") as f:
-        w = McapWriter(f)
-        w.start(profile="ros1")
-        cid = w.register_channel(TOPIC, "ros1", w.register_schema(schema.name, schema.encoding, schema.data))
-        w.add_message(cid, log_time=1, publish_time=1, data=first)
-        w.add_message(cid, log_time=2, publish_time=2, data=first[:30])
-        w.finish()
+    bad, schema = garbage_second_message(good, tmp_path / "garbage.mcap")
     monkeypatch.setattr(replay, "UNIT_SAMPLE_ROWS", 1)  # the check reads message 1 only
     calls = []
     real = replay.ros_messages.process_tracked_persons
