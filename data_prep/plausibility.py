@@ -184,21 +184,6 @@ def check_speeds(tracks: pd.DataFrame, source: str, hint: str = "", max_rows: in
                                  f"{' and '.join(seen)}: {guess}{tail}")
 
 
-def check_tracks(tracks: pd.DataFrame, source: str, where: Callable[[int], str] | None = None, hint: str = "",
-                 max_rows: int | None = None) -> pd.DataFrame:
-    """Rules 1 and 2 on a converter's raw-track table (columns scene, t, id, x, y[, heading]); returns it.
-
-    where(row) names the file and line of row `row` (positional) for the magnitude errors; default
-    "<source>: data row <row + 1>".
-    """
-    if where is None:
-        def where(row):
-            return f"{source}: data row {row + 1}"
-    check_magnitudes(where, {k: tracks[k].to_numpy() for k in ("t", "x", "y", "heading") if k in tracks})
-    check_speeds(tracks, source, hint, max_rows)
-    return tracks
-
-
 # ------------------------------------------------------------------------------- the final line
 
 def _decimals(field: str) -> int | None:
