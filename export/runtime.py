@@ -922,12 +922,10 @@ class Model(object):
             if name.endswith("_std") and not np.all(norm[name] > 0):
                 raise ModelFileError("{}: norm/{} must be > 0 everywhere (a standard deviation), its minimum is {}".format(
                     source, name, float(np.min(norm[name]))))
-        if self.model_cfg["cv_base"] != "last" and not all(k in norm for k in ("kf_q", "kf_r")):
-            raise ModelFileError("{}: cv_base {!r} needs norm/kf_q and norm/kf_r".format(source, self.model_cfg["cv_base"]))
         if self.model_cfg["smooth_inputs"] and self.model_cfg["cv_base"] != "adaptive":
             raise ModelFileError("{}: smooth_inputs needs cv_base 'adaptive', got {!r}".format(
                 source, self.model_cfg["cv_base"]))
-        if self.model_cfg["cv_base"] != "last":
+        if self.model_cfg["cv_base"] != "last":  # check_tensors: both present
             kq, kr = np.asarray(norm["kf_q"]), np.asarray(norm["kf_r"])
             if kq.size != 1 or not kr.size or not (np.all(np.isfinite(kq)) and np.all(np.isfinite(kr))
                                                      and np.all(kq >= 0) and np.all(kr > 0)):
