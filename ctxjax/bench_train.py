@@ -70,13 +70,6 @@ def bench_arrays(cfg, batch_size: int) -> dict:
     return arrays
 
 
-def _norm(arrays, cfg) -> dict:
-    from ctxjax import normalize
-
-    m = cfg.model
-    return normalize.fit(arrays, m.residual_cv, m.frame, m.neighbours, m.nbr_interaction, m.cv_base, m.smooth_inputs)
-
-
 def timed_rates(one_step, batch_size: int, steps: int, warmup: int, repeats: int, sync_every: int = 1) -> list:
     """steps/s of `repeats` timed runs of `steps` calls one_step(step, first row) -> loss, after `warmup` untimed
     calls. The losses are fetched to the host every `sync_every` steps and at the end of a run, as
@@ -110,7 +103,7 @@ def worker(batch_size: int, steps: int, warmup: int, repeats: int, config: str =
     """Time the train step on a mesh of all (forced) devices of this process; returns the measurements."""
     import jax
 
-    from ctxjax import parallel
+    from ctxjax import normalize, parallel
     from ctxjax.train import SYNC_EVERY, Trainer, batch_slice
     from export.features import FEATURE_NAMES
 
@@ -120,7 +113,7 @@ def worker(batch_size: int, steps: int, warmup: int, repeats: int, config: str =
     mesh = parallel.make_mesh()
     parallel.check_batch_size(batch_size, mesh)
     trainer = Trainer(cfg, t_obs, t_pred, len(FEATURE_NAMES), total_steps=warmup + steps * repeats, mesh=mesh)
-    state = parallel.replicate(trainer.init_state(_norm(arrays, cfg)), mesh)
+    state = parallel.replicate(trainer.init_state(normalize.fit_for(arrays, cfg.model)), mesh)
     key = jax.random.PRNGKey(0)
 
     def one_step(step: int, lo: int) -> float:
@@ -139,6 +132,7 @@ def torch_worker(batch_size: int, steps: int, warmup: int, repeats: int, config:
     import jax
     import torch
 
+    from ctxjax import normalize
     from ctxjax.bench_torch import TorchTrainer, to_torch
     from ctxjax.train import Trainer, batch_slice
     from export.features import FEATURE_NAMES
@@ -148,7 +142,7 @@ def torch_worker(batch_size: int, steps: int, warmup: int, repeats: int, config:
     arrays = bench_arrays(cfg, batch_size)
     total = warmup + steps * repeats
     jax_trainer = Trainer(cfg, cfg.data.t_obs, cfg.data.t_pred, len(FEATURE_NAMES), total_steps=total)
-    state = jax_trainer.init_state(_norm(arrays, cfg))  # the JAX model's initial weights, copied
+    state = jax_trainer.init_state(normalize.fit_for(arrays, cfg.model))  # the JAX model's initial weights, copied
     trainer = TorchTrainer(cfg, jax.tree.map(np.asarray, state["params"]), jax.tree.map(np.asarray, state["norm"]),
                            cfg.data.t_pred, total, seed=cfg.train.seed)
 
@@ -170,6 +164,7 @@ def agreement(config: str, batch_size: int) -> dict:
     import torch
 
     from ctxjax import loss as loss_lib
+    from ctxjax import normalize
     from ctxjax.bench_torch import TorchTrainer, to_torch
     from ctxjax.train import Trainer, batch_slice
     from export.features import FEATURE_NAMES
@@ -182,7 +177,7 @@ def agreement(config: str, batch_size: int) -> dict:
     arrays["obs_mask"][:, :-1] &= rng.random(arrays["obs_mask"][:, :-1].shape) < 0.8
     arrays["fut_mask"] &= rng.random(arrays["fut_mask"].shape) < 0.9
     jt = Trainer(cfg, cfg.data.t_obs, cfg.data.t_pred, len(FEATURE_NAMES), total_steps=10)
-    state = jt.init_state(_norm(arrays, cfg))
+    state = jt.init_state(normalize.fit_for(arrays, cfg.model))
     tt = TorchTrainer(cfg, jax.tree.map(np.asarray, state["params"]), jax.tree.map(np.asarray, state["norm"]),
                       cfg.data.t_pred, 10)
     host = batch_slice(arrays, np.arange(batch_size - 7), batch_size)  # 7 padded rows

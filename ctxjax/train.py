@@ -83,7 +83,7 @@ def _step_key(cfg: Config, t_pred: int, total_steps: int, mesh) -> tuple:
 
 @functools.lru_cache(maxsize=32)
 def _compiled(key: tuple):
-    """(jitted train step, model) for one _step_key, built once per process: every Trainer of the same
+    """(jitted train step, model, optimiser) for one _step_key, built once per process: every Trainer of the same
     configuration and run length reuses the compilation."""
     model_cfg, train_cfg, k_neighbours, t_pred, total_steps, mesh = key
     cfg = Config(model=model_cfg, train=train_cfg)
@@ -145,7 +145,7 @@ def _compiled(key: tuple):
 
     repl, rows = parallel.replicated(mesh), parallel.batch_sharding(mesh)
     step = jax.jit(train_step, donate_argnums=0, in_shardings=(repl, rows, repl), out_shardings=(repl, repl))
-    return step, model
+    return step, model, tx
 
 
 @functools.lru_cache(maxsize=32)
@@ -176,9 +176,8 @@ class Trainer:
         self.cfg = cfg
         self.mesh = parallel.make_mesh() if mesh is None else mesh
         self.t_obs, self.t_pred, self.n_features = t_obs, t_pred, n_features
-        self.train_step, self.model = _compiled(_step_key(cfg, t_pred, total_steps, self.mesh))
+        self.train_step, self.model, self.tx = _compiled(_step_key(cfg, t_pred, total_steps, self.mesh))
         self.predict_fn = _compiled_predict(self.model)
-        self.tx = make_optimizer(cfg, total_steps)
 
     def init_state(self, norm: dict) -> dict:
         key = jax.random.PRNGKey(self.cfg.train.seed)
