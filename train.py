@@ -17,9 +17,9 @@ def main(argv=None) -> int:
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
 
-    from ctxjax import config as config_lib
+    from configs import schema as config_lib
     from ctxjax.checkpoints import CheckpointError
-    from ctxjax.pipeline import run
+    from eval.pipeline import run
     from ctxjax.train import NonFiniteLossError
     from data_prep.tensors import TensorFileError
     from data_prep.tracks import TrackFileError

@@ -1,1 +1,1 @@
-"""Run configurations: each file defines get_config() -> ctxjax.config.Config."""
+"""Run configurations: each file defines get_config() -> configs.schema.Config."""

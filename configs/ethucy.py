@@ -26,7 +26,7 @@ below constant velocity (per scene: README). The issue's target 0.47/1.03 is met
 0.4676, 0.4689, 0.4702), and 0.44/0.86 is 0.029/0.153 away. Val AVG 0.440/0.972 (context-based),
 0.439/0.970 (context-free). Numpy runtime: 3.6 ms per tick at 20 people.
 """
-from ctxjax.config import Config, DataConfig, ModelConfig, TrainConfig
+from configs.schema import Config, DataConfig, ModelConfig, TrainConfig
 
 
 def get_config() -> Config:

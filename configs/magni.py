@@ -2,7 +2,7 @@
 
     python train.py --config configs/magni.py --workdir runs/magni_agent
 """
-from ctxjax.config import Config, DataConfig, TrainConfig
+from configs.schema import Config, DataConfig, TrainConfig
 
 
 def get_config() -> Config:

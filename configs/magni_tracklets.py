@@ -2,7 +2,7 @@
 
     python train.py --config configs/magni_tracklets.py --workdir runs/magni
 """
-from ctxjax.config import Config, DataConfig, TrainConfig
+from configs.schema import Config, DataConfig, TrainConfig
 
 
 def get_config() -> Config:

@@ -13,7 +13,7 @@ Exports runs/robot/export/{context,free}.npz; README "On the robot" points to co
 import dataclasses
 
 from configs.robot_ethucy import MODEL, NOISE, TRAIN
-from ctxjax.config import Config, DataConfig
+from configs.schema import Config, DataConfig
 
 DATA = "../shared/data"
 SOURCES = (

@@ -30,7 +30,7 @@ kalman.py), single-noise replicas 0.571 (kalman_p_off.py), learned mix of last s
 clean short histories 0.553 (this recipe; context-free 0.563, 0.559, 0.552, 0.550 for the last four). The same recipe trains the deployed model on every dataset
 (configs/robot.py). Measured numbers: README "On a robot's own tracks".
 """
-from ctxjax.config import Config, DataConfig, ModelConfig, NoiseConfig, TrainConfig
+from configs.schema import Config, DataConfig, ModelConfig, NoiseConfig, TrainConfig
 
 NOISE = NoiseConfig(copies=2, white_sigma_m=0.25, ar_sigma_m=0.15, ar_tau_s=1.0, p_missing=0.5, short_history=0.35,
                     p_off=0.5, clean_short_history=0.35)

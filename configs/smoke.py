@@ -2,7 +2,7 @@
 
 Run:  python train.py --config configs/smoke.py --workdir /tmp/ctxjax-smoke
 """
-from ctxjax.config import Config, DataConfig, ModelConfig, SimConfig, TrainConfig
+from configs.schema import Config, DataConfig, ModelConfig, SimConfig, TrainConfig
 
 
 def get_config() -> Config:

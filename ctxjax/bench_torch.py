@@ -26,7 +26,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ctxjax.config import Config
+from configs.schema import Config
 from export.runtime import HEADING_MIN_DISP, VECTOR_COLUMNS
 
 GATES = "ifgo"  # flax.linen.LSTMCell's gate order, which is also torch's (input, forget, cell, output)

@@ -52,7 +52,7 @@ N_BATCHES = 8  # distinct batches cycled through
 
 def bench_config(name: str):
     """Config() for "default", else the config file's."""
-    from ctxjax import config as config_lib
+    from configs import schema as config_lib
 
     return config_lib.Config() if name == "default" else config_lib.load(name)
 
@@ -103,7 +103,8 @@ def worker(batch_size: int, steps: int, warmup: int, repeats: int, config: str =
     """Time the train step on a mesh of all (forced) devices of this process; returns the measurements."""
     import jax
 
-    from ctxjax import normalize, parallel
+    from ctxjax import parallel
+    from data_prep import normalize
     from ctxjax.train import SYNC_EVERY, Trainer, batch_slice
     from export.features import FEATURE_NAMES
 
@@ -132,7 +133,7 @@ def torch_worker(batch_size: int, steps: int, warmup: int, repeats: int, config:
     import jax
     import torch
 
-    from ctxjax import normalize
+    from data_prep import normalize
     from ctxjax.bench_torch import TorchTrainer, to_torch
     from ctxjax.train import Trainer, batch_slice
     from export.features import FEATURE_NAMES
@@ -164,7 +165,7 @@ def agreement(config: str, batch_size: int) -> dict:
     import torch
 
     from ctxjax import loss as loss_lib
-    from ctxjax import normalize
+    from data_prep import normalize
     from ctxjax.bench_torch import TorchTrainer, to_torch
     from ctxjax.train import Trainer, batch_slice
     from export.features import FEATURE_NAMES

@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 
 from ctxjax.augment import VECTOR_COLUMNS
-from ctxjax.config import ModelConfig
+from configs.schema import ModelConfig
 from export.runtime import (
     HEADING_MIN_DISP,  # the robot runtime's definition of "not moving"
     CV_BASES,

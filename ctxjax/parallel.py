@@ -16,7 +16,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ctxjax.config import Config
+from configs.schema import Config
 
 BATCH_AXIS = "batch"
 

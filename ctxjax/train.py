@@ -13,13 +13,13 @@ import numpy as np
 import optax
 from tqdm.auto import tqdm
 
-from ctxjax import checkpoints, normalize, parallel
+from ctxjax import checkpoints, parallel
 from ctxjax import loss as loss_lib
 from ctxjax.augment import rotate_reflect
-from ctxjax.config import Config
+from configs.schema import Config
 from ctxjax.model import init_params, make_model, member_keys
 from ctxjax.model import predict as model_predict
-from data_prep import shards
+from data_prep import normalize, shards
 from data_prep.tracks import atomic_write, output_error
 
 BATCH_KEYS = ("obs_xy", "obs_mask", "ctx", "fut_xy", "fut_mask", "label")

@@ -22,7 +22,7 @@ from pathlib import Path
 
 
 def _cfg(path):
-    from ctxjax import config as config_lib
+    from configs import schema as config_lib
 
     return config_lib.load(path) if path else config_lib.Config()
 

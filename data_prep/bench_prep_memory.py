@@ -166,7 +166,7 @@ def _rusage() -> dict:
 
 def phase_prepare(data: Path, out: Path, workers: int, shard_rows: int) -> dict:
     """The child of phase 2: every CSV of `data` into shards in `out`."""
-    from ctxjax.config import DataConfig
+    from configs.schema import DataConfig
     from data_prep import parallel
 
     files = parallel.input_files([data])
@@ -180,7 +180,7 @@ def phase_prepare(data: Path, out: Path, workers: int, shard_rows: int) -> dict:
 
 def phase_read(out: Path) -> dict:
     """The child of phase 3: the lazy training split's normalisation statistics, then every batch of an epoch."""
-    from ctxjax.config import Config
+    from configs.schema import Config
     from ctxjax.train import batch_slice, epoch_order
     from data_prep.shards import ShardedSplit, fit_norm_streaming
 
@@ -203,7 +203,7 @@ def phase_train(out: Path, workdir: Path, steps: int, in_memory: bool) -> dict:
     first (steps + 1) batches' rows as in-memory arrays (the fixed cost of JAX and the compiled model)."""
     import dataclasses
 
-    from ctxjax.config import Config
+    from configs.schema import Config
     from ctxjax.train import train
     from data_prep.shards import ShardedSplit
 
@@ -248,7 +248,7 @@ def main(argv=None) -> int:
     if args.limit_mb is None:
         p.error("the following argument is required: --limit-mb")
 
-    from ctxjax.config import DataConfig
+    from configs.schema import DataConfig
 
     cfg = DataConfig()
     limit_kib = args.limit_mb * 1024

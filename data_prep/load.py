@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ctxjax.config import DataConfig
+from configs.schema import DataConfig
 from data_prep import formats
 from data_prep import prepare as prep
 from data_prep.formats import eth_ucy
@@ -98,7 +98,7 @@ def prepare_multi(cfg: DataConfig, progress: bool = False, log=print, noise_cfg=
 
 def prepare_raw(cfg: DataConfig, progress: bool = False, log=print, noise_cfg=None) -> dict:
     """{split: (arrays, meta)} from raw input: converted, resampled to cfg.rate_hz, windowed; with
-    noise_cfg (ctxjax.config.NoiseConfig) copies > 0, train and val also hold perturbed replicas."""
+    noise_cfg (configs.schema.NoiseConfig) copies > 0, train and val also hold perturbed replicas."""
     if cfg.source == "multi":
         return prepare_multi(cfg, progress, log, noise_cfg)
     source = str(Path(cfg.path).resolve())

@@ -1,6 +1,6 @@
 """Perception noise: what a robot's people tracker does to the observed part of a trajectory.
 
-One definition, used by training (noise augmentation, ctxjax.config.NoiseConfig) and by
+One definition, used by training (noise augmentation, configs.schema.NoiseConfig) and by
 `python -m eval.robustness` (the perturbation grid). A perturbation touches the OBSERVED part of a
 window only; futures (targets, scores) always come from the clean tracks. Two stages:
 
@@ -155,7 +155,7 @@ class Perturbation:
 
 
 def sample_level(noise_cfg, rng: np.random.Generator) -> Level:
-    """A random augmentation level under ctxjax.config.NoiseConfig's maxima (uniform in each), each of
+    """A random augmentation level under configs.schema.NoiseConfig's maxima (uniform in each), each of
     the three noises switched off with probability noise_cfg.p_off."""
     white, ar, p = (float(rng.uniform(0, m)) for m in (noise_cfg.white_sigma_m, noise_cfg.ar_sigma_m,
                                                         noise_cfg.p_missing))
@@ -166,7 +166,7 @@ def sample_level(noise_cfg, rng: np.random.Generator) -> Level:
 
 
 def check_config(noise_cfg, t_obs: int) -> None:
-    """ValueError naming the field unless ctxjax.config.NoiseConfig is usable."""
+    """ValueError naming the field unless configs.schema.NoiseConfig is usable."""
     if noise_cfg.copies < 0:
         raise ValueError(f"noise: copies must be >= 0, got {noise_cfg.copies}")
     if not 0 <= noise_cfg.p_off <= 1:

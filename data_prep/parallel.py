@@ -48,7 +48,7 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from ctxjax.config import DataConfig
+from configs.schema import DataConfig
 from data_prep import prepare as prep
 from data_prep import shards
 from data_prep.tracks import RAW_COLUMNS, TrackFileError, output_error, read_tracks_csv

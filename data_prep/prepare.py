@@ -38,7 +38,7 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from ctxjax.config import DataConfig
+from configs.schema import DataConfig
 from data_prep import noise, tensors
 from data_prep.tracks import TrackFileError, validate_tracks
 from export import features, runtime
@@ -469,7 +469,7 @@ def split_meta(cfg: DataConfig, source: str, split: str, scenes, split_by: str, 
 
 
 def with_noise_meta(splits: dict, noise_cfg) -> dict:
-    """Record the augmentation (ctxjax.config.NoiseConfig) in every split's metadata."""
+    """Record the augmentation (configs.schema.NoiseConfig) in every split's metadata."""
     if noise_cfg is None or not noise_cfg.copies:
         return splits
     info = dict(vars(noise_cfg), splits=list(AUGMENTED_SPLITS))

@@ -29,7 +29,7 @@ random batches; keeping the mappings would let the resident set grow to the whol
 what ctxjax.train needs from the training split (arrays[k][idx] in batch_slice, .shape), so a split
 larger than memory can be trained on; np.asarray(a) reads it whole.
 
-fit_norm_streaming gives the statistics of ctxjax.normalize.fit_for in chunks of rows.
+fit_norm_streaming gives the statistics of data_prep.normalize.fit_for in chunks of rows.
 """
 from __future__ import annotations
 
@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ctxjax import normalize
+from data_prep import normalize
 from data_prep import tensors
 from data_prep.tracks import atomic_write
 from export import runtime
@@ -314,7 +314,7 @@ def load_sharded(root: str | Path, lazy=("train",)) -> dict:
 
 
 class _MeanStd:
-    """Two-pass weighted mean and std over chunks, with the result rules of ctxjax.normalize._mean_std."""
+    """Two-pass weighted mean and std over chunks, with the result rules of data_prep.normalize._mean_std."""
 
     def __init__(self):
         self.wx = self.w = self.sq = None
@@ -339,7 +339,7 @@ class _MeanStd:
 
 
 def _norm_inputs(chunk: dict, model_cfg) -> dict:
-    """{statistic: (values, weights, axis)} of one chunk of rows: what ctxjax.normalize.fit_for standardises."""
+    """{statistic: (values, weights, axis)} of one chunk of rows: what data_prep.normalize.fit_for standardises."""
     obs_mask, fut_mask = chunk["obs_mask"], chunk["fut_mask"]
     m = obs_mask[..., None]
     obs_xy = np.where(m, chunk["obs_xy"], 0.0).astype(np.float64)
@@ -362,7 +362,7 @@ def _norm_inputs(chunk: dict, model_cfg) -> dict:
 
 
 def fit_norm_streaming(arrays, model_cfg, chunk_rows: int = CHUNK_ROWS) -> dict:
-    """ctxjax.normalize.fit_for(arrays, model_cfg) in two passes over chunks of `chunk_rows` rows.
+    """data_prep.normalize.fit_for(arrays, model_cfg) in two passes over chunks of `chunk_rows` rows.
 
     arrays: anything whose arrays slice by rows (a ShardedSplit, or a dict of numpy arrays). At most
     one chunk and its float64 temporaries are in memory. The first pass sums weights and weighted

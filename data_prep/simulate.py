@@ -50,7 +50,7 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from ctxjax.config import SimConfig
+from configs.schema import SimConfig
 
 KINDS = ("chaotic", "mixed", "structured")
 COLUMNS = ["scene", "t", "id", "x", "y"]

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ctxjax.config import DataConfig
+from configs.schema import DataConfig
 from data_prep import prepare as prep
 from data_prep.formats import eth_ucy
 from data_prep.prepare import KINDS, _empty_windows, scene_grid, scene_origin, window_neighbours

@@ -98,8 +98,8 @@ def kalman_cv(obs_xy, obs_mask, t_pred: int, q: float, r: float):
 
 
 def fit_kalman(train: dict):
-    """(q, r) of kalman_cv with the lowest ADE on a training split's windows (ctxjax.normalize.fit_kalman)."""
-    from ctxjax.normalize import fit_kalman as fit
+    """(q, r) of kalman_cv with the lowest ADE on a training split's windows (data_prep.normalize.fit_kalman)."""
+    from data_prep.normalize import fit_kalman as fit
 
     return fit(train["obs_xy"], train["obs_mask"], train["fut_xy"], train["fut_mask"])
 
@@ -117,7 +117,7 @@ def adaptive_kalman_cv(obs_xy, obs_mask, t_pred: int, q: float, rs=None):
 
 
 def fit_kalman_bank(train: dict) -> float:
-    """q of adaptive_kalman_cv with the lowest ADE on a training split's windows (ctxjax.normalize.fit_kalman_bank)."""
-    from ctxjax.normalize import fit_kalman_bank as fit
+    """q of adaptive_kalman_cv with the lowest ADE on a training split's windows (data_prep.normalize.fit_kalman_bank)."""
+    from data_prep.normalize import fit_kalman_bank as fit
 
     return fit(train["obs_xy"], train["obs_mask"], train["fut_xy"], train["fut_mask"])

@@ -74,8 +74,8 @@ def main(argv=None) -> int:
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
 
-    from ctxjax import config as config_lib
-    from ctxjax.pipeline import run
+    from configs import schema as config_lib
+    from eval.pipeline import run
     from data_prep.prepare import load_prepared
     from data_prep.tensors import TensorFileError
     from data_prep.tracks import TrackFileError, atomic_write_all

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ctxjax.config import EvalConfig
+from configs.schema import EvalConfig
 from eval import metrics
 
 TRAJ_COLUMNS = ("ADE", "FDE", "miss_rate", "MaxDist", "IoU")

@@ -254,7 +254,7 @@ def locate(workdir: Path) -> dict:
 
 def load_workdir(workdir: Path):
     """(Config, {kind: Model}) of a work dir, checked against each other."""
-    from ctxjax.config import from_json
+    from configs.schema import from_json
 
     files = locate(workdir)
     try:
@@ -366,7 +366,7 @@ class Result:
 
     name: str
     workdir: Path
-    cfg: object  # ctxjax.config.Config
+    cfg: object  # configs.schema.Config
     rate_hz: float
     t_pred: int  # the trained horizon [steps]
     horizons_s: list

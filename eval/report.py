@@ -39,7 +39,7 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from ctxjax.config import EvalConfig
+from configs.schema import EvalConfig
 from data_prep import tensors
 from eval import baselines, evaluate, metrics
 from eval.baselines import cv_mean_masked, ls_line_masked

@@ -77,7 +77,7 @@ class Scene:
 
 
 def _ethucy_scenes(root: Path, split: str = "test"):
-    from ctxjax.config import DataConfig
+    from configs.schema import DataConfig
     from data_prep import prepare as prep
     from data_prep.formats import eth_ucy
     from data_prep.load import read_raw
@@ -125,7 +125,7 @@ def _split_scene(dataset, name, cfg, split: str = "test"):
 
 def load_scenes(dataset: str, root: Path, split: str = "test"):
     """The scored scenes of one dataset, on its test (or val) windows."""
-    from ctxjax.config import DataConfig
+    from configs.schema import DataConfig
 
     if dataset == "ethucy":
         return _ethucy_scenes(root, split)

@@ -87,10 +87,10 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ctxjax.config import ModelConfig  # noqa: E402
+from configs.schema import ModelConfig  # noqa: E402
 from ctxjax.model import init_params, make_model  # noqa: E402
 from ctxjax.model import predict as model_predict  # noqa: E402
-from ctxjax.normalize import STD_FLOOR, trajectory_inputs  # noqa: E402
+from data_prep.normalize import STD_FLOOR, trajectory_inputs  # noqa: E402
 from export import features, runtime  # noqa: E402
 
 JAX_TOL = 1e-5  # the project's runtime-vs-JAX tolerance

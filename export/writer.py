@@ -9,7 +9,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ctxjax.config import Config
+from configs.schema import Config
 from data_prep.tracks import atomic_write
 from export import runtime
 

@@ -75,7 +75,8 @@ def compare_steps(cfg, arrays: dict, n_steps: int) -> dict:
     import jax
     import numpy as np
 
-    from ctxjax import normalize, parallel
+    from ctxjax import parallel
+    from data_prep import normalize
     from ctxjax.train import Trainer, batch_slice
 
     t_obs, t_pred, n_feat = arrays["obs_xy"].shape[1], arrays["fut_xy"].shape[1], arrays["ctx"].shape[2]
@@ -117,7 +118,7 @@ def main(argv=None) -> int:
     import jax
     import numpy as np
 
-    from ctxjax import config as config_lib
+    from configs import schema as config_lib
     from ctxjax.train import train
     from data_prep.prepare import load_prepared
 

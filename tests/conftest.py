@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from ctxjax import config as config_lib
+from configs import schema as config_lib
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,7 +39,7 @@ def smoke_models(tmp_path_factory, smoke_cfg, smoke_splits):
     import jax
     import numpy as np
 
-    from ctxjax import normalize
+    from data_prep import normalize
     from ctxjax.train import Trainer, batch_slice
     from export.writer import export_model
 

@@ -5,7 +5,7 @@
 The robot runs export/runtime.py + export/features.py under ROS Noetic (Python 3.8, an old numpy). This
 script installs an old numpy wheel into a temporary folder (`pip install --target`), builds a small
 context and a small context-free model and a context model with every option of
-ctxjax.config.ModelConfig on (heading frame, neighbours, LSTM decoder, layer norm, gate, adaptive Kalman base, smoothed inputs) here (JAX, a
+configs.schema.ModelConfig on (heading frame, neighbours, LSTM decoder, layer norm, gate, adaptive Kalman base, smoothed inputs) here (JAX, a
 few Adam steps on the smoke data), saves the model files, windows (including padded histories), raw
 tracks and the JAX predictions to a temp dir, then
 runs `python -I -S` with sys.path = [old numpy folder, a folder holding only copies of runtime.py and
@@ -95,8 +95,8 @@ def build(data_dir: Path) -> dict:
     """Both small models (smoke config, 5 Adam steps), their windows, raw-track queries and JAX predictions."""
     import jax
 
-    from ctxjax import config as config_lib
-    from ctxjax import normalize
+    from configs import schema as config_lib
+    from data_prep import normalize
     from ctxjax.train import Trainer, batch_slice
     from data_prep.prepare import prepare
     from data_prep.simulate import simulate

@@ -58,7 +58,7 @@ def test_ablation_configs_change_one_thing_each():
     import dataclasses
     from pathlib import Path
 
-    from ctxjax import config as config_lib
+    from configs import schema as config_lib
 
     root = Path(__file__).resolve().parents[1] / "configs"
     best = config_lib.to_dict(config_lib.load(root / "ethucy.py"))

@@ -164,7 +164,7 @@ def test_sharded_utm_scenes_keep_their_origins(tmp_path, smoke_cfg, smoke_tracks
 
 # ---------------------------------------------------------------- python train.py --config (items 4, 11)
 
-HEAD = "from ctxjax.config import Config, DataConfig, ModelConfig, TrainConfig\n\n\ndef get_config():\n"
+HEAD = "from configs.schema import Config, DataConfig, ModelConfig, TrainConfig\n\n\ndef get_config():\n"
 BAD_CONFIGS = {
     "typo": ("    return Config(train=TrainConfig(epochz=3))\n", ":5: unknown field 'epochz' in TrainConfig"),
     "str_batch": ("    return Config(train=TrainConfig(batch_size='16'))\n",
@@ -204,7 +204,7 @@ def test_train_cli_bad_config(tmp_path, capsys, train_main, case):
 
 
 def test_config_limits_are_the_runtimes():
-    from ctxjax import config as config_lib
+    from configs import schema as config_lib
     from data_prep import formats
     from export import runtime
 

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ctxjax import config as config_lib
-from ctxjax.config import Config, ConfigError, DataConfig, ModelConfig, TrainConfig
+from configs import schema as config_lib
+from configs.schema import Config, ConfigError, DataConfig, ModelConfig, TrainConfig
 from data_prep import tensors
 from data_prep.prepare import KINDS, SPLITS
 from export import features
@@ -164,7 +164,7 @@ def test_empty_split_refused(tmp_path, capsys, split):
 
 
 def test_run_validates_config_before_any_work(tmp_path):
-    from ctxjax.pipeline import run
+    from eval.pipeline import run
 
     cfg = tiny_cfg(prepared_dir(tmp_path), lr=0.0)
     with pytest.raises(ConfigError) as e:
@@ -203,7 +203,7 @@ def test_non_finite_test_predictions_export_nothing(tmp_path, monkeypatch):
     """Finite inputs but a model predicting NaN: an error naming the model; no export, no table."""
     import jax
 
-    from ctxjax import pipeline
+    from eval import pipeline
     from ctxjax.train import NonFinitePredictionError, Trainer
 
     def fake_train(cfg, tr, va, workdir, progress=True):
@@ -237,7 +237,7 @@ def test_dbscan_refuses_eps_not_positive():
 
 # ----------------------------------------------------------------------------- configs (items 4 and 11)
 
-HEAD = "from ctxjax.config import Config, DataConfig, ModelConfig, SimConfig, TrainConfig\n\n\ndef get_config():\n"
+HEAD = "from configs.schema import Config, DataConfig, ModelConfig, SimConfig, TrainConfig\n\n\ndef get_config():\n"
 
 BAD_PY = {
     # file text, the message after "<file>"
@@ -273,7 +273,7 @@ BAD_PY = {
     "module_raises": ("import no_such_module_xyz\n",
                       ":1: loading the file raised ModuleNotFoundError: No module named 'no_such_module_xyz'"),
     "no_get_config": ("X = 1\n", ": a config file must define get_config()"),
-    "returns_dict": (HEAD + "    return {}\n", ": get_config() must return ctxjax.config.Config, got dict"),
+    "returns_dict": (HEAD + "    return {}\n", ": get_config() must return configs.schema.Config, got dict"),
     "positional": (HEAD + "    return Config(TrainConfig())\n", ": config sim must be SimConfig, got TrainConfig"),
 }
 

@@ -10,7 +10,7 @@ import pytest
 from _util import refused
 from test_formats_robot import T0, atc_row, write_ros2
 
-from ctxjax.config import DataConfig
+from configs.schema import DataConfig
 from data_prep import plausibility
 from data_prep.__main__ import main
 from data_prep.formats import atc, eth_ucy, generic, jrdb, magni, mcap_tracks, thor, trajnetpp

@@ -4,7 +4,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from ctxjax.config import ModelConfig
+from configs.schema import ModelConfig
 from export import bench, runtime
 
 TINY = ModelConfig(lstm_hidden=8, lstm_layers=2, ctx_hidden=4, dense_hidden=(16, 8))

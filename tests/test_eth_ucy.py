@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ctxjax.config import DataConfig
+from configs.schema import DataConfig
 from data_prep import tensors
 from data_prep.formats import eth_ucy
 from data_prep.prepare import scene_grid, scene_windows

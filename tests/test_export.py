@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from _util import import_roots
 
-from ctxjax import normalize
+from data_prep import normalize
 from ctxjax.train import Trainer, batch_slice
 from export import runtime
 from export.writer import export_model

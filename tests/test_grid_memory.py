@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 from _util import refused
 
-from ctxjax.config import DataConfig, NoiseConfig
+from configs.schema import DataConfig, NoiseConfig
 from data_prep import parallel
 from data_prep import prepare as prep
 from data_prep.resample import resample

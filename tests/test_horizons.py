@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ctxjax.config import to_json
+from configs.schema import to_json
 from data_prep.prepare import prepare
 from eval import horizons, metrics
 from export import runtime
@@ -47,7 +47,7 @@ def long_test(hz_cfg, exact_tracks):
 @pytest.fixture(scope="module")
 def models(smoke_cfg, smoke_splits, smoke_models, tmp_path_factory):
     """The two smoke models, and a context model with neighbours in the heading frame (untrained weights)."""
-    from ctxjax import normalize
+    from data_prep import normalize
     from ctxjax.train import Trainer
     from export.writer import export_model
 

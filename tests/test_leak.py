@@ -1,7 +1,7 @@
 """No future information reaches the model's inputs or its normalisation."""
 import numpy as np
 
-from ctxjax import normalize
+from data_prep import normalize
 from data_prep.prepare import prepare
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ctxjax.config import DataConfig
+from configs.schema import DataConfig
 from data_prep import tensors
 from data_prep.load import prepare_raw
 

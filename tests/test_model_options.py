@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ctxjax import loss as loss_lib
-from ctxjax import normalize
+from data_prep import normalize
 from ctxjax.model import init_params, member_keys
 from ctxjax.train import Trainer, batch_slice
 from export import runtime

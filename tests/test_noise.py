@@ -8,8 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ctxjax import normalize
-from ctxjax.config import NoiseConfig
+from data_prep import normalize
+from configs.schema import NoiseConfig
 from data_prep import noise
 from data_prep import prepare as prep
 from eval import baselines
@@ -367,7 +367,7 @@ def test_multi_source_and_eth_ucy_all():
 def test_multi_source_concatenates_the_sources_splits():
     if not (SHARED / "thor_cliff").is_dir() or not (SHARED / "thor_magni_sc5").is_dir():
         pytest.skip(f"shared THÖR / THÖR-MAGNI data not found under {SHARED}")
-    from ctxjax.config import DataConfig
+    from configs.schema import DataConfig
     from data_prep.load import prepare_raw
 
     thor = {"source": "thor", "path": str(SHARED / "thor_cliff")}
@@ -389,7 +389,7 @@ def test_multi_source_concatenates_the_sources_splits():
 
 
 def test_robot_ablation_configs_change_what_they_say():
-    from ctxjax import config as config_lib
+    from configs import schema as config_lib
 
     root = ROOT / "configs"
     best = config_lib.to_dict(config_lib.load(root / "robot_ethucy.py"))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from _util import import_roots
 
-from ctxjax import normalize
+from data_prep import normalize
 from ctxjax.train import Trainer
 from export import online, runtime
 from export.writer import export_model

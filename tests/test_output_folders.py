@@ -247,7 +247,7 @@ def test_main_job_work_dir_that_is_a_file(tmp_path, capsys, monkeypatch, smoke_t
 
 def test_prepared_data_half_rewritten_is_never_reused(tmp_path, smoke_cfg, smoke_tracks, monkeypatch):
     """The main job drops data/prep_key.json before it rewrites data/: a run killed meanwhile prepares again."""
-    from ctxjax import pipeline
+    from eval import pipeline
 
     monkeypatch.setattr("data_prep.simulate.simulate", lambda *a, **k: smoke_tracks)
     data = tmp_path / "data"
@@ -331,7 +331,7 @@ def test_robustness_command_out_that_cannot_be_written(tmp_path, monkeypatch, ca
 def test_benchmark_command_errors_are_one_line(tmp_path, monkeypatch, capsys):
     import pandas as pd
 
-    from ctxjax import pipeline
+    from eval import pipeline
     from ctxjax.train import NonFiniteLossError
     from eval import benchmark
 

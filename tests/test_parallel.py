@@ -12,7 +12,7 @@ import pytest
 from _train_worker import finish, launch
 
 from ctxjax import parallel
-from ctxjax.config import Config, TrainConfig
+from configs.schema import Config, TrainConfig
 from ctxjax.train import train
 from data_prep.prepare import write_prepared
 

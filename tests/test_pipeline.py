@@ -2,7 +2,7 @@
 import numpy as np
 import pandas as pd
 
-from ctxjax.pipeline import run
+from eval.pipeline import run
 from export import runtime
 
 

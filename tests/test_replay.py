@@ -24,7 +24,7 @@ from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
 from mcap_ros2.writer import Writer as Ros2Writer
 from test_formats_robot import ros1_schema, ros2_schema
 
-from ctxjax import normalize
+from data_prep import normalize
 from ctxjax.train import Trainer, batch_slice
 from data_prep.formats import mcap_tracks
 from data_prep.tracks import TrackFileError

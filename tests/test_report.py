@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ctxjax.pipeline import run
+from eval.pipeline import run
 from data_prep import tensors
 from eval import baselines, report
 

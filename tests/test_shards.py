@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from ctxjax import normalize
-from ctxjax.pipeline import load_data
+from data_prep import normalize
+from eval.pipeline import load_data
 from ctxjax.train import batch_slice, train
 from data_prep import shards, tensors
 

@@ -9,7 +9,7 @@ import pytest
 from sklearn.cluster import DBSCAN
 from sklearn.metrics import silhouette_samples
 
-from ctxjax.config import SimConfig
+from configs.schema import SimConfig
 from data_prep.simulate import KINDS, simulate, simulate_scene
 
 SMALL = dataclasses.replace(SimConfig(), n_scenes=6, duration_s=20.0)

@@ -5,7 +5,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from ctxjax.config import DataConfig
+from configs.schema import DataConfig
 from data_prep import tensors
 from data_prep.prepare import load_prepared, scene_windows, write_prepared
 

@@ -72,7 +72,7 @@ def test_train_cli_one_line_error_on_bad_tracks(tmp_path):
     p = _write(tmp_path, "scene,t,id,x,y\ns,0,1,nan,0\n")
     cfg = tmp_path / "cfg.py"
     cfg.write_text(
-        "import dataclasses\nfrom ctxjax.config import Config, DataConfig\n"
+        "import dataclasses\nfrom configs.schema import Config, DataConfig\n"
         f"def get_config():\n    return Config(data=DataConfig(source='tracks_csv', path={str(p)!r}))\n"
     )
     work = tmp_path / "work"

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from ctxjax import loss as loss_lib
-from ctxjax import normalize
+from data_prep import normalize
 from ctxjax.model import init_params, make_model
 from ctxjax.train import NonFiniteLossError, Trainer, batch_slice, train
 
@@ -162,7 +162,8 @@ import os, signal, sys
 from pathlib import Path
 sys.path.insert(0, {root!r})
 import numpy as np
-from ctxjax import config as config_lib, train as train_lib
+from configs import schema as config_lib
+from ctxjax import train as train_lib
 from data_prep.prepare import load_prepared
 
 cfg = config_lib.load({cfg!r})

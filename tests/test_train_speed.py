@@ -12,7 +12,7 @@ import pytest
 
 from ctxjax import train as train_lib
 from ctxjax.bench_train import synthetic_windows
-from ctxjax.config import Config, ModelConfig, TrainConfig
+from configs.schema import Config, ModelConfig, TrainConfig
 
 
 def _tiny(**model):
@@ -23,7 +23,7 @@ def _tiny(**model):
 def test_trainers_share_compilations_and_keep_their_own_schedule():
     cfg = _tiny()
     arrays = synthetic_windows(32, 8, 12, 10)
-    from ctxjax import normalize
+    from data_prep import normalize
 
     a = train_lib.Trainer(cfg, 8, 12, 10, total_steps=3)
     a2 = train_lib.Trainer(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=5, epochs=2)), 8, 12, 10,
@@ -53,7 +53,7 @@ def test_trainers_share_compilations_and_keep_their_own_schedule():
 
 
 def test_jitted_init_gives_the_eager_weights():
-    from ctxjax import normalize
+    from data_prep import normalize
     from ctxjax.model import init_params, make_model
 
     for options in ({}, dict(frame="heading", neighbours=3, nbr_interaction=True, decoder="lstm", cv_base="adaptive",

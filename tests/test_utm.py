@@ -9,7 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from ctxjax import normalize
+from data_prep import normalize
 from ctxjax.train import Trainer
 from data_prep import prepare as prep
 from data_prep.standard import standard_windows

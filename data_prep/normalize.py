@@ -135,6 +135,6 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
 
 
 def fit_for(train: dict, model_cfg) -> dict:
-    """fit() with the frame, residual and neighbours of a ctxjax.config.ModelConfig."""
+    """fit() with the frame, residual and neighbours of a configs.schema.ModelConfig."""
     return fit(train, model_cfg.residual_cv, model_cfg.frame, model_cfg.neighbours, model_cfg.nbr_interaction,
                model_cfg.cv_base, model_cfg.smooth_inputs)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ctxjax.config import Config, to_json, validate
+from configs.schema import Config, to_json, validate
 from ctxjax.train import NonFinitePredictionError, Trainer, train
 from data_prep import formats, noise, shards, tensors
 from data_prep import prepare as prep

@@ -270,7 +270,7 @@ def validate(cfg: Config) -> Config:
     """Raise ConfigError naming the field ("config train.lr must be > 0, got 0.0") unless every value of cfg
     has its declared type and a usable value; returns cfg. Called on load and by the main job before any work."""
     if not isinstance(cfg, Config):
-        raise ConfigError(f"config must be a ctxjax.config.Config, got {type(cfg).__name__}")
+        raise ConfigError(f"config must be a configs.schema.Config, got {type(cfg).__name__}")
     for name, cls in _SECTIONS.items():
         section = getattr(cfg, name)
         if not isinstance(section, cls):
@@ -476,7 +476,7 @@ def load(path: str | Path) -> Config:
     except Exception as e:
         raise ConfigError(f"{path}{_where(e, path)}: {_describe(e, 'get_config()')}") from None
     if not isinstance(cfg, Config):
-        raise ConfigError(f"{path}: get_config() must return ctxjax.config.Config, got {type(cfg).__name__}")
+        raise ConfigError(f"{path}: get_config() must return configs.schema.Config, got {type(cfg).__name__}")
     try:
         return validate(cfg)
     except ConfigError as e:
