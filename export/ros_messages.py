@@ -2,7 +2,7 @@
 
 Imports numpy and the standard library only; Python 3.8 syntax. The same functions serve the rospy
 node on the robot (export/ros/ctxjax_ros/scripts/ctxjax_node.py: ROS 1 message objects in, dicts
-filled into rospy classes by `to_ros_message` out) and the MCAP replay (export/replay.py: messages
+filled into rospy classes by `to_ros_message` out) and the MCAP replay (eval/replay.py: messages
 decoded by mcap's ROS 1 / ROS 2 decoders in, dicts written by the ROS 1 or ROS 2 MCAP writers out).
 
 Input (attribute or dict access, ROS 1 or ROS 2):

@@ -790,7 +790,7 @@ def check_tensors(header, shapes, path):
     """Refuse tensors (shapes: {name: shape}) that are not those of the header's model: one missing, a
     weight the options do not use (options and weights disagree: the file was edited), or one of another
     shape (numpy would broadcast some of them silently). A statistic the options do not use is allowed
-    (export.bench writes nbr_mean, nbr_std for every model): it changes nothing the network computes."""
+    (eval.bench.runtime writes nbr_mean, nbr_std for every model): it changes nothing the network computes."""
     bank = shapes.get("norm/kf_r")
     if dict(MODEL_DEFAULTS, **header["model"])["cv_base"] == "adaptive" and bank is not None:
         if len(bank) != 1 or bank[0] < 2:

@@ -242,11 +242,12 @@ def _nan_weight(arrays):
 
 
 def test_replay_with_a_non_finite_model(tmp_path, capsys):
-    """python -m export.replay with NaN weights: the load's one line, exit 2, no output (nothing non-finite is
+    """python -m eval.replay with NaN weights: the load's one line, exit 2, no output (nothing non-finite is
     published); the same file loads in the online predictor nowhere either."""
     from test_replay import scenario, write_ros1
 
-    from export import online, replay, runtime
+    from eval import replay
+    from export import online, runtime
 
     good, bad = tiny_model(tmp_path / "good.npz"), tiny_model(tmp_path / "nan.npz", _nan_weight)
     rec = write_ros1(tmp_path / "rec.mcap", scenario(2.5))
@@ -261,7 +262,7 @@ def test_replay_with_a_non_finite_model(tmp_path, capsys):
 
 
 def test_bench_with_a_bad_model_file(tmp_path, capsys):
-    from export import bench
+    from eval.bench import runtime as bench
 
     bad = tiny_model(tmp_path / "nan.npz", _nan_weight)
     assert bench.main(["--model", str(bad), "--people", "1", "--ticks", "1", "--no-torch", "--no-pin"]) == 2

@@ -238,7 +238,7 @@ def test_every_version_at_or_above_the_lowest_loads(source, tmp_path):
     for version in range(1, runtime.FORMAT_VERSION + 1):
         path = _save(tmp_path / "v{}.npz".format(version), dict(header, format_version=version), data)
         assert runtime.Model.load(path).header["format_version"] == version
-    extra = {"norm/nbr_mean": np.zeros(4, np.float32), "norm/nbr_std": np.ones(4, np.float32)}  # as export.bench writes
+    extra = {"norm/nbr_mean": np.zeros(4, np.float32), "norm/nbr_std": np.ones(4, np.float32)}  # as eval.bench.runtime writes
     tensors = dict(header["tensors"], **{k: [4] for k in extra})
     path = _save(tmp_path / "stats.npz", dict(header, tensors=tensors), dict(data, **extra))
     assert runtime.Model.load(path).k_neighbours == 0  # a statistic the options do not use changes nothing

@@ -1,11 +1,12 @@
-"""export.bench on tiny sizes: every backend runs and agrees with the numpy runtime (no timing assertions)."""
+"""eval.bench.runtime on tiny sizes: every backend runs and agrees with the numpy runtime (no timing assertions)."""
 import dataclasses
 
 import numpy as np
 import pytest
 
 from configs.schema import ModelConfig
-from export import bench, runtime
+from eval.bench import runtime as bench
+from export import runtime
 
 TINY = ModelConfig(lstm_hidden=8, lstm_layers=2, ctx_hidden=4, dense_hidden=(16, 8))
 try:  # optional, not a project dependency

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from data_prep import bench_features as bench
+from eval.bench import features as bench
 from export import features as ft
 
 

@@ -1,4 +1,4 @@
-"""MCAP replay (export/replay.py) and the rospy node: outputs decode (mcap and rosbags), equal the offline
+"""MCAP replay (eval/replay.py) and the rospy node: outputs decode (mcap and rosbags), equal the offline
 pipeline's predictions on the same windows, and the node publishes exactly what the replay writes."""
 from __future__ import annotations
 
@@ -28,7 +28,8 @@ from data_prep import normalize
 from ctxjax.train import Trainer, batch_slice
 from data_prep.formats import mcap_tracks
 from data_prep.tracks import TrackFileError
-from export import replay, runtime
+from eval import replay
+from export import runtime
 from export import ros_messages as rm
 from export.runtime import ModelFileError
 from export.writer import export_model
@@ -510,7 +511,7 @@ def test_cli(model_path, tmp_path, capsys):
     assert err == f"error: {tmp_path / 'nope.mcap'}: file not found\n"
     import subprocess
 
-    r = subprocess.run([sys.executable, "-m", "export.replay", "--help"], capture_output=True, text=True, cwd=ROOT)
+    r = subprocess.run([sys.executable, "-m", "eval.replay", "--help"], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0 and "--max-gap-s" in r.stdout
 
 

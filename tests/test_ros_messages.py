@@ -19,7 +19,7 @@ import pytest
 from mcap_ros1._vendor.genpy import dynamic as genpy_dynamic
 from test_formats_robot import ros1_schema
 
-from export import replay
+from eval import replay
 from export import ros_messages as rm
 from export.online import TrackPrediction
 
@@ -457,7 +457,7 @@ UPSTREAM_MD5 = {
 def test_message_md5s_are_upstreams(type_name):
     if type_name.startswith("spencer_tracking_msgs/"):  # the input: the schema the test recordings are written with
         classes = genpy_dynamic.generate_dynamic("spencer_tracking_msgs/TrackedPersons", ros1_schema())
-    else:  # the outputs: the replay's definitions (export/replay.py), which the node's to_ros_message fills too
+    else:  # the outputs: the replay's definitions (eval/replay.py), which the node's to_ros_message fills too
         classes = replay.ros1_classes(type_name)
     assert classes[type_name]._md5sum == UPSTREAM_MD5[type_name]
 

@@ -1,5 +1,5 @@
 """The training-speed changes keep the arithmetic: the traced-length schedule, the shared compilations, the
-jitted init, and (when torch is installed) the PyTorch twin of ctxjax.bench_train --torch."""
+jitted init, and (when torch is installed) the PyTorch twin of eval.bench.train --torch."""
 from __future__ import annotations
 
 import dataclasses
@@ -11,7 +11,7 @@ import optax
 import pytest
 
 from ctxjax import train as train_lib
-from ctxjax.bench_train import synthetic_windows
+from eval.bench.train import synthetic_windows
 from configs.schema import Config, ModelConfig, TrainConfig
 
 
@@ -95,7 +95,7 @@ def _loss(trainer, params, norm, batch, key):
 ])
 def test_torch_twin_agrees_with_jax_on_one_step(options):
     pytest.importorskip("torch", reason="torch (optional, pip install torch==2.13.0) is not installed")
-    from ctxjax import bench_train
+    from eval.bench import train as bench_train
 
     cfg = dataclasses.replace(_tiny(**options), data=dataclasses.replace(Config().data, k_neighbours=3))
     cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, loss="ade" if options else "rmse"))

@@ -66,37 +66,37 @@ def add_arguments(parser) -> None:
                         help="drop tracks flagged is_occluded (default: keep them, as the robot sees them)")
 
 
-def _corrupt(path: Path, why) -> TrackFileError:
+def corrupt_error(path: Path, why) -> TrackFileError:
     if isinstance(why, BaseException):
         why = f"{type(why).__name__}: {why}" if str(why) else type(why).__name__
     return TrackFileError(f"{path}: truncated or corrupt MCAP ({why})")
 
 
-def _check_container(path: Path, f) -> None:
+def check_container(path: Path, f) -> None:
     """The opening and closing magic; a file cut short (recorder killed, copy interrupted) lacks the latter."""
     head = f.read(len(MAGIC))
     if head != MAGIC:
         if head.startswith(b"#ROSBAG"):
             raise TrackFileError(f"{path}: a ROS 1 bag, not an MCAP file (convert it first: mcap convert IN.bag OUT.mcap)")
         if len(head) < len(MAGIC) and MAGIC.startswith(head):
-            raise _corrupt(path, f"only {len(head)} bytes")
+            raise corrupt_error(path, f"only {len(head)} bytes")
         raise TrackFileError(f"{path}: not an MCAP file (starts with {head!r}, expected the MCAP magic {MAGIC!r})")
     size = f.seek(0, 2)
     if size < 2 * len(MAGIC):
-        raise _corrupt(path, f"only {size} bytes")
+        raise corrupt_error(path, f"only {size} bytes")
     f.seek(size - len(MAGIC))
     if f.read(len(MAGIC)) != MAGIC:
-        raise _corrupt(path, f"no closing magic at the end of its {size} bytes: the recording was cut short or not closed")
+        raise corrupt_error(path, f"no closing magic at the end of its {size} bytes: the recording was cut short or not closed")
     f.seek(0)
 
 
-def _channels_and_schemas(path: Path, f, reader):
+def channels_and_schemas(path: Path, f, reader):
     """({id: Channel}, {id: Schema}, whether the summary has them), from the summary section, or from a
     linear scan of the file when it has no summary or one without the channels (both valid MCAP)."""
     try:
         summary = reader.get_summary()
     except Exception as e:  # the footer or summary section of a damaged file: any parse error
-        raise _corrupt(path, e) from None
+        raise corrupt_error(path, e) from None
     if summary is not None and summary.channels:
         return dict(summary.channels), dict(summary.schemas), True
     channels, schemas = {}, {}
@@ -108,12 +108,12 @@ def _channels_and_schemas(path: Path, f, reader):
             elif isinstance(record, Schema):
                 schemas[record.id] = record
     except Exception as e:
-        raise _corrupt(path, e) from None
+        raise corrupt_error(path, e) from None
     f.seek(0)
     return channels, schemas, False
 
 
-def _decoders(path: Path, topic: str, on_topic, schemas) -> dict:
+def channel_decoders(path: Path, topic: str, on_topic, schemas) -> dict:
     """{channel id: decode(bytes)} for the channels of the topic, after checking their type and encoding."""
     factories = {"ros1": (Ros1DecoderFactory(), "ros1msg"), "cdr": (Ros2DecoderFactory(), "ros2msg")}
     out = {}
@@ -142,7 +142,7 @@ def _decoders(path: Path, topic: str, on_topic, schemas) -> dict:
     return out
 
 
-def _stamp_ns(stamp) -> int:
+def stamp_ns(stamp) -> int:
     """header.stamp in integer nanoseconds: ROS 1 (genpy Time: secs, nsecs) or ROS 2 (sec, nanosec)."""
     if hasattr(stamp, "secs"):
         return int(stamp.secs) * 1_000_000_000 + int(stamp.nsecs)
@@ -157,17 +157,17 @@ def read_file(path, topic: str = DEFAULT_TOPIC, skip_occluded: bool = False) -> 
     stamps, msg_no, ids, xs, ys, headings = [], [], [], [], [], []
     n_messages = 0
     with open(path, "rb") as f:
-        _check_container(path, f)
+        check_container(path, f)
         try:
             reader = make_reader(f, validate_crcs=True)
         except Exception as e:
-            raise _corrupt(path, e) from None
-        channels, schemas, indexed = _channels_and_schemas(path, f, reader)
+            raise corrupt_error(path, e) from None
+        channels, schemas, indexed = channels_and_schemas(path, f, reader)
         on_topic = [ch for ch in channels.values() if ch.topic == topic]
         if not on_topic:
             topics = sorted({ch.topic for ch in channels.values()})
             raise TrackFileError(f"{path}: no topic '{topic}'; topics in the file: {', '.join(topics) or '(none)'}")
-        decoders = _decoders(path, topic, on_topic, schemas)
+        decoders = channel_decoders(path, topic, on_topic, schemas)
         if indexed:
             messages = reader.iter_messages(topics=[topic], log_time_order=True)
         else:  # the seeking reader looks channels up in the summary; read the file front to back
@@ -177,7 +177,7 @@ def read_file(path, topic: str = DEFAULT_TOPIC, skip_occluded: bool = False) -> 
             try:
                 item = next(messages, None)
             except Exception as e:  # a chunk that does not decompress, a bad CRC, a cut record
-                raise _corrupt(path, e) from None
+                raise corrupt_error(path, e) from None
             if item is None:
                 break
             _, channel, message = item
@@ -188,7 +188,7 @@ def read_file(path, topic: str = DEFAULT_TOPIC, skip_occluded: bool = False) -> 
             except Exception as e:  # the payload does not match its schema
                 raise TrackFileError(f"{where}: cannot decode ({type(e).__name__}: {e})") from None
             try:
-                stamp = _stamp_ns(msg.header.stamp)
+                stamp = stamp_ns(msg.header.stamp)
                 for track in msg.tracks:
                     if skip_occluded and track.is_occluded:
                         continue

@@ -11,7 +11,7 @@ agent_path_predict node's private topic, /agent_path_predict/external_agent_path
 its agents on /tracked_agents). Every message is one tick: the tracker's tracks go to
 online.Predictor.update, then predict, and the outputs carry the input's header stamp and frame_id.
 The conversions are export/ros_messages.py (tested in the project, with the MCAP replay
-export/replay.py running the same code on recordings).
+eval/replay.py running the same code on recordings).
 
 CoHAN uses a path only if its id is the track_id of an agent on /tracked_agents. Nothing else turns
 SPENCER tracks into CoHAN agents, so ~publish_tracked_agents (false) publishes the tracker's people,

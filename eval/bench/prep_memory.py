@@ -1,4 +1,4 @@
-"""Memory-limited preparation and training: python -m data_prep.bench_prep_memory --limit-mb 500
+"""Memory-limited preparation and training: python -m eval.bench.prep_memory --limit-mb 500
 
 1. generate: a synthetic raw-track data set in a temporary folder, written file by file (never
    whole in memory): scenes of --scene-s seconds at the model rate with --people people in groups
@@ -133,7 +133,7 @@ def _tree_rss_kib(root: int) -> int:
 def run_phase(name: str, args: list) -> dict:
     """Run this module with `args` in a child process, sampling its process tree's RSS; the child's JSON + the peak."""
     root = Path(__file__).resolve().parents[1]
-    proc = subprocess.Popen([sys.executable, "-m", "data_prep.bench_prep_memory", *args], cwd=root,
+    proc = subprocess.Popen([sys.executable, "-m", "eval.bench.prep_memory", *args], cwd=root,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     peak = [0]
     done = threading.Event()
@@ -222,7 +222,7 @@ def phase_train(out: Path, workdir: Path, steps: int, in_memory: bool) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m data_prep.bench_prep_memory", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m eval.bench.prep_memory", description=__doc__.splitlines()[0])
     p.add_argument("--limit-mb", type=float, help="memory budget [MiB] each phase is measured against (required)")
     p.add_argument("--factor", type=float, default=2.0,
                    help="prepared arrays as a multiple of the limit (default: 2)")

@@ -1,6 +1,6 @@
 """Replay a robot recording through the online predictor, as the robot's node would run it, into an MCAP.
 
-    python -m export.replay --model context.npz --input REC.mcap --out PRED.mcap [--topic T] [--max-gap-s S]
+    python -m eval.replay --model context.npz --input REC.mcap --out PRED.mcap [--topic T] [--max-gap-s S]
 
 Reads spencer_tracking_msgs/TrackedPersons from --topic (ROS 1 or ROS 2 encoding; the checks and
 errors of data_prep/formats/mcap_tracks.py), runs every message in log-time order through
@@ -178,21 +178,21 @@ class Recording:
 
     def _open(self):
         path, f = self.path, self._f
-        mcap_tracks._check_container(path, f)
+        mcap_tracks.check_container(path, f)
         try:
             self._reader = make_reader(f, validate_crcs=True)
         except Exception as e:
-            raise mcap_tracks._corrupt(path, e) from None
-        channels, schemas, self._indexed = mcap_tracks._channels_and_schemas(path, f, self._reader)
+            raise mcap_tracks.corrupt_error(path, e) from None
+        channels, schemas, self._indexed = mcap_tracks.channels_and_schemas(path, f, self._reader)
         on_topic = [ch for ch in channels.values() if ch.topic == self.topic]
         if not on_topic:
             topics = sorted({ch.topic for ch in channels.values()})
             raise TrackFileError(f"{path}: no topic '{self.topic}'; topics in the file: {', '.join(topics) or '(none)'}")
-        self._decoders = mcap_tracks._decoders(path, self.topic, on_topic, schemas)
+        self._decoders = mcap_tracks.channel_decoders(path, self.topic, on_topic, schemas)
         encodings = sorted({ch.message_encoding for ch in on_topic})
         if len(encodings) > 1:
             raise TrackFileError(f"{path}: topic '{self.topic}' mixes message encodings {', '.join(encodings)}")
-        self.encoding = encodings[0]  # "ros1" or "cdr" (checked by _decoders)
+        self.encoding = encodings[0]  # "ros1" or "cdr" (checked by channel_decoders)
         self.count = None  # messages on the topic, when the summary has statistics
         if self._indexed:
             stats = self._reader.get_summary().statistics
@@ -211,7 +211,7 @@ class Recording:
             try:
                 item = next(it, None)
             except Exception as e:  # a chunk that does not decompress, a bad CRC, a cut record
-                raise mcap_tracks._corrupt(path, e) from None
+                raise mcap_tracks.corrupt_error(path, e) from None
             if item is None:
                 break
             _, channel, message = item
@@ -385,7 +385,7 @@ def format_summary(s) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m export.replay", description=__doc__.splitlines()[0],
+    p = argparse.ArgumentParser(prog="python -m eval.replay", description=__doc__.splitlines()[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     p.add_argument("--model", required=True, help="exported model file (.npz from export/writer.py)")
     p.add_argument("--input", required=True, help="MCAP recording with spencer_tracking_msgs/TrackedPersons")

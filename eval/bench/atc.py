@@ -1,4 +1,4 @@
-"""Benchmark of the ATC converter: python -m data_prep.bench_atc --rows 10000000
+"""Benchmark of the ATC converter: python -m eval.bench.atc --rows 10000000
 
 Writes a synthetic ATC-format day file of --rows rows into a temporary folder (people walking
 straight lines at 0.8-1.6 m/s through a 60 m x 40 m hall, about --people in view at a time, frames
@@ -117,7 +117,7 @@ def _run_child(path: str, rate, gap: float, chunksize: int) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m data_prep.bench_atc", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m eval.bench.atc", description=__doc__.splitlines()[0])
     p.add_argument("--rows", type=int, default=1_000_000, help="rows of the synthetic ATC file (default: 1000000)")
     p.add_argument("--rate-hz", type=float, default=2.5, help="resampling rate of the second run (default: 2.5)")
     p.add_argument("--max-gap", type=float, default=1.0, help="max gap in seconds for resampling (default: 1)")

@@ -1,4 +1,4 @@
-"""The ctxjax network and train step in PyTorch eager: the reference of `python -m ctxjax.bench_train --torch`.
+"""The ctxjax network and train step in PyTorch eager: the reference of `python -m eval.bench.train --torch`.
 
 Benchmark code only. torch is optional and never a project dependency (install the CPU build:
 `pip install torch==2.13.0`). The twin is built from the JAX model's own initial weights and

@@ -1,6 +1,6 @@
 """Latency of one robot prediction tick, single core: numpy runtime vs jitted JAX vs PyTorch eager vs the matmul floor.
 
-Run:  python -m export.bench [--model PATH] [--people 1,10,20,50] [--ticks 200] [--profile N]
+Run:  python -m eval.bench.runtime [--model PATH] [--people 1,10,20,50] [--ticks 200] [--profile N]
 
 One tick = what the robot does every 0.4 s: the context features of the (T_obs + 1)-frame grid of the
 N tracked people (`export.features`, DBSCAN + validity indices per frame) and the network forward pass
@@ -66,10 +66,10 @@ def _reexec_single_core() -> None:
     if env is None:
         return
     if os.environ.get(_REEXEC_MARK):
-        raise SystemExit("export.bench: could not set the single-core environment")
+        raise SystemExit("eval.bench.runtime: could not set the single-core environment")
     env[_REEXEC_MARK] = "1"
     sys.stdout.flush()
-    os.execve(sys.executable, [sys.executable, "-m", "export.bench"] + sys.argv[1:], env)
+    os.execve(sys.executable, [sys.executable, "-m", "eval.bench.runtime"] + sys.argv[1:], env)
 
 
 if __name__ == "__main__":
@@ -176,7 +176,7 @@ def build_model(path, model_cfg: ModelConfig | None = None, t_obs: int | None = 
                          len(features.FEATURE_NAMES))
     meta = {"rate_hz": data.rate_hz, "t_obs": data.t_obs, "t_pred": data.t_pred,
             "feature_names": list(features.FEATURE_NAMES), "context_classes": list(features.CONTEXT_CLASSES)}
-    return export_model(path, cfg, params, norm, meta, training_data="untrained (export.bench)")
+    return export_model(path, cfg, params, norm, meta, training_data="untrained (eval.bench.runtime)")
 
 
 # ------------------------------------------------------------------ the backends, from one model file
@@ -503,7 +503,7 @@ def profile_numpy(model: runtime.Model, n_people: int, n_ticks: int = 50, top: i
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m export.bench", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m eval.bench.runtime", description=__doc__.split("\n")[0])
     ap.add_argument("--model", help="exported model file (.npz); default: an untrained default-size context model")
     ap.add_argument("--people", default="1,10,20,50", help="comma-separated numbers of tracked people")
     ap.add_argument("--ticks", type=int, default=200, help="timed ticks per N")

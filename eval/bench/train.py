@@ -1,8 +1,8 @@
 """Training throughput: steps/s of the jitted train step, at 1 and 2 (forced CPU) devices or against PyTorch.
 
-    python -m ctxjax.bench_train                      # default model, batch 128, 1 and 2 devices
-    python -m ctxjax.bench_train --batch-size 512 --devices 1 2 4
-    python -m ctxjax.bench_train --torch              # JAX vs PyTorch eager, default + configs/ethucy.py, 1 and 2 threads
+    python -m eval.bench.train                      # default model, batch 128, 1 and 2 devices
+    python -m eval.bench.train --batch-size 512 --devices 1 2 4
+    python -m eval.bench.train --torch              # JAX vs PyTorch eager, default + configs/ethucy.py, 1 and 2 threads
 
 Each measurement runs in its own subprocess (XLA_FLAGS=--xla_force_host_platform_device_count=N
 must be set before jax starts, JAX_PLATFORMS=cpu). A step is timed as ctxjax.train.train runs it:
@@ -12,7 +12,7 @@ The first --warmup steps (compilation included) are not timed; the median of --r
 of --steps steps is reported. Forced host devices share the machine's cores, so more devices need not be faster.
 
 --torch (needs the optional CPU build of torch: pip install torch==2.13.0) runs the same network in
-PyTorch eager (ctxjax/bench_torch.py: built from the JAX model's initial weights, the same masks,
+PyTorch eager (eval/bench/torch_twin.py: built from the JAX model's initial weights, the same masks,
 loss and Adam schedule) on the same batches, one device, at each --threads count: the subprocess is
 pinned to that many cores (sched_setaffinity), torch.set_num_threads(n), and XLA's thread pool for
 n = 1 is turned off. JAX and torch subprocesses alternate for --rounds rounds, so both see the same
@@ -129,12 +129,12 @@ def worker(batch_size: int, steps: int, warmup: int, repeats: int, config: str =
 
 
 def torch_worker(batch_size: int, steps: int, warmup: int, repeats: int, config: str, threads: int) -> dict:
-    """Time the PyTorch eager twin's train step (ctxjax/bench_torch.py) on the JAX worker's batches."""
+    """Time the PyTorch eager twin's train step (eval/bench/torch_twin.py) on the JAX worker's batches."""
     import jax
     import torch
 
     from data_prep import normalize
-    from ctxjax.bench_torch import TorchTrainer, to_torch
+    from eval.bench.torch_twin import TorchTrainer, to_torch
     from ctxjax.train import Trainer, batch_slice
     from export.features import FEATURE_NAMES
 
@@ -166,7 +166,7 @@ def agreement(config: str, batch_size: int) -> dict:
 
     from ctxjax import loss as loss_lib
     from data_prep import normalize
-    from ctxjax.bench_torch import TorchTrainer, to_torch
+    from eval.bench.torch_twin import TorchTrainer, to_torch
     from ctxjax.train import Trainer, batch_slice
     from export.features import FEATURE_NAMES
 
@@ -208,7 +208,7 @@ def agreement(config: str, batch_size: int) -> dict:
 
 
 def _subprocess(args, extra: list, env: dict, what: str) -> dict:
-    cmd = [sys.executable, "-m", "ctxjax.bench_train", "--batch-size", str(args.batch_size), "--steps", str(args.steps),
+    cmd = [sys.executable, "-m", "eval.bench.train", "--batch-size", str(args.batch_size), "--steps", str(args.steps),
            "--warmup", str(args.warmup), "--repeats", str(args.repeats), *extra]
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=args.timeout_s)
     if r.returncode != 0:
@@ -302,7 +302,7 @@ def run_torch(args) -> int:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], epilog=__doc__.split("\n", 2)[2],
+    parser = argparse.ArgumentParser(prog="python -m eval.bench.train", description=__doc__.splitlines()[0], epilog=__doc__.split("\n", 2)[2],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--batch-size", type=int, default=128, help="global batch [agent-windows per step]")
     parser.add_argument("--devices", type=int, nargs="+", default=[1, 2], help="forced CPU device counts to compare")

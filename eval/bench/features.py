@@ -1,4 +1,4 @@
-"""Context-feature throughput: python -m data_prep.bench_features [--frames 400] [--people 5 20 50]
+"""Context-feature throughput: python -m eval.bench.features [--frames 400] [--people 5 20 50]
 
 For each crowd size n, --frames synthetic frames of n people (groups of 2-5 walking side by side
 and individuals, at the density of the simulated default data: 14 people per 16 m x 16 m) as
@@ -128,7 +128,7 @@ def markdown_table(rows: list) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m data_prep.bench_features", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m eval.bench.features", description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=400, help="frames per crowd size (default: 400)")
     p.add_argument("--people", type=int, nargs="+", default=[5, 20, 50], help="people per frame (default: 5 20 50)")
     p.add_argument("--repeats", type=int, default=3, help="timed runs of ours, the best counts (default: 3)")
