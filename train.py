@@ -2,6 +2,7 @@
 
     python train.py                                   # default config, work dir runs/default
     python train.py --config configs/smoke.py --workdir /tmp/smoke
+    python train.py --config configs/smoke.py --set train.seed=1 model.neighbours=4 --workdir /tmp/smoke_s1
 """
 from __future__ import annotations
 
@@ -15,9 +16,11 @@ def main(argv=None) -> int:
     parser.add_argument("--workdir", default="runs/default", help="work dir: data, checkpoints, metrics, tables, exports; "
                         "an interrupted run resumes from it")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    from configs import schema as config_lib
+
+    config_lib.add_set_argument(parser)
     args = parser.parse_args(argv)
 
-    from configs import schema as config_lib
     from ctxjax.checkpoints import CheckpointError
     from eval.pipeline import run
     from ctxjax.train import NonFiniteLossError
@@ -26,7 +29,7 @@ def main(argv=None) -> int:
     from eval.evaluate import to_markdown
 
     try:
-        cfg = config_lib.load(args.config)
+        cfg = config_lib.load(args.config, args.set)
         result = run(cfg, args.workdir, progress=not args.no_progress)
     except (TrackFileError, TensorFileError, CheckpointError, NonFiniteLossError, OSError, ValueError) as e:
         # every input problem (config, data, a training that produced no usable model, a work dir whose checkpoints

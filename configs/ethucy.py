@@ -19,12 +19,9 @@ train/ folder, checkpoint selection on val/, and the test/ folder is read in the
   model.mirror_average    at inference, the mean of the prediction and of the mirrored prediction for
                           the mirrored scene (validation and test alike)
 
-Expected (AVG ADE/FDE [m], mean of train.seed 0, 1, 2 with +- half the range; `--seed N`; each
-seed about 9 min on 2 CPU cores): constant velocity 0.520/1.141, context-based
-0.469/1.013 +- 0.001/0.004 (0.4689/1.0135), context-free 0.472/1.027 +- 0.001/0.002; every scene
-below constant velocity (per scene: README). The issue's target 0.47/1.03 is met (ADE seeds
-0.4676, 0.4689, 0.4702), and 0.44/0.86 is 0.029/0.153 away. Val AVG 0.440/0.972 (context-based),
-0.439/0.970 (context-free). Numpy runtime: 3.6 ms per tick at 20 people.
+One seed per run (`--seed N`, the same as `--set train.seed=N`). The results (AVG and per-scene ADE/FDE [m] of
+train.seed 0, 1, 2 for both models and the baselines, val AVG, the run time per seed, the issue's targets) are in
+README "ETH/UCY benchmark"; the numpy runtime's latency for this model in README "On the robot".
 """
 from configs.schema import Config, DataConfig, ModelConfig, TrainConfig
 

@@ -7,7 +7,7 @@ On top of configs/ethucy.py (heading frame, 8 neighbours with interaction featur
 mean-Euclidean loss, rotation augmentation, mirror averaging):
 
   model.cv_base="adaptive"  the network predicts its offset from a constant-velocity extrapolation of an
-                            adaptive Kalman filter (export.runtime.kalman_bank): one constant-velocity filter
+                            adaptive Kalman filter (export.robot.runtime.kalman_bank): one constant-velocity filter
                             per measurement-noise level (5 mm to 0.4 m), mixed per window by the likelihood of
                             its innovations, so a clean track keeps its last step and a jittery one is smoothed
                             without being told the noise level; q fitted on the training split; the posterior
@@ -24,11 +24,11 @@ mean-Euclidean loss, rotation augmentation, mirror averaging):
   train.epochs=3            each epoch is 3x the clean data, so 3 epochs take the time of 9 clean ones
 
 Chosen on val (python -m eval.robustness --split val --seeds 1, the ETH/UCY folds' val/ windows, the mean over
-the 9 levels of the context-based ADE) step by step: Kalman base alone 0.579 (configs/robot_ablation/
-kalman.py), single-noise replicas 0.571 (kalman_p_off.py), learned mix of last step and filter 0.566
-(mix.py), adaptive filter 0.565 (adaptive.py), plus smoothed inputs 0.556 (adaptive_smooth.py), plus
-clean short histories 0.553 (this recipe; context-free 0.563, 0.559, 0.552, 0.550 for the last four). The same recipe trains the deployed model on every dataset
-(configs/robot.py). Measured numbers: README "On a robot's own tracks".
+the 9 levels of the context-based ADE) step by step, each step a config of configs/robot_ablation/: the Kalman
+base alone (kalman.py), single-noise replicas (kalman_p_off.py), the learned mix of last step and filter (mix.py),
+the adaptive filter (adaptive.py), plus smoothed inputs (adaptive_smooth.py), plus clean short histories (this
+recipe). The same recipe trains the deployed model on every dataset (configs/robot.py). The val ADE of every step
+and the measured numbers: README "On a robot's own tracks".
 """
 from configs.schema import Config, DataConfig, ModelConfig, NoiseConfig, TrainConfig
 

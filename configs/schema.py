@@ -1,6 +1,7 @@
 """The one config object: frozen dataclasses, never mutated after start."""
 from __future__ import annotations
 
+import ast
 import dataclasses
 import importlib.util
 import json
@@ -12,6 +13,11 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, Optional, Tuple
+
+# the model limits and choices are export.robot.runtime's (configs may import export, never the other way): a config
+# beyond what export.robot.runtime.Model.load accepts would train a model the robot's runtime refuses, so it is refused
+# on load. Re-exported here: configs.schema.MAX_STEPS is export.robot.runtime.MAX_STEPS.
+from export.robot.runtime import CV_BASES, MAX_LAYERS, MAX_NEIGHBOURS, MAX_RATE_HZ, MAX_STEPS, MODEL_KINDS  # noqa: F401
 
 
 @dataclass(frozen=True)
@@ -66,10 +72,10 @@ class ModelConfig:
     residual_cv: bool = True  # predict an offset from the constant-velocity extrapolation
     # where that extrapolation starts and with what velocity: "last" = the present position and the last
     # displacement (0 after a missed step); "kalman" = the present state of a constant-velocity Kalman
-    # filter over the valid observed steps (export.runtime.cv_kalman; its two noise parameters are fitted on
+    # filter over the valid observed steps (export.robot.runtime.cv_kalman; its two noise parameters are fitted on
     # the training split with the normalisation, norm kf_q / kf_r), which tracker jitter and holes do not derail;
     # "mix" = the two mixed (position and velocity) by a learned per-window gate in (0, 1); "adaptive" = a bank
-    # of such filters over measurement-noise levels (export.runtime.kalman_bank, r from a few mm to 0.4 m, q
+    # of such filters over measurement-noise levels (export.robot.runtime.kalman_bank, r from a few mm to 0.4 m, q
     # fitted), mixed by their likelihood on the window's own history, the posterior also fed to the network
     cv_base: str = "last"
     # with cv_base "adaptive": the LSTM reads the filter bank's track (filtered positions and velocities) instead
@@ -80,7 +86,7 @@ class ModelConfig:
     neighbours: int = 0  # k nearest other people at the present step fed to the model (0: none; <= data.k_neighbours)
     nbr_hidden: int = 32  # units of the two dense layers of the neighbour encoder
     # add to every neighbour's inputs its distance, the time of closest approach under constant velocity
-    # (clipped to the horizon) and the distance then (export.runtime.interaction)
+    # (clipped to the horizon) and the distance then (export.robot.runtime.interaction)
     nbr_interaction: bool = False
     decoder: str = "dense"  # trajectory head: "dense" (one Dense(T_pred*2)) or "lstm" (an LSTM over the future steps)
     decoder_hidden: int = 64  # units of the LSTM decoder
@@ -111,8 +117,8 @@ class TrainConfig:
     loss_horizon: str = "full"  # "full": every future step; "final": the last step only
     loss_final_weight: float = 0.0  # "full" only: add this times the last step's error to the loss (0: off)
     ce_weight: float = 0.1  # weight of the context cross-entropy against the trajectory RMSE [1/m]
-    # steps between checkpoints (and at every epoch end); a save takes ~0.4 s here, so 1000 steps (~20 s of
-    # training) costs ~2 % and a killed run loses at most that
+    # steps between checkpoints (and at every epoch end): the time the saves cost against the training a killed
+    # run loses (at most this many steps); the measured cost of a save: README "Scaling"
     checkpoint_every: int = 1000
     seed: int = 0  # parameter init, dropout and shuffling all derive from this key
     # multi-host data parallelism (ctxjax/parallel.py); unset fields fall back to the environment variables
@@ -173,18 +179,12 @@ class Config:
 _SECTIONS = {"sim": SimConfig, "data": DataConfig, "model": ModelConfig, "train": TrainConfig, "eval": EvalConfig,
              "noise": NoiseConfig}
 
-# the string choices of the config (ctxjax/model.py, ctxjax/train.py, data_prep/load.py check them again where used)
-MODEL_KINDS = ("context", "free")
-CV_BASES = ("last", "kalman", "mix", "adaptive")  # export.runtime.CV_BASES (not imported: config stays light)
 # data.source: the main job's own sources and data_prep.formats' NAMEs (tests/test_bad_input_audit.py checks both)
 DATA_SOURCES = ("sim", "prepared", "shards", "tracks_csv", "multi",
                 "eth_ucy", "thor", "magni", "trajnetpp", "generic", "jrdb", "atc", "mcap")
-# what export.runtime.Model.load accepts (its MAX_STEPS, MAX_RATE_HZ, MAX_NEIGHBOURS, MAX_LAYERS): a config beyond
-# them would train a model the robot's runtime refuses, so it is refused on load
-MAX_STEPS = 10000
-MAX_RATE_HZ = 1000.0
-MAX_NEIGHBOURS = 1000
-MAX_LAYERS = 100
+# the sources one entry of data.source "multi" (data.options["sources"]) may name
+MULTI_ENTRY_SOURCES = tuple(s for s in DATA_SOURCES if s not in ("sim", "prepared", "shards", "multi"))
+# the string choices of the config: checked here only (every reader takes a validated config)
 CHOICES = {
     "data.test_windows": ("train", "standard"),
     "model.kind": MODEL_KINDS,
@@ -266,9 +266,162 @@ def _finite(v) -> bool:
     return math.isfinite(float(v))
 
 
+class _Rules:
+    """The checks of one section (or of the whole Config, prefix ""): "config <prefix><field> must be <what>, got <v>"."""
+
+    def __init__(self, obj, prefix: str):
+        self.obj, self.prefix = obj, prefix
+
+    def need(self, ok, key, what, value=dataclasses.MISSING):
+        if not ok:
+            if value is dataclasses.MISSING:
+                value = self.obj
+                for part in key.split("."):
+                    value = getattr(value, part)
+            raise ConfigError(f"config {self.prefix}{key} must be {what}, got {value!r}")
+
+    def positive(self, key):  # finite and > 0
+        v = getattr(self.obj, key)
+        self.need(_finite(v) and v > 0, key, "> 0" if _finite(v) else "finite and > 0")
+
+    def non_negative(self, key):  # finite and >= 0
+        v = getattr(self.obj, key)
+        self.need(_finite(v) and v >= 0, key, ">= 0")
+
+    def at_least(self, key, lo):
+        self.need(getattr(self.obj, key) >= lo, key, f">= {lo}")
+
+    def in_range(self, key, lo, hi, hi_open=False):
+        v = getattr(self.obj, key)
+        self.need(_finite(v) and lo <= v and (v < hi if hi_open else v <= hi), key,
+                  f"in [{lo}, {hi}{')' if hi_open else ']'}")
+
+    def choices(self, section: str):
+        for field_name, options in CHOICES.items():
+            sec, key = field_name.split(".")
+            if sec == section:
+                self.need(getattr(self.obj, key) in options, key, f"one of {list(options)}")
+
+
+def _sim_rules(r: _Rules, s: SimConfig) -> None:
+    r.at_least("n_scenes", 1)
+    for key in ("duration_s", "rate_hz", "sim_dt_s", "area_m"):
+        r.positive(key)
+    r.at_least("n_people", 1)
+    r.at_least("seed", 0)
+
+
+def _multi_rules(r: _Rules, d: DataConfig) -> None:
+    """data.source "multi": options {"sources": [{"source", "path", "options"}, ...]} (data_prep/load.py)."""
+    entries = d.options.get("sources")
+    r.need(isinstance(entries, (list, tuple)) and len(entries) > 0, "options", "{'sources': [{'source': ..., "
+           "'path': ...}, ...]} with data.source 'multi'")
+    for i, e in enumerate(entries):
+        where = f"{r.prefix}options.sources[{i}]"
+        if not isinstance(e, dict) or set(e) - {"source", "path", "options"} or "source" not in e or "path" not in e:
+            got = f"keys {sorted(map(str, e))}" if isinstance(e, dict) else _got(e)
+            raise ConfigError(f"config {where} needs 'source' and 'path' (and optional 'options'), got {got}")
+        if e["source"] not in MULTI_ENTRY_SOURCES:
+            raise ConfigError(f"config {where}.source must be one of {list(MULTI_ENTRY_SOURCES)}, got {e['source']!r}")
+        if not isinstance(e.get("options", {}), dict):
+            raise ConfigError(f"config {where}.options must be a dict, got {_got(e['options'])}")
+
+
+def _data_rules(r: _Rules, d: DataConfig) -> None:
+    r.choices("data")
+    r.need(d.source in DATA_SOURCES, "source", f"one of {list(DATA_SOURCES)}")
+    if d.source == "multi":
+        _multi_rules(r, d)
+    r.need(d.test_windows == "train" or (d.source == "eth_ucy" and bool(d.options.get("fold"))), "test_windows",
+           "'train' unless data.source is 'eth_ucy' with an options fold (the leave-one-out layout)")
+    r.positive("rate_hz")
+    r.need(d.rate_hz <= MAX_RATE_HZ, "rate_hz", f"at most {MAX_RATE_HZ:g} Hz (what the runtime loads)")
+    r.need(d.max_gap_s > 0, "max_gap_s", "> 0")
+    for key in ("t_obs", "t_pred"):
+        r.at_least(key, 1)
+        r.need(getattr(d, key) <= MAX_STEPS, key, f"at most {MAX_STEPS} steps (what the runtime loads)")
+    r.need(2 <= d.min_obs <= d.t_obs, "min_obs", f"in 2 .. data.t_obs ({d.t_obs})")
+    r.at_least("stride", 1)
+    r.need(all(_finite(x) and x > 0 for x in d.split), "split", "three fractions > 0 (train, val, test)")
+    r.need(abs(sum(d.split) - 1.0) <= 1e-6, "split", "fractions that add up to 1")
+    r.positive("dbscan_eps")
+    r.at_least("dbscan_min_samples", 1)
+    r.non_negative("cluster_vel_weight_s")
+    r.in_range("k_neighbours", 0, MAX_NEIGHBOURS)
+    r.at_least("seed", 0)
+
+
+def _model_rules(r: _Rules, m: ModelConfig) -> None:
+    r.choices("model")
+    for key in ("lstm_hidden", "lstm_layers", "ctx_hidden", "nbr_hidden", "decoder_hidden", "ensemble"):
+        r.at_least(key, 1)
+    r.in_range("dropout", 0.0, 1.0, hi_open=True)
+    r.need(m.ctx_clip is None or (_finite(m.ctx_clip) and m.ctx_clip > 0), "ctx_clip", "None or > 0")
+    r.need(all(h >= 1 for h in m.dense_hidden), "dense_hidden", "layer sizes >= 1")
+    r.need(m.lstm_layers <= MAX_LAYERS and len(m.dense_hidden) <= MAX_LAYERS, "lstm_layers" if
+           m.lstm_layers > MAX_LAYERS else "dense_hidden", f"at most {MAX_LAYERS} layers (what the runtime loads)")
+    r.in_range("neighbours", 0, MAX_NEIGHBOURS)
+    r.need(not m.smooth_inputs or m.cv_base == "adaptive", "smooth_inputs", "False unless model.cv_base is 'adaptive'")
+
+
+def _train_rules(r: _Rules, t: TrainConfig) -> None:
+    r.choices("train")
+    r.positive("lr")
+    r.in_range("lr_final", 0.0, 1.0)
+    r.at_least("batch_size", 1)
+    r.at_least("epochs", 1)
+    r.in_range("ema_decay", 0.0, 1.0, hi_open=True)
+    r.non_negative("loss_final_weight")
+    r.need(not t.loss_final_weight or t.loss_horizon == "full", "loss_final_weight",
+           "0 unless train.loss_horizon is 'full'")
+    r.non_negative("ce_weight")
+    r.at_least("checkpoint_every", 1)
+    r.at_least("seed", 0)
+    r.at_least("num_processes", 0)
+    r.need(t.process_id >= -1 and (t.num_processes == 0 or t.process_id < t.num_processes), "process_id",
+           "-1 (from the environment) or in 0 .. train.num_processes - 1")
+
+
+def _eval_rules(r: _Rules, e: EvalConfig) -> None:
+    r.positive("miss_threshold_m")
+    r.positive("iou_box_m")
+
+
+def _noise_rules(r: _Rules, n: NoiseConfig) -> None:
+    r.at_least("copies", 0)
+    for key in ("white_sigma_m", "ar_sigma_m"):
+        r.non_negative(key)
+    r.positive("ar_tau_s")
+    r.in_range("p_missing", 0.0, 1.0, hi_open=True)
+    r.in_range("short_history", 0.0, 1.0)
+    r.in_range("p_off", 0.0, 1.0)
+    r.in_range("clean_short_history", 0.0, 1.0)
+    r.at_least("seed", 0)
+
+
+_RULES = {SimConfig: _sim_rules, DataConfig: _data_rules, ModelConfig: _model_rules, TrainConfig: _train_rules,
+          EvalConfig: _eval_rules, NoiseConfig: _noise_rules}
+_NAMES = {cls: name for name, cls in _SECTIONS.items()}
+
+
+def validate_section(section):
+    """The rules of one section alone (types, ranges, choices, the rules between its own fields); returns it.
+
+    For the readers that take one section (ctxjax.model.make_model, data_prep.load.prepare_raw): the same rules
+    and messages as validate, which also checks the rules between sections."""
+    cls = type(section)
+    if cls not in _RULES:
+        raise ConfigError(f"config section must be one of {[c.__name__ for c in _RULES]}, got {cls.__name__}")
+    prefix = f"{_NAMES[cls]}."
+    _check_types(section, prefix)
+    _RULES[cls](_Rules(section, prefix), section)
+    return section
+
+
 def validate(cfg: Config) -> Config:
     """Raise ConfigError naming the field ("config train.lr must be > 0, got 0.0") unless every value of cfg
-    has its declared type and a usable value; returns cfg. Called on load and by the main job before any work."""
+    has its declared type and a usable value; returns cfg. The one place of the config's rules: called on load
+    (and after --set overrides), by the main job and by the Trainer before any work."""
     if not isinstance(cfg, Config):
         raise ConfigError(f"config must be a configs.schema.Config, got {type(cfg).__name__}")
     for name, cls in _SECTIONS.items():
@@ -277,94 +430,16 @@ def validate(cfg: Config) -> Config:
             raise ConfigError(f"config {name} must be {cls.__name__}, got {type(section).__name__}")
         _check_types(section, f"{name}.")
     _check_types(cfg, "")
+    for name in _SECTIONS:
+        validate_section(getattr(cfg, name))
 
-    def need(ok, field_name, what):
-        if not ok:
-            sec, _, key = field_name.partition(".")
-            value = getattr(getattr(cfg, sec), key) if key else getattr(cfg, sec)
-            raise ConfigError(f"config {field_name} must be {what}, got {value!r}")
-
-    def positive(field_name):  # finite and > 0
-        sec, key = field_name.split(".")
-        v = getattr(getattr(cfg, sec), key)
-        need(_finite(v) and v > 0, field_name, "> 0" if _finite(v) else "finite and > 0")
-
-    def at_least(field_name, lo):
-        sec, key = field_name.split(".")
-        need(getattr(getattr(cfg, sec), key) >= lo, field_name, f">= {lo}")
-
-    def in_range(field_name, lo, hi, hi_open=False):
-        sec, key = field_name.split(".")
-        v = getattr(getattr(cfg, sec), key)
-        need(_finite(v) and lo <= v and (v < hi if hi_open else v <= hi), field_name,
-             f"in [{lo}, {hi}{')' if hi_open else ']'}")
-
-    for field_name, choices in CHOICES.items():
-        sec, key = field_name.split(".")
-        need(getattr(getattr(cfg, sec), key) in choices, field_name, f"one of {list(choices)}")
-
-    d, m, t, n = cfg.data, cfg.model, cfg.train, cfg.noise
-    at_least("sim.n_scenes", 1)
-    for key in ("duration_s", "rate_hz", "sim_dt_s", "area_m"):
-        positive(f"sim.{key}")
-    at_least("sim.n_people", 1)
-    at_least("sim.seed", 0)
-
-    need(d.source in DATA_SOURCES, "data.source", f"one of {list(DATA_SOURCES)}")
-    positive("data.rate_hz")
-    need(d.rate_hz <= MAX_RATE_HZ, "data.rate_hz", f"at most {MAX_RATE_HZ:g} Hz (what the runtime loads)")
-    need(d.max_gap_s > 0, "data.max_gap_s", "> 0")
-    for key in ("t_obs", "t_pred"):
-        at_least(f"data.{key}", 1)
-        need(getattr(d, key) <= MAX_STEPS, f"data.{key}", f"at most {MAX_STEPS} steps (what the runtime loads)")
-    need(2 <= d.min_obs <= d.t_obs, "data.min_obs", f"in 2 .. data.t_obs ({d.t_obs})")
-    at_least("data.stride", 1)
-    need(all(_finite(x) and x > 0 for x in d.split), "data.split", "three fractions > 0 (train, val, test)")
-    need(abs(sum(d.split) - 1.0) <= 1e-6, "data.split", "fractions that add up to 1")
-    positive("data.dbscan_eps")
-    at_least("data.dbscan_min_samples", 1)
-    need(_finite(d.cluster_vel_weight_s) and d.cluster_vel_weight_s >= 0, "data.cluster_vel_weight_s", ">= 0")
-    in_range("data.k_neighbours", 0, MAX_NEIGHBOURS)
-    at_least("data.seed", 0)
-
-    for key in ("lstm_hidden", "lstm_layers", "ctx_hidden", "nbr_hidden", "decoder_hidden", "ensemble"):
-        at_least(f"model.{key}", 1)
-    in_range("model.dropout", 0.0, 1.0, hi_open=True)
-    need(m.ctx_clip is None or (_finite(m.ctx_clip) and m.ctx_clip > 0), "model.ctx_clip", "None or > 0")
-    need(all(h >= 1 for h in m.dense_hidden), "model.dense_hidden", "layer sizes >= 1")
-    need(m.lstm_layers <= MAX_LAYERS and len(m.dense_hidden) <= MAX_LAYERS, "model.lstm_layers" if
-         m.lstm_layers > MAX_LAYERS else "model.dense_hidden", f"at most {MAX_LAYERS} layers (what the runtime loads)")
-    need(0 <= m.neighbours <= d.k_neighbours, "model.neighbours", f"in 0 .. data.k_neighbours ({d.k_neighbours})")
-
-    positive("train.lr")
-    in_range("train.lr_final", 0.0, 1.0)
-    at_least("train.batch_size", 1)
-    at_least("train.epochs", 1)
-    in_range("train.ema_decay", 0.0, 1.0, hi_open=True)
-    need(_finite(t.loss_final_weight) and t.loss_final_weight >= 0, "train.loss_final_weight", ">= 0")
-    need(not t.loss_final_weight or t.loss_horizon == "full", "train.loss_final_weight",
-         "0 unless train.loss_horizon is 'full'")
-    need(_finite(t.ce_weight) and t.ce_weight >= 0, "train.ce_weight", ">= 0")
-    at_least("train.checkpoint_every", 1)
-    at_least("train.seed", 0)
-    at_least("train.num_processes", 0)
-    need(t.process_id >= -1 and (t.num_processes == 0 or t.process_id < t.num_processes), "train.process_id",
-         "-1 (from the environment) or in 0 .. train.num_processes - 1")
-
-    positive("eval.miss_threshold_m")
-    positive("eval.iou_box_m")
-
-    at_least("noise.copies", 0)
-    for key in ("white_sigma_m", "ar_sigma_m"):
-        need(_finite(getattr(n, key)) and getattr(n, key) >= 0, f"noise.{key}", ">= 0")
-    positive("noise.ar_tau_s")
-    in_range("noise.p_missing", 0.0, 1.0, hi_open=True)
-    in_range("noise.short_history", 0.0, 1.0)
-    in_range("noise.p_off", 0.0, 1.0)
-    at_least("noise.seed", 0)
-
-    need(len(cfg.models) > 0 and all(k in MODEL_KINDS for k in cfg.models) and len(set(cfg.models)) == len(cfg.models),
-         "models", f"distinct model kinds from {list(MODEL_KINDS)}")
+    # between sections
+    r, d, m = _Rules(cfg, ""), cfg.data, cfg.model
+    r.need(m.neighbours <= d.k_neighbours, "model.neighbours", f"in 0 .. data.k_neighbours ({d.k_neighbours})")
+    r.need(d.source != "shards" or m.cv_base == "last", "model.cv_base",
+           "'last' with data.source 'shards' (a Kalman base is fitted in memory; use data.source 'prepared')")
+    r.need(len(cfg.models) > 0 and all(k in MODEL_KINDS for k in cfg.models) and len(set(cfg.models)) == len(cfg.models),
+           "models", f"distinct model kinds from {list(MODEL_KINDS)}")
     return cfg
 
 
@@ -436,12 +511,19 @@ def _describe(e: BaseException, during: str) -> str:
     return f"{during} raised {type(e).__name__}" + (f": {text}" if text else "")
 
 
-def load(path: str | Path) -> Config:
-    """Load and validate a config: a Python file defining get_config(), or a config.json.
+def load(path: str | Path, overrides=()) -> Config:
+    """Load and validate a config: a Python file defining get_config(), or a config.json; then apply the
+    "SECTION.FIELD=VALUE" overrides (--set, apply_overrides) and validate again.
 
     Every problem (file missing or unreadable, syntax error, get_config() raising, an unknown field, a wrong
-    type or value) raises ConfigError (FileNotFoundError for a missing file) with one line naming the file."""
-    path = Path(path)
+    type or value) raises ConfigError (FileNotFoundError for a missing file) with one line naming the file;
+    a bad override, one line naming the field and the --set item."""
+    cfg = _load_file(Path(path))
+    return apply_overrides(cfg, overrides) if overrides else cfg
+
+
+def _load_file(path: Path) -> Config:
+    """load without overrides: the file's config, validated."""
     if not path.is_file():
         raise FileNotFoundError(f"{path}: config file not found")
     if path.suffix == ".json":
@@ -481,3 +563,151 @@ def load(path: str | Path) -> Config:
         return validate(cfg)
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
+
+
+# ----------------------------------------------------------------------------- command-line overrides (--set)
+
+SET_HELP = ("override config fields after loading, each SECTION.FIELD=VALUE (FIELD=VALUE for models), e.g. "
+            "--set train.seed=1 model.neighbours=4 model.dense_hidden=64,64 model.ctx_clip=None "
+            "data.options.fold=hotel; the value is read as the field's type (bool: true/false; tuple: "
+            "comma-separated, brackets optional; Optional: None; dict: JSON), and the result is validated")
+
+_TRUE, _FALSE, _NONE = ("true", "yes", "on", "1"), ("false", "no", "off", "0"), ("none", "null")
+
+
+def _unquote(text: str) -> str:
+    if len(text) >= 2 and text[0] == text[-1] and text[0] in "'\"":
+        return text[1:-1]
+    return text
+
+
+def _literal(text: str):
+    """A dict entry's value: JSON or a Python literal when it reads as one, else the text itself."""
+    for parse in (json.loads, ast.literal_eval):
+        try:
+            return parse(text)
+        except (ValueError, SyntaxError, TypeError, MemoryError, RecursionError):
+            pass
+    return _unquote(text)
+
+
+def _parse(text: str, tp, name: str):
+    """text as a value of the type hint tp; ConfigError naming the field when it is not one."""
+    text = text.strip()
+
+    def bad(what):
+        return ConfigError(f"config {name} must be {what}, got {text!r}")
+
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is typing.Union:  # Optional[X]
+        if type(None) in args and text.lower() in _NONE:
+            return None
+        rest = [a for a in args if a is not type(None)]
+        if len(rest) == 1:
+            try:
+                return _parse(text, rest[0], name)
+            except ConfigError:
+                raise bad(_type_name(tp)) from None
+        raise bad(_type_name(tp))
+    if origin is tuple:
+        inner = text[1:-1] if text[:1] + text[-1:] in ("()", "[]") else text
+        items = [s.strip() for s in inner.split(",")]
+        if items and not items[-1]:  # "64," and "" (the empty tuple)
+            items = items[:-1]
+        if len(args) == 2 and args[1] is Ellipsis:
+            types = [args[0]] * len(items)
+        else:
+            if len(items) != len(args):
+                raise bad(f"{_type_name(tp)} (comma-separated)")
+            types = list(args)
+        try:
+            return tuple(_parse(s, t, name) for s, t in zip(items, types))
+        except ConfigError:
+            raise bad(f"{_type_name(tp)} (comma-separated)") from None
+    if origin is dict:
+        value = _literal(text)
+        if not isinstance(value, dict):
+            raise bad("a dict (JSON, e.g. {\"fold\": \"eth\"})")
+        return value
+    if tp is bool:
+        if text.lower() in _TRUE:
+            return True
+        if text.lower() in _FALSE:
+            return False
+        raise bad("bool (true or false)")
+    if tp is int:
+        try:
+            return int(text)
+        except ValueError:
+            raise bad("int") from None
+    if tp is float:
+        try:
+            return float(text)
+        except ValueError:
+            raise bad("float") from None
+    if tp is str:
+        return _unquote(text)
+    raise bad(_type_name(tp))
+
+
+def _field_names(cls) -> list:
+    return [f.name for f in dataclasses.fields(cls)]
+
+
+def _override(cfg: Config, item: str) -> Config:
+    key, eq, text = item.partition("=")
+    key = key.strip()
+    if not eq or not key:
+        raise ConfigError(f"--set {item!r}: expected SECTION.FIELD=VALUE, e.g. train.seed=1")
+    parts = key.split(".")
+    if parts[0] not in _SECTIONS:
+        if len(parts) == 1 and parts[0] in _field_names(Config):
+            return dataclasses.replace(cfg, **{key: _parse(text, typing.get_type_hints(Config)[key], key)})
+        raise ConfigError(f"--set {item}: unknown section {parts[0]!r} (known: {[*_SECTIONS, 'models']})")
+    section_name, section = parts[0], getattr(cfg, parts[0])
+    cls = type(section)
+    if len(parts) < 2 or parts[1] not in _field_names(cls):
+        what = f"unknown field {parts[1]!r}" if len(parts) > 1 else "no field named"
+        raise ConfigError(f"--set {item}: {what} in section '{section_name}' ({cls.__name__}; fields: "
+                          f"{', '.join(_field_names(cls))})")
+    field_name, tp = parts[1], typing.get_type_hints(cls)[parts[1]]
+    if len(parts) == 2:
+        value = _parse(text, tp, key)
+    elif typing.get_origin(tp) is dict:  # data.options.fold=hotel: one entry of a dict field
+        value = {**getattr(section, field_name), ".".join(parts[2:]): _literal(text.strip())}
+    else:
+        raise ConfigError(f"--set {item}: {section_name}.{field_name} is {_type_name(tp)}, it has no entry "
+                          f"{'.'.join(parts[2:])!r}")
+    return dataclasses.replace(cfg, **{section_name: dataclasses.replace(section, **{field_name: value})})
+
+
+def apply_overrides(cfg: Config, overrides=()) -> Config:
+    """cfg with every "SECTION.FIELD=VALUE" of overrides applied in order (a later one wins), validated.
+
+    The value is read as the field's declared type: int, float, str (quotes optional), bool (true/false,
+    yes/no, 1/0), a tuple (comma-separated, brackets optional: "64,64" or "(64, 64)"; "" or "()" is empty),
+    Optional (None/null), a dict (JSON or a Python literal); "data.options.KEY=VALUE" sets one entry of
+    data.options (JSON if it reads as one, else the text). An unknown section or field, a value that is not
+    of the field's type, or a result that validate refuses: ConfigError, one line naming the field."""
+    overrides = list(overrides or ())
+    if not overrides:
+        return validate(cfg)
+    for item in overrides:
+        try:
+            cfg = _override(cfg, str(item))
+        except ConfigError as e:
+            if str(e).startswith("--set"):
+                raise
+            raise ConfigError(f"{e} (--set {item})") from None
+        except TypeError as e:  # dataclasses.replace of a field that is not init (none today)
+            raise ConfigError(f"--set {item}: {e}") from None
+    try:
+        return validate(cfg)
+    except ConfigError as e:
+        raise ConfigError(f"{e} (after --set {' '.join(map(str, overrides))})") from None
+
+
+def add_set_argument(parser) -> None:
+    """Add --set SECTION.FIELD=VALUE ... to an argparse parser (args.set: a list of str, [] when not given);
+    the same option and help text on every command that takes a --config; apply with load(path, args.set)."""
+    parser.add_argument("--set", nargs="+", action="extend", default=[], metavar="SECTION.FIELD=VALUE", help=SET_HELP)

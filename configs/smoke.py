@@ -1,4 +1,4 @@
-"""Smoke: everything shrunk so the whole job runs in well under a minute (tests use it).
+"""Smoke: everything shrunk so that the whole job runs quickly (the tests use it).
 
 Run:  python train.py --config configs/smoke.py --workdir /tmp/ctxjax-smoke
 """

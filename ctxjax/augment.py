@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from export.runtime import VECTOR_COLUMNS  # context feature columns that are 2-D vectors (the robot's definition)
+from export.robot.geometry import VECTOR_COLUMNS  # context feature columns that are 2-D vectors (the robot's definition)
 
 
 def _apply(m_Bx2x2, v_Bx_x2):

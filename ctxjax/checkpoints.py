@@ -40,7 +40,7 @@ from pathlib import Path
 import jax
 import orbax.checkpoint as ocp
 
-from data_prep.tracks import atomic_write
+from export.files import atomic_write
 
 ITEM = "default"  # the item name orbax's CheckpointManager gives a single StandardSave
 UNREADABLE = "ckpt-unreadable"

@@ -10,19 +10,19 @@ Forward pass for a batch of B agent-windows (T = T_obs, P = T_pred, F features, 
              max over the present ones -> (B, nbr_hidden)
   concat [-> LayerNorm] -> dense_hidden layers with ReLU -> trajectory head: Dense(P*2) ("dense"),
              or an LSTM over the P future steps fed the summary at each step, Dense(2) per step ("lstm");
-             context head Dense(3)
+             context head Dense(N_CONTEXT_CLASSES)
   prediction (B,P,2) = base + rotate_back(gate * (head * tgt_std + tgt_mean)), base = constant-velocity
              extrapolation (residual_cv; from the last displacement, or with cv_base "kalman" from the present
-             state of a constant-velocity Kalman filter, export.runtime.cv_kalman, or "mix": the two mixed by a
+             state of a constant-velocity Kalman filter, export.robot.runtime.cv_kalman, or "mix": the two mixed by a
              learned per-window gate sigmoid(Dense(1)) of the summary after the dense layers, or "adaptive":
-             export.runtime.kalman_bank's state, a filter over several noise levels weighted by their
+             export.robot.runtime.kalman_bank's state, a filter over several noise levels weighted by their
              likelihood, whose posterior over the levels joins the summary before the dense layers) or the present position; gate = sigmoid(Dense(1)) of the summary
              after the dense layers (residual_gate), else 1.
   mirror_average (inference only): the mean of that prediction and the mirrored prediction for the
              mirrored scene (y -> -y; the network runs once on a batch of 2B); logits averaged alike.
   ensemble M > 1: M such networks (weights stacked on a leading axis, each trained on its own loss with
              its own init, dropout and augmentation keys); inference averages their predictions and logits.
-The numpy runtime (export/runtime.py) computes the same function; tests/test_export.py checks it.
+The numpy runtime (export/robot/runtime.py) computes the same function; tests/test_export.py checks it.
 """
 from __future__ import annotations
 
@@ -30,17 +30,15 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from ctxjax.augment import VECTOR_COLUMNS
-from configs.schema import ModelConfig
-from export.runtime import (
-    HEADING_MIN_DISP,  # the robot runtime's definition of "not moving"
-    CV_BASES,
+from configs.schema import ModelConfig, validate_section
+from export.robot import geometry  # the model's frame and mirror, one definition (jax.numpy passed in)
+from export.robot.runtime import (
     base_prediction,  # where the offset starts (constant velocity, last step or Kalman), one definition
+    N_CONTEXT_CLASSES,  # the context classes: export.robot.clustering.CONTEXT_CLASSES
     kalman_bank,  # the adaptive filter of cv_base "adaptive", one definition
     neighbour_inputs,  # one definition for JAX and the robot (array module passed in)
 )
 
-N_CONTEXT_CLASSES = 3
 
 
 class MaskedLSTM(nn.Module):
@@ -67,56 +65,6 @@ class MaskedLSTM(nn.Module):
 
 
 
-def heading_frame(disp_Bx2):
-    """(cos, sin) (B,) of the present heading: the displacement's direction, (1, 0) where it is ~0."""
-    n = jnp.sqrt(jnp.sum(disp_Bx2 * disp_Bx2, axis=-1))
-    moving = n > HEADING_MIN_DISP
-    safe = jnp.where(moving, n, 1.0)
-    return jnp.where(moving, disp_Bx2[..., 0] / safe, 1.0), jnp.where(moving, disp_Bx2[..., 1] / safe, 0.0)
-
-
-def to_local(v, cos, sin):
-    """World vectors (B, ..., 2) into the heading frame of each row (cos, sin (B,))."""
-    shape = (-1,) + (1,) * (v.ndim - 2)
-    c, s = cos.reshape(shape), sin.reshape(shape)
-    return jnp.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]], axis=-1)
-
-
-def to_world(v, cos, sin):
-    """Inverse of to_local."""
-    return to_local(v, cos, -sin)
-
-
-def local_inputs(obs_xy, ctx, nbr, frame: str, track=None):
-    """(rel (B,T,2), ctx (B,T,F), nbr (B,K,4) | None, cos, sin) in the model's frame (masked entries already 0);
-    track: the adaptive filter's (positions, velocities) (B,T,2) for rel and the heading (export.runtime.local_inputs)."""
-    pos, heading = (obs_xy, ctx[:, -1, 0:2]) if track is None else (track[0], track[1][:, -1])
-    rel = pos - pos[:, -1:, :]
-    b = obs_xy.shape[0]
-    if frame == "world":
-        return rel, ctx, nbr, jnp.ones((b,), obs_xy.dtype), jnp.zeros((b,), obs_xy.dtype)
-    cos, sin = heading_frame(heading)
-    for i, j in VECTOR_COLUMNS:
-        ctx = ctx.at[..., [i, j]].set(to_local(ctx[..., [i, j]], cos, sin))
-    if nbr is not None:
-        nbr = jnp.concatenate([to_local(nbr[..., 0:2], cos, sin), to_local(nbr[..., 2:4], cos, sin)], axis=-1)
-    return to_local(rel, cos, sin), ctx, nbr, cos, sin
-
-
-def mirror_xy(v):
-    """The reflection y -> -y of vectors (..., 2)."""
-    return v * jnp.asarray([1.0, -1.0], v.dtype)
-
-
-def mirror_inputs(obs_xy, ctx, nbr):
-    """The inputs of the scene mirrored in y: positions, the y component of every vector feature, neighbours."""
-    for _, j in VECTOR_COLUMNS:  # (dx, dy) -> (dx, -dy), (cos, sin) -> (cos, -sin); scalars are invariant
-        ctx = ctx.at[..., j].multiply(-1.0)
-    if nbr is not None:  # (B, K, 4): relative position and relative velocity
-        nbr = jnp.concatenate([mirror_xy(nbr[..., 0:2]), mirror_xy(nbr[..., 2:4])], axis=-1)
-    return mirror_xy(obs_xy), ctx, nbr
-
-
 def _stack(a, b):
     return jnp.concatenate([a, b], axis=0)
 
@@ -138,11 +86,11 @@ class Predictor(nn.Module):
             return self._forward(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train)
         # the scene and its mirror image in one batch of 2B; the mirror's prediction is mirrored back
         b = obs_xy.shape[0]
-        m_xy, m_ctx, m_nbr = mirror_inputs(obs_xy, ctx, nbr if k else None)
+        m_xy, m_ctx, m_nbr = geometry.mirror_inputs(obs_xy, ctx, nbr if k else None, jnp)
         pred, logits = self._forward(
             norm, _stack(obs_xy, m_xy), _stack(obs_mask, obs_mask), _stack(ctx, m_ctx),
             _stack(nbr, m_nbr) if k else None, _stack(nbr_mask, nbr_mask) if k else None, train)
-        return 0.5 * (pred[:b] + mirror_xy(pred[b:])), 0.5 * (logits[:b] + logits[b:])
+        return 0.5 * (pred[:b] + geometry.mirror_xy(pred[b:], jnp)), 0.5 * (logits[:b] + logits[b:])
 
     @nn.compact
     def _forward(self, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train):
@@ -154,8 +102,8 @@ class Predictor(nn.Module):
         if cfg.cv_base == "adaptive":
             bank = kalman_bank(obs_xy, obs_mask, norm["kf_q"], norm["kf_r"], jnp, sequence=cfg.smooth_inputs)
         track = bank[3:] if cfg.smooth_inputs else None
-        rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, ctx, nbr if k else None, cfg.frame, track)
-        disp = lctx[..., 0:2] if track is None else to_local(track[1], cos, sin)  # filtered velocity (smooth_inputs)
+        rel, lctx, lnbr, cos, sin = geometry.local_inputs(obs_xy, ctx, nbr if k else None, cfg.frame, track, jnp)
+        disp = lctx[..., 0:2] if track is None else geometry.to_local(track[1], cos, sin, jnp)  # filtered velocity (smooth_inputs)
         traj = jnp.concatenate([rel * m, disp * m], axis=-1)  # (B,T,4)
         h = (traj - norm["traj_mean"]) / norm["traj_std"] * m
         for i in range(cfg.lstm_layers):
@@ -196,7 +144,7 @@ class Predictor(nn.Module):
         resid = out * norm["tgt_std"] + norm["tgt_mean"]  # (B,P,2) metres, model frame
         if cfg.residual_gate:  # one learned factor in (0, 1) per window: easy to predict "no change" exactly
             resid = resid * nn.sigmoid(nn.Dense(1, name="gate")(z))[:, :, None]
-        pred = base + to_world(resid, cos, sin)  # (B,P,2) metres
+        pred = base + geometry.to_world(resid, cos, sin, jnp)  # (B,P,2) metres
         if cfg.kind == "context":
             logits = nn.Dense(N_CONTEXT_CLASSES, name="ctx_head")(z)
         else:
@@ -205,20 +153,8 @@ class Predictor(nn.Module):
 
 
 def make_model(cfg: ModelConfig, t_pred: int) -> Predictor:
-    if cfg.kind not in ("context", "free"):
-        raise ValueError(f"model kind must be 'context' or 'free', got {cfg.kind!r}")
-    if cfg.frame not in ("world", "heading"):
-        raise ValueError(f"model frame must be 'world' or 'heading', got {cfg.frame!r}")
-    if cfg.decoder not in ("dense", "lstm"):
-        raise ValueError(f"model decoder must be 'dense' or 'lstm', got {cfg.decoder!r}")
-    if cfg.neighbours < 0:
-        raise ValueError(f"model neighbours must be >= 0, got {cfg.neighbours}")
-    if cfg.cv_base not in CV_BASES:
-        raise ValueError(f"model cv_base must be one of {CV_BASES}, got {cfg.cv_base!r}")
-    if cfg.smooth_inputs and cfg.cv_base != "adaptive":
-        raise ValueError(f"model smooth_inputs needs cv_base 'adaptive', got {cfg.cv_base!r}")
-    if cfg.ensemble < 1:
-        raise ValueError(f"model ensemble must be >= 1 (members), got {cfg.ensemble}")
+    """The network of cfg; ConfigError naming the field unless cfg passes configs.schema's rules of the section."""
+    validate_section(cfg)
     return Predictor(cfg, t_pred)
 
 

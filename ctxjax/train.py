@@ -16,11 +16,11 @@ from tqdm.auto import tqdm
 from ctxjax import checkpoints, parallel
 from ctxjax import loss as loss_lib
 from ctxjax.augment import rotate_reflect
-from configs.schema import Config
+from configs.schema import Config, validate
 from ctxjax.model import init_params, make_model, member_keys
 from ctxjax.model import predict as model_predict
 from data_prep import normalize, shards
-from data_prep.tracks import atomic_write, output_error
+from export.files import atomic_write, output_error
 
 BATCH_KEYS = ("obs_xy", "obs_mask", "ctx", "fut_xy", "fut_mask", "label")
 OPTIONAL_KEYS = ("nbr", "nbr_mask")  # neighbours (data_prep/tensors.py); batched when the arrays have them
@@ -37,15 +37,13 @@ class NonFinitePredictionError(NonFiniteLossError):
 def make_optimizer(cfg: Config, total_steps: int):
     """Adam at cfg.train.lr; with the cosine schedule the rate decays to lr_final * lr at total_steps.
 
-    The decay matters: at a constant 1e-3 the validation error wanders by +-5 % from epoch to epoch
-    and the short horizons stay noisier than constant velocity.
+    The decay matters: at a constant rate the validation error wanders from epoch to epoch and the
+    short horizons stay noisier than constant velocity.
     """
-    t = cfg.train
+    t = cfg.train  # validated: lr_schedule is "constant" or "cosine"
     if t.lr_schedule == "constant":
         return optax.adam(t.lr)
-    if t.lr_schedule == "cosine":
-        return optax.adam(optax.cosine_decay_schedule(t.lr, max(total_steps, 1), alpha=t.lr_final))
-    raise ValueError(f"train.lr_schedule must be 'constant' or 'cosine', got {t.lr_schedule!r}")
+    return optax.adam(optax.cosine_decay_schedule(t.lr, max(total_steps, 1), alpha=t.lr_final))
 
 
 def batch_slice(arrays: dict, idx: np.ndarray, size: int) -> dict:
@@ -77,38 +75,24 @@ def _step_key(cfg: Config, t_pred: int, total_steps: int, mesh) -> tuple:
     the batch size (the batch shape is the input's) or the data."""
     run_only = dict(batch_size=0, epochs=0, checkpoint_every=0, seed=0, coordinator_address="", num_processes=0,
                     process_id=-1)
-    return (cfg.model, dataclasses.replace(cfg.train, **run_only), cfg.data.k_neighbours, t_pred,
-            max(int(total_steps), 1), mesh)
+    return (cfg.model, dataclasses.replace(cfg.train, **run_only), t_pred, max(int(total_steps), 1), mesh)
 
 
 @functools.lru_cache(maxsize=32)
 def _compiled(key: tuple):
     """(jitted train step, model, optimiser) for one _step_key, built once per process: every Trainer of the same
     configuration and run length reuses the compilation."""
-    model_cfg, train_cfg, k_neighbours, t_pred, total_steps, mesh = key
+    model_cfg, train_cfg, t_pred, total_steps, mesh = key
     cfg = Config(model=model_cfg, train=train_cfg)
     model = make_model(model_cfg, t_pred)
     use_ctx = model_cfg.kind == "context"
     ce_weight = train_cfg.ce_weight
+    # the Trainer validated the config (configs.schema.validate: the choices and ranges of these fields)
     loss_space = train_cfg.loss_space
-    if loss_space not in ("metres", "standardised"):
-        raise ValueError(f"train.loss_space must be 'metres' or 'standardised', got {loss_space!r}")
     loss_kind, loss_horizon = train_cfg.loss, train_cfg.loss_horizon
-    if loss_kind not in ("rmse", "ade") or loss_horizon not in ("full", "final"):
-        raise ValueError(f"train.loss must be 'rmse' or 'ade' and train.loss_horizon 'full' or 'final', "
-                         f"got {loss_kind!r}, {loss_horizon!r}")
     final_weight = train_cfg.loss_final_weight
-    if final_weight < 0 or (final_weight and loss_horizon != "full"):
-        raise ValueError(f"train.loss_final_weight must be >= 0 and needs train.loss_horizon 'full', "
-                         f"got {final_weight!r} with {loss_horizon!r}")
-    if model_cfg.neighbours > k_neighbours:
-        raise ValueError(f"model.neighbours={model_cfg.neighbours} exceeds data.k_neighbours={k_neighbours}")
     ema_decay = train_cfg.ema_decay
-    if not 0.0 <= ema_decay < 1.0:
-        raise ValueError(f"train.ema_decay must be in [0, 1), got {ema_decay!r}")
     augment = train_cfg.augment
-    if augment not in ("none", "rotate"):
-        raise ValueError(f"train.augment must be 'none' or 'rotate', got {augment!r}")
     tx = make_optimizer(cfg, total_steps)
 
     def loss_fn(params, norm, batch, key):
@@ -173,7 +157,7 @@ class Trainer:
     """
 
     def __init__(self, cfg: Config, t_obs: int, t_pred: int, n_features: int, total_steps: int = 1, mesh=None):
-        self.cfg = cfg
+        self.cfg = validate(cfg)  # ConfigError naming the field: the config's rules are configs.schema's
         self.mesh = parallel.make_mesh() if mesh is None else mesh
         self.t_obs, self.t_pred, self.n_features = t_obs, t_pred, n_features
         self.train_step, self.model, self.tx = _compiled(_step_key(cfg, t_pred, total_steps, self.mesh))
@@ -243,6 +227,7 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
     and locks: ctxjax/checkpoints.py (CheckpointError naming the file).
     """
     log = log or checkpoints.warn
+    validate(cfg)  # before the work dir is made: ConfigError naming the field
     workdir = Path(workdir)
     try:
         workdir.mkdir(parents=True, exist_ok=True)
@@ -251,11 +236,9 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
     t_obs, t_pred, n_feat = train_arrays["obs_xy"].shape[1], train_arrays["fut_xy"].shape[1], train_arrays["ctx"].shape[2]
     n = train_arrays["label"].shape[0]
     bs = cfg.train.batch_size
-    if bs < 1 or cfg.train.epochs < 1:
-        raise ValueError(f"train.batch_size and train.epochs must be >= 1, got {bs} and {cfg.train.epochs}")
     steps_per_epoch = n // bs
     if steps_per_epoch == 0:
-        raise ValueError(f"training split has {n} agent-windows, fewer than one batch of {bs}")
+        raise ValueError(f"training split has {n} agent-windows, fewer than one batch (train.batch_size {bs})")
     if not np.asarray(val_arrays["fut_mask"]).any():  # else val ADE is 0 / 0 and no checkpoint is selected on it
         raise ValueError(f"validation split has {val_arrays['label'].shape[0]} agent-windows and no known future "
                          f"position (fut_mask all False); a model cannot be selected on it")

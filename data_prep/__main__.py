@@ -46,8 +46,8 @@ def _kinds(path):
 
 def _check_out(out, folder: bool = True) -> None:
     """Refuse an --out that cannot be one before the work rather than after it: a file where the output folder
-    goes, a folder where the output file goes, or a file among its parents (tracks.OutputError, one line)."""
-    from data_prep.tracks import OutputError
+    goes, a folder where the output file goes, or a file among its parents (export.files.OutputError, one line)."""
+    from export.files import OutputError
 
     out = Path(out)
     if out.exists() and out.is_dir() != folder:
@@ -220,7 +220,7 @@ def main(argv=None) -> int:
     try:
         args.fn(args)
     except (TrackFileError, TensorFileError, OSError, ValueError) as e:
-        # OSError: tracks.OutputError ("<out>: cannot write (<cause>)": a file where the output folder should be,
+        # OSError: export.files.OutputError ("<out>: cannot write (<cause>)": a file where the output folder should be,
         # no permission, a full disk; nothing was left behind) or an input the system refused to read
         print(f"error: {' '.join(str(e).split()) or type(e).__name__}", file=sys.stderr)
         return 2

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from configs.schema import DataConfig
+from configs.schema import DataConfig, validate_section
 from data_prep import formats
 from data_prep import prepare as prep
 from data_prep.formats import eth_ucy
@@ -53,17 +53,12 @@ def prepare_multi(cfg: DataConfig, progress: bool = False, log=print, noise_cfg=
     by their own rules (a single recording cut in time). When no entry gives a test split, val is
     also scored as test (meta test_is_val). meta scene_origins: the sources' scene origins in the same order
     (data_prep/prepare.py: positions are stored relative to them)."""
-    entries = cfg.options.get("sources") or []
-    if not entries:
-        raise ValueError("data.source='multi' needs options={'sources': [{'source': ..., 'path': ...}, ...]}")
+    validate_section(cfg)  # the entries' keys and sources: ConfigError naming data.options.sources[i]
+    entries = cfg.options["sources"]
     collected = {s: [] for s in prep.SPLITS}
     names = {s: [] for s in prep.SPLITS}  # each split's scene list (a presplit source has one per split)
     origins = {s: [] for s in prep.SPLITS}
     for i, e in enumerate(entries):
-        unknown = set(e) - {"source", "path", "options"}
-        if unknown or "source" not in e or "path" not in e:
-            raise ValueError(f"data.options.sources[{i}]: needs 'source' and 'path' (and optional 'options'), "
-                             f"got keys {sorted(e)}")
         sub = dataclasses.replace(cfg, source=e["source"], path=str(e["path"]), options=dict(e.get("options", {})),
                                   test_windows="train")
         if sub.source == "eth_ucy" and sub.options.get("fold") == "all":
@@ -98,14 +93,15 @@ def prepare_multi(cfg: DataConfig, progress: bool = False, log=print, noise_cfg=
 
 def prepare_raw(cfg: DataConfig, progress: bool = False, log=print, noise_cfg=None) -> dict:
     """{split: (arrays, meta)} from raw input: converted, resampled to cfg.rate_hz, windowed; with
-    noise_cfg (configs.schema.NoiseConfig) copies > 0, train and val also hold perturbed replicas."""
+    noise_cfg (configs.schema.NoiseConfig) copies > 0, train and val also hold perturbed replicas. ConfigError
+    naming the field unless cfg passes configs.schema's rules of the data section."""
+    validate_section(cfg)
     if cfg.source == "multi":
         return prepare_multi(cfg, progress, log, noise_cfg)
     source = str(Path(cfg.path).resolve())
-    if cfg.test_windows not in ("train", "standard"):
-        raise ValueError(f"data.test_windows must be 'train' or 'standard', got {cfg.test_windows!r}")
-    if cfg.test_windows == "standard" and not presplit(cfg):
-        raise ValueError("data.test_windows='standard' needs source='eth_ucy' with options.fold and the leave-one-out root")
+    if cfg.test_windows == "standard" and not presplit(cfg):  # the config allows it (eth_ucy with a fold): the path
+        raise TrackFileError(f"{cfg.path}: not a folder; data.test_windows 'standard' reads the ETH/UCY leave-one-out "
+                             f"root (<root>/<fold>/test/*.txt)")
     if presplit(cfg):
         tables = {s: resample(read_raw(cfg, s), cfg.rate_hz, cfg.max_gap_s, source) for s in prep.SPLITS}
         for s, t in tables.items():

@@ -18,7 +18,7 @@ window only; futures (targets, scores) always come from the clean tracks. Two st
        p_missing (a hole, masked), and so is the step before the window with the same probability;
      - short histories: only the last `history` observed steps (2 .. T_obs) are kept.
    A step whose previous step is missing has no backward displacement: its own-motion features (dx, dy,
-   speed, heading; export.features columns 0-4) become 0, exactly as export.features.grid_features gives
+   speed, heading; export.robot.features columns 0-4) become 0, exactly as export.robot.features.grid_features gives
    after a hole on the grid. The present step is always kept (a tracker that reports a track reports a
    position for it).
 
@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-OWN_MOTION = slice(0, 5)  # export.features columns dx, dy, speed, cos_heading, sin_heading
+OWN_MOTION = slice(0, 5)  # export.robot.features columns dx, dy, speed, cos_heading, sin_heading
 
 
 @dataclass(frozen=True)
@@ -163,19 +163,6 @@ def sample_level(noise_cfg, rng: np.random.Generator) -> Level:
         off = rng.random(3) < noise_cfg.p_off
         white, ar, p = (0.0 if o else v for o, v in zip(off, (white, ar, p)))
     return Level(white_sigma_m=white, ar_sigma_m=ar, ar_tau_s=float(noise_cfg.ar_tau_s), p_missing=p)
-
-
-def check_config(noise_cfg, t_obs: int) -> None:
-    """ValueError naming the field unless configs.schema.NoiseConfig is usable."""
-    if noise_cfg.copies < 0:
-        raise ValueError(f"noise: copies must be >= 0, got {noise_cfg.copies}")
-    if not 0 <= noise_cfg.p_off <= 1:
-        raise ValueError(f"noise: p_off must be in [0, 1], got {noise_cfg.p_off}")
-    if not 0 <= noise_cfg.short_history <= 1:
-        raise ValueError(f"noise: short_history must be in [0, 1], got {noise_cfg.short_history}")
-    if not 0 <= noise_cfg.clean_short_history <= 1:
-        raise ValueError(f"noise: clean_short_history must be in [0, 1], got {noise_cfg.clean_short_history}")
-    check_level(Level(noise_cfg.white_sigma_m, noise_cfg.ar_sigma_m, noise_cfg.ar_tau_s, noise_cfg.p_missing), t_obs)
 
 
 def augmentation(noise_cfg, replica: int, scene: int) -> Perturbation:

@@ -1,6 +1,6 @@
 """Ground-truth trajectories -> what a people tracker publishes: a noisy, gappy, id-switching stream.
 
-For testing and benchmarking the online predictor (export/online.py) against a stream with known
+For testing and benchmarking the online predictor (export/robot/online.py) against a stream with known
 truth. ``tracker_stream(tracks, rate_hz=15.0, jitter_sigma_m=0.05, dropout_p=0.1,
 id_switch_rate_hz=0.0, seed=0)``:
 

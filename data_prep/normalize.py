@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from export import runtime
+from export.robot import geometry, runtime
 
 STD_FLOOR = 1e-6  # a feature with smaller spread is left unscaled (std = 1)
 
@@ -27,7 +27,7 @@ def trajectory_inputs(obs_xy: np.ndarray, obs_mask: np.ndarray, ctx: np.ndarray)
 
 def base_prediction(obs_xy: np.ndarray, ctx: np.ndarray, t_pred: int, residual_cv: bool, obs_mask=None,
                     cv_base: str = "last", kf=None) -> np.ndarray:
-    """(N, T_pred, 2): what the network predicts an offset from (export.runtime.base_prediction);
+    """(N, T_pred, 2): what the network predicts an offset from (export.robot.runtime.base_prediction);
     kf = (kf_q, kf_r) for cv_base "kalman"."""
     mask = np.ones(obs_xy.shape[:2], bool) if obs_mask is None else obs_mask
     q, r = kf if kf is not None else (None, None)
@@ -54,7 +54,7 @@ def _fit_rows(obs_xy, obs_mask, fut_xy, fut_mask, max_rows):
 
 
 def fit_kalman(obs_xy, obs_mask, fut_xy, fut_mask, max_rows: int = KF_FIT_ROWS) -> tuple:
-    """(q [m^2/step^4], r [m]) of export.runtime.cv_kalman with the lowest ADE of its constant-velocity
+    """(q [m^2/step^4], r [m]) of export.robot.runtime.cv_kalman with the lowest ADE of its constant-velocity
     extrapolation on these windows: a log grid (q 1e-6..1, r 3e-3..1), then a finer one around the best (within those bounds).
     Deterministic; at most max_rows evenly spaced windows are used."""
     rows = _fit_rows(obs_xy, obs_mask, fut_xy, fut_mask, max_rows)
@@ -70,7 +70,7 @@ def fit_kalman(obs_xy, obs_mask, fut_xy, fut_mask, max_rows: int = KF_FIT_ROWS) 
 
 
 def fit_kalman_bank(obs_xy, obs_mask, fut_xy, fut_mask, rs=runtime.KF_BANK_R, max_rows: int = KF_FIT_ROWS) -> float:
-    """q [m^2/step^4] of export.runtime.kalman_bank (the r hypotheses rs fixed) with the lowest ADE of its
+    """q [m^2/step^4] of export.robot.runtime.kalman_bank (the r hypotheses rs fixed) with the lowest ADE of its
     constant-velocity extrapolation on these windows: a log grid 1e-6..1, then a finer one around the best.
     Deterministic; at most max_rows evenly spaced windows are used."""
     rows = _fit_rows(obs_xy, obs_mask, fut_xy, fut_mask, max_rows)
@@ -85,10 +85,10 @@ def fit_kalman_bank(obs_xy, obs_mask, fut_xy, fut_mask, rs=runtime.KF_BANK_R, ma
 def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 0, nbr_interaction: bool = False,
         cv_base: str = "last", smooth_inputs: bool = False) -> dict:
     """Statistics of the training split: trajectory inputs, context features and targets (future - base),
-    all in the model's frame (export.runtime.local_inputs); with neighbours > 0 also the neighbour inputs;
+    all in the model's frame (export.robot.geometry.local_inputs); with neighbours > 0 also the neighbour inputs;
     with cv_base "kalman" first the filter's noise parameters kf_q, kf_r (fit_kalman), shape (1,); with
     "adaptive" kf_q (1,) (fit_kalman_bank) and kf_r (J,) the bank of runtime.KF_BANK_R; smooth_inputs:
-    the trajectory inputs of the filter bank's track (export.runtime.Model._members_mean)."""
+    the trajectory inputs of the filter bank's track (export.robot.runtime.Model._members_mean)."""
     obs_mask, fut_mask = train["obs_mask"], train["fut_mask"]
     m = obs_mask[..., None]
     obs_xy = np.where(m, train["obs_xy"], 0.0).astype(np.float64)
@@ -100,7 +100,7 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
     kf = None
     if cv_base in ("kalman", "mix"):  # "mix": statistics of the Kalman base (gate 0)
         kf = fit_kalman(obs_xy, obs_mask, train["fut_xy"], fut_mask)
-    elif cv_base == "adaptive":  # q fitted, the bank of r hypotheses fixed (export.runtime.KF_BANK_R)
+    elif cv_base == "adaptive":  # q fitted, the bank of r hypotheses fixed (export.robot.runtime.KF_BANK_R)
         kf = (fit_kalman_bank(obs_xy, obs_mask, train["fut_xy"], fut_mask), np.asarray(runtime.KF_BANK_R))
     if smooth_inputs and cv_base != "adaptive":
         raise ValueError(f"model smooth_inputs needs cv_base 'adaptive', got {cv_base!r}")
@@ -110,8 +110,8 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
         bank = runtime.kalman_bank(obs_xy, obs_mask, np.float32(kf[0]), np.asarray(kf[1], np.float32),
                                    sequence=smooth_inputs)
         track = bank[3:] if smooth_inputs else None
-    rel, lctx, lnbr, cos, sin = runtime.local_inputs(obs_xy, obs_mask, ctx, nbr, frame, track)
-    disp = lctx[..., 0:2] if track is None else runtime.to_local(track[1], cos, sin)
+    rel, lctx, lnbr, cos, sin = geometry.local_inputs(obs_xy, ctx, nbr, frame, track)
+    disp = lctx[..., 0:2] if track is None else geometry.to_local(track[1], cos, sin)
     traj = np.concatenate([rel * m, disp * m], axis=-1)
     traj_mean, traj_std = _mean_std(traj, m, (0, 1))
     ctx_mean, ctx_std = _mean_std(lctx, m, (0, 1))
@@ -119,7 +119,7 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
         base = runtime.base_prediction(obs_xy, obs_mask, ctx, fut_mask.shape[1], residual_cv, cv_base, state=bank[:2])
     else:
         base = base_prediction(obs_xy, ctx, fut_mask.shape[1], residual_cv, obs_mask, cv_base, kf)
-    tgt = runtime.to_local((train["fut_xy"] - base) * fut_mask[..., None], cos, sin)
+    tgt = geometry.to_local((train["fut_xy"] - base) * fut_mask[..., None], cos, sin)
     tgt_mean, tgt_std = _mean_std(tgt, fut_mask[..., None], (0,))
     out = {
         "traj_mean": traj_mean, "traj_std": traj_std,  # (4,)

@@ -11,7 +11,7 @@ prepare_shards(files, out_dir, cfg) writes out_dir/{train,val,test}/ (index.json
    (tracks.read_tracks_csv: validated as the serial path does), and for each of its scenes in
    sorted order runs prepare.scene_rows and prepare.scene_block_windows -- the serial code: the
    scene's grid whole or in time chunks of at most prepare.GRID_CELLS cells; the context features
-   are computed there in batches of frames (export.features.grid_features).
+   are computed there in batches of frames (export.robot.features.grid_features).
    Its windows go to shards of at most `shard_rows` rows, written as they fill.
 4. index: the parent orders the shards, names them shard-00000, ... and writes index.json.
 
@@ -51,7 +51,8 @@ from tqdm.auto import tqdm
 from configs.schema import DataConfig
 from data_prep import prepare as prep
 from data_prep import shards
-from data_prep.tracks import RAW_COLUMNS, TrackFileError, output_error, read_tracks_csv
+from data_prep.tracks import RAW_COLUMNS, TrackFileError, read_tracks_csv
+from export.files import output_error
 
 SHARD_ROWS = 65536  # rows per shard (about 40 MB at the default shapes)
 SCAN_ROWS = 1_000_000  # CSV rows read at a time by scan_scenes
@@ -199,7 +200,7 @@ def prepare_file(task: FileTask) -> dict:
             s.flush()
     except TrackFileError:
         raise
-    except OSError as e:  # writing the shards (a full disk): the parent names out_dir (tracks.output_error)
+    except OSError as e:  # writing the shards (a full disk): the parent names out_dir (export.files.output_error)
         if e.filename is not None and not str(e.filename).startswith(str(task.tmp_dir)):
             raise TrackFileError(f"{path}: {type(e).__name__}: {e}") from None
         raise

@@ -41,10 +41,10 @@ from tqdm.auto import tqdm
 from configs.schema import DataConfig
 from data_prep import noise, tensors
 from data_prep.tracks import TrackFileError, validate_tracks
-from export import features, runtime
+from export.robot import clustering, features, runtime
 
 SPLITS = ("train", "val", "test")
-KINDS = ("chaotic", "mixed", "structured")  # true scene kinds of simulated data, same order as the classes
+KINDS = clustering.CONTEXT_CLASSES  # true scene kinds of simulated data: the context classes, in their order
 
 
 GRID_CELLS = 1 << 19  # frames x tracks of one grid chunk (~200 B a cell at its peak, default config: ~100 MiB)
@@ -93,7 +93,7 @@ class SceneRows:
     def grid(self, lo: int = 0, hi: int | None = None, noise=None):
         """(xy (F, A, 2) NaN where absent, mask (F, A), ids (A,), times (F,)) of frames lo .. hi-1 over the
         agents with a row there (in id order); noise (R, 2): added to the positions (a perturbed grid).
-        The whole range gives export.runtime.grid_from_tracks' arrays of the rows."""
+        The whole range gives export.robot.runtime.grid_from_tracks' arrays of the rows."""
         hi = self.n_frames if hi is None else hi
         r0, r1 = np.searchsorted(self.frame, [lo, hi], side="left")
         f = self.frame[r0:r1] - lo
@@ -194,7 +194,7 @@ def scene_rows(df: pd.DataFrame, rate_hz: float, source: str, window: int | None
 
 def scene_grid(df: pd.DataFrame, rate_hz: float, source: str):
     """One scene's tracks on the common grid, whole: (xy (F, A, 2) with NaN where absent, mask (F, A), ids (A,),
-    times (F,)), positions as given (no origin; export.runtime.grid_from_tracks' arrays). The checks of
+    times (F,)), positions as given (no origin; export.robot.runtime.grid_from_tracks' arrays). The checks of
     scene_rows, and a grid of more than MAX_WHOLE_CELLS cells is refused (prepare builds such a scene in chunks)."""
     rows = scene_rows(df, rate_hz, source, shift=False)
     cells = rows.n_frames * rows.n_agents
@@ -253,7 +253,7 @@ def _cut_windows(xy, oxy, mask, feats, ids, times, cfg, starts, score_diff, n_pe
     if s_idx.size == 0:
         return empty
     score = np.where(n_people > 0, score_diff / np.maximum(n_people, 1), 0.0)
-    label = np.where(n_people > 0, features.context_class(score), -1)
+    label = np.where(n_people > 0, clustering.context_class(score), -1)
     o = obs_f[s_idx]  # (N, T_obs)
     p = fut_f[s_idx]
     a = a_idx[:, None]
@@ -395,7 +395,7 @@ def scene_block_windows(rows: SceneRows, cfg: DataConfig, blocks, perturbations=
 
 
 def window_neighbours(xy, mask, feats, frame_N, agent_N, k):
-    """(nbr (N, k, 4) float32, nbr_mask (N, k)) of agent_N at grid frame frame_N: export.runtime.neighbours
+    """(nbr (N, k, 4) float32, nbr_mask (N, k)) of agent_N at grid frame frame_N: export.robot.runtime.neighbours
     on each frame, with the frame's backward displacements (feats' dx, dy) -- what the robot computes."""
     n = frame_N.shape[0]
     nbr = np.zeros((n, k, 4), np.float32)
@@ -453,7 +453,7 @@ def split_meta(cfg: DataConfig, source: str, split: str, scenes, split_by: str, 
         "t_pred": cfg.t_pred,
         "k_neighbours": cfg.k_neighbours,
         "feature_names": list(features.FEATURE_NAMES),
-        "context_classes": list(features.CONTEXT_CLASSES),
+        "context_classes": list(clustering.CONTEXT_CLASSES),
         "kinds": list(KINDS),
         "scenes": list(scenes),
         "source": source,
@@ -611,10 +611,10 @@ def write_prepared(out_dir: str | Path, splits: dict) -> dict:
     """Write {split}.npz for every split into out_dir, all or nothing; returns {split: path}.
 
     The splits are written into a temporary folder beside out_dir and moved in when all are written
-    (tracks.output_folder): a new out_dir is that folder renamed; in an existing one each {split}.npz is
+    (export.files.output_folder): a new out_dir is that folder renamed; in an existing one each {split}.npz is
     replaced (atomically) and its other files stay. A split that fails its checks, out_dir being a file, no
     permission or a full disk leave nothing (OutputError naming out_dir and the cause)."""
-    from data_prep.tracks import output_folder
+    from export.files import output_folder
 
     out_dir = Path(out_dir)
     paths = {split: out_dir / f"{split}.npz" for split in splits}

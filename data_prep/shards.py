@@ -24,7 +24,7 @@ the further axes (a[idx, -1]). Each access opens the shard files it needs and re
 asked for, one positioned read (os.preadv) per run of consecutive rows, straight into the result,
 at the data offset np.load(mmap_mode="r") finds. Nothing stays mapped or open, so the process holds
 the rows it asked for and nothing else -- not even page-cache pages in its resident set -- whatever
-the size of the split. (Mapping each shard per access instead costs ~30 us a mapping, slower for
+the size of the split. (Mapping each shard per access instead costs a mapping per shard, slower for
 random batches; keeping the mappings would let the resident set grow to the whole split.) That is
 what ctxjax.train needs from the training split (arrays[k][idx] in batch_slice, .shape), so a split
 larger than memory can be trained on; np.asarray(a) reads it whole.
@@ -43,8 +43,8 @@ import numpy as np
 
 from data_prep import normalize
 from data_prep import tensors
-from data_prep.tracks import atomic_write
-from export import runtime
+from export.files import atomic_write
+from export.robot import geometry
 
 FORMAT = "ctxjax-shards"
 FORMAT_VERSION = 1
@@ -349,12 +349,12 @@ def _norm_inputs(chunk: dict, model_cfg) -> dict:
     if k:
         nbr_mask = chunk["nbr_mask"][:, :k]
         nbr = np.where(nbr_mask[..., None], chunk["nbr"][:, :k], 0.0).astype(np.float64)
-    rel, lctx, lnbr, cos, sin = runtime.local_inputs(obs_xy, obs_mask, ctx, nbr, model_cfg.frame)
+    rel, lctx, lnbr, cos, sin = geometry.local_inputs(obs_xy, ctx, nbr, model_cfg.frame)
     base = normalize.base_prediction(obs_xy, ctx, fut_mask.shape[1], model_cfg.residual_cv)
     out = {
         "traj": (np.concatenate([rel * m, lctx[..., 0:2] * m], axis=-1), m, (0, 1)),
         "ctx": (lctx, m, (0, 1)),
-        "tgt": (runtime.to_local((chunk["fut_xy"] - base) * fut_mask[..., None], cos, sin), fut_mask[..., None], (0,)),
+        "tgt": (geometry.to_local((chunk["fut_xy"] - base) * fut_mask[..., None], cos, sin), fut_mask[..., None], (0,)),
     }
     if k:
         out["nbr"] = (lnbr, nbr_mask[..., None], (0, 1))

@@ -51,8 +51,9 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from configs.schema import SimConfig
+from export.robot.clustering import CONTEXT_CLASSES
 
-KINDS = ("chaotic", "mixed", "structured")
+KINDS = CONTEXT_CLASSES  # the simulator's scene kinds are the context classes, in their order
 COLUMNS = ["scene", "t", "id", "x", "y"]
 
 # social force

@@ -21,7 +21,7 @@ and crashes when a person passes it with a row missing in between; here such a p
 (the shared files have no such track, so the counts are unaffected).
 
 Context features (``ctx``), neighbours (``nbr``) and window labels are those of data_prep/prepare.py: computed by
-export.features on the file's time grid (t = frame / fps on the rate_hz grid, everyone present at a
+export.robot.features on the file's time grid (t = frame / fps on the rate_hz grid, everyone present at a
 grid frame, backward differences) and looked up at each window's frames; the label is the structure
 score of everyone present over the window's 12 future frames. obs_mask and fut_mask are all True;
 kind is -1. With ``features=False`` ctx and nbr are zero (nbr_mask False), label -1 (label_score 0) and
@@ -43,7 +43,8 @@ from data_prep import prepare as prep
 from data_prep.formats import eth_ucy
 from data_prep.prepare import KINDS, _empty_windows, scene_grid, scene_origin, window_neighbours
 from data_prep.tracks import TrackFileError
-from export import features as feat
+from export.robot import clustering
+from export.robot import features as feat
 
 MIN_AGENTS = 2  # Social-GAN: num_peds_considered > min_ped with min_ped = 1
 
@@ -164,7 +165,7 @@ def _grid_context(tracks, times, ids, obs, fut, agents, rate_hz, cfg, source, pe
     n_people = score_n[g[fut]].sum(axis=1)
     total = score_sum[g[fut]].sum(axis=1)
     score = np.where(n_people > 0, total / np.maximum(n_people, 1), 0.0)
-    label = np.where(n_people > 0, feat.context_class(score), -1)
+    label = np.where(n_people > 0, clustering.context_class(score), -1)
     nbr, nbr_mask = window_neighbours(gxy, gmask, feats, g[obs[:, -1]], agents, cfg.k_neighbours)
     obs_xy = gxy[g[obs], agents[:, None]].astype(np.float32)
     return ctx, label.astype(np.int32), score.astype(np.float32), nbr, nbr_mask, obs_xy
@@ -196,7 +197,7 @@ def standard_split(root, fold: str, split: str = "test", data_cfg: DataConfig | 
         "t_pred": cfg.t_pred,
         "k_neighbours": cfg.k_neighbours,
         "feature_names": list(feat.FEATURE_NAMES),
-        "context_classes": list(feat.CONTEXT_CLASSES),
+        "context_classes": list(clustering.CONTEXT_CLASSES),
         "kinds": list(KINDS),
         "scenes": scenes,
         "scene_origins": origins,

@@ -8,7 +8,7 @@ steps, F context features); every padded entry is 0 and masked:
     ctx        float32 (N, T_obs, F)  context features (meta["feature_names"]), masked by obs_mask
     fut_xy     float32 (N, T_pred, 2) future positions [m]
     fut_mask   bool    (N, T_pred)    True where the future position is known
-    nbr        float32 (N, K, 4)      the K nearest other people at the present step (export.runtime.neighbours):
+    nbr        float32 (N, K, 4)      the K nearest other people at the present step (export.robot.runtime.neighbours):
                                       position and displacement relative to the agent's [m, m/step], world frame
     nbr_mask   bool    (N, K)         True where that neighbour exists (nearest first)
     label      int32   (N,)           context class (meta["context_classes"]), -1 if undefined
@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from data_prep.tracks import atomic_write
+from export.files import atomic_write
 
 FORMAT = "ctxjax-windows"
 FORMAT_VERSION = 2
@@ -183,7 +183,7 @@ def check_values(arrays, meta: dict, source: str, chunk_rows: int = CHECK_ROWS) 
 
 
 def save(path: str | Path, arrays: dict, meta: dict, name: str | Path | None = None) -> None:
-    """Write one split atomically (tracks.atomic_write: mode of the umask, OutputError naming the path when it
+    """Write one split atomically (export.files.atomic_write: mode of the umask, OutputError naming the path when it
     cannot be written), after checking it; padded entries are zeroed here. `name` is the file the messages name
     (the final path when `path` is in a temporary folder: prepare.write_prepared)."""
     name = str(name or path)

@@ -20,10 +20,9 @@ import numpy as np
 import pandas as pd
 
 from ctxjax.checkpoints import CheckpointError, read_metrics
-from eval.benchmark import FOLDS
-
-CV = "constant velocity"
-NETWORKS = ("context-based", "context-free")
+from data_prep.formats.eth_ucy import FOLDS
+from eval import workdir as layout
+from eval.names import CV, EXPORTS, NETWORKS
 
 
 class AblationError(ValueError):
@@ -67,10 +66,10 @@ def read_val(bench_dir: Path, net: str):
     Read with ctxjax.checkpoints.read_metrics, as the training reads it: a last line cut short (no final
     newline) is dropped with a warning; any other line that is not a record, or a record without numeric
     val_ade / val_fde, is an AblationError naming the file (and the line)."""
-    kind = "context" if net == "context-based" else "free"
+    kind = EXPORTS[net]
     out = []
     for f in FOLDS:
-        path = bench_dir / f / "models" / kind / "metrics.jsonl"
+        path = layout.model_dir(bench_dir / f, kind) / "metrics.jsonl"
         if not path.is_file():
             return None
         try:  # the training's own reader: a last line cut short (a run killed while appending) is dropped
@@ -139,17 +138,17 @@ def _row(model: str, seeds: list) -> dict:
 
 
 def write(runs: dict, out: Path) -> tuple[Path, Path]:
-    """Build the table and write DIR/ablation.{md,csv}, all or nothing (data_prep.tracks.output_folder:
+    """Build the table and write DIR/ablation.{md,csv}, all or nothing (export.files.output_folder:
     nothing is written if a run is refused, and an out that cannot be written is an OutputError naming it)."""
-    from data_prep.tracks import output_folder
-    from eval.evaluate import to_markdown
+    from export.files import output_folder
+    from eval.tables import markdown
 
     df = ablation_table(runs)
     shown = df.drop(columns=[c for c in df.columns if c.startswith("AVG ") and c != "AVG"])
     lines = ["# Ablation (ETH/UCY leave-one-out, standard windows, ADE/FDE [m])", "",
              "Each cell: mean over the seeds; AVG = mean of the 5 scenes, ± half the range over the seeds.",
              "Runs: " + "; ".join(f"{n} = {', '.join(str(d) for d in ds)}" for n, ds in runs.items()), "",
-             to_markdown(shown), ""]
+             markdown(shown), ""]
     with output_folder(out) as tmp:
         df.to_csv(tmp / "ablation.csv", index=False)
         (tmp / "ablation.md").write_text("\n".join(lines))

@@ -88,9 +88,9 @@ def ls_line_masked(obs_xy, obs_mask, t_pred: int):
 
 def kalman_cv(obs_xy, obs_mask, t_pred: int, q: float, r: float):
     """Constant velocity from the present state of a constant-velocity Kalman filter over the valid
-    observed steps (export.runtime.cv_kalman, the model's cv_base "kalman" front end); q, r from
+    observed steps (export.robot.runtime.cv_kalman, the model's cv_base "kalman" front end); q, r from
     fit_kalman on a training split. (N, T_pred, 2) float64."""
-    from export import runtime
+    from export.robot import runtime
 
     m = np.asarray(obs_mask, bool)
     obs = np.where(m[..., None], np.asarray(obs_xy, np.float64), 0.0)
@@ -105,10 +105,10 @@ def fit_kalman(train: dict):
 
 
 def adaptive_kalman_cv(obs_xy, obs_mask, t_pred: int, q: float, rs=None):
-    """Constant velocity from the adaptive filter bank (export.runtime.kalman_bank, the model's cv_base
+    """Constant velocity from the adaptive filter bank (export.robot.runtime.kalman_bank, the model's cv_base
     "adaptive" front end): one q, the measurement-noise level weighted per window by its likelihood;
     rs: the r hypotheses (default runtime.KF_BANK_R). (N, T_pred, 2) float64."""
-    from export import runtime
+    from export.robot import runtime
 
     m = np.asarray(obs_mask, bool)
     obs = np.where(m[..., None], np.asarray(obs_xy, np.float64), 0.0)

@@ -20,7 +20,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-FOLDS = ("eth", "hotel", "univ", "zara1", "zara2")
+from data_prep.formats.eth_ucy import FOLDS
+from eval.names import CV_MEAN, LS
+
 CITED = {  # AVG ADE/FDE on the same protocol, single prediction (REFERENCE.md §3)
     "vanilla LSTM (Social-GAN paper)": (0.70, 1.52),
     "Social-LSTM (Social-GAN paper)": (0.72, 1.54),
@@ -38,8 +40,8 @@ def fold_rows(result: dict, test: dict) -> dict:
 
     rows = {r["model"]: (r["ADE"], r["FDE"]) for _, r in result["table"].iterrows()}
     t_pred = test["fut_xy"].shape[1]
-    for name, pred in (("constant velocity (mean)", baselines.cv_mean(test["obs_xy"], t_pred)),
-                       ("least-squares line", baselines.ls_line(test["obs_xy"], t_pred))):
+    for name, pred in ((CV_MEAN, baselines.cv_mean(test["obs_xy"], t_pred)),
+                       (LS, baselines.ls_line(test["obs_xy"], t_pred))):
         sums = metrics.trajectory_sums(pred, test["fut_xy"], test["fut_mask"], 2.0, 0.5)
         m = metrics.finalize(sums)
         rows[name] = (m["ADE"], m["FDE"])
@@ -47,14 +49,16 @@ def fold_rows(result: dict, test: dict) -> dict:
 
 
 def table(per_fold: dict, counts: dict) -> pd.DataFrame:
+    """One row per model, one "ADE/FDE" column per fold and AVG (the mean of the 5 scenes: left empty unless every
+    fold was run), then the cited rows and the test window counts."""
     models = list(next(iter(per_fold.values())))
     out = []
     for name in models:
         row = {"model": name}
         for f in per_fold:
             row[f] = "{:.3f}/{:.3f}".format(*per_fold[f][name])
-        if len(per_fold) == len(FOLDS):
-            row["AVG"] = "{:.3f}/{:.3f}".format(*(np.mean([per_fold[f][name][i] for f in per_fold]) for i in range(2)))
+        row["AVG"] = ("{:.3f}/{:.3f}".format(*(np.mean([per_fold[f][name][i] for f in per_fold]) for i in range(2)))
+                      if len(per_fold) == len(FOLDS) else "")
         out.append(row)
     for name, (a, f) in CITED.items():
         out.append({"model": f"{name} (cited)", **{k: "" for k in per_fold}, "AVG": f"{a:.2f}/{f:.2f}"})
@@ -70,16 +74,20 @@ def main(argv=None) -> int:
     parser.add_argument("--workdir", default="runs/ethucy", help="one sub-directory per fold; reused when present")
     parser.add_argument("--config", default="configs/ethucy.py", help="base config; its data source/path/fold are set here")
     parser.add_argument("--folds", default=",".join(FOLDS), help="comma-separated subset of the folds")
-    parser.add_argument("--seed", type=int, help="train.seed (parameter init, dropout, shuffling); default: the config's")
+    parser.add_argument("--seed", type=int, help="train.seed (parameter init, dropout, shuffling); default: the config's; "
+                        "the same as --set train.seed=N")
     parser.add_argument("--no-progress", action="store_true")
+    from configs import schema as config_lib
+
+    config_lib.add_set_argument(parser)
     args = parser.parse_args(argv)
 
-    from configs import schema as config_lib
     from eval.pipeline import run
     from data_prep.prepare import load_prepared
     from data_prep.tensors import TensorFileError
-    from data_prep.tracks import TrackFileError, atomic_write_all
-    from eval.evaluate import to_markdown
+    from data_prep.tracks import TrackFileError
+    from eval import workdir as layout
+    from eval.tables import write_table
 
     folds = [f.strip() for f in args.folds.split(",") if f.strip()]
     bad = [f for f in folds if f not in FOLDS]
@@ -88,12 +96,10 @@ def main(argv=None) -> int:
         return 2
     t0 = time.time()
     try:
-        base = config_lib.load(args.config)
+        base = config_lib.load(args.config, args.set + ([f"train.seed={args.seed}"] if args.seed is not None else []))
     except (FileNotFoundError, ValueError) as e:  # config_lib.ConfigError is a ValueError naming the file and field
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if args.seed is not None:
-        base = dataclasses.replace(base, train=dataclasses.replace(base.train, seed=args.seed))
     per_fold, counts = {}, {}
     try:
         for fold in folds:
@@ -102,27 +108,26 @@ def main(argv=None) -> int:
                 test_windows="standard"))
             tf = time.time()
             res = run(cfg, Path(args.workdir) / fold, progress=not args.no_progress, log=lambda m: None)
-            test = load_prepared(Path(args.workdir) / fold / "data")["test"][0]
+            test = load_prepared(layout.data_dir(Path(args.workdir) / fold))["test"][0]
             per_fold[fold] = fold_rows(res, test)
             counts[fold] = int(test["label"].shape[0])
             print(f"{fold}: done in {time.time() - tf:.0f} s", flush=True)
     except (TrackFileError, TensorFileError, ValueError, FloatingPointError, OSError) as e:
         # FloatingPointError: ctxjax.train.NonFiniteLossError (a training without a usable model); OSError:
-        # tracks.OutputError, a work dir that cannot be written ("<path>: cannot write (<cause>)")
+        # export.files.OutputError, a work dir that cannot be written ("<path>: cannot write (<cause>)")
         print(f"error: {' '.join(str(e).split()) or type(e).__name__}", file=sys.stderr)
         return 2
     df = table(per_fold, counts)
     out = Path(args.workdir)
-    md = (f"ETH/UCY leave-one-out, standard windows (8 observed / 12 predicted at 2.5 Hz), ADE/FDE [m]; "
-          f"AVG = mean of the 5 scenes. Wall time {time.time() - t0:.0f} s.\n\n" + to_markdown(df) + "\n")
+    lead = (f"ETH/UCY leave-one-out, standard windows (8 observed / 12 predicted at 2.5 Hz), ADE/FDE [m]; "
+            f"AVG = mean of the 5 scenes. Wall time {time.time() - t0:.0f} s.\n\n")
     try:  # both or neither
-        atomic_write_all({out / "benchmark.csv": lambda tmp: df.to_csv(tmp, index=False),
-                          out / "benchmark.md": lambda tmp: Path(tmp).write_text(md)})
+        csv, md = write_table(df, out / "benchmark", lead=lead)
     except OSError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(md)
-    print(f"wrote {out / 'benchmark.md'} and {out / 'benchmark.csv'}; wall time {time.time() - t0:.0f} s")
+    print(md.read_text())
+    print(f"wrote {md} and {csv}; wall time {time.time() - t0:.0f} s")
     return 0
 
 

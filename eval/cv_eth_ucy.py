@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+from data_prep.formats.eth_ucy import FOLDS
 from eval.baselines import constant_velocity, cv_mean, ls_line
 
-FOLDS = ("eth", "hotel", "univ", "zara1", "zara2")
 # REFERENCE.md §3: (ADE, FDE) per fold, then AVG
 REFERENCE = {
     "cv_last": {"eth": (0.995, 2.234), "hotel": (0.323, 0.617), "univ": (0.524, 1.165), "zara1": (0.431, 0.960),

@@ -1,7 +1,5 @@
-"""Evaluation table: every model and the constant-velocity baseline on the same windows."""
+"""Evaluation table: every model and the constant-velocity baseline on the same windows (written by eval.tables)."""
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -35,28 +33,3 @@ def confusion_table(rows_true, cols_pred, row_names, col_names, row_title: str, 
     cm = metrics.context_confusion(cols_pred, rows_true, len(row_names))
     return pd.DataFrame(cm, index=pd.Index([f"{row_title}={n}" for n in row_names]),
                         columns=[f"{col_title}={n}" for n in col_names])
-
-
-def to_markdown(df: pd.DataFrame, floatfmt: str = ".3f") -> str:
-    """A GitHub markdown table (no extra dependency)."""
-    cols = list(df.columns)
-    lines = ["| " + " | ".join(str(c) for c in cols) + " |", "|" + "---|" * len(cols)]
-    for _, r in df.iterrows():
-        cells = []
-        for c in cols:
-            v = r[c]
-            cells.append(format(v, floatfmt) if isinstance(v, (float, np.floating)) else str(v))
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
-
-
-def write_table(df: pd.DataFrame, path_base: Path, index: bool = False) -> tuple[Path, Path]:
-    """Write df as path_base.csv and path_base.md, both or neither (data_prep.tracks.atomic_write_all; OutputError
-    naming the file when it cannot be written)."""
-    from data_prep.tracks import atomic_write_all
-
-    csv = path_base.with_suffix(".csv")
-    md = path_base.with_suffix(".md")
-    text = to_markdown(df.reset_index() if index else df) + "\n"
-    atomic_write_all({csv: lambda tmp: df.to_csv(tmp, index=index), md: lambda tmp: Path(tmp).write_text(text)})
-    return csv, md

@@ -10,26 +10,11 @@ ties to even): at 2.5 Hz 5 s -> 12 steps (4.8 s, exactly the trained horizon, so
 7.5 s -> 19 steps (7.6 s), 10 s -> 25 steps (10.0 s); tables give both the requested and the actual
 seconds.
 
-Rollout. The autoregressive rollout of the exported numpy model (export/runtime.py) is the only
+Rollout. The autoregressive rollout of the exported numpy model (eval/rollout.py) is the only
 way a model trained at 5 s predicts 10 s: predict t_pred steps, append the predictions to every
-agent's history, recompute that agent's inputs and predict again, until the longest horizon is
-covered (at 2.5 Hz: 12 + 12 + 1 of 12 steps). All agent-windows with the same scene and present
-time (a "group": everyone the predictor sees at that moment -- present then, with >= min_obs
-observed steps and at least one known future step within the longest horizon) are rolled out
-jointly, because their inputs depend on each other. At every stage each agent's window is the last
-t_obs steps of its track (observed steps keep the prepared inputs; predicted steps are present),
-and for the predicted frames
-  - positions are the predictions, displacements (dx, dy, speed, heading) their backward
-    differences (the first predicted step's from the last observed position),
-  - the cluster features (DBSCAN and its indices, export.features.grid_features) are computed per
-    frame over the predicted positions and velocities of everyone of the group -- so the context
-    of predicted frames comes from predicted positions only (nobody who is not in the group, and
-    nobody who would enter the scene later),
-  - the k nearest neighbours (models with neighbours) are export.runtime.neighbours over the
-    group at the new present step.
-These are exactly the inputs export.runtime.Model.windows_from_tracks builds from raw tracks in
-which the predicted positions follow the observed ones (bitwise, with the observed positions as
-the float32 prepared windows hold them; tests/test_horizons.py).
+agent's history, recompute the inputs of everyone at the same scene and present time (jointly,
+with the cluster features of predicted frames from predicted positions) and predict again, until
+the longest horizon is covered (at 2.5 Hz: 12 + 12 + 1 of 12 steps).
 
 Test windows. The work dir's test split is prepared again from the same source with t_pred = the
 longest horizon (dataclasses.replace on the data config of config.json; the simulated default data
@@ -50,8 +35,9 @@ present step with 19 known future steps; --ids agent joins an agent's tracklets 
 Outputs in DIR (written only when every work dir was evaluated; nothing half-written):
   horizons.md   one table per work dir (rows constant velocity, context-free, context-based, their
                 difference, windows; columns ADE / FDE per horizon) and the thesis comparison
-                (Tables 6.4-6.7): the thesis's numbers cited in ../shared/REFERENCE.md §1 beside
-                ours, with a note on which are comparable (none) and which cells cannot be filled
+                (Tables 6.1-6.7): every number of those tables as ../shared/REFERENCE.md §1 quotes
+                them, beside ours (same model and horizon; 6.5-6.7 on the same scene), with a note
+                on comparability (none: other data, split and protocol)
   horizons.csv  one row per work dir, model and horizon (and the cited rows, kind "cited")
   horizons.png  ADE vs horizon (every step up to the longest), one panel per work dir
 A missing work dir, config or export is refused with one line naming it (exit 2).
@@ -67,38 +53,59 @@ from pathlib import Path
 
 import numpy as np
 
-from export import features, runtime
+from eval import workdir as layout
+from eval.names import COLORS, CTX, CV, EXPORTS, FREE, HORIZON_MODELS
+from eval.rollout import n_stages, rollout
+from eval.tables import markdown_rows
+from export.robot import features, runtime
 
-CV = "constant velocity"
-FREE = "context-free"
-CTX = "context-based"
-MODELS = (CV, FREE, CTX)
-EXPORTS = {FREE: "free", CTX: "context"}  # model name -> export/<kind>.npz
-COLORS = {CV: "tab:orange", FREE: "tab:blue", CTX: "tab:red"}
 DEFAULT_HORIZONS_S = (5.0, 7.5, 10.0)  # the thesis's prediction windows [s]
-BATCH = 4096  # windows per runtime call
 
-# The thesis's own numbers as far as ../shared/REFERENCE.md §1 gives them (the thesis itself is not
-# available offline). Nothing else of its Tables 6.1-6.7 is known here.
+# The thesis's Tables 6.1-6.7 as ../shared/REFERENCE.md §1 quotes them, as printed (strings: no digit added or
+# dropped). Its own metrics: ADE summed over the steps, MR inverted. "fold": the ETH/UCY fold of ours beside it.
+_ATC, _ETH, _ZARA = ("ATC", None), ("ETH-UNIV", "eth"), ("UCY-ZARA01", "zara1")
+
+
+def _thesis(table, data, horizon_s, model, ade="", fde="", mr="", maxdist="", iou="", note="", cited=False):
+    return {"table": table, "dataset": data[0], "fold": data[1], "horizon_s": horizon_s, "model": model, "ADE": ade,
+            "FDE": fde, "MR": mr, "MaxDist": maxdist, "IoU": iou, "note": note, "cited_there": cited}
+
+
 THESIS_CITED = (
-    {"dataset": "ETH-UNIV", "fold": "eth", "horizon_s": 5.0, "model": "not stated", "ADE": 0.521, "FDE": 0.528},
+    _thesis("6.1", _ATC, 5.0, FREE, "4.456", "6.323", "0.651", "13.04", "0.443"),
+    _thesis("6.1", _ATC, 5.0, CTX, "4.074", "6.002", "0.683", "13.14", "0.489"),
+    _thesis("6.2", _ATC, 7.5, FREE, "10.45", "13.01", "0.443", "31.07", "0.321"),
+    _thesis("6.2", _ATC, 7.5, CTX, "11.03", "12.92", "0.422", "26.03", "0.309"),
+    _thesis("6.3", _ATC, 10.0, FREE, "16.89", "22.34", "0.278", "47.32", "0.175"),
+    _thesis("6.3", _ATC, 10.0, CTX, "16.77", "23.04", "0.269", "45.89", "0.182"),
+    _thesis("6.4", _ATC, 10.0, CTX, note="as Table 6.3"),
+    _thesis("6.4", _ATC, 10.0, "CLiFF-LHMP", "8.826", "17.441", cited=True),
+    _thesis("6.5", _ETH, 5.0, CTX, "0.521", "0.528", "0.977", "5.111", "0.787"),
+    _thesis("6.5", _ETH, 5.0, "VLSTN", "0.031", "0.072", cited=True),
+    _thesis("6.5", _ETH, 5.0, "SRNN", "0.015", "0.033", cited=True),
+    _thesis("6.5", _ETH, 5.0, "MESRNN", "0.013", "0.026", cited=True),
+    _thesis("6.5", _ETH, 5.0, "SATTN", "0.33", "3.92", cited=True),
+    _thesis("6.5", _ETH, 5.0, "Trajectron++", "0.41", "1.07", cited=True),
+    _thesis("6.6", _ZARA, 5.0, CTX, "0.507", "0.518", "0.978", "5.110", "0.788"),
+    _thesis("6.6", _ZARA, 5.0, "VLSTN", "0.059", "0.157", cited=True),
+    _thesis("6.6", _ZARA, 5.0, "SRNN", "0.022", "0.056", cited=True),
+    _thesis("6.6", _ZARA, 5.0, "MESRNN", "0.007", "0.016", cited=True),
+    _thesis("6.6", _ZARA, 5.0, "SATTN", "0.20", "0.52", cited=True),
+    _thesis("6.6", _ZARA, 5.0, "Trajectron++", "0.30", "0.77", cited=True),
+    _thesis("6.7", _ZARA, 5.0, CTX, note="as Table 6.6 (MR and IoU printed swapped)"),
+    _thesis("6.7", _ZARA, 5.0, "LSTM", "0.410", "0.880", cited=True),
+    _thesis("6.7", _ZARA, 5.0, "S-LSTM", "0.470", "1.00", cited=True),
 )
 THESIS_NOTE = (
-    "Comparability: none of the cited thesis numbers is comparable with ours. REFERENCE.md §1 gives them only as an "
-    "example and says they are not comparable with any benchmark: the thesis sums the error over the predicted steps "
-    "instead of averaging it (its ADE), pads tracks with the last or a zero position and counts the padding in loss "
-    "and metrics, runs DBSCAN once per file on start positions (its context is constant per file), keeps the speed "
-    "feature constant per track, and cuts 5 s windows of 35 poses at a claimed 7.5 Hz (ours: 12 steps at 2.5 Hz = "
-    "4.8 s). Ours: ADE is the mean error over the known future steps, only windows whose future is known up to the "
-    "horizon count, features use backward differences only, and ETH/UCY models are trained leave-one-out on the "
-    "other four scenes. ETH-UNIV is put beside our eth fold (biwi_eth), the usual name of that scene (ETH's other "
-    "scene is ETH-Hotel); REFERENCE.md does not say which model or which table the number comes from."
+    "Comparability: none. The thesis's numbers are on its own data, split and protocol (../shared/REFERENCE.md §1: "
+    "ATC / JRDB windows of 35 poses at a claimed 7.5 Hz, ADE summed over the steps, MR inverted, padding counted), "
+    "quoted as printed; ours are means over the known future steps of our own test splits at 2.5 Hz."
 )
 THESIS_MISSING = (
-    "Cells that cannot be filled: REFERENCE.md gives no other number of the thesis, so its Tables 6.1-6.3 "
-    "(context-free vs context-based at 5, 7.5 and 10 s) and every other cell of Tables 6.4-6.7 (other datasets, "
-    "7.5 s and 10 s) have no cited row; the thesis's own data (JackRabbot, ATC) is not in ../shared/data, so those "
-    "datasets have no measured row either."
+    "ATC (Tables 6.1-6.4) is not in ../shared/data, so no row of ours is on the thesis's data there: Tables 6.1-6.3 "
+    "put every given work dir beside it at the same horizon and model. ETH-UNIV is put beside our eth fold (biwi_eth, "
+    "the usual name of that scene), UCY-ZARA01 beside zara1; the thesis's ETH/UCY tables have no context-free row "
+    "and no 7.5 or 10 s column."
 )
 
 
@@ -131,132 +138,17 @@ def parse_horizons(text: str) -> list:
     return values
 
 
-# ---------------------------------------------------------------- rollout
-
-
-def group_slots(scene_N, t_last_N, agent_N, rate_hz: float):
-    """Joint-rollout groups: (group_N, slot_N, size_G). A group is every window with the same scene and present
-    step; slot = rank of the agent id inside its group (0 .. size-1)."""
-    frame_N = np.round(np.asarray(t_last_N, np.float64) * rate_hz).astype(np.int64)
-    _, group_N = np.unique(np.stack([np.asarray(scene_N, np.int64), frame_N], axis=1), axis=0, return_inverse=True)
-    group_N = group_N.reshape(-1)
-    agent_N = np.asarray(agent_N, np.int64)
-    order = np.lexsort((agent_N, group_N))
-    size_G = np.bincount(group_N)
-    first_G = np.concatenate([[0], np.cumsum(size_G)[:-1]])
-    slot_N = np.empty(group_N.shape[0], np.int64)
-    slot_N[order] = np.arange(group_N.shape[0]) - first_G[group_N[order]]
-    g, a = group_N[order], agent_N[order]
-    if np.any((g[1:] == g[:-1]) & (a[1:] == a[:-1])):
-        raise HorizonError("two windows of one agent share a scene and present time; cannot roll them out jointly")
-    return group_N, slot_N, size_G
-
-
-def block_features(xy_NxBx2, group_N, slot_N, size_G, dt: float, clustering: dict):
-    """Context features (N, B-1, F) float32 of frames 1 .. B-1 of a block of B consecutive frames of every window
-    (frame 0 is the one before, for the displacements): export.features.grid_features over everyone of each group,
-    on one stacked grid in which group g holds frames g*B .. g*B+B-1 and slot s its agent s."""
-    n, b = xy_NxBx2.shape[:2]
-    frame_NxB = group_N[:, None] * b + np.arange(b)[None, :]
-    grid_xy = np.zeros((size_G.shape[0] * b, int(size_G.max()), 2), np.float64)
-    grid_mask = np.zeros(grid_xy.shape[:2], bool)
-    grid_xy[frame_NxB, slot_N[:, None]] = xy_NxBx2
-    grid_mask[frame_NxB, slot_N[:, None]] = True
-    feats = features.grid_features(grid_xy, grid_mask, dt, eps=clustering["eps"], min_samples=clustering["min_samples"],
-                                   vel_weight_s=clustering["vel_weight_s"])  # (G*B, S, F); frame g*B: unused
-    return feats[frame_NxB[:, 1:], slot_N[:, None]]
-
-
-def group_neighbours(xy_Nx2, disp_Nx2, group_N, slot_N, size_G, k: int):
-    """(nbr (N, k, 4), nbr_mask (N, k)) at one frame: export.runtime.neighbours over everyone of each group."""
-    n = xy_Nx2.shape[0]
-    nbr, nbr_mask = np.zeros((n, k, 4), np.float64), np.zeros((n, k), bool)
-    if k == 0 or n == 0:
-        return nbr, nbr_mask
-    order = np.argsort(group_N, kind="stable")
-    for rows in np.split(order, np.cumsum(size_G)[:-1]):
-        s = slot_N[rows]
-        xy_A, disp_A = np.zeros((s.size, 2)), np.zeros((s.size, 2), np.float32)
-        xy_A[s], disp_A[s] = xy_Nx2[rows], disp_Nx2[rows]
-        nbr[rows], nbr_mask[rows] = runtime.neighbours(xy_A, np.ones(s.size, bool), disp_A, s, k)
-    return nbr, nbr_mask
-
-
-def _predict(model, window: dict, bar=None):
-    """model.predict_windows in chunks of BATCH windows -> (N, T_pred, 2) float64."""
-    out = []
-    n = window["obs_xy"].shape[0]
-    for lo in range(0, n, BATCH):
-        out.append(model.predict_windows({k: v[lo:lo + BATCH] for k, v in window.items()})[0])
-        if bar is not None:
-            bar.update(out[-1].shape[0])
-    return np.concatenate(out) if out else np.zeros((0, model.t_pred, 2))
-
-
-def n_stages(model, n_steps: int) -> int:
-    """Runtime calls of a rollout to n_steps: ceil(n_steps / t_pred)."""
-    return -(-int(n_steps) // model.t_pred)
-
-
-def rollout(model, w: dict, n_steps: int, bar=None):
-    """(N, n_steps, 2) float64 predictions of an exported model (export.runtime.Model), autoregressively.
-
-    w: prepared windows (obs_xy, obs_mask, ctx, nbr, nbr_mask, scene, t_last, agent_id; e.g. a test split). The
-    first stage is model.predict_windows(w) itself; later stages follow the module docstring (groups of the same
-    scene and present time, rolled out jointly).
-    """
-    t_obs, t_pred, k = model.t_obs, model.t_pred, model.k_neighbours
-    n = w["obs_xy"].shape[0]
-    stage0 = {key: w[key] for key in ("obs_xy", "obs_mask", "ctx", "nbr", "nbr_mask")}
-    pred = _predict(model, stage0, bar)
-    if n_steps <= t_pred or n == 0:
-        return pred[:, :n_steps]
-    group_N, slot_N, size_G = group_slots(w["scene"], w["t_last"], w["agent_id"], model.rate_hz)
-    # each agent's track: T_obs observed steps, then n_steps predicted ones
-    xy = np.zeros((n, t_obs + n_steps, 2), np.float64)
-    mask = np.zeros((n, t_obs + n_steps), bool)
-    ctx = np.zeros((n, t_obs + n_steps, w["ctx"].shape[2]), np.float32)
-    xy[:, :t_obs] = w["obs_xy"]
-    mask[:, :t_obs] = w["obs_mask"]
-    ctx[:, :t_obs] = w["ctx"]
-    done = 0  # predicted steps so far
-    while True:
-        take = min(t_pred, n_steps - done)
-        lo = t_obs + done  # track index of the first new step
-        xy[:, lo:lo + take] = pred[:, :take]
-        mask[:, lo:lo + take] = True
-        done += take
-        if done == n_steps:
-            return xy[:, t_obs:]
-        ctx[:, lo:lo + take] = block_features(xy[:, lo - 1:lo + take], group_N, slot_N, size_G, 1.0 / model.rate_hz,
-                                              model.clustering)
-        win = slice(done, done + t_obs)  # the last T_obs steps; present = the last predicted one
-        nbr, nbr_mask = group_neighbours(xy[:, done + t_obs - 1], ctx[:, done + t_obs - 1, 0:2], group_N, slot_N,
-                                         size_G, k)
-        pred = _predict(model, {"obs_xy": xy[:, win], "obs_mask": mask[:, win], "ctx": ctx[:, win], "nbr": nbr,
-                                "nbr_mask": nbr_mask}, bar)
-
-
 # ---------------------------------------------------------------- work dirs
-
-
-def locate(workdir: Path) -> dict:
-    """{"config", "context", "free"} paths of a work dir; HorizonError naming the first missing one."""
-    if not workdir.is_dir():
-        raise HorizonError(f"{workdir}: work dir not found")
-    files = {"config": workdir / "config.json"}
-    files.update({kind: workdir / "export" / f"{kind}.npz" for kind in EXPORTS.values()})
-    for what, path in files.items():
-        if not path.is_file():
-            raise HorizonError(f"{path}: missing ({'not a ctxjax work dir?' if what == 'config' else f'exported {what} model'})")
-    return files
 
 
 def load_workdir(workdir: Path):
     """(Config, {kind: Model}) of a work dir, checked against each other."""
     from configs.schema import from_json
 
-    files = locate(workdir)
+    try:
+        files = layout.locate(workdir)
+    except layout.WorkdirError as e:
+        raise HorizonError(str(e)) from None
     try:
         cfg = from_json(files["config"].read_text())
     except ValueError as e:
@@ -278,16 +170,10 @@ def load_workdir(workdir: Path):
 
 def _sim_tracks(cfg, workdir: Path):
     """(tracks, kinds) of simulated data: the work dir's raw_tracks.csv when the same simulator config wrote it."""
-    from data_prep.tracks import read_tracks_csv
+    if layout.simulated_by(workdir, cfg.sim):
+        from data_prep.tracks import read_tracks_csv
 
-    data = workdir / "data"
-    try:
-        key = json.loads((data / "prep_key.json").read_text())
-        same = key.get("sim") == dataclasses.asdict(cfg.sim) and (data / "kinds.json").is_file()
-    except (OSError, ValueError):
-        same = False
-    if same and (data / "raw_tracks.csv").is_file():
-        return read_tracks_csv(data / "raw_tracks.csv"), json.loads((data / "kinds.json").read_text())
+        return read_tracks_csv(layout.raw_tracks_path(workdir)), json.loads(layout.kinds_path(workdir).read_text())
     from data_prep.simulate import simulate
 
     return simulate(cfg.sim)
@@ -306,7 +192,7 @@ def long_test_split(cfg, workdir: Path, n_steps: int, progress: bool = False):
             tracks, kinds = _sim_tracks(cfg, workdir)
             splits = prep.prepare(tracks, data_cfg, "simulated", kinds, progress=progress)
         elif cfg.data.source in ("prepared", "shards"):
-            raise HorizonError(f"{workdir / 'config.json'}: data.source {cfg.data.source!r} holds windows of "
+            raise HorizonError(f"{layout.config_path(workdir)}: data.source {cfg.data.source!r} holds windows of "
                                f"{cfg.data.t_pred} future steps only; windows of {n_steps} need the raw tracks "
                                f"(a source that data_prep reads)")
         else:
@@ -375,15 +261,6 @@ class Result:
     n_test: int  # test windows prepared with the longest horizon
 
 
-def _names(workdirs) -> list:
-    """Section names: the work dirs' basenames, with their parent where two are alike."""
-    paths = [Path(w).resolve() for w in workdirs]
-    names = [p.name for p in paths]
-    if len(set(names)) < len(names):
-        names = ["_".join(p.parts[-2:]) for p in paths]
-    return [n if names.count(n) == 1 else f"{n}_{i}" for i, n in enumerate(names)]
-
-
 def evaluate_all(workdirs: list, horizons_s: list, progress: bool = True) -> list:
     """[Result] of every work dir (all loaded and checked before the first is evaluated)."""
     from tqdm.auto import tqdm
@@ -395,7 +272,7 @@ def evaluate_all(workdirs: list, horizons_s: list, progress: bool = True) -> lis
         cfg, models = load_workdir(Path(wd))
         loaded.append((Path(wd), cfg, models, horizon_steps(horizons_s, cfg.data.rate_hz)))
     results = []
-    for (wd, cfg, models, steps), name in zip(loaded, _names(workdirs)):
+    for (wd, cfg, models, steps), name in zip(loaded, layout.names(workdirs)):
         longest = max(steps)
         if progress:
             print(f"{name}: preparing the test split with {longest}-step futures", file=sys.stderr, flush=True)
@@ -435,7 +312,7 @@ def result_rows(res: Result) -> list:
     for h_s, n_steps in zip(res.horizons_s, res.steps):
         i = n_steps - 1
         n = int(res.scores["windows"][i])
-        for m in MODELS:
+        for m in HORIZON_MODELS:
             ade, fde = res.scores[m][0][i], res.scores[m][1][i]
             rows.append({"kind": "measured", "name": res.name, "workdir": str(res.workdir), "data": describe(res.cfg),
                          "model": m, "horizon_s": h_s, "steps": n_steps, "seconds": round(n_steps / res.rate_hz, 6),
@@ -446,23 +323,23 @@ def result_rows(res: Result) -> list:
 
 
 def cited_rows() -> list:
-    return [{"kind": "cited", "name": "thesis", "workdir": "", "data": c["dataset"], "model": c["model"],
-             "horizon_s": c["horizon_s"], "steps": "", "seconds": c["horizon_s"], "rollout_stages": "", "ADE": c["ADE"],
-             "FDE": c["FDE"], "windows": "", "windows_full_history": "",
-             "note": "cited from ../shared/REFERENCE.md §1; not comparable"} for c in THESIS_CITED]
-
-
-def md_table(header: list, rows: list) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
-    return "\n".join(lines)
+    rows = []
+    for c in THESIS_CITED:
+        where = "cited in the thesis's Table" if c["cited_there"] else "the thesis's Table"
+        rows.append({"kind": "cited", "name": "thesis", "workdir": "", "data": c["dataset"], "model": c["model"],
+                     "horizon_s": c["horizon_s"], "steps": "", "seconds": c["horizon_s"], "rollout_stages": "",
+                     "ADE": c["ADE"], "FDE": c["FDE"], "windows": "", "windows_full_history": "",
+                     "note": f"{where} {c['table']}{', ' + c['note'] if c['note'] else ''}, from "
+                             f"../shared/REFERENCE.md §1 (its metrics); not comparable",
+                     "table": c["table"], "MR": c["MR"], "MaxDist": c["MaxDist"], "IoU": c["IoU"]})
+    return rows
 
 
 def result_table(res: Result) -> str:
     """Markdown: rows CV, context-free, context-based, their difference and the window counts; one column per horizon."""
     cols = [column(h, n, res.rate_hz) for h, n in zip(res.horizons_s, res.steps)]
     rows = []
-    for m in MODELS:
+    for m in HORIZON_MODELS:
         cells = []
         for n_steps in res.steps:
             ade, fde = res.scores[m][0][n_steps - 1], res.scores[m][1][n_steps - 1]
@@ -476,7 +353,7 @@ def result_table(res: Result) -> str:
         diff.append(f"{_signed(a)} / {_signed(f)}" if np.isfinite(a) else "–")
         counts.append(f"{int(res.scores['windows'][i])} ({int(res.scores['full_history'][i])})")
     rows += [["context-based − context-free", *diff], ["agent-windows (with full history)", *counts]]
-    return md_table(["ADE / FDE [m]", *cols], rows)
+    return markdown_rows(["ADE / FDE [m]", *cols], rows)
 
 
 def _stages_text(res: Result) -> str:
@@ -512,28 +389,58 @@ def section(res: Result) -> str:
     return "\n".join(lines)
 
 
+def _ours(res: Result, model: str, horizon_s: float) -> str:
+    """ADE / FDE of one of our models at horizon_s (round(h * rate) steps), or why there is none."""
+    h = int(round(horizon_s * res.rate_hz))
+    if h > len(res.scores["windows"]):
+        return f"not run (longest {len(res.scores['windows']) / res.rate_hz:.1f} s)"
+    ade, fde = res.scores[model][0][h - 1], res.scores[model][1][h - 1]
+    return _pair(ade, fde) if np.isfinite(ade) else na_reason(res.cfg, h / res.rate_hz)
+
+
+def _thesis_cells(c: dict) -> list:
+    if c["note"]:
+        return [c["note"], "–"]
+    metrics = " / ".join(c[k] for k in ("MR", "MaxDist", "IoU") if c[k])
+    return [f"{c['ADE']} / {c['FDE']}", metrics or "–"]
+
+
 def thesis_section(results: list) -> str:
-    rows = []
+    own = [c for c in THESIS_CITED if c["table"] in ("6.1", "6.2", "6.3")]
+    head = ["table", "horizon", "model", "thesis, ATC: ADE / FDE", "thesis: MR / MaxDist / IoU",
+            *[f"{res.name} (ours): ADE / FDE" for res in results]]
+    rows = [[c["table"], f"{c['horizon_s']:g} s", c["model"], *_thesis_cells(c),
+             *[_ours(res, c["model"], c["horizon_s"]) for res in results]] for c in own]
+    against = []
     for c in THESIS_CITED:
-        rows.append([f"{c['dataset']} (cited, thesis)", f"{c['horizon_s']:g} s", f"model {c['model']}",
-                     _pair(c["ADE"], c["FDE"]), "–"])
-        for res in results:
-            d = res.cfg.data
-            if d.source != "eth_ucy" or d.options.get("fold") != c["fold"]:
-                continue
+        if c in own:
+            continue
+        first = [c["table"], f"{c['dataset']}, {c['horizon_s']:g} s", f"{c['model']} (cited there)" if c["cited_there"]
+                 else c["model"], *_thesis_cells(c)]
+        if c["cited_there"]:
+            against.append([*first, "", "", ""])
+            continue
+        mine = [res for res in results if c["fold"] and res.cfg.data.source == "eth_ucy"
+                and res.cfg.data.options.get("fold") == c["fold"]]
+        if not mine:
+            why = "no ATC data here" if c["fold"] is None else f"no work dir of the {c['fold']} fold given"
+            against.append([*first, why, "–", "–"])
+        for k, res in enumerate(mine):
             h = int(round(c["horizon_s"] * res.rate_hz))
-            if h - 1 >= len(res.scores["windows"]):
-                continue
-            for m in MODELS:
-                rows.append([f"{res.name} (ours)", f"{h / res.rate_hz:.1f} s", m,
-                             _pair(res.scores[m][0][h - 1], res.scores[m][1][h - 1]),
-                             str(int(res.scores["windows"][h - 1]))])
-    found = len(rows) > len(THESIS_CITED)
-    lines = ["## Thesis comparison (Tables 6.4-6.7)", "",
-             "The thesis's numbers as cited in ../shared/REFERENCE.md §1 beside ours on the same scene"
-             + ("." if found else " (no work dir of the eth fold was given, so only the cited row)."), "",
-             md_table(["data", "horizon", "model", "ADE / FDE [m]", "windows"], rows), "",
-             THESIS_NOTE, "", THESIS_MISSING, ""]
+            n = str(int(res.scores["windows"][h - 1])) if h <= len(res.scores["windows"]) else "–"
+            against.append([*(first if k == 0 else ["", "", "", "", ""]), f"{res.name}, {h / res.rate_hz:.1f} s",
+                            _ours(res, c["model"], c["horizon_s"]), n])
+    lines = ["## Thesis comparison (Tables 6.1-6.7)", "",
+             THESIS_NOTE, "",
+             "Tables 6.1-6.3 (context-free vs context-based at 5, 7.5 and 10 s): the thesis's numbers as "
+             "../shared/REFERENCE.md §1 quotes them, beside ours at the same horizon (round(h x rate) steps, e.g. "
+             "5 s = 12 steps = 4.8 s at 2.5 Hz) and model on every work dir given.", "",
+             markdown_rows(head, rows), "",
+             "Tables 6.4-6.7 (the thesis's context-based model and the methods it cites): beside ours on the same "
+             "scene.", "",
+             markdown_rows(["table", "thesis: data, horizon", "model", "thesis: ADE / FDE", "thesis: MR / MaxDist / IoU",
+                            "ours: work dir, horizon", "ours: ADE / FDE", "ours: windows"], against), "",
+             THESIS_MISSING, ""]
     return "\n".join(lines)
 
 
@@ -564,7 +471,7 @@ def figure(results: list, path: Path) -> None:
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     for ax, res in zip(axes, results):
         x = np.arange(1, len(res.scores["windows"]) + 1) / res.rate_hz
-        for m in MODELS:
+        for m in HORIZON_MODELS:
             ade = res.scores[m][0]
             ax.plot(x, ade, color=COLORS[m], lw=1.8 if m in EXPORTS else 1.3, ls="-" if m in EXPORTS else "--", label=m)
             pts = np.array(res.steps) - 1
@@ -587,10 +494,10 @@ def figure(results: list, path: Path) -> None:
 
 def write(results: list, out: Path) -> dict:
     """Write horizons.md, horizons.csv and horizons.png into out, all or nothing: rendered in a temporary folder
-    beside it, then moved in (data_prep.tracks.output_folder; OutputError naming out when it cannot be written)."""
+    beside it, then moved in (export.files.output_folder; OutputError naming out when it cannot be written)."""
     import pandas as pd
 
-    from data_prep.tracks import output_folder
+    from export.files import output_folder
 
     with output_folder(out) as tmp:
         md = markdown(results)
@@ -620,7 +527,7 @@ def main(argv=None) -> int:
         return 2
     try:
         paths = write(results, Path(args.out))  # all or nothing
-    except OSError as e:  # data_prep.tracks.OutputError: "<out>: cannot write (<cause>)"
+    except OSError as e:  # export.files.OutputError: "<out>: cannot write (<cause>)"
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(paths["horizons.md"].read_text())

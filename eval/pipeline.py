@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -10,22 +9,15 @@ import numpy as np
 
 from configs.schema import Config, to_json, validate
 from ctxjax.train import NonFinitePredictionError, Trainer, train
-from data_prep import formats, noise, shards, tensors
+from data_prep import formats, shards, tensors
 from data_prep import prepare as prep
 from data_prep.load import prepare_raw
-from data_prep.tracks import atomic_write, write_tracks_csv
-from eval import baselines, evaluate
+from data_prep.tracks import write_tracks_csv
+from export.files import atomic_write
+from eval import baselines, evaluate, tables
+from eval import workdir as layout
+from eval.names import CV, KIND_NAMES
 from export.writer import export_model
-
-
-def _data_key(cfg: Config) -> str:
-    """What the prepared data depends on; prepared files are reused only when it is unchanged."""
-    parts = {"data": dataclasses.asdict(cfg.data)}
-    if cfg.noise.copies:
-        parts["noise"] = dataclasses.asdict(cfg.noise)
-    if cfg.data.source == "sim":
-        parts["sim"] = dataclasses.asdict(cfg.sim)
-    return json.dumps(parts, sort_keys=True)
 
 
 def check_splits(splits: dict, names: dict, values: bool = True) -> None:
@@ -52,15 +44,14 @@ def load_data(cfg: Config, workdir: Path, log=print, progress: bool = False) -> 
         splits = shards.load_sharded(cfg.data.path)
         check_splits(splits, {s: Path(cfg.data.path) / s for s in prep.SPLITS})
         return splits, str(Path(cfg.data.path).resolve())
-    data_dir = workdir / "data"
-    key_path = data_dir / "prep_key.json"
-    if key_path.exists() and key_path.read_text() == _data_key(cfg) and all(
-        (data_dir / f"{s}.npz").exists() for s in prep.SPLITS
+    data_dir, key_path = layout.data_dir(workdir), layout.prep_key_path(workdir)
+    if key_path.exists() and key_path.read_text() == layout.data_key(cfg) and all(
+        layout.split_path(workdir, s).exists() for s in prep.SPLITS
     ):
         log(f"data: reusing {data_dir}")
         source = "simulated" if cfg.data.source == "sim" else cfg.data.path
         splits = prep.load_prepared(data_dir)
-        check_splits(splits, {s: data_dir / f"{s}.npz" for s in prep.SPLITS}, values=False)
+        check_splits(splits, {s: layout.split_path(workdir, s) for s in prep.SPLITS}, values=False)
         return splits, source
     kinds = None
     if key_path.is_file():  # the folder is rewritten below: never reused half-rewritten by a run killed meanwhile
@@ -71,23 +62,24 @@ def load_data(cfg: Config, workdir: Path, log=print, progress: bool = False) -> 
         t0 = time.time()
         tracks, kinds = simulate(cfg.sim, progress=progress)
         text = prep.kinds_to_json(kinds)
-        write_tracks_csv(tracks, data_dir / "raw_tracks.csv",
-                         extra={data_dir / "kinds.json": lambda tmp: Path(tmp).write_text(text)})
+        write_tracks_csv(tracks, layout.raw_tracks_path(workdir),
+                         extra={layout.kinds_path(workdir): lambda tmp: Path(tmp).write_text(text)})
         source = "simulated"
         log(f"data: simulated {tracks['scene'].nunique()} scenes, {tracks.groupby('scene')['id'].nunique().sum()} tracks "
-            f"in {time.time() - t0:.1f} s -> {data_dir / 'raw_tracks.csv'}")
+            f"in {time.time() - t0:.1f} s -> {layout.raw_tracks_path(workdir)}")
         t0 = time.time()
         splits = prep.prepare(tracks, cfg.data, source, kinds, progress=progress, noise_cfg=cfg.noise)
     else:
-        known = ["sim", "prepared", "shards", "tracks_csv", "multi", *formats.available()]
-        if cfg.data.source not in known:
-            raise ValueError(f"data.source must be one of {known}, got {cfg.data.source!r}")
+        known = ["tracks_csv", "multi", *formats.available()]
+        if cfg.data.source not in known:  # a valid source (configs.schema) whose converter does not import here
+            raise ValueError(f"data.source {cfg.data.source!r}: its converter does not import here (missing a "
+                             f"dependency?); usable: {known}")
         source = str(Path(cfg.data.path).resolve())
         t0 = time.time()
         splits = prepare_raw(cfg.data, progress=progress, log=log, noise_cfg=cfg.noise)
     check_splits(splits, {s: f"{source} ({s} split)" for s in prep.SPLITS})
-    prep.write_prepared(data_dir, splits)  # all splits or none (tracks.output_folder)
-    key = _data_key(cfg)
+    prep.write_prepared(data_dir, splits)  # all splits or none (export.files.output_folder)
+    key = layout.data_key(cfg)
     atomic_write(key_path, lambda tmp: Path(tmp).write_text(key))  # last: the data are complete
     log(f"data: prepared in {time.time() - t0:.1f} s -> {data_dir}\n" + prep.summary(splits))
     return splits, source
@@ -98,27 +90,25 @@ def run(cfg: Config, workdir: str | Path, progress: bool = True, log=print) -> d
 
     The config is validated and the data checked before anything is written; the models are exported and
     the table written only once every model has trained and predicted finite values on the test split."""
-    validate(cfg)
-    noise.check_config(cfg.noise, cfg.data.t_obs)
+    validate(cfg)  # configs.schema: every rule of the config, the noise section's included
     workdir = Path(workdir)
     splits, source = load_data(cfg, workdir, log, progress)
     text = to_json(cfg)
-    atomic_write(workdir / "config.json", lambda tmp: Path(tmp).write_text(text))
+    atomic_write(layout.config_path(workdir), lambda tmp: Path(tmp).write_text(text))
     (tr, meta), (va, _), (te, _) = splits["train"], splits["val"], splits["test"]
     t_pred = meta["t_pred"]
 
-    predictions = {"constant velocity": (baselines.constant_velocity(te["obs_xy"], te["obs_mask"], t_pred), None)}
+    predictions = {CV: (baselines.constant_velocity(te["obs_xy"], te["obs_mask"], t_pred), None)}
     trained = {}
     for kind in cfg.models:
         kcfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, kind=kind))
         t0 = time.time()
-        state = train(kcfg, tr, va, workdir / "models" / kind, progress=progress)  # its warnings: stderr
+        state = train(kcfg, tr, va, layout.model_dir(workdir, kind), progress=progress)  # its warnings: stderr
         log(f"train {kind}: best val ADE {float(state['best_val_ade']):.3f} m at step {int(state['best_step'])} "
             f"({time.time() - t0:.1f} s)")
         trainer = Trainer(kcfg, meta["t_obs"], t_pred, te["ctx"].shape[2])
         pred, logits = trainer.predict(state["best_params"], state["norm"], te)
-        name = "context-based" if kind == "context" else "context-free"
-        predictions[name] = (pred, logits if kind == "context" else None)
+        predictions[KIND_NAMES[kind]] = (pred, logits if kind == "context" else None)
         trained[kind] = (kcfg, state)
     for name, (pred, _) in predictions.items():  # finite inputs (checked) but not finite outputs: refuse, not NaN rows
         bad = ~np.isfinite(pred).all(axis=-1) & te["fut_mask"]
@@ -126,19 +116,19 @@ def run(cfg: Config, workdir: str | Path, progress: bool = True, log=print) -> d
             raise NonFinitePredictionError(
                 f"{name} model: non-finite predictions for {int(bad.any(axis=1).sum())} of {bad.shape[0]} test "
                 f"windows (first: window {int(np.argwhere(bad)[0][0])}); nothing exported")
-    exports = {kind: export_model(workdir / "export" / f"{kind}.npz", kcfg, state["best_params"], state["norm"], meta,
+    exports = {kind: export_model(layout.export_path(workdir, kind), kcfg, state["best_params"], state["norm"], meta,
                                   training_data=source)
                for kind, (kcfg, state) in trained.items()}
 
     table = evaluate.evaluate(te, predictions, cfg.eval)
-    out = workdir / "eval"
-    evaluate.write_table(table, out / "results")
+    out = layout.eval_dir(workdir)
+    tables.write_table(table, out / "results")
     result = {"table": table, "exports": exports, "agreement": None}
     if (te["kind"] >= 0).any():
         classes = meta["context_classes"]
         ok = te["kind"] >= 0
         agree = evaluate.confusion_table(te["kind"][ok], np.maximum(te["label"][ok], 0), meta["kinds"], classes,
                                          "true", "label")
-        evaluate.write_table(agree, out / "label_vs_true_kind", index=True)
+        tables.write_table(agree, out / "label_vs_true_kind", index=True)
         result["agreement"] = agree
     return result

@@ -4,14 +4,14 @@
 
 Reads spencer_tracking_msgs/TrackedPersons from --topic (ROS 1 or ROS 2 encoding; the checks and
 errors of data_prep/formats/mcap_tracks.py), runs every message in log-time order through
-export.ros_messages.process_tracked_persons (online.Predictor update + predict, the node's code),
+export.robot.ros_messages.process_tracked_persons (online.Predictor update + predict, the node's code),
 and writes an MCAP in the input's encoding with, per input message, one message on each of
 
     /ctxjax/predicted_trajectories   ctxjax_ros/PredictedTrajectories  (export/ros/ctxjax_ros/msg)
     /ctxjax/external_agent_paths     cohan_msgs/AgentPathArray         (CoHAN's external prediction input)
     /ctxjax/markers                  visualization_msgs/MarkerArray    (RViz / Foxglove)
 
-at the input message's log and publish time (layouts: export/ros_messages.py). A message with an
+at the input message's log and publish time (layouts: export/robot/ros_messages.py). A message with an
 out-of-order stamp that the predictor ignores gives no output (counted in the summary), as on the
 robot. Schemas carry the full dependent definitions: ROS 1 (profile ros1, ``ros1msg``) as gendeps
 writes them, dependencies after lines of 80 '=' and ``MSG: pkg/Type``, md5-compatible with the
@@ -45,9 +45,10 @@ from tqdm import tqdm
 
 from data_prep import plausibility
 from data_prep.formats import mcap_tracks
-from data_prep.tracks import TrackFileError, atomic_write
-from export import online, ros_messages
-from export.runtime import ModelFileError
+from data_prep.tracks import TrackFileError
+from export.files import atomic_write
+from export.robot import online, ros_messages
+from export.robot.runtime import ModelFileError
 
 TOPICS = {
     "predicted_trajectories": "/ctxjax/predicted_trajectories",

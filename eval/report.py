@@ -42,19 +42,14 @@ from tqdm.auto import tqdm
 from configs.schema import EvalConfig
 from data_prep import tensors
 from eval import baselines, evaluate, metrics
+from eval import workdir as layout
 from eval.baselines import cv_mean_masked, ls_line_masked
-from export import runtime
+from eval.names import COLORS, CTX, CV_LAST, CV_MEAN, EXPORTS, FREE, LS, REPORT_MODELS
+from eval.rollout import predict
+from eval.tables import markdown
+from export.robot import runtime
 
-CV = "constant velocity (last step)"
-CV_MEAN = "constant velocity (mean)"
-LS = "least-squares line"
-FREE = "context-free"
-CTX = "context-based"
-MODELS = (CV, CV_MEAN, LS, FREE, CTX)
-EXPORTS = {FREE: "free", CTX: "context"}  # model name -> export/<kind>.npz
-COLORS = {CV: "tab:orange", CV_MEAN: "tab:olive", LS: "tab:purple", FREE: "tab:blue", CTX: "tab:red"}
 CASES = (("good", 10), ("median", 50), ("bad", 90))  # trajectory cases: context-based FDE percentile
-BATCH = 4096  # windows per runtime call
 METRIC_COLUMNS = {  # evaluate.evaluate's column -> report column; lower is better unless listed in HIGHER
     "ADE": "ADE [m]",
     "FDE": "FDE [m]",
@@ -64,6 +59,7 @@ METRIC_COLUMNS = {  # evaluate.evaluate's column -> report column; lower is bett
     "ctx_acc": "context acc.",
 }
 HIGHER = ("IoU",)
+METRIC_BOLD = {c: ("max" if k in HIGHER else "min") for k, c in METRIC_COLUMNS.items() if k != "ctx_acc"}  # best in bold
 
 
 class ReportError(ValueError):
@@ -73,42 +69,13 @@ class ReportError(ValueError):
 # ---------------------------------------------------------------- loading
 
 
-def _names(workdirs) -> list:
-    """Section / folder names: the work dirs' basenames, made unique with their parents when needed."""
-    paths = [Path(w).resolve() for w in workdirs]
-    names = [p.name or "workdir" for p in paths]
-    if len(set(names)) < len(names):
-        names = ["_".join(p.parts[-2:]) for p in paths]
-    seen = {}
-    out = []
-    for n in names:
-        seen[n] = seen.get(n, 0) + 1
-        out.append(n if seen[n] == 1 else f"{n}_{seen[n]}")
-    return out
-
-
 def locate(workdir: Path, split: str) -> dict:
-    """The files a report needs: {"config", "data", <kind>...}; ReportError naming the first missing one."""
-    cfg_path = workdir / "config.json"
-    if not cfg_path.is_file():
-        raise ReportError(f"{cfg_path}: missing (not a ctxjax work dir?)")
+    """The files a report needs (eval.workdir.locate): {"config", "data", <kind>...}; ReportError naming the first
+    missing one."""
     try:
-        cfg = json.loads(cfg_path.read_text())
-    except ValueError as e:
-        raise ReportError(f"{cfg_path}: not valid JSON ({e})") from None
-    data = workdir / "data" / f"{split}.npz"
-    src = cfg.get("data", {})
-    if not data.is_file() and src.get("source") == "prepared" and src.get("path"):
-        data = Path(src["path"]) / f"{split}.npz"  # the main job reads prepared data in place
-    if not data.is_file():
-        raise ReportError(f"{data}: missing (prepared {split} split)")
-    files = {"config": cfg_path, "data": data}
-    for kind in EXPORTS.values():
-        path = workdir / "export" / f"{kind}.npz"
-        if not path.is_file():
-            raise ReportError(f"{path}: missing (exported {kind} model)")
-        files[kind] = path
-    return files
+        return layout.locate(workdir, split)
+    except layout.WorkdirError as e:
+        raise ReportError(str(e)) from None
 
 
 def eval_config(cfg_path: Path) -> EvalConfig:
@@ -152,18 +119,6 @@ class Result:
     cases: list = dataclasses.field(default_factory=list)
 
 
-def predict(model, arrays: dict, bar) -> tuple:
-    preds, logits = [], []
-    n = arrays["label"].shape[0]
-    for s in range(0, n, BATCH):
-        sl = slice(s, s + BATCH)
-        p, lg = model.predict_windows({k: arrays[k][sl] for k in ("obs_xy", "obs_mask", "ctx", "nbr", "nbr_mask")})
-        preds.append(p)
-        logits.append(lg)
-        bar.update(p.shape[0])
-    return np.concatenate(preds), np.concatenate(logits)
-
-
 def load(files: dict) -> tuple:
     """(arrays, meta, {kind: Model}) of located files; ReportError on unreadable or mismatched ones."""
     try:
@@ -186,7 +141,7 @@ def confusion_frame(rows, cols, row_names, col_names, corner: str) -> pd.DataFra
 
 
 def metric_table(arrays: dict, preds: dict, logits, cfg: EvalConfig) -> pd.DataFrame:
-    table = evaluate.evaluate(arrays, {m: (preds[m], logits if m == CTX else None) for m in MODELS}, cfg)
+    table = evaluate.evaluate(arrays, {m: (preds[m], logits if m == CTX else None) for m in REPORT_MODELS}, cfg)
     return table.rename(columns=METRIC_COLUMNS)[["model", *METRIC_COLUMNS.values(), "windows"]]
 
 
@@ -200,7 +155,7 @@ def score(res: Result) -> None:
 
     rate = float(meta["rate_hz"])
     rows, counts = [], None
-    for m in MODELS:
+    for m in REPORT_MODELS:
         s, c = metrics.by_horizon(res.preds[m], a["fut_xy"], a["fut_mask"])
         counts = c
         rows.append([m, *np.where(c > 0, s / np.maximum(c, 1), np.nan)])
@@ -262,7 +217,7 @@ def pick_cases(res: Result) -> list:
 
 
 def run_all(workdirs: list, split: str, progress: bool) -> list:
-    names = _names(workdirs)
+    names = layout.names(workdirs)
     located = [(Path(w), n, locate(Path(w), split)) for w, n in zip(workdirs, names)]  # refuse early
     loaded = [(w, n, f, *load(f)) for w, n, f in located]  # all read before anything is written
     total = sum(2 * a["label"].shape[0] for _, _, _, a, _, _ in loaded)
@@ -272,7 +227,7 @@ def run_all(workdirs: list, split: str, progress: bool) -> list:
             bar.set_postfix_str(name)
             t_pred = int(meta["t_pred"])
             preds = {
-                CV: baselines.constant_velocity(arrays["obs_xy"], arrays["obs_mask"], t_pred),
+                CV_LAST: baselines.constant_velocity(arrays["obs_xy"], arrays["obs_mask"], t_pred),
                 CV_MEAN: cv_mean_masked(arrays["obs_xy"], arrays["obs_mask"], t_pred),
                 LS: ls_line_masked(arrays["obs_xy"], arrays["obs_mask"], t_pred),
             }
@@ -374,7 +329,7 @@ def trajectory_plot(res: Result, path: Path) -> None:
             ax.plot(*oxy[-1], "o", color="0.65", ms=4, zorder=1)
         fut = np.vstack([last, a["fut_xy"][i][fm]])
         pts = [hist, fut]
-        for m in MODELS:
+        for m in REPORT_MODELS:
             p = np.vstack([last, res.preds[m][i]])
             pts.append(p)
             ax.plot(p[:, 0], p[:, 1], color=COLORS[m], lw=2.0 if m in EXPORTS else 1.4,
@@ -398,7 +353,7 @@ def trajectory_plot(res: Result, path: Path) -> None:
             key_lb = lb.split(" (")[0] if lb.startswith("other people") else lb
             if key_lb not in handles:
                 handles[key_lb], labels[key_lb] = hd, ("other people present" if key_lb == "other people" else lb)
-    order = [k for k in ("observed", "true future", *MODELS, "other people") if k in handles]
+    order = [k for k in ("observed", "true future", *REPORT_MODELS, "other people") if k in handles]
     fig.legend([handles[k] for k in order], [labels[k] for k in order], loc="lower center", ncol=4,
                frameon=False, fontsize=9)
     fig.suptitle(f"{res.name}: predicted vs true trajectories ({res.split} split)", fontsize=11, y=0.985)
@@ -408,37 +363,9 @@ def trajectory_plot(res: Result, path: Path) -> None:
 # ---------------------------------------------------------------- markdown and CSV
 
 
-def _fmt(v, floatfmt=".3f") -> str:
-    if isinstance(v, (bool, np.bool_)):
-        return str(v)
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        return "–" if not np.isfinite(v) else format(float(v), floatfmt)
-    return str(v)
-
-
 def md_table(df: pd.DataFrame, index: bool = False, bold: dict | None = None) -> str:
-    """GitHub markdown; bold = {column: "min" | "max"} marks the best value of those columns."""
-    if index:
-        df = df.reset_index()
-    cols = list(df.columns)
-    best = {}
-    for c, how in (bold or {}).items():
-        vals = pd.to_numeric(df[c], errors="coerce")
-        if vals.notna().sum() > 1:
-            best[c] = vals.min() if how == "min" else vals.max()
-    lines = ["| " + " | ".join(str(c) for c in cols) + " |", "|" + "---|" * len(cols)]
-    for _, r in df.iterrows():
-        cells = []
-        for c in cols:
-            cell = _fmt(r[c])
-            if c in best and isinstance(r[c], (float, np.floating)) and np.isfinite(r[c]) \
-                    and _fmt(r[c]) == _fmt(best[c]):
-                cell = f"**{cell}**"
-            cells.append(cell)
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    """GitHub markdown (eval.tables.markdown), non-finite values as "–"; bold = {column: "min" | "max"}."""
+    return markdown(df, index=index, bold=bold, nonfinite="–")
 
 
 def _pct(new: float, ref: float) -> str:
@@ -448,9 +375,9 @@ def _pct(new: float, ref: float) -> str:
 def headline(names_scores: dict, where: str) -> str:
     """names_scores: {model: (ADE, FDE)} -> one sentence on the best model (by ADE) vs constant velocity."""
     best = min(names_scores, key=lambda m: (names_scores[m][0], names_scores[m][1]))
-    cv_a, cv_f = names_scores[CV]
-    if best == CV:
-        other = min((m for m in names_scores if m != CV), key=lambda m: names_scores[m][0])
+    cv_a, cv_f = names_scores[CV_LAST]
+    if best == CV_LAST:
+        other = min((m for m in names_scores if m != CV_LAST), key=lambda m: names_scores[m][0])
         a, f = names_scores[other]
         return (f"{where}: constant velocity (last step) is the best model, ADE {cv_a:.3f} m / FDE {cv_f:.3f} m; "
                 f"the best other model, {other}, reaches {a:.3f} m / {f:.3f} m ({_pct(a, cv_a)} / {_pct(f, cv_f)}).")
@@ -461,7 +388,7 @@ def headline(names_scores: dict, where: str) -> str:
 
 def _ade_fde(res: Result) -> dict:
     t = res.metrics.set_index("model")
-    return {m: (float(t.loc[m, "ADE [m]"]), float(t.loc[m, "FDE [m]"])) for m in MODELS}
+    return {m: (float(t.loc[m, "ADE [m]"]), float(t.loc[m, "FDE [m]"])) for m in REPORT_MODELS}
 
 
 def _where(res: Result) -> str:
@@ -503,12 +430,11 @@ def section(res: Result, out: Path, rel: str, level: int, lead: str = "") -> str
         f"boxes (thresholds from config.json), context accuracy over the {int((a['label'] >= 0).sum())} labelled "
         f"windows; best value in bold. CSV: [metrics.csv]({link('metrics.csv')})",
         "",
-        md_table(res.metrics, bold={c: ("max" if k in HIGHER else "min") for k, c in METRIC_COLUMNS.items()
-                                    if k != "ctx_acc"}),
+        md_table(res.metrics, bold=METRIC_BOLD),
         "",
         f"History: {padded} of {n} windows ({100.0 * padded / n:.1f} %) have fewer than {t_obs} observed steps "
-        f"(padded). {CV} extrapolates the last observed displacement (standing still when the step before the present "
-        f"is padded); {CV_MEAN} and {LS} use only each window's valid observed steps (on full histories they are "
+        f"(padded). {CV_LAST} extrapolates the last observed displacement (standing still when the step before the "
+        f"present is padded); {CV_MEAN} and {LS} use only each window's valid observed steps (on full histories they are "
         f"the usual {t_obs}-step baselines; with 2 valid steps both reduce to constant velocity).",
         "",
     ]
@@ -519,8 +445,7 @@ def section(res: Result, out: Path, rel: str, level: int, lead: str = "") -> str
             f"The same on the {n_full} windows with a full {t_obs}-step history only (every baseline on its usual "
             f"input). CSV: [metrics_full_history.csv]({link('metrics_full_history.csv')})",
             "",
-            md_table(res.metrics_full, bold={c: ("max" if k in HIGHER else "min") for k, c in METRIC_COLUMNS.items()
-                                             if k != "ctx_acc"}),
+            md_table(res.metrics_full, bold=METRIC_BOLD),
             "",
         ]
 
@@ -569,7 +494,7 @@ def combined_tables(results: list) -> dict:
     out = {}
     for key, col in (("combined_ade", "ADE [m]"), ("combined_fde", "FDE [m]")):
         rows = []
-        for m in MODELS:
+        for m in REPORT_MODELS:
             vals = [float(r.metrics.set_index("model").loc[m, col]) for r in results]
             rows.append({"model": m, **{r.name: v for r, v in zip(results, vals)}, "mean": float(np.mean(vals))})
         out[key] = pd.DataFrame(rows)
@@ -578,8 +503,8 @@ def combined_tables(results: list) -> dict:
 
 def write_report(results: list, out: Path) -> Path:
     """Write report.md and its CSVs and figures into out, all or nothing: rendered in a temporary folder beside it,
-    then moved in (data_prep.tracks.output_folder; OutputError naming out when it cannot be written)."""
-    from data_prep.tracks import output_folder
+    then moved in (export.files.output_folder; OutputError naming out when it cannot be written)."""
+    from export.files import output_folder
 
     with output_folder(out) as tmp:
         _write_report(results, tmp)
@@ -593,11 +518,11 @@ def _write_report(results: list, out: Path) -> Path:
     else:
         comb = combined_tables(results)
         means = {m: (float(comb["combined_ade"].set_index("model").loc[m, "mean"]),
-                     float(comb["combined_fde"].set_index("model").loc[m, "mean"])) for m in MODELS}
+                     float(comb["combined_fde"].set_index("model").loc[m, "mean"])) for m in REPORT_MODELS}
         split = results[0].split
         where = (f"**{len(results)} work dirs ({', '.join(r.name for r in results)}), {split} split, mean of the work "
                  f"dirs**")
-        wins = [r.name for r in results if min(_ade_fde(r)[m][0] for m in (FREE, CTX)) < _ade_fde(r)[CV][0]]
+        wins = [r.name for r in results if min(_ade_fde(r)[m][0] for m in (FREE, CTX)) < _ade_fde(r)[CV_LAST][0]]
         head = headline(means, where) + (
             f" A network beats constant velocity (last step) on ADE in {len(wins)} of {len(results)}"
             + (f" ({', '.join(wins)})." if wins else "."))
@@ -639,7 +564,7 @@ def main(argv=None) -> int:
         try:
             runs = dict(ablation.parse_spec(s) for s in args.ablation)
             md, csv = ablation.write(runs, Path(args.out))
-        except (ablation.AblationError, OSError) as e:  # OSError: tracks.OutputError, one line naming --out
+        except (ablation.AblationError, OSError) as e:  # OSError: export.files.OutputError, one line naming --out
             print(f"error: {e}", file=sys.stderr)
             return 2
         print(md.read_text())
@@ -657,7 +582,7 @@ def main(argv=None) -> int:
         return 2
     try:
         path = write_report(results, out)
-    except OSError as e:  # tracks.OutputError: "<out>: cannot write (<cause>)"; nothing of the report is left
+    except OSError as e:  # export.files.OutputError: "<out>: cannot write (<cause>)"; nothing of the report is left
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(path.read_text().split("\n\n", 1)[0])

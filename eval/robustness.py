@@ -16,10 +16,10 @@ noisy level is averaged over --seeds noise seeds (default 3). Scores are against
 Methods, all on the same windows in the same run:
   constant velocity (last step)       the last displacement (0 after a missed step), from the present point
   constant velocity (mean)            the mean displacement over the available observed steps
-  Kalman filter                       export.runtime.cv_kalman's present state extrapolated; its q, r fitted
+  Kalman filter                       export.robot.runtime.cv_kalman's present state extrapolated; its q, r fitted
                                       on the dataset's training split perturbed at the same level (so the
                                       baseline is tuned to the noise it meets; seed 1000 + level index)
-  adaptive Kalman filter              shown beside the baselines, not one of them: export.runtime.kalman_bank
+  adaptive Kalman filter              shown beside the baselines, not one of them: export.robot.runtime.kalman_bank
                                       (cv_base "adaptive"), q fitted once on the clean training split, the
                                       noise level weighted per window by its likelihood (never told the level)
   each --model's context-based and context-free network (the exported files, numpy runtime)
@@ -43,6 +43,9 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from data_prep import noise
+from data_prep.formats.eth_ucy import FOLDS
+from eval import workdir as layout
+from eval.names import CV_LAST, CV_MEAN, KALMAN, KIND_NAMES
 
 LEVELS = (
     ("clean", noise.Level()),
@@ -55,15 +58,12 @@ LEVELS = (
     ("history 2", noise.Level(history=2)),
     ("history 4", noise.Level(history=4)),
 )
-BASELINES = ("constant velocity (last step)", "constant velocity (mean)", "Kalman filter")
+BASELINES = (CV_LAST, CV_MEAN, KALMAN)
 # not a baseline of the comparison (it is the robot model's own front end, cv_base "adaptive"), shown beside
 # them: the filter bank over noise levels with one q fitted on the clean training split, never told the level
 ADAPTIVE = "adaptive Kalman filter (robot model's base)"
 DATASETS = ("ethucy", "magni", "thor")
-FOLDS = ("eth", "hotel", "univ", "zara1", "zara2")
-KIND_NAMES = {"context": "context-based", "free": "context-free"}
 KF_SEED = 1000  # noise stream of the perturbed training split the Kalman baseline is fitted on
-PREDICT_BATCH = 4096
 
 
 # ----------------------------------------------------------------------------------------- data
@@ -140,21 +140,12 @@ def load_scenes(dataset: str, root: Path, split: str = "test"):
 
 
 def _model_files(path: Path, scene: Scene):
-    per_fold = path / scene.name / "export"
+    per_fold = layout.export_dir(path / scene.name)
     folder = per_fold if scene.dataset == "ethucy" and per_fold.is_dir() else path
     files = {k: folder / f"{k}.npz" for k in KIND_NAMES if (folder / f"{k}.npz").is_file()}
     if not files:
         raise FileNotFoundError(f"{folder}: no context.npz or free.npz")
     return files
-
-
-def _predict(model, w):
-    preds = []
-    n = w["obs_xy"].shape[0]
-    for lo in range(0, n, PREDICT_BATCH):
-        sub = {k: w[k][lo:lo + PREDICT_BATCH] for k in ("obs_xy", "obs_mask", "ctx", "nbr", "nbr_mask")}
-        preds.append(model.predict_windows(sub)[0])
-    return np.concatenate(preds) if preds else np.zeros((0,) + w["fut_xy"].shape[1:])
 
 
 def _score(pred, w):
@@ -173,7 +164,8 @@ def _checked(pred, where):
 def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
     """Rows {dataset, scene, level, method, ADE, FDE, windows, kf_q, kf_r} of one scene, every level."""
     from eval import baselines
-    from export import runtime
+    from eval.rollout import predict
+    from export.robot import runtime
 
     loaded = {}
     for label, path in models.items():
@@ -197,7 +189,7 @@ def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
                 ADAPTIVE: baselines.adaptive_kalman_cv(w["obs_xy"], w["obs_mask"], t_pred, q_bank),
             }
             for name, model in loaded.items():
-                preds[name] = _checked(_predict(model, w), f"{scene.dataset}/{scene.name} {lname} {name}")
+                preds[name] = _checked(predict(model, w)[0], f"{scene.dataset}/{scene.name} {lname} {name}")
             for name, p in preds.items():
                 acc.setdefault(name, []).append(_score(p, w))
             if progress is not None:
@@ -242,7 +234,7 @@ def versus_baselines(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def markdown(df: pd.DataFrame, seconds: float, seeds: int) -> str:
-    from eval.evaluate import to_markdown
+    from eval.tables import markdown as md_table
 
     avg = averaged(df)
     lines = [f"Robustness to perception noise (data_prep/noise.py), ADE/FDE [m] against the clean futures; "
@@ -260,7 +252,7 @@ def markdown(df: pd.DataFrame, seconds: float, seeds: int) -> str:
                 m = sub[(sub["method"] == method) & (sub["level"] == lv)]
                 row[lv] = "{:.3f}/{:.3f}".format(m["ADE"].iloc[0], m["FDE"].iloc[0]) if len(m) else ""
             table.append(row)
-        lines += [to_markdown(pd.DataFrame(table)), ""]
+        lines += [md_table(pd.DataFrame(table)), ""]
     vs = versus_baselines(df)
     if len(vs):
         lines += ["### models against the best baseline of each level (gain = 1 - model / best baseline; "
@@ -274,7 +266,7 @@ def markdown(df: pd.DataFrame, seconds: float, seeds: int) -> str:
                     r = m.iloc[0]
                     row[lv] = "{:+.0%}/{:+.0%} ({:+.0%})".format(r["ADE gain"], r["FDE gain"], r["worst scene gain"])
             table.append(row)
-        lines += [to_markdown(pd.DataFrame(table)), ""]
+        lines += [md_table(pd.DataFrame(table)), ""]
     return "\n".join(lines)
 
 
@@ -298,7 +290,7 @@ def plot(df: pd.DataFrame, path: Path) -> None:
                 ax.plot(range(len(levels)), m[metric].to_numpy(), style, marker="o", label=method)
             ax.set_xticks(range(len(levels)))
             ax.set_xticklabels(levels, rotation=30, ha="right", fontsize=8)
-            ax.set_yscale("log")  # the last-step extrapolation under jitter is 5x the others
+            ax.set_yscale("log")  # the last-step extrapolation under jitter is far above the others
             ax.set_ylabel(f"{metric} [m], log scale")
             ax.set_title(f"{dataset}: {metric} against perception noise")
             ax.grid(alpha=0.3)
@@ -355,7 +347,7 @@ def main(argv=None) -> int:
     t0 = time.time()
     from data_prep.tensors import TensorFileError
     from data_prep.tracks import TrackFileError
-    from export.runtime import ModelFileError
+    from export.robot.runtime import ModelFileError
 
     rows = []
     try:
@@ -368,12 +360,12 @@ def main(argv=None) -> int:
     except (TrackFileError, TensorFileError, ModelFileError, FileNotFoundError, FloatingPointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    from data_prep.tracks import output_folder
+    from export.files import output_folder
 
     df = pd.DataFrame(rows)
     out = Path(args.out)
     try:
-        with output_folder(out) as tmp:  # all or nothing; tracks.OutputError naming out when it cannot be written
+        with output_folder(out) as tmp:  # all or nothing; export.files.OutputError naming out when it cannot be written
             df.to_csv(tmp / "robustness.csv", index=False)
             df.insert(1, "split", args.split)
             md = markdown(df, time.time() - t0, args.seeds)

@@ -1,4 +1,4 @@
-"""Write a trained model to the flat file the numpy runtime loads (format: export/runtime.py)."""
+"""Write a trained model to the flat file the numpy runtime loads (format: export/robot/runtime.py)."""
 from __future__ import annotations
 
 import dataclasses
@@ -9,9 +9,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from configs.schema import Config
-from data_prep.tracks import atomic_write
-from export import runtime
+from export.files import atomic_write
+from export.robot import runtime
 
 
 def git_revision() -> str:
@@ -32,8 +31,9 @@ def flatten(tree, prefix: str) -> dict:
     return flat
 
 
-def export_model(path: str | Path, cfg: Config, params, norm, meta: dict, training_data: str = "") -> Path:
-    """Write params + norm + header to `path` (atomically) and return it."""
+def export_model(path: str | Path, cfg, params, norm, meta: dict, training_data: str = "") -> Path:
+    """Write params + norm + header to `path` (atomically) and return it; cfg: the run's configs.schema.Config
+    (read as dataclasses, so that export/ imports nothing above it)."""
     path = Path(path)
     tensors = {**flatten(params, "params"), **flatten(norm, "norm")}
     prep = meta.get("prep", {})

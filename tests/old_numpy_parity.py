@@ -2,7 +2,7 @@
 
     python tests/old_numpy_parity.py [--numpy 1.24.4]
 
-The robot runs export/runtime.py + export/features.py under ROS Noetic (Python 3.8, an old numpy). This
+The robot runs export/robot/runtime.py + export/robot/features.py under ROS Noetic (Python 3.8, an old numpy). This
 script installs an old numpy wheel into a temporary folder (`pip install --target`), builds a small
 context and a small context-free model and a context model with every option of
 configs.schema.ModelConfig on (heading frame, neighbours, LSTM decoder, layer norm, gate, adaptive Kalman base, smoothed inputs) here (JAX, a
@@ -148,8 +148,8 @@ def main(argv=None) -> int:
         rt_dir.mkdir()
         data_dir.mkdir()
         version = install_old_numpy(np_dir, (args.numpy,) if args.numpy else NUMPY_VERSIONS)
-        for name in ("runtime.py", "features.py"):
-            shutil.copy(ROOT / "export" / name, rt_dir / name)
+        for f in (ROOT / "export" / "robot").glob("*.py"):  # the robot's copy: the folder's files
+            shutil.copy(f, rt_dir / f.name)
         t_install = time.time() - t0
         short = build(data_dir)
         t_build = time.time() - t0 - t_install

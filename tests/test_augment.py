@@ -3,7 +3,7 @@ import jax
 import numpy as np
 
 from ctxjax.augment import rotate_reflect
-from export import features
+from export.robot import features
 
 
 def _grid():

@@ -206,7 +206,7 @@ def test_train_cli_bad_config(tmp_path, capsys, train_main, case):
 def test_config_limits_are_the_runtimes():
     from configs import schema as config_lib
     from data_prep import formats
-    from export import runtime
+    from export.robot import runtime
 
     assert (config_lib.MAX_STEPS, config_lib.MAX_RATE_HZ, config_lib.MAX_NEIGHBOURS, config_lib.MAX_LAYERS) == (
         runtime.MAX_STEPS, runtime.MAX_RATE_HZ, runtime.MAX_NEIGHBOURS, runtime.MAX_LAYERS)
@@ -220,11 +220,12 @@ def test_config_limits_are_the_runtimes():
 def tiny_model(path, spoil=None):
     """A small context model file written with numpy alone (random weights, unit statistics): what export.writer writes,
     without training; spoil(arrays) changes it first."""
-    from export import features, runtime
+    from export.robot import clustering
+    from export.robot import features, runtime
 
     header = {"magic": runtime.MAGIC, "format_version": 1, "model_kind": "context", "rate_hz": 2.5, "t_obs": 4,
               "t_pred": 3, "feature_names": list(features.FEATURE_NAMES),
-              "context_classes": list(features.CONTEXT_CLASSES), "min_obs": 2,
+              "context_classes": list(clustering.CONTEXT_CLASSES), "min_obs": 2,
               "clustering": {"eps": 1.0, "min_samples": 2, "vel_weight_s": 1.0},
               "model": {"lstm_hidden": 4, "lstm_layers": 1, "ctx_hidden": 4, "dense_hidden": [4], "residual_cv": True}}
     header["tensors"] = runtime.model_tensors(header)
@@ -247,7 +248,7 @@ def test_replay_with_a_non_finite_model(tmp_path, capsys):
     from test_replay import scenario, write_ros1
 
     from eval import replay
-    from export import online, runtime
+    from export.robot import online, runtime
 
     good, bad = tiny_model(tmp_path / "good.npz"), tiny_model(tmp_path / "nan.npz", _nan_weight)
     rec = write_ros1(tmp_path / "rec.mcap", scenario(2.5))
@@ -278,7 +279,7 @@ def test_runtime_predict_tracks_documented_limits(tmp_path):
     """Model.predict_tracks takes seconds on the model's grid: stamps in milliseconds since the start of a recording
     (small numbers, on the grid) leave no track two rows within one window, so no prediction -- documented, not
     detected here (the online predictor refuses them: test_online); unix milliseconds and beyond are refused."""
-    from export import runtime
+    from export.robot import runtime
 
     m = runtime.Model.load(tiny_model(tmp_path / "m.npz"))
     t = np.repeat(np.arange(8) / 2.5, 2)

@@ -9,7 +9,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from export import runtime
+from export.robot import runtime
 
 
 @pytest.fixture(scope="module")

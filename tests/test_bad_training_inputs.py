@@ -19,7 +19,8 @@ from configs import schema as config_lib
 from configs.schema import Config, ConfigError, DataConfig, ModelConfig, TrainConfig
 from data_prep import tensors
 from data_prep.prepare import KINDS, SPLITS
-from export import features
+from export.robot import clustering
+from export.robot import features
 
 ROOT = Path(__file__).resolve().parents[1]
 T_OBS, T_PRED, K = 4, 3, 8
@@ -47,7 +48,7 @@ def tiny_split(n: int, split: str):
         "agent_id": np.arange(n, dtype=np.int64), "t_last": np.arange(n, dtype=np.float64),
     }
     meta = {"rate_hz": 2.5, "t_obs": T_OBS, "t_pred": T_PRED, "k_neighbours": K,
-            "feature_names": list(features.FEATURE_NAMES), "context_classes": list(features.CONTEXT_CLASSES),
+            "feature_names": list(features.FEATURE_NAMES), "context_classes": list(clustering.CONTEXT_CLASSES),
             "kinds": list(KINDS), "scenes": ["s0"], "source": "tiny", "split": split}
     return arrays, meta
 
@@ -182,8 +183,9 @@ def test_train_refuses_no_validation_future_and_zero_epochs(tmp_path):
     with pytest.raises(ValueError, match=r"^validation split has 0 agent-windows and no known future position"):
         train(cfg, tr, va_empty, tmp_path / "m", progress=False)
     zero = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, epochs=0))
-    with pytest.raises(ValueError, match=r"^train.batch_size and train.epochs must be >= 1, got 16 and 0$"):
-        train(zero, tr, va, tmp_path / "m", progress=False)
+    with pytest.raises(ConfigError, match=r"^config train.epochs must be >= 1, got 0$"):  # configs.schema's rule
+        train(zero, tr, va, tmp_path / "m2", progress=False)
+    assert not (tmp_path / "m2").exists()  # refused before the work dir is made
 
 
 def test_no_finite_val_ade_is_an_error_not_untrained_weights(tmp_path):
@@ -225,14 +227,14 @@ def test_non_finite_test_predictions_export_nothing(tmp_path, monkeypatch):
 
 def test_dbscan_refuses_eps_not_positive():
     x = np.array([[0.0, 0.0], [0.5, 0.0], [5.0, 5.0]])
-    assert features.dbscan(x, 1.0, 2).tolist() == [0, 0, -1]
+    assert clustering.dbscan(x, 1.0, 2).tolist() == [0, 0, -1]
     for eps in (-1.0, 0.0, float("nan")):
         with pytest.raises(ValueError, match=r"^DBSCAN eps must be > 0, got"):
-            features.dbscan(x, eps, 2)
+            clustering.dbscan(x, eps, 2)
         with pytest.raises(ValueError, match=r"^DBSCAN eps must be > 0, got"):
             features.grid_features(np.zeros((2, 1, 2)), np.ones((2, 1), bool), 0.4, eps, 2, 1.0)
     with pytest.raises(ValueError, match=r"^DBSCAN min_samples must be >= 1, got 0$"):
-        features.dbscan(x, 1.0, 0)
+        clustering.dbscan(x, 1.0, 0)
 
 
 # ----------------------------------------------------------------------------- configs (items 4 and 11)
@@ -327,9 +329,9 @@ def test_unreadable_config(tmp_path):
 
 
 def test_every_shipped_config_and_its_json_pass_validation():
-    for path in sorted((ROOT / "configs").rglob("*.py")):
-        if path.name.startswith("_"):
-            continue
+    shipped = [p for p in sorted((ROOT / "configs").rglob("*.py")) if not p.name.startswith("_") and p.name != "schema.py"]
+    assert len(shipped) >= 25 and ROOT / "configs" / "ablation" / "no_mirror.py" in shipped
+    for path in shipped:  # every config file (configs/schema.py is the schema, not a config)
         cfg = config_lib.load(path)
         assert config_lib.from_json(config_lib.to_json(cfg)) == cfg, path
 

@@ -6,7 +6,7 @@ import pytest
 
 from configs.schema import ModelConfig
 from eval.bench import runtime as bench
-from export import runtime
+from export.robot import runtime
 
 TINY = ModelConfig(lstm_hidden=8, lstm_layers=2, ctx_hidden=4, dense_hidden=(16, 8))
 try:  # optional, not a project dependency

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from eval.bench import features as bench
-from export import features as ft
+from export.robot import clustering
+from export.robot import features as ft
 
 
 @pytest.mark.parametrize("min_samples", [2, 3])  # 3: border points exist (with 2 every clustered point is core)
@@ -24,20 +25,20 @@ def test_dunn_numpy_hand_case():
     # {(0,0),(1,0)} and {(4,0),(6,0)}: min inter-cluster distance 3, max diameter 2
     X = np.array([[0.0, 0.0], [1.0, 0.0], [4.0, 0.0], [6.0, 0.0]])
     assert bench.dunn_numpy(X, np.array([0, 0, 1, 1])) == pytest.approx(1.5, rel=1e-12)
-    assert ft.dunn(X, [0, 0, 1, 1]) == pytest.approx(1.5, rel=1e-12)
+    assert clustering.dunn(X, [0, 0, 1, 1]) == pytest.approx(1.5, rel=1e-12)
 
 
 def test_cluster_frames_do_not_depend_on_the_batch():
     points = bench.synthetic_frames(30, 9, seed=2)
-    labels, indices, scores = ft.cluster_frames(points, 1.0, 2)
+    labels, indices, scores = clustering.cluster_frames(points, 1.0, 2)
     for b in (0, 7, 29):  # alone, and in another batch
-        lab1, idx1, s1 = ft.cluster_frames(points[b:b + 1], 1.0, 2)
+        lab1, idx1, s1 = clustering.cluster_frames(points[b:b + 1], 1.0, 2)
         np.testing.assert_array_equal(lab1[0], labels[b])
         np.testing.assert_array_equal(idx1[0], indices[b])
         assert s1[0] == scores[b]
-        np.testing.assert_array_equal(ft.dbscan(points[b], 1.0, 2), labels[b])
-        np.testing.assert_array_equal(ft.frame_indices(points[b, :, :2], points[b, :, 2:], 1.0, 2, 1.0), indices[b])
-    sub = ft.cluster_frames(points[[29, 3, 11]], 1.0, 2)[1]
+        np.testing.assert_array_equal(clustering.dbscan(points[b], 1.0, 2), labels[b])
+        np.testing.assert_array_equal(clustering.frame_indices(points[b, :, :2], points[b, :, 2:], 1.0, 2, 1.0), indices[b])
+    sub = clustering.cluster_frames(points[[29, 3, 11]], 1.0, 2)[1]
     np.testing.assert_array_equal(sub, indices[[29, 3, 11]])
 
 
@@ -63,5 +64,5 @@ def test_grid_features_same_bits_per_frame_whole_scene_and_cache():
     for f in (1, 17, 39):
         p = mask[f]
         disp = np.where((p & mask[f - 1])[:, None], xy[f] - xy[f - 1], 0.0)
-        s, n = ft.frame_structure(xy[f, p], disp[p] / dt, 1.0, 2, 1.0)
+        s, n = clustering.frame_structure(xy[f, p], disp[p] / dt, 1.0, 2, 1.0)
         assert sums[f] == s and counts[f] == n

@@ -14,7 +14,7 @@ from _util import import_roots
 
 from data_prep import normalize
 from ctxjax.train import Trainer, batch_slice
-from export import runtime
+from export.robot import runtime
 from export.writer import export_model
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -142,26 +142,29 @@ def test_runtime_refuses_unusable_filter_parameters(exported, tmp_path, smoke_sp
 
 
 def test_runtime_imports_only_numpy_and_stdlib():
-    allowed = {"numpy", "json", "zipfile", "__future__", "export", "features"}
-    for name in ("runtime.py", "features.py"):
-        roots = import_roots(ROOT / "export" / name)
-        assert roots <= allowed, (name, roots - allowed)
+    robot = sorted((ROOT / "export" / "robot").glob("*.py"))
+    assert {f.name for f in robot} >= {"runtime.py", "features.py", "clustering.py", "geometry.py", "online.py"}
+    siblings = {f.stem for f in robot}
+    allowed = {"numpy", "json", "zipfile", "math", "collections", "threading", "time", "__future__", "export", *siblings}
+    for f in robot:
+        roots = import_roots(f)
+        assert roots <= allowed, (f.name, roots - allowed)
 
 
 def test_runtime_is_python38_syntax():
     # the venv's bin/ first: `.venv/bin/python -m pytest` without activating the venv has it off PATH
     vermin = shutil.which("vermin", path=str(Path(sys.executable).parent)) or shutil.which("vermin")
     assert vermin, "vermin is in the dev extra: pip install -e '.[dev]'"
-    r = subprocess.run([vermin, "-t=3.8-", "--no-tips", "--violations", "export/runtime.py", "export/features.py"],
+    r = subprocess.run([vermin, "-t=3.8-", "--no-tips", "--violations", "export/robot/"],
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
 
 
 def test_runtime_runs_as_lone_files(exported, tmp_path, smoke_splits):
-    """On the robot only runtime.py and features.py are copied; they must work without the project."""
+    """On the robot the files of export/robot/ are copied; they must work without the project."""
     _, _, _, path = exported
-    for name in ("runtime.py", "features.py"):
-        shutil.copy(ROOT / "export" / name, tmp_path / name)
+    for f in (ROOT / "export" / "robot").glob("*.py"):
+        shutil.copy(f, tmp_path / f.name)
     arrays, _ = smoke_splits["test"]
     np.savez(tmp_path / "win.npz", obs_xy=arrays["obs_xy"][:5], obs_mask=arrays["obs_mask"][:5], ctx=arrays["ctx"][:5])
     # the project's own `export` package is made unimportable, as on the robot

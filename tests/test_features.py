@@ -1,7 +1,7 @@
-"""Tests of export/features.py: the numpy re-implementations against
+"""Tests of export/robot/features.py: the numpy re-implementations against
 scikit-learn, hand-computed cases, degenerate rules and the grid features."""
 
-import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,10 +9,10 @@ from _util import import_roots
 from sklearn import metrics
 from sklearn.cluster import DBSCAN
 
-from export import features as ft
+from export.robot import clustering
+from export.robot import features as ft
 
-FEATURES_PATH = os.path.join(os.path.dirname(os.path.dirname(
-    os.path.abspath(__file__))), "export", "features.py")
+FEATURES_PATH = Path(__file__).resolve().parents[1] / "export" / "robot" / "features.py"
 
 
 # ------------------------------------------------------------- helpers
@@ -70,7 +70,7 @@ def test_dbscan_matches_sklearn_random(dim):
             X = _random_points(rng, n, dim)
             for eps in [0.05, 0.3, 0.7, 1.5]:
                 for min_samples in [1, 2, 3, 5]:
-                    ours = ft.dbscan(X, eps, min_samples)
+                    ours = clustering.dbscan(X, eps, min_samples)
                     ref = _sk_labels(X, eps, min_samples)
                     assert ours.dtype == np.int64
                     np.testing.assert_array_equal(ours, ref)
@@ -89,7 +89,7 @@ def test_dbscan_shared_border_point():
     for order in (a + border + b, b + border + a, border + a + b,
                   border + b + a, a + b + border):
         X = np.array(order)
-        ours = ft.dbscan(X, 0.85, 4)
+        ours = clustering.dbscan(X, 0.85, 4)
         np.testing.assert_array_equal(ours, _sk_labels(X, 0.85, 4))
         i_border = order.index(border[0])
         assert ours[i_border] == 0          # the lowest-numbered cluster
@@ -106,31 +106,31 @@ def test_dbscan_shared_border_random():
                            + [rng.uniform(0.0, 3.0, size=(6, 2))])
         rng.shuffle(X)
         for eps, ms in [(0.5, 4), (0.8, 5), (0.4, 3)]:
-            np.testing.assert_array_equal(ft.dbscan(X, eps, ms),
+            np.testing.assert_array_equal(clustering.dbscan(X, eps, ms),
                                           _sk_labels(X, eps, ms))
 
 
 def test_dbscan_duplicates_and_lattice():
     X = np.array([[0.0, 0.0]] * 3 + [[5.0, 5.0]] * 2 + [[1.0, 0.0]])
     for eps, ms in [(0.5, 2), (0.5, 3), (1.0, 3), (1.0, 4), (1e-9, 2), (1e-9, 3)]:
-        np.testing.assert_array_equal(ft.dbscan(X, eps, ms),
+        np.testing.assert_array_equal(clustering.dbscan(X, eps, ms),
                                       _sk_labels(X, eps, ms))
     # integer lattice: many distances exactly equal to eps = 1
     g = np.array([[i, j] for i in range(4) for j in range(3)], float)
     for ms in [1, 2, 3, 4, 5, 6]:
-        np.testing.assert_array_equal(ft.dbscan(g, 1.0, ms),
+        np.testing.assert_array_equal(clustering.dbscan(g, 1.0, ms),
                                       _sk_labels(g, 1.0, ms))
-    np.testing.assert_array_equal(ft.dbscan(g, 1.0, 5)[[0, 5]], [-1, 0])
+    np.testing.assert_array_equal(clustering.dbscan(g, 1.0, 5)[[0, 5]], [-1, 0])
 
 
 def test_dbscan_small_and_empty():
-    out = ft.dbscan(np.zeros((0, 2)), 0.5, 2)
+    out = clustering.dbscan(np.zeros((0, 2)), 0.5, 2)
     assert out.shape == (0,) and out.dtype == np.int64
-    np.testing.assert_array_equal(ft.dbscan([[1.0, 2.0]], 0.5, 1), [0])
-    np.testing.assert_array_equal(ft.dbscan([[1.0, 2.0]], 0.5, 2), [-1])
+    np.testing.assert_array_equal(clustering.dbscan([[1.0, 2.0]], 0.5, 1), [0])
+    np.testing.assert_array_equal(clustering.dbscan([[1.0, 2.0]], 0.5, 2), [-1])
     far = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]])
-    np.testing.assert_array_equal(ft.dbscan(far, 1.0, 2), [-1, -1, -1])
-    np.testing.assert_array_equal(ft.dbscan(far, 1.0, 1), [0, 1, 2])
+    np.testing.assert_array_equal(clustering.dbscan(far, 1.0, 2), [-1, -1, -1])
+    np.testing.assert_array_equal(clustering.dbscan(far, 1.0, 1), [0, 1, 2])
 
 
 # ------------------------------------------------ indices vs scikit-learn
@@ -149,7 +149,7 @@ def test_indices_match_sklearn_random():
         Xk, lk = X[keep], labels[keep]
         if not 1 < len(np.unique(lk)) < len(lk):
             continue
-        np.testing.assert_allclose(ft.silhouette(X, labels),
+        np.testing.assert_allclose(clustering.silhouette(X, labels),
                                    metrics.silhouette_score(Xk, lk),
                                    rtol=1e-10, atol=1e-12)
         # sklearn measures point-to-centroid distances as
@@ -157,14 +157,14 @@ def test_indices_match_sklearn_random():
         # this is sqrt(rounding) ~ 1e-7 instead of 0, so DB agrees only to
         # ~1e-7 there; ours uses the exact 0 (see the module docstring).
         singleton = np.any(np.unique(lk, return_counts=True)[1] == 1)
-        np.testing.assert_allclose(ft.davies_bouldin(X, labels),
+        np.testing.assert_allclose(clustering.davies_bouldin(X, labels),
                                    metrics.davies_bouldin_score(Xk, lk),
                                    rtol=1e-10, atol=1e-6 if singleton else 0)
         n_singleton += int(singleton)
-        np.testing.assert_allclose(ft.calinski_harabasz(X, labels),
+        np.testing.assert_allclose(clustering.calinski_harabasz(X, labels),
                                    metrics.calinski_harabasz_score(Xk, lk),
                                    rtol=1e-10)
-        samples = ft.silhouette_samples(X, labels)
+        samples = clustering.silhouette_samples(X, labels)
         assert samples.shape == (n,)
         np.testing.assert_array_equal(samples[~keep], 0.0)
         np.testing.assert_allclose(samples[keep],
@@ -180,16 +180,16 @@ def test_indices_singleton_cluster_matches_sklearn():
     X = np.array([[0.0, 0.0], [0.5, 0.0], [0.0, 0.4], [6.0, 6.0],
                   [3.0, -2.0], [3.2, -2.1]])
     labels = np.array([0, 0, 0, 1, 2, 2])
-    samples = ft.silhouette_samples(X, labels)
+    samples = clustering.silhouette_samples(X, labels)
     assert samples[3] == 0.0
     np.testing.assert_allclose(samples, metrics.silhouette_samples(X, labels),
                                rtol=1e-10)
-    np.testing.assert_allclose(ft.silhouette(X, labels),
+    np.testing.assert_allclose(clustering.silhouette(X, labels),
                                metrics.silhouette_score(X, labels), rtol=1e-10)
     # DB: sklearn's singleton scatter is 0 only up to its sqrt(rounding)
     # ~ 1e-7 (see test_indices_match_sklearn_random); ours is exactly 0,
     # checked below against the definition with exact distances
-    np.testing.assert_allclose(ft.davies_bouldin(X, labels),
+    np.testing.assert_allclose(clustering.davies_bouldin(X, labels),
                                metrics.davies_bouldin_score(X, labels),
                                rtol=1e-10, atol=1e-6)
     cents = np.array([X[:3].mean(0), X[3], X[4:].mean(0)])
@@ -197,9 +197,9 @@ def test_indices_singleton_cluster_matches_sklearn():
                   np.linalg.norm(X[4:] - cents[2], axis=1).mean()])
     R = [max((S[i] + S[j]) / np.linalg.norm(cents[i] - cents[j])
              for j in range(3) if j != i) for i in range(3)]
-    assert ft.davies_bouldin(X, labels) == pytest.approx(np.mean(R),
+    assert clustering.davies_bouldin(X, labels) == pytest.approx(np.mean(R),
                                                          rel=1e-12)
-    np.testing.assert_allclose(ft.calinski_harabasz(X, labels),
+    np.testing.assert_allclose(clustering.calinski_harabasz(X, labels),
                                metrics.calinski_harabasz_score(X, labels),
                                rtol=1e-10)
 
@@ -211,11 +211,11 @@ def test_frame_indices_match_sklearn_pipeline():
         xy = _random_points(rng, n, 2)
         vel = rng.randn(n, 2)
         for w in [0.0, 0.5]:
-            P = ft.clustering_points(xy, vel, w)
+            P = clustering.clustering_points(xy, vel, w)
             lab = _sk_labels(P, 0.6, 3)
             keep = lab >= 0
             k = len(np.unique(lab[keep]))
-            got = ft.frame_indices(xy, vel, 0.6, 3, w)
+            got = clustering.frame_indices(xy, vel, 0.6, 3, w)
             assert got.dtype == np.float64 and got.shape == (5,)
             assert got[0] == k
             if 1 < k < keep.sum():
@@ -226,7 +226,7 @@ def test_frame_indices_match_sklearn_pipeline():
                      metrics.davies_bouldin_score(Pk, lk),
                      metrics.calinski_harabasz_score(Pk, lk)],
                     rtol=1e-10, atol=1e-12)
-                assert 0.0 <= got[4] <= ft.DUNN_MAX
+                assert 0.0 <= got[4] <= clustering.DUNN_MAX
             else:
                 np.testing.assert_array_equal(got[1:], 0.0)
 
@@ -238,36 +238,36 @@ def test_dunn_hand_cases():
     # {(0,0),(1,0)} and {(4,0),(6,0)}: min inter-cluster distance = 4 - 1
     # = 3, diameters 1 and 2, max diameter = 2 -> 3 / 2 = 1.5
     X = np.array([[0.0, 0.0], [1.0, 0.0], [4.0, 0.0], [6.0, 0.0]])
-    assert ft.dunn(X, [0, 0, 1, 1]) == pytest.approx(1.5, rel=1e-12)
+    assert clustering.dunn(X, [0, 0, 1, 1]) == pytest.approx(1.5, rel=1e-12)
     # same with a noise point at (2,0) (excluded): still 1.5
     Xn = np.vstack([X, [[2.0, 0.0]]])
-    assert ft.dunn(Xn, [0, 0, 1, 1, -1]) == pytest.approx(1.5, rel=1e-12)
+    assert clustering.dunn(Xn, [0, 0, 1, 1, -1]) == pytest.approx(1.5, rel=1e-12)
     # {(0,0),(0,3)}, {(4,0)}, {(4,2),(4,2.5)}: inter distances: (4,0)-(4,2)
     # = 2, (0,0)-(4,0) = 4, (0,3)-(4,2) = sqrt(17), ... min = 2; diameters
     # 3, 0, 0.5 -> max 3 -> 2 / 3
     X3 = np.array([[0.0, 0.0], [0.0, 3.0], [4.0, 0.0], [4.0, 2.0],
                    [4.0, 2.5]])
-    assert ft.dunn(X3, [5, 5, 1, 7, 7]) == pytest.approx(2.0 / 3.0,
+    assert clustering.dunn(X3, [5, 5, 1, 7, 7]) == pytest.approx(2.0 / 3.0,
                                                          rel=1e-12)
     # clusters {(0,0),(0,1)} and {(0,1.5),(0,4)}: min inter = 0.5,
     # diameters 1 and 2.5 -> 0.5 / 2.5 = 0.2
     X4 = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, 1.5], [0.0, 4.0]])
-    assert ft.dunn(X4, [0, 0, 1, 1]) == pytest.approx(0.2, rel=1e-12)
+    assert clustering.dunn(X4, [0, 0, 1, 1]) == pytest.approx(0.2, rel=1e-12)
 
 
 def test_dunn_zero_diameter_and_clip():
     # every cluster is one duplicated point: max diameter 0 -> DUNN_MAX
     X = np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [1.0, 0.0]])
-    assert ft.dunn(X, [0, 0, 1, 1]) == ft.DUNN_MAX
+    assert clustering.dunn(X, [0, 0, 1, 1]) == clustering.DUNN_MAX
     # 1000 / 0.001 = 1e6 -> clipped to DUNN_MAX
     Y = np.array([[0.0, 0.0], [0.001, 0.0], [1000.0, 0.0], [1000.001, 0.0]])
-    assert ft.dunn(Y, [0, 0, 1, 1]) == ft.DUNN_MAX
+    assert clustering.dunn(Y, [0, 0, 1, 1]) == clustering.DUNN_MAX
 
 
 # ------------------------------------------------------------ degenerate
 
-INDEX_FUNCS = (ft.silhouette, ft.davies_bouldin, ft.calinski_harabasz,
-               ft.dunn)
+INDEX_FUNCS = (clustering.silhouette, clustering.davies_bouldin, clustering.calinski_harabasz,
+               clustering.dunn)
 
 
 @pytest.mark.parametrize("X,labels", [
@@ -288,33 +288,33 @@ def test_degenerate_indices_are_zero(X, labels):
     for f in INDEX_FUNCS:
         v = f(X, labels)
         assert isinstance(v, float) and v == 0.0
-    s = ft.silhouette_samples(X, labels)
+    s = clustering.silhouette_samples(X, labels)
     assert s.shape == (len(labels),)
     np.testing.assert_array_equal(s, 0.0)
 
 
 def test_degenerate_frame_level():
     np.testing.assert_array_equal(
-        ft.frame_indices(np.zeros((0, 2)), np.zeros((0, 2)), 1.0, 2, 1.0),
+        clustering.frame_indices(np.zeros((0, 2)), np.zeros((0, 2)), 1.0, 2, 1.0),
         np.zeros(5))
-    assert ft.frame_structure(np.zeros((0, 2)), np.zeros((0, 2)),
+    assert clustering.frame_structure(np.zeros((0, 2)), np.zeros((0, 2)),
                               1.0, 2, 1.0) == (0.0, 0)
     one = np.array([[3.0, 4.0]])
     v = np.array([[1.0, 0.0]])
     # one person, min_samples 2: noise -> -1; min_samples 1: one cluster
-    np.testing.assert_array_equal(ft.frame_indices(one, v, 1.0, 2, 1.0),
+    np.testing.assert_array_equal(clustering.frame_indices(one, v, 1.0, 2, 1.0),
                                   np.zeros(5))
-    np.testing.assert_array_equal(ft.frame_indices(one, v, 1.0, 1, 1.0),
+    np.testing.assert_array_equal(clustering.frame_indices(one, v, 1.0, 1, 1.0),
                                   [1.0, 0.0, 0.0, 0.0, 0.0])
-    assert ft.frame_structure(one, v, 1.0, 2, 1.0) == (-1.0, 1)
-    assert ft.frame_structure(one, v, 1.0, 1, 1.0) == (1.0, 1)
+    assert clustering.frame_structure(one, v, 1.0, 2, 1.0) == (-1.0, 1)
+    assert clustering.frame_structure(one, v, 1.0, 1, 1.0) == (1.0, 1)
     # min_samples 1, everyone alone: 3 singleton clusters, n == k -> the
     # silhouette samples are all 0 -> score 0
     far = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]])
     np.testing.assert_array_equal(
-        ft.frame_indices(far, np.zeros((3, 2)), 1.0, 1, 0.0),
+        clustering.frame_indices(far, np.zeros((3, 2)), 1.0, 1, 0.0),
         [3.0, 0.0, 0.0, 0.0, 0.0])
-    assert ft.frame_structure(far, np.zeros((3, 2)), 1.0, 1, 0.0) == (0.0, 3)
+    assert clustering.frame_structure(far, np.zeros((3, 2)), 1.0, 1, 0.0) == (0.0, 3)
 
 
 def test_duplicated_points_two_clusters():
@@ -323,9 +323,9 @@ def test_duplicated_points_two_clusters():
     # (within dispersion exactly 0); Dunn: max diameter 0 -> DUNN_MAX
     X = np.array([[0.0, 0.0]] * 3 + [[5.0, 5.0]] * 3)
     lab = np.array([0, 0, 0, 1, 1, 1])
-    np.testing.assert_array_equal(ft.dbscan(X, 0.5, 2), lab)
-    got = ft.frame_indices(X, None, 0.5, 2, 0.0)
-    np.testing.assert_array_equal(got, [2.0, 1.0, 0.0, 1.0, ft.DUNN_MAX])
+    np.testing.assert_array_equal(clustering.dbscan(X, 0.5, 2), lab)
+    got = clustering.frame_indices(X, None, 0.5, 2, 0.0)
+    np.testing.assert_array_equal(got, [2.0, 1.0, 0.0, 1.0, clustering.DUNN_MAX])
     assert metrics.silhouette_score(X, lab) == 1.0
     assert metrics.davies_bouldin_score(X, lab) == 0.0
     assert metrics.calinski_harabasz_score(X, lab) == 1.0
@@ -334,9 +334,9 @@ def test_duplicated_points_two_clusters():
     # be finite
     Y = np.array([[0.1, 0.7]] * 3 + [[5.3, 5.1]] * 3 + [[5.3, 5.2]])
     laby = np.array([0, 0, 0, 1, 1, 1, 1])
-    for f, ref in [(ft.calinski_harabasz, metrics.calinski_harabasz_score),
-                   (ft.davies_bouldin, metrics.davies_bouldin_score),
-                   (ft.silhouette, metrics.silhouette_score)]:
+    for f, ref in [(clustering.calinski_harabasz, metrics.calinski_harabasz_score),
+                   (clustering.davies_bouldin, metrics.davies_bouldin_score),
+                   (clustering.silhouette, metrics.silhouette_score)]:
         v = f(Y, laby)
         assert np.isfinite(v)
         np.testing.assert_allclose(v, ref(Y, laby), rtol=1e-10)
@@ -348,12 +348,12 @@ def test_davies_bouldin_zero_centroid_distance_matches_sklearn():
     X = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0],
                   [8.0, 8.0], [8.0, 9.0]])
     lab = np.array([0, 0, 1, 1, 2, 2])
-    v = ft.davies_bouldin(X, lab)
+    v = clustering.davies_bouldin(X, lab)
     assert np.isfinite(v)
     np.testing.assert_allclose(v, metrics.davies_bouldin_score(X, lab),
                                rtol=1e-10)
     # only two clusters, same centroid: every centroid distance is 0 -> 0.0
-    assert ft.davies_bouldin(X[:4], lab[:4]) == 0.0
+    assert clustering.davies_bouldin(X[:4], lab[:4]) == 0.0
     assert metrics.davies_bouldin_score(X[:4], lab[:4]) == 0.0
 
 
@@ -363,30 +363,30 @@ def test_davies_bouldin_zero_centroid_distance_matches_sklearn():
 def test_clustering_points():
     xy = np.array([[1.0, 2.0], [3.0, 4.0]])
     vel = np.array([[0.5, -1.0], [2.0, 0.0]])
-    np.testing.assert_array_equal(ft.clustering_points(xy, vel, 2.0),
+    np.testing.assert_array_equal(clustering.clustering_points(xy, vel, 2.0),
                                   [[1.0, 2.0, 1.0, -2.0], [3.0, 4.0, 4.0, 0.0]])
-    np.testing.assert_array_equal(ft.clustering_points(xy, vel, 0.0), xy)
-    assert ft.clustering_points(xy, vel, 0.0).shape == (2, 2)
+    np.testing.assert_array_equal(clustering.clustering_points(xy, vel, 0.0), xy)
+    assert clustering.clustering_points(xy, vel, 0.0).shape == (2, 2)
 
 
 def test_context_class_thresholds():
-    assert ft.context_class(-0.5) == 1
-    assert ft.context_class(0.5) == 1
-    assert ft.context_class(0.0) == 1
-    assert ft.context_class(-0.5000001) == 0
-    assert ft.context_class(0.5000001) == 2
-    assert ft.context_class(-1.0) == 0 and ft.context_class(1.0) == 2
-    assert isinstance(ft.context_class(0.9), int)
-    out = ft.context_class(np.array([-1.0, -0.5, 0.0, 0.5, 0.51]))
+    assert clustering.context_class(-0.5) == 1
+    assert clustering.context_class(0.5) == 1
+    assert clustering.context_class(0.0) == 1
+    assert clustering.context_class(-0.5000001) == 0
+    assert clustering.context_class(0.5000001) == 2
+    assert clustering.context_class(-1.0) == 0 and clustering.context_class(1.0) == 2
+    assert isinstance(clustering.context_class(0.9), int)
+    out = clustering.context_class(np.array([-1.0, -0.5, 0.0, 0.5, 0.51]))
     assert out.dtype == np.int64
     np.testing.assert_array_equal(out, [0, 1, 1, 1, 2])
-    assert ft.CONTEXT_CLASSES[ft.context_class(-0.9)] == "chaotic"
+    assert clustering.CONTEXT_CLASSES[clustering.context_class(-0.9)] == "chaotic"
 
 
 def test_frame_structure_two_tight_pairs_structured():
     xy = np.array([[0.0, 0.0], [0.1, 0.0], [10.0, 0.0], [10.1, 0.0]])
     vel = np.tile([[1.0, 0.0]], (4, 1))
-    s, n = ft.frame_structure(xy, vel, 0.5, 2, 1.0)
+    s, n = clustering.frame_structure(xy, vel, 0.5, 2, 1.0)
     assert n == 4
     # velocities equal -> distances are the position distances:
     # (0,0): a = 0.1, b = (10 + 10.1)/2 = 10.05 -> (10.05-0.1)/10.05
@@ -394,29 +394,29 @@ def test_frame_structure_two_tight_pairs_structured():
     # the second pair mirrors the first
     expect = 2 * (9.95 / 10.05 + 9.85 / 9.95)
     assert s == pytest.approx(expect, rel=1e-12)
-    assert ft.context_class(s / n) == 2
+    assert clustering.context_class(s / n) == 2
     # opposite velocities inside each pair split nothing (weight 0) ...
     vel2 = np.array([[1.0, 0.0], [-1.0, 0.0], [1.0, 0.0], [-1.0, 0.0]])
-    assert ft.frame_structure(xy, vel2, 0.5, 2, 0.0)[0] == \
+    assert clustering.frame_structure(xy, vel2, 0.5, 2, 0.0)[0] == \
         pytest.approx(expect, rel=1e-12)
     # ... but with weight 1 s they are 2 m apart in velocity: all noise
-    assert ft.frame_structure(xy, vel2, 0.5, 2, 1.0) == (-4.0, 4)
+    assert clustering.frame_structure(xy, vel2, 0.5, 2, 1.0) == (-4.0, 4)
 
 
 def test_frame_structure_far_apart_chaotic_and_single_cluster():
     xy = np.array([[0.0, 0.0], [5.0, 0.0], [0.0, 5.0], [5.0, 5.0]])
     vel = np.zeros((4, 2))
-    s, n = ft.frame_structure(xy, vel, 1.0, 2, 1.0)
+    s, n = clustering.frame_structure(xy, vel, 1.0, 2, 1.0)
     assert (s, n) == (-4.0, 4)
-    assert ft.context_class(s / n) == 0
+    assert clustering.context_class(s / n) == 0
     # one group of 3 plus one loner: (3 * 1 + (-1)) / 4 = 0.5 -> mixed
     xy2 = np.array([[0.0, 0.0], [0.2, 0.0], [0.0, 0.2], [9.0, 9.0]])
-    s2, n2 = ft.frame_structure(xy2, np.zeros((4, 2)), 0.5, 2, 1.0)
+    s2, n2 = clustering.frame_structure(xy2, np.zeros((4, 2)), 0.5, 2, 1.0)
     assert (s2, n2) == (2.0, 4)
-    assert ft.context_class(s2 / n2) == 1
+    assert clustering.context_class(s2 / n2) == 1
     # everyone in one cluster -> +1 each -> structured
-    s3, n3 = ft.frame_structure(xy2[:3], np.zeros((3, 2)), 0.5, 2, 1.0)
-    assert (s3, n3) == (3.0, 3) and ft.context_class(s3 / n3) == 2
+    s3, n3 = clustering.frame_structure(xy2[:3], np.zeros((3, 2)), 0.5, 2, 1.0)
+    assert (s3, n3) == (3.0, 3) and clustering.context_class(s3 / n3) == 2
 
 
 # --------------------------------------------------------- grid features
@@ -472,7 +472,7 @@ def test_grid_features_frame_columns_equal_frame_indices():
         disp = np.zeros((A, 2))
         if f > 0:
             disp[prev] = xy[f, prev] - xy[f - 1, prev]
-        idx = ft.frame_indices(xy[f, p], disp[p] / dt, 0.5, 2, 0.5)
+        idx = clustering.frame_indices(xy[f, p], disp[p] / dt, 0.5, 2, 0.5)
         n_ch_frames += idx[3] > 0
         idx[3] = np.log1p(idx[3])  # the feature column is log1p(CH)
         np.testing.assert_allclose(out[f, p, 5:],
@@ -546,14 +546,14 @@ def test_structure_scores_and_window_score():
         if f > 0:
             both = p & mask[f - 1]
             disp[both] = xy[f, both] - xy[f - 1, both]
-        s, n = ft.frame_structure(xy[f, p], disp[p] / dt, 0.6, 2, 0.5)
+        s, n = clustering.frame_structure(xy[f, p], disp[p] / dt, 0.6, 2, 0.5)
         assert sums[f] == pytest.approx(s, abs=1e-12) and counts[f] == n
     w = ft.window_structure_score(xy, mask, dt, 0.6, 2, 0.5)
     assert w == pytest.approx(sums.sum() / counts.sum(), abs=1e-12)
     assert -1.0 <= w <= 1.0
     # a block restarts the velocities: frame 3 as the block's first frame
     blk = ft.structure_scores(xy[3:], mask[3:], dt, 0.6, 2, 0.5)
-    s3, n3 = ft.frame_structure(xy[3, mask[3]], np.zeros((mask[3].sum(), 2)),
+    s3, n3 = clustering.frame_structure(xy[3, mask[3]], np.zeros((mask[3].sum(), 2)),
                                 0.6, 2, 0.5)
     assert blk[0][0] == pytest.approx(s3, abs=1e-12) and blk[1][0] == n3
     # nobody at all -> 0.0
@@ -576,8 +576,9 @@ def test_window_structure_score_hand():
 
 
 def test_module_imports_only_numpy_and_stdlib():
-    roots = import_roots(FEATURES_PATH)
-    assert roots <= {"numpy", "math", "__future__"}, roots
+    roots = import_roots(FEATURES_PATH)  # numpy, and its siblings in export/robot/ (as a package or as lone files)
+    assert roots <= {"numpy", "math", "__future__", "export", "clustering", "geometry"}, roots
+    assert import_roots(FEATURES_PATH.parent / "clustering.py") <= {"numpy", "math", "__future__"}
     assert ft.FEATURE_NAMES[5:] == ("n_clusters", "silhouette",
                                     "davies_bouldin", "log1p_calinski_harabasz",
                                     "dunn")

@@ -19,7 +19,7 @@ from data_prep import prepare as prep
 from data_prep.resample import resample
 from data_prep.shards import ShardedSplit
 from data_prep.tracks import read_tracks_csv, write_tracks_csv
-from export import runtime
+from export.robot import runtime
 
 NOISE = NoiseConfig(copies=2, white_sigma_m=0.25, ar_sigma_m=0.15, ar_tau_s=1.0, p_missing=0.5, short_history=0.35,
                     clean_short_history=0.35)

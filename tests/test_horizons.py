@@ -1,4 +1,4 @@
-"""eval.horizons: the autoregressive rollout (against single calls and an independent recomputation from raw
+"""eval.horizons: the autoregressive rollout of eval.rollout (against single calls and an independent recomputation from raw
 tracks), the horizon scoring, and the command on a tiny work dir (smoke models)."""
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import pytest
 
 from configs.schema import to_json
 from data_prep.prepare import prepare
-from eval import horizons, metrics
-from export import runtime
+from eval import horizons, metrics, names, rollout
+from export.robot import runtime
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -77,9 +77,9 @@ def test_rollout_of_t_pred_steps_is_one_call(models, smoke_splits, kind):
     model = models[kind]
     arrays, _ = smoke_splits["test"]
     want, _ = model.predict_windows(arrays)
-    got = horizons.rollout(model, arrays, model.t_pred)
+    got = rollout.rollout(model, arrays, model.t_pred)
     np.testing.assert_array_equal(got, want)
-    np.testing.assert_array_equal(horizons.rollout(model, arrays, 2)[:, :2], want[:, :2])
+    np.testing.assert_array_equal(rollout.rollout(model, arrays, 2)[:, :2], want[:, :2])
 
 
 @pytest.mark.parametrize("kind", ["context", "free", "neighbours+heading"])
@@ -90,11 +90,11 @@ def test_second_stage_equals_the_runtime_on_raw_tracks(models, exact_tracks, lon
     tracks, _ = exact_tracks
     arrays, meta = long_test
     p = model.t_pred
-    pred = horizons.rollout(model, arrays, 2 * p)
+    pred = rollout.rollout(model, arrays, 2 * p)
     first, _ = model.predict_windows(arrays)
     np.testing.assert_array_equal(pred[:, :p], first)
 
-    group_N, _, size_G = horizons.group_slots(arrays["scene"], arrays["t_last"], arrays["agent_id"], model.rate_hz)
+    group_N, _, size_G = rollout.group_slots(arrays["scene"], arrays["t_last"], arrays["agent_id"], model.rate_hz)
     rows = np.flatnonzero(group_N == np.argmax(size_G))
     assert rows.size >= 3
     scene = meta["scenes"][arrays["scene"][rows[0]]]
@@ -155,7 +155,7 @@ def test_command_writes_tables_and_figure(workdir, hz_cfg, models, tmp_path):
 
     csv = pd.read_csv(out / "horizons.csv")
     measured = csv[csv["kind"] == "measured"]
-    assert sorted(set(measured["model"])) == sorted(horizons.MODELS)
+    assert sorted(set(measured["model"])) == sorted(names.HORIZON_MODELS)
     assert sorted(set(measured["steps"].astype(int))) == [3, 6, 9]
     assert len(measured) == 9 and (csv["kind"] == "cited").sum() == len(horizons.THESIS_CITED)
     assert (measured["windows"] > 0).all() and measured["ADE"].notna().all()
@@ -168,11 +168,11 @@ def test_command_writes_tables_and_figure(workdir, hz_cfg, models, tmp_path):
     known = arrays["fut_mask"][:, :3].all(axis=1)
     pred, _ = models["context"].predict_windows(arrays)
     s, c = metrics.ade(pred[known], arrays["fut_xy"][known, :3], arrays["fut_mask"][known, :3])
-    row = measured[(measured["model"] == horizons.CTX) & (measured["steps"] == 3)].iloc[0]
+    row = measured[(measured["model"] == names.CTX) & (measured["steps"] == 3)].iloc[0]
     assert int(row["windows"]) == int(known.sum())
     assert row["ADE"] == pytest.approx(s / c, rel=1e-9)
     # windows thin out with the horizon
-    counts = measured[measured["model"] == horizons.CV].sort_values("steps")["windows"].to_numpy()
+    counts = measured[measured["model"] == names.CV].sort_values("steps")["windows"].to_numpy()
     assert (np.diff(counts) <= 0).all()
 
 
@@ -180,7 +180,7 @@ def test_na_cells_for_horizons_without_windows(smoke_cfg):
     cfg = dataclasses.replace(smoke_cfg, data=dataclasses.replace(smoke_cfg.data, source="magni",
                                                                    options={"ids": "tracklet"}))
     scores = {"windows": np.array([5, 5, 0, 0]), "full_history": np.array([2, 2, 0, 0]),
-              **{m: (np.array([0.1, 0.2, np.nan, np.nan]), np.array([0.1, 0.3, np.nan, np.nan])) for m in horizons.MODELS}}
+              **{m: (np.array([0.1, 0.2, np.nan, np.nan]), np.array([0.1, 0.3, np.nan, np.nan])) for m in names.HORIZON_MODELS}}
     res = horizons.Result("magni", Path("runs/magni"), cfg, 2.5, 2, [0.8, 1.6], [2, 4], scores, 5)
     table = horizons.result_table(res)
     assert "| constant velocity | 0.200 / 0.300 | n/a (tracklets are 8 s) |" in table

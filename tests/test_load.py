@@ -7,9 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from configs.schema import DataConfig
+from configs.schema import ConfigError, DataConfig
 from data_prep import tensors
 from data_prep.load import prepare_raw
+from data_prep.tracks import TrackFileError
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("CTXJAX_SHARED_DATA", ROOT.parent / "shared" / "data"))
@@ -80,5 +81,8 @@ def test_eth_fold_with_standard_test_windows():
 
 def test_standard_windows_need_the_leave_one_out_root(tmp_path):
     src = _thor_file(tmp_path / "run.csv")
-    with pytest.raises(ValueError, match="test_windows='standard' needs source='eth_ucy'"):
+    with pytest.raises(ConfigError, match=r"^config data.test_windows must be 'train' unless data.source is 'eth_ucy' "
+                                          r"with an options fold \(the leave-one-out layout\), got 'standard'$"):
         prepare_raw(DataConfig(source="thor", path=str(src), test_windows="standard"))
+    with pytest.raises(TrackFileError, match=r"run.csv: not a folder; data.test_windows 'standard' reads the ETH/UCY"):
+        prepare_raw(DataConfig(source="eth_ucy", path=str(src), options={"fold": "eth"}, test_windows="standard"))

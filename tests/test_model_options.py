@@ -11,7 +11,7 @@ from ctxjax import loss as loss_lib
 from data_prep import normalize
 from ctxjax.model import init_params, member_keys
 from ctxjax.train import Trainer, batch_slice
-from export import runtime
+from export.robot import geometry, runtime
 from export.writer import export_model
 
 TOL = 1e-5
@@ -132,7 +132,7 @@ def test_heading_frame_makes_the_model_rotation_equivariant(smoke_cfg, smoke_spl
     theta = 0.9
     rot = dict(sub, obs_xy=_rotate(sub["obs_xy"], theta), fut_xy=_rotate(sub["fut_xy"], theta))
     ctx = sub["ctx"].copy()
-    for i, j in runtime.VECTOR_COLUMNS:
+    for i, j in geometry.VECTOR_COLUMNS:
         ctx[..., [i, j]] = _rotate(ctx[..., [i, j]], theta)
     rot["ctx"] = ctx
     rot["nbr"] = np.concatenate([_rotate(sub["nbr"][..., 0:2], theta), _rotate(sub["nbr"][..., 2:4], theta)], -1)
@@ -152,7 +152,7 @@ def _mirror(w):
     out = dict(w, obs_xy=w["obs_xy"] * np.float32([1, -1]), fut_xy=w["fut_xy"] * np.float32([1, -1]),
                nbr=w["nbr"] * np.float32([1, -1, 1, -1]))
     ctx = w["ctx"].copy()
-    for _, j in runtime.VECTOR_COLUMNS:
+    for _, j in geometry.VECTOR_COLUMNS:
         ctx[..., j] *= -1
     out["ctx"] = ctx
     return out

@@ -1,4 +1,4 @@
-"""Perception noise (data_prep/noise.py), the constant-velocity Kalman filter (export.runtime.cv_kalman) as
+"""Perception noise (data_prep/noise.py), the constant-velocity Kalman filter (export.robot.runtime.cv_kalman) as
 baseline and model front end, noise augmentation in preparation, and eval.robustness."""
 import os
 from pathlib import Path
@@ -9,11 +9,11 @@ import pandas as pd
 import pytest
 
 from data_prep import normalize
-from configs.schema import NoiseConfig
+from configs.schema import ConfigError, NoiseConfig, validate_section
 from data_prep import noise
 from data_prep import prepare as prep
 from eval import baselines
-from export import runtime
+from export.robot import runtime
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("CTXJAX_SHARED_DATA", ROOT.parent / "shared" / "data"))
@@ -225,8 +225,8 @@ def test_bad_levels_are_refused():
                 noise.Level(ar_sigma_m=0.1, ar_tau_s=0.0)):
         with pytest.raises(ValueError, match="noise: "):
             noise.check_level(bad, 8)
-    with pytest.raises(ValueError, match="copies"):
-        noise.check_config(NoiseConfig(copies=-1), 8)
+    with pytest.raises(ConfigError, match=r"^config noise.copies must be >= 0, got -1$"):  # the config's rules: schema
+        validate_section(NoiseConfig(copies=-1))
 
 
 def _scene(smoke_tracks, smoke_cfg):
@@ -288,8 +288,8 @@ def test_clean_short_histories_cut_the_clean_copy_only(smoke_tracks, smoke_cfg, 
     for k, v in aug["test"][0].items():
         np.testing.assert_array_equal(v, smoke_splits["test"][0][k])
     assert noise.clean_copy(NoiseConfig(copies=1), 0) is None
-    with pytest.raises(ValueError, match="clean_short_history"):
-        noise.check_config(NoiseConfig(copies=1, clean_short_history=1.5), 8)
+    with pytest.raises(ConfigError, match=r"^config noise.clean_short_history must be in \[0.0, 1.0\], got 1.5$"):
+        validate_section(NoiseConfig(copies=1, clean_short_history=1.5))
 
 
 def test_kalman_model_fits_its_filter_on_the_training_split(smoke_splits):

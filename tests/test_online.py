@@ -1,4 +1,4 @@
-"""export/online.py: the streaming predictor against the offline runtime, and its bookkeeping rules."""
+"""export/robot/online.py: the streaming predictor against the offline runtime, and its bookkeeping rules."""
 import re
 import shutil
 import subprocess
@@ -11,7 +11,7 @@ from _util import import_roots
 
 from data_prep import normalize
 from ctxjax.train import Trainer
-from export import online, runtime
+from export.robot import online, runtime
 from export.writer import export_model
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -430,11 +430,11 @@ def test_state_stays_bounded_over_a_long_run(context_model):
 
 
 def test_load_and_lone_files(exported, tmp_path):
-    """Predictor.load; on the robot online.py runs next to runtime.py and features.py without the project."""
+    """Predictor.load; on the robot online.py runs next to the other files of export/robot/ without the project."""
     pred = online.Predictor.load(exported, max_gap_s=0.8)
     assert pred.max_gap_s == 0.8 and isinstance(pred.model, runtime.Model)
-    for name in ("online.py", "runtime.py", "features.py"):
-        shutil.copy(ROOT / "export" / name, tmp_path / name)
+    for f in (ROOT / "export" / "robot").glob("*.py"):  # the robot's copy: the folder's files
+        shutil.copy(f, tmp_path / f.name)
     code = ("import sys; sys.path.insert(0, ''); sys.modules['export'] = None; import numpy as np, online; "
             "assert online.runtime.__name__ == 'runtime'; p = online.Predictor.load(%r); "
             "[p.update(k / 2.5, [(0, 0.3 * k, 0.0), (1, 0.3 * k, 1.0), (2, 5.0, 0.2 * k)]) for k in range(6)]; "
@@ -447,11 +447,11 @@ def test_load_and_lone_files(exported, tmp_path):
 
 
 def test_online_imports_only_numpy_and_stdlib_and_is_python38():
-    roots = import_roots(ROOT / "export" / "online.py")
+    roots = import_roots(ROOT / "export" / "robot" / "online.py")
     assert roots <= {"numpy", "collections", "math", "threading", "__future__", "export", "runtime"}, roots
     vermin = shutil.which("vermin", path=str(Path(sys.executable).parent)) or shutil.which("vermin")
     assert vermin, "vermin is in the dev extra: pip install -e '.[dev]'"
-    r = subprocess.run([vermin, "-t=3.8-", "--no-tips", "--violations", "export/online.py"],
+    r = subprocess.run([vermin, "-t=3.8-", "--no-tips", "--violations", "export/robot/online.py"],
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
 

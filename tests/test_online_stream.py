@@ -1,11 +1,11 @@
-"""export/online.py on a tracker-like stream (data_prep/noise_stream.py): the fitted grid against the
+"""export/robot/online.py on a tracker-like stream (data_prep/noise_stream.py): the fitted grid against the
 two-sample rule, the fit rule against a direct implementation of its docstring, and the stream itself."""
 import numpy as np
 import pandas as pd
 import pytest
 
 from data_prep.noise_stream import tracker_stream
-from export import online, runtime
+from export.robot import online, runtime
 
 RATE = 15.0  # the tracker's rate [Hz]
 

@@ -1,4 +1,4 @@
-"""Outputs (data_prep/tracks.py atomic_write, output_folder): all or nothing, the umask's mode, and an output that
+"""Outputs (export/files.py atomic_write, output_folder): all or nothing, the umask's mode, and an output that
 cannot be written (a file, no permission, a full disk) is one line naming it and the cause, with nothing left."""
 import errno
 import json
@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 from data_prep import __main__ as cli
-from data_prep import tracks
+from export import files
 from data_prep.prepare import load_prepared, write_prepared
-from data_prep.tracks import OutputError, atomic_write, output_folder, write_tracks_csv
+from data_prep.tracks import write_tracks_csv
+from export.files import OutputError, atomic_write, output_folder
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = str(ROOT / "configs" / "smoke.py")
@@ -71,7 +72,7 @@ def test_written_files_get_the_umask_mode(tmp_path, umask, smoke_cfg, smoke_spli
     from export.writer import export_model
 
     umask(mask)
-    assert tracks.file_mode() == file_mode and tracks.file_mode(folder=True) == dir_mode
+    assert files.file_mode() == file_mode and files.file_mode(folder=True) == dir_mode
     out = tmp_path / "prepared"
     write_prepared(out, smoke_splits)
     assert _mode(out) == dir_mode
@@ -366,7 +367,7 @@ def test_benchmark_command_errors_are_one_line(tmp_path, monkeypatch, capsys):
 def test_results_table_both_files_or_neither(tmp_path):
     import pandas as pd
 
-    from eval.evaluate import write_table
+    from eval.tables import write_table
 
     df = pd.DataFrame({"model": ["cv"], "ADE": [0.5]})
     (tmp_path / "results.md").mkdir()

@@ -3,7 +3,7 @@ import numpy as np
 import pandas as pd
 
 from eval.pipeline import run
-from export import runtime
+from export.robot import runtime
 
 
 def test_main_job_smoke(tmp_path, smoke_cfg):

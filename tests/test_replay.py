@@ -29,9 +29,9 @@ from ctxjax.train import Trainer, batch_slice
 from data_prep.formats import mcap_tracks
 from data_prep.tracks import TrackFileError
 from eval import replay
-from export import runtime
-from export import ros_messages as rm
-from export.runtime import ModelFileError
+from export.robot import runtime
+from export.robot import ros_messages as rm
+from export.robot.runtime import ModelFileError
 from export.writer import export_model
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -394,14 +394,15 @@ def fake_ros(monkeypatch, params, inbox):
 
 
 def load_node(tmp_path, monkeypatch):
-    """The node as on the robot: the four runtime files copied into a folder on the path, no `export` package."""
+    """The node as on the robot: the files of export/robot/ copied into a folder on the path, no `export` package."""
     src = tmp_path / "src"
     src.mkdir()
-    for name in ("runtime.py", "features.py", "online.py", "ros_messages.py"):
-        shutil.copy(ROOT / "export" / name, src / name)
+    for f in (ROOT / "export" / "robot").glob("*.py"):
+        shutil.copy(f, src / f.name)
     monkeypatch.syspath_prepend(str(src))
-    monkeypatch.setitem(sys.modules, "export", None)  # `from export import runtime` fails, as on the robot
-    for name in ("runtime", "features", "online", "ros_messages"):  # imported afresh, and gone after the test
+    for name in [m for m in sys.modules if m == "export" or m.startswith("export.")]:
+        monkeypatch.setitem(sys.modules, name, None)  # `from export.robot import runtime` fails, as on the robot
+    for name in ("runtime", "features", "clustering", "geometry", "online", "ros_messages"):  # imported afresh, and gone after the test
         monkeypatch.setitem(sys.modules, name, None)
         monkeypatch.delitem(sys.modules, name)
     spec = importlib.util.spec_from_file_location("ctxjax_node", ROOT / "export/ros/ctxjax_ros/scripts/ctxjax_node.py")

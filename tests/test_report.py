@@ -10,7 +10,7 @@ import pytest
 
 from eval.pipeline import run
 from data_prep import tensors
-from eval import baselines, report
+from eval import baselines, names, report
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -94,7 +94,7 @@ def test_report_contents(rendered, workdir):
         assert csv_path.is_file()
         if link in ("metrics.csv", "horizon.csv"):
             csv = pd.read_csv(csv_path)
-            assert [r[0] for r in rows] == list(report.MODELS) == csv["model"].tolist()
+            assert [r[0] for r in rows] == list(names.REPORT_MODELS) == csv["model"].tolist()
             assert header == list(csv.columns)
         else:
             csv = pd.read_csv(csv_path, index_col=0)
@@ -110,10 +110,10 @@ def test_report_contents(rendered, workdir):
     # the trajectory metrics equal the main job's table (numpy runtime vs JAX)
     mine = pd.read_csv(rendered / "metrics.csv").set_index("model")
     job = pd.read_csv(workdir / "eval" / "results.csv").set_index("model")
-    for name, job_name in ((report.CV, "constant velocity"), (report.CTX, "context-based"), (report.FREE, "context-free")):
+    for name, job_name in ((names.CV_LAST, "constant velocity"), (names.CTX, "context-based"), (names.FREE, "context-free")):
         for col, job_col in (("ADE [m]", "ADE"), ("FDE [m]", "FDE"), ("miss rate", "miss_rate"), ("IoU", "IoU")):
             assert mine.loc[name, col] == pytest.approx(job.loc[job_name, job_col], abs=1e-4)
-    assert mine.loc[report.CTX, "context acc."] == pytest.approx(job.loc["context-based", "ctx_acc"], abs=1e-9)
+    assert mine.loc[names.CTX, "context acc."] == pytest.approx(job.loc["context-based", "ctx_acc"], abs=1e-9)
 
     pictures = re.findall(r"!\[[^\]]*\]\(([^()]+)\)", md)
     assert sorted(pictures) == ["confusion.png", "horizon.png", "trajectories.png"]
@@ -176,7 +176,7 @@ def test_several_workdirs(workdir, tmp_path):
         header, rows = tables[key]
         csv = pd.read_csv(out / key)
         assert header == list(csv.columns) == ["model", "smoke", "second", "mean"]
-        assert [r[0] for r in rows] == list(report.MODELS)
+        assert [r[0] for r in rows] == list(names.REPORT_MODELS)
         _agree(rows, csv)
         np.testing.assert_allclose(csv["smoke"], csv["second"])  # the same models on the same data
     for name in ("smoke", "second"):

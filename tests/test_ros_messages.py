@@ -1,4 +1,4 @@
-"""ROS conversions (export/ros_messages.py) by hand, ROS 1 message trees, and the ctxjax_ros package files."""
+"""ROS conversions (export/robot/ros_messages.py) by hand, ROS 1 message trees, and the ctxjax_ros package files."""
 from __future__ import annotations
 
 import ast
@@ -20,8 +20,8 @@ from mcap_ros1._vendor.genpy import dynamic as genpy_dynamic
 from test_formats_robot import ros1_schema
 
 from eval import replay
-from export import ros_messages as rm
-from export.online import TrackPrediction
+from export.robot import ros_messages as rm
+from export.robot.online import TrackPrediction
 
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "export" / "ros" / "ctxjax_ros"
@@ -400,7 +400,7 @@ def _import_roots(path):
 
 
 def test_robot_files_import_what_the_robot_has():
-    assert _import_roots(ROOT / "export" / "ros_messages.py") <= {"__future__", "collections", "math", "time", "numpy"}
+    assert _import_roots(ROOT / "export" / "robot" / "ros_messages.py") <= {"__future__", "collections", "math", "time", "numpy"}
     allowed = {"__future__", "os", "sys", "time", "rospy", "rospkg", "online", "ros_messages", "ctxjax_ros",
                "cohan_msgs", "geometry_msgs", "spencer_tracking_msgs", "visualization_msgs"}
     assert _import_roots(NODE) <= allowed, _import_roots(NODE) - allowed
@@ -411,7 +411,7 @@ def test_robot_files_are_python38():
     # the venv's bin/ first: `.venv/bin/python -m pytest` without activating the venv has it off PATH
     vermin = shutil.which("vermin", path=str(Path(sys.executable).parent)) or shutil.which("vermin")
     assert vermin, "vermin is in the dev extra: pip install -e '.[dev]'"
-    r = subprocess.run([vermin, "-t=3.8-", "--no-tips", "--violations", "export/ros_messages.py", str(NODE)],
+    r = subprocess.run([vermin, "-t=3.8-", "--no-tips", "--violations", "export/robot/ros_messages.py", str(NODE)],
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
     assert NODE.read_text().startswith("#!/usr/bin/env python3\n") and NODE.stat().st_mode & 0o111
@@ -521,7 +521,7 @@ def test_package_xml_cmake_and_launch():
     assert used == set(args)
     assert "$(find ctxjax_ros)/src" in node.find("env").get("value")
     readme = (PKG / "README.md").read_text()
-    for f in ("runtime.py", "features.py", "online.py", "ros_messages.py", "predictor.launch"):
+    for f in ("export/robot/*.py", "predictor.launch"):  # the copy instruction: one folder
         assert f in readme
     # where CoHAN listens, and the two message packages no rosdistro has (cloned into src/)
     for text in (readme, (ROOT / "README.md").read_text()):

@@ -13,7 +13,7 @@ from data_prep import normalize
 from ctxjax.train import Trainer
 from data_prep import prepare as prep
 from data_prep.standard import standard_windows
-from export import online, runtime
+from export.robot import online, runtime
 from export.writer import export_model
 
 SHIFT = np.array([500000.0, 5000000.0])  # a UTM easting and northing [m]

@@ -1,11 +1,17 @@
-"""Ablation: one dense trajectory head instead of the LSTM decoder (see _base.py)."""
-import importlib.util
-from pathlib import Path
+"""Ablation: one dense trajectory head instead of the LSTM decoder.
 
-_spec = importlib.util.spec_from_file_location("_ablation_base", Path(__file__).with_name("_base.py"))
-_base = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_base)
+configs/ethucy.py with one change, the context-based model only (the context-free one is in the full run;
+the table: README "Ablation"):
+
+    python -m eval.benchmark --data ../shared/data/eth_ucy --config configs/ablation/dense_head.py
+        --workdir runs/abl/dense_head
+"""
+import dataclasses
+
+from configs.ethucy import get_config as base
 
 
 def get_config():
-    return _base.variant(model={"decoder": "dense"})
+    cfg = base()
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, decoder="dense"),
+                               models=("context",))

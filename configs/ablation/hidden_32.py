@@ -1,11 +1,17 @@
-"""Ablation: hidden sizes halved (LSTM 32, dense 64-64-32, decoder 32) (see _base.py)."""
-import importlib.util
-from pathlib import Path
+"""Ablation: hidden sizes halved (LSTM 32, dense 64-64-32, decoder 32).
 
-_spec = importlib.util.spec_from_file_location("_ablation_base", Path(__file__).with_name("_base.py"))
-_base = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_base)
+configs/ethucy.py with one change, the context-based model only (the context-free one is in the full run;
+the table: README "Ablation"):
+
+    python -m eval.benchmark --data ../shared/data/eth_ucy --config configs/ablation/hidden_32.py
+        --workdir runs/abl/hidden_32
+"""
+import dataclasses
+
+from configs.ethucy import get_config as base
 
 
 def get_config():
-    return _base.variant(model={"lstm_hidden": 32, "dense_hidden": (64, 64, 32), "decoder_hidden": 32})
+    cfg = base()
+    model = dataclasses.replace(cfg.model, lstm_hidden=32, dense_hidden=(64, 64, 32), decoder_hidden=32)
+    return dataclasses.replace(cfg, model=model, models=("context",))

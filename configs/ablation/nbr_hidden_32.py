@@ -1,11 +1,17 @@
-"""Ablation: the neighbour encoder 32 wide (the ModelConfig default) instead of 64."""
-import importlib.util
-from pathlib import Path
+"""Ablation: the neighbour encoder 32 wide (the ModelConfig default) instead of 64.
 
-_spec = importlib.util.spec_from_file_location("_ablation_base", Path(__file__).with_name("_base.py"))
-_base = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_base)
+configs/ethucy.py with one change, the context-based model only (the context-free one is in the full run;
+the table: README "Ablation"):
+
+    python -m eval.benchmark --data ../shared/data/eth_ucy --config configs/ablation/nbr_hidden_32.py
+        --workdir runs/abl/nbr_hidden_32
+"""
+import dataclasses
+
+from configs.ethucy import get_config as base
 
 
 def get_config():
-    return _base.variant(model={"nbr_hidden": 32})
+    cfg = base()
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, nbr_hidden=32),
+                               models=("context",))

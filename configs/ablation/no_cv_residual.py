@@ -1,11 +1,17 @@
-"""Ablation: offsets from the present position instead of from constant velocity (see _base.py)."""
-import importlib.util
-from pathlib import Path
+"""Ablation: offsets from the present position instead of from constant velocity.
 
-_spec = importlib.util.spec_from_file_location("_ablation_base", Path(__file__).with_name("_base.py"))
-_base = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_base)
+configs/ethucy.py with one change, the context-based model only (the context-free one is in the full run;
+the table: README "Ablation"):
+
+    python -m eval.benchmark --data ../shared/data/eth_ucy --config configs/ablation/no_cv_residual.py
+        --workdir runs/abl/no_cv_residual
+"""
+import dataclasses
+
+from configs.ethucy import get_config as base
 
 
 def get_config():
-    return _base.variant(model={"residual_cv": False})
+    cfg = base()
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, residual_cv=False),
+                               models=("context",))

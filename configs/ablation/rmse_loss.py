@@ -1,11 +1,17 @@
-"""Ablation: RMSE loss instead of the mean Euclidean error (see _base.py)."""
-import importlib.util
-from pathlib import Path
+"""Ablation: RMSE loss instead of the mean Euclidean error.
 
-_spec = importlib.util.spec_from_file_location("_ablation_base", Path(__file__).with_name("_base.py"))
-_base = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_base)
+configs/ethucy.py with one change, the context-based model only (the context-free one is in the full run;
+the table: README "Ablation"):
+
+    python -m eval.benchmark --data ../shared/data/eth_ucy --config configs/ablation/rmse_loss.py
+        --workdir runs/abl/rmse_loss
+"""
+import dataclasses
+
+from configs.ethucy import get_config as base
 
 
 def get_config():
-    return _base.variant(train={"loss": "rmse"})
+    cfg = base()
+    return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, loss="rmse"),
+                               models=("context",))

@@ -5,7 +5,7 @@ and individuals, at the density of the simulated default data: 14 people per 16 
 clustering points [x, y, 1 s * vx, 1 s * vy] with the default config's DBSCAN (eps 1 m,
 min_samples 2, velocity weight 1 s). Two implementations on the same float64 points, in one run:
 
-    ours      export.features.cluster_frames on all frames at once -- the batched numpy path that
+    ours      export.robot.clustering.cluster_frames on all frames at once -- the batched numpy path that
               grid_features and structure_scores run (DBSCAN, the four indices and the structure
               score of every frame)
     sklearn   a straightforward loop over frames: sklearn.cluster.DBSCAN, then silhouette_score,
@@ -31,7 +31,7 @@ from sklearn import metrics
 from sklearn.cluster import DBSCAN
 from threadpoolctl import threadpool_limits
 
-from export import features
+from export.robot import clustering
 
 EPS_M = 1.0  # the default config's data.dbscan_eps [m]
 MIN_SAMPLES = 2  # data.dbscan_min_samples
@@ -64,7 +64,7 @@ def synthetic_frames(n_frames: int, n_people: int, seed: int = 0) -> np.ndarray:
         across = np.stack([-direction[:, 1], direction[:, 0]], axis=1)
         xy = centre[group] + 0.7 * slot[:, None] * across[group] + rng.normal(0, 0.15, (n_people, 2))
         vel = speed[group, None] * direction[group] + rng.normal(0, 0.1, (n_people, 2))
-        out[f] = features.clustering_points(xy, vel, VEL_WEIGHT_S)
+        out[f] = clustering.clustering_points(xy, vel, VEL_WEIGHT_S)
     return out
 
 
@@ -74,8 +74,8 @@ def dunn_numpy(X: np.ndarray, labels: np.ndarray) -> float:
     same = labels[:, None] == labels[None, :]
     diameter = D[same].max()
     if diameter == 0:
-        return features.DUNN_MAX
-    return float(min(max(D[~same].min() / diameter, 0.0), features.DUNN_MAX))
+        return clustering.DUNN_MAX
+    return float(min(max(D[~same].min() / diameter, 0.0), clustering.DUNN_MAX))
 
 
 def sklearn_frame(X: np.ndarray, eps: float, min_samples: int):
@@ -94,12 +94,12 @@ def sklearn_frame(X: np.ndarray, eps: float, min_samples: int):
 
 def compare(points: np.ndarray, eps: float = EPS_M, min_samples: int = MIN_SAMPLES, repeats: int = 1) -> dict:
     """Both implementations on points (B, n, d): timings, label agreement and the largest index difference."""
-    features.cluster_frames(points[:1], eps, min_samples)  # warm-up: first calls pay for lazy imports and caches
+    clustering.cluster_frames(points[:1], eps, min_samples)  # warm-up: first calls pay for lazy imports and caches
     sklearn_frame(points[0], eps, min_samples)
     best = np.inf
     for _ in range(max(repeats, 1)):
         t = time.perf_counter()
-        labels, indices, _ = features.cluster_frames(points, eps, min_samples)
+        labels, indices, _ = clustering.cluster_frames(points, eps, min_samples)
         best = min(best, time.perf_counter() - t)
     with threadpool_limits(limits=1):  # one thread like ours (its OpenMP pool costs ~25 ms a DBSCAN at 5 people here)
         t = time.perf_counter()

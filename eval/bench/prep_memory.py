@@ -46,7 +46,7 @@ SPACING_M = 0.6
 
 def window_bytes(cfg) -> int:
     """Bytes of one agent-window over every array of tensors.ARRAYS at the data config's shapes."""
-    from export.features import FEATURE_NAMES
+    from export.robot.features import FEATURE_NAMES
 
     dims = {"N": 1, "O": cfg.t_obs, "P": cfg.t_pred, "F": len(FEATURE_NAMES), "K": getattr(cfg, "k_neighbours", 0)}
     return int(sum(np.dtype(dt).itemsize * np.prod([dims[s] if isinstance(s, str) else s for s in shape])

@@ -3,13 +3,13 @@
 Run:  python -m eval.bench.runtime [--model PATH] [--people 1,10,20,50] [--ticks 200] [--profile N]
 
 One tick = what the robot does every 0.4 s: the context features of the (T_obs + 1)-frame grid of the
-N tracked people (`export.features`, DBSCAN + validity indices per frame) and the network forward pass
+N tracked people (`export.robot.features`, DBSCAN + validity indices per frame) and the network forward pass
 for those N people. Without --model, an untrained model of the deployed size (configs/default.py) is
 built and exported to a temp dir (weight values do not matter for timing). Columns, each median / p95
 over --ticks ticks of synthetic walking people (groups of 1-3, full histories, on the model grid):
 
-  numpy runtime     export.runtime.Model.predict_tracks, the whole tick as it runs on the robot
-  features          export.features via Model.windows_from_tracks (the same code for every backend)
+  numpy runtime     export.robot.runtime.Model.predict_tracks, the whole tick as it runs on the robot
+  features          export.robot.features via Model.windows_from_tracks (the same code for every backend)
   numpy network     Model.predict on those windows (whatever precision the runtime uses; float64 today)
   JAX network       the Flax model's apply, jitted, CPU, float32, same weights and windows (incl. transfers)
   JAX total         features + JAX network, per tick
@@ -91,7 +91,8 @@ from configs.schema import ModelConfig  # noqa: E402
 from ctxjax.model import init_params, make_model  # noqa: E402
 from ctxjax.model import predict as model_predict  # noqa: E402
 from data_prep.normalize import STD_FLOOR, trajectory_inputs  # noqa: E402
-from export import features, runtime  # noqa: E402
+from export.robot import clustering
+from export.robot import features, runtime  # noqa: E402
 
 JAX_TOL = 1e-5  # the project's runtime-vs-JAX tolerance
 TORCH_TOL = 1e-4
@@ -175,7 +176,7 @@ def build_model(path, model_cfg: ModelConfig | None = None, t_obs: int | None = 
     params = init_params(model, jax.random.PRNGKey(seed), jax.tree.map(jnp.asarray, norm), data.t_obs,
                          len(features.FEATURE_NAMES))
     meta = {"rate_hz": data.rate_hz, "t_obs": data.t_obs, "t_pred": data.t_pred,
-            "feature_names": list(features.FEATURE_NAMES), "context_classes": list(features.CONTEXT_CLASSES)}
+            "feature_names": list(features.FEATURE_NAMES), "context_classes": list(clustering.CONTEXT_CLASSES)}
     return export_model(path, cfg, params, norm, meta, training_data="untrained (eval.bench.runtime)")
 
 

@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 
 from configs.schema import Config
-from export.runtime import HEADING_MIN_DISP, VECTOR_COLUMNS
+from export.robot.geometry import HEADING_MIN_DISP, VECTOR_COLUMNS
 
 GATES = "ifgo"  # flax.linen.LSTMCell's gate order, which is also torch's (input, forget, cell, output)
 RMSE_EPS = 1e-9  # ctxjax.loss.RMSE_EPS
@@ -180,7 +180,7 @@ def _to_local(v, cos, sin):
 
 
 def _interaction(nbr, horizon):
-    """export.runtime.interaction in torch."""
+    """export.robot.runtime.interaction in torch."""
     p, v = nbr[..., 0:2], nbr[..., 2:4]
     vv = torch.sum(v * v, dim=-1)
     t = torch.clamp(-torch.sum(p * v, dim=-1) / torch.clamp(vv, min=1e-12), 0.0, float(horizon))

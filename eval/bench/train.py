@@ -59,7 +59,7 @@ def bench_config(name: str):
 
 def bench_arrays(cfg, batch_size: int) -> dict:
     """The synthetic windows of a benchmark: N_BATCHES batches, with random neighbours when the model reads them."""
-    from export.features import FEATURE_NAMES
+    from export.robot.features import FEATURE_NAMES
 
     arrays = synthetic_windows(N_BATCHES * batch_size, cfg.data.t_obs, cfg.data.t_pred, len(FEATURE_NAMES))
     if cfg.model.neighbours:
@@ -106,7 +106,7 @@ def worker(batch_size: int, steps: int, warmup: int, repeats: int, config: str =
     from ctxjax import parallel
     from data_prep import normalize
     from ctxjax.train import SYNC_EVERY, Trainer, batch_slice
-    from export.features import FEATURE_NAMES
+    from export.robot.features import FEATURE_NAMES
 
     cfg = bench_config(config)
     t_obs, t_pred = cfg.data.t_obs, cfg.data.t_pred
@@ -136,7 +136,7 @@ def torch_worker(batch_size: int, steps: int, warmup: int, repeats: int, config:
     from data_prep import normalize
     from eval.bench.torch_twin import TorchTrainer, to_torch
     from ctxjax.train import Trainer, batch_slice
-    from export.features import FEATURE_NAMES
+    from export.robot.features import FEATURE_NAMES
 
     torch.set_num_threads(threads)
     cfg = bench_config(config)
@@ -168,7 +168,7 @@ def agreement(config: str, batch_size: int) -> dict:
     from data_prep import normalize
     from eval.bench.torch_twin import TorchTrainer, to_torch
     from ctxjax.train import Trainer, batch_slice
-    from export.features import FEATURE_NAMES
+    from export.robot.features import FEATURE_NAMES
 
     cfg = bench_config(config)
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, dropout=0.0),

@@ -28,7 +28,7 @@ catkin_install_python(PROGRAMS scripts/ctxjax_node.py
   DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION}
 )
 
-# the numpy runtime (runtime.py, features.py, online.py, ros_messages.py copied into src/), importable by the node
+# the numpy runtime (the files of the project's export/robot/ copied into src/), importable by the node
 install(DIRECTORY src/
   DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}/src
   FILES_MATCHING PATTERN "*.py"

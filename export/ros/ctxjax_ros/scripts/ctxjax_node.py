@@ -10,7 +10,7 @@ Publishes   predicted_trajectories  ctxjax_ros/PredictedTrajectories
 agent_path_predict node's private topic, /agent_path_predict/external_agent_paths by default, and
 its agents on /tracked_agents). Every message is one tick: the tracker's tracks go to
 online.Predictor.update, then predict, and the outputs carry the input's header stamp and frame_id.
-The conversions are export/ros_messages.py (tested in the project, with the MCAP replay
+The conversions are export/robot/ros_messages.py (tested in the project, with the MCAP replay
 eval/replay.py running the same code on recordings).
 
 CoHAN uses a path only if its id is the track_id of an agent on /tracked_agents. Nothing else turns
@@ -24,7 +24,7 @@ latest resets the predictor, e.g. a bag loop), ~skip_occluded (false), ~report_e
 period of the latency line in the log; every tick's latency is logged at debug level),
 ~publish_tracked_agents (false: the SPENCER -> CoHAN bridge above).
 
-Needs runtime.py, features.py, online.py and ros_messages.py importable: the launch file puts the
+Needs the files of the project's export/robot/ folder (online.py, ros_messages.py and what they import) importable: the launch file puts the
 package's src/ folder (where README.md says to copy them) on PYTHONPATH; run by rosrun, the node
 looks there too.
 """
@@ -65,7 +65,7 @@ def import_runtime():
             import online
             import ros_messages
         except ImportError as e:
-            raise ImportError("{} (copy export/runtime.py, features.py, online.py and ros_messages.py into {}; "
+            raise ImportError("{} (copy the files of export/robot/ into {}; "
                               "see the package README.md)".format(e, src)) from None
     return online, ros_messages
 

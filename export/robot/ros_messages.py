@@ -1,4 +1,4 @@
-"""Pure conversions between ROS messages and the online predictor (export/online.py); no ROS import.
+"""Pure conversions between ROS messages and the online predictor (export/robot/online.py); no ROS import.
 
 Imports numpy and the standard library only; Python 3.8 syntax. The same functions serve the rospy
 node on the robot (export/ros/ctxjax_ros/scripts/ctxjax_node.py: ROS 1 message objects in, dicts

@@ -1,7 +1,7 @@
 """Online predictor for the robot: feed the tracker's tracks as they come, ask for predictions at any tick.
 
 Imports numpy and the standard library only; Python 3.8 syntax, numpy >= 1.17 APIs. Copy
-`export/online.py` next to `export/runtime.py` and `export/features.py` on the robot.
+`export/robot/online.py` next to `export/robot/runtime.py` and `export/robot/features.py` on the robot.
 
     import online
     pred = online.Predictor.load("context.npz")
@@ -49,7 +49,7 @@ Stamps are seconds
     update anyway.) Refused stamps count in the gaps (so a ms stream stays refused), and on a refusal
     the tracks held are dropped (they came in the wrong unit), so predict() returns {}; after fixing
     the caller, reset().
-    export/ros_messages.py converts the message stamps (sec, nanosec) to seconds itself.
+    export/robot/ros_messages.py converts the message stamps (sec, nanosec) to seconds itself.
 Bounded state (nothing grows without bound however long it runs)
     History: after each update, only samples newer than latest - ((t_obs + 1) / rate + history_margin_s)
     are kept (strictly newer), and at most MAX_SAMPLES_PER_TRACK per track (the oldest go first; only
@@ -103,7 +103,7 @@ Resampling to the model rate
     history_margin_s >= 0), so with max_gap_s > 1 / rate + history_margin_s a long gap just
     before g_0 can mask g_0 rather than be interpolated.
     The grid goes through runtime.Model.windows_from_tracks (the offline path: context features of
-    export.features.grid_features with the model's clustering parameters, then the last t_obs frames
+    export.robot.features.grid_features with the model's clustering parameters, then the last t_obs frames
     form the windows) and runtime.Model.predict.
 Model or constant velocity
     A track of the latest update with at least min_obs observed frames among the last t_obs grid
@@ -158,8 +158,8 @@ import threading
 
 import numpy as np
 
-try:  # works as `export.online` in the project and as a lone `online.py` next to `runtime.py` on the robot
-    from export import runtime
+try:  # works as `export.robot.online` in the project and as a lone `online.py` next to `runtime.py` on the robot
+    from export.robot import runtime
 except ImportError:  # pragma: no cover - exercised on the robot only
     import runtime  # type: ignore
 

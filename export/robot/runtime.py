@@ -1,7 +1,7 @@
 """Numpy-only runtime for the robot: loads an exported model file and predicts from raw tracks.
 
 Imports numpy and the standard library only; Python 3.8 syntax, numpy >= 1.17 APIs.
-Copy `export/runtime.py` and `export/features.py` to the robot; nothing else is needed.
+Copy `export/robot/runtime.py` and `export/robot/features.py` to the robot; nothing else is needed.
 
 Exported file format (the one definition; `export/writer.py` writes it)
 ----------------------------------------------------------------------
@@ -63,7 +63,7 @@ no file that would compute another network than the one trained.
   The header: not UTF-8 JSON or not an object; another magic; a format_version outside 1..FORMAT_VERSION;
   a missing key; model_kind not "context" | "free"; rate_hz not a finite number in (0, MAX_RATE_HZ];
   t_obs not an int in 2..MAX_STEPS, t_pred not in 1..MAX_STEPS, min_obs (optional, default 2) not in
-  1..t_obs; feature_names other than export/features.py's FEATURE_NAMES (the columns this runtime
+  1..t_obs; feature_names other than export/robot/features.py's FEATURE_NAMES (the columns this runtime
   computes and rotates); context_classes not 3 strings; clustering not exactly {eps > 0, min_samples
   int >= 1, vel_weight_s >= 0} (finite numbers); tensors not {name: [int >= 0, ...]}.
   The model options (header model): a key this runtime does not know (MODEL_DEFAULTS, MODEL_REQUIRED,
@@ -87,17 +87,19 @@ import zipfile
 import numpy as np
 from numpy.lib import format as npy_format
 
-try:  # the runtime works as `export.runtime` in the project and as a lone `runtime.py` on the robot
-    from export import features
+try:  # the runtime works as `export.robot.runtime` in the project and as a lone `runtime.py` on the robot
+    from export.robot import clustering, features
+    from export.robot.geometry import local_inputs, mirror_inputs, mirror_xy, to_local, to_world
 except ImportError:  # pragma: no cover - exercised on the robot only
+    import clustering  # type: ignore
     import features  # type: ignore
+    from geometry import local_inputs, mirror_inputs, mirror_xy, to_local, to_world  # type: ignore
 
 MAGIC = "CTXJAX-MODEL"
 FORMAT_VERSION = 3  # the newest format this runtime reads (it reads every version from 1)
 GRID_TOLERANCE = 1e-3  # largest allowed |t * rate - round(t * rate)| [steps]
 
 
-HEADING_MIN_DISP = 1e-9  # [m] a present displacement shorter than this leaves the frame unrotated
 LAYER_NORM_EPS = 1e-6  # flax.linen.LayerNorm's default epsilon
 MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "nbr_interaction": False,
                   "decoder": "dense", "decoder_hidden": 64, "layer_norm": False, "ctx_clip": None,
@@ -176,68 +178,8 @@ def lstm_layer(p, x_BxTxD, mask_BxT):
     return lstm_layer_fused(fuse_lstm(p, x_BxTxD.dtype), x_BxTxD, mask_BxT)
 
 
-def heading_frame(disp_Bx2):
-    """(cos, sin) (B,) of the present heading: the displacement's direction, (1, 0) where it is ~0."""
-    d = np.asarray(disp_Bx2, np.float64)
-    n = np.sqrt(np.sum(d * d, axis=-1))
-    moving = n > HEADING_MIN_DISP
-    safe = np.where(moving, n, 1.0)
-    return np.where(moving, d[..., 0] / safe, 1.0), np.where(moving, d[..., 1] / safe, 0.0)
-
-
-def to_local(v, cos, sin):
-    """World vectors (B, ..., 2) into the heading frame of each row (cos, sin (B,))."""
-    c = cos.reshape((-1,) + (1,) * (v.ndim - 2))
-    s = sin.reshape((-1,) + (1,) * (v.ndim - 2))
-    return np.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]], axis=-1)
-
-
-def to_world(v, cos, sin):
-    """Inverse of to_local."""
-    return to_local(v, cos, -sin)
-
-
-VECTOR_COLUMNS = ((0, 1), (3, 4))  # context feature columns that are 2-D vectors: (dx, dy), (cos, sin) heading
-
-
-MIRROR_XY = np.array([1.0, -1.0])  # the reflection y -> -y
-
-
-def mirror_inputs(obs_xy, ctx, nbr):
-    """The inputs of the scene mirrored in y: positions, the y component of every vector feature, neighbours."""
-    ctx = np.array(ctx, copy=True)
-    for _, j in VECTOR_COLUMNS:  # (dx, dy) -> (dx, -dy), (cos, sin) -> (cos, -sin); scalars are invariant
-        ctx[..., j] *= -1.0
-    return obs_xy * MIRROR_XY, ctx, None if nbr is None else nbr * np.tile(MIRROR_XY, 2)
-
-
 def _stack(a, b):
     return None if a is None else np.concatenate([a, b], axis=0)
-
-
-def local_inputs(obs_xy, obs_mask, ctx, nbr, frame, track=None):
-    """The model's input vectors in its frame: (rel (B,T,2), ctx (B,T,F), nbr (B,K,4) or None, cos, sin).
-
-    rel = position - present position; ctx's vector columns and nbr's (relative position, relative
-    velocity) rotated for frame "heading". Masked entries must already be 0 (they stay 0; rel is not
-    masked here, the callers multiply by the mask). track (smooth_inputs): (positions, velocities)
-    (B, T, 2) of the adaptive filter, which then give rel and the present heading instead of the raw
-    positions and the last raw displacement.
-    """
-    pos, heading = (obs_xy, ctx[:, -1, 0:2]) if track is None else (track[0], track[1][:, -1])
-    rel = pos - pos[:, -1:, :]
-    if frame == "world":
-        cos, sin = np.ones(obs_xy.shape[0]), np.zeros(obs_xy.shape[0])
-        return rel, ctx, nbr, cos, sin
-    if frame != "heading":
-        raise ValueError("model frame must be 'world' or 'heading', got {!r}".format(frame))
-    cos, sin = heading_frame(heading)
-    ctx = np.array(ctx, copy=True)
-    for i, j in VECTOR_COLUMNS:
-        ctx[..., [i, j]] = to_local(ctx[..., [i, j]], cos, sin)
-    if nbr is not None:
-        nbr = np.concatenate([to_local(nbr[..., 0:2], cos, sin), to_local(nbr[..., 2:4], cos, sin)], axis=-1)
-    return to_local(rel, cos, sin), ctx, nbr, cos, sin
 
 
 def neighbours(xy_Ax2, mask_A, disp_Ax2, agents_B, k):
@@ -245,7 +187,7 @@ def neighbours(xy_Ax2, mask_A, disp_Ax2, agents_B, k):
 
     nbr[b, j] = (x_n - x_a, y_n - y_a, dx_n - dx_a, dy_n - dy_a) [m, m/step] of the j-th nearest person
     n != a present in the frame (mask_A), by distance (ties: lower index first); disp_Ax2 are the
-    backward displacements of the frame (export.features' dx, dy). Slots beyond the people present are
+    backward displacements of the frame (export.robot.features' dx, dy). Slots beyond the people present are
     zero and masked. World frame.
     """
     agents_B = np.asarray(agents_B, np.int64)
@@ -484,9 +426,9 @@ def _scope(params, prefix):
 
 ORIGIN_EXTENT_M = 1000.0  # [m] rows all within this of (0, 0) are used as they are (data_prep/prepare.py's rule)
 ORIGIN_GRID_M = 100.0  # [m] beyond: the origin is the mean present position rounded to a multiple of this
-MAX_ABS_POSITION_M = 1e8  # [m] |x|, |y| above this are no positions in metres (UTM stays below 1e7; data_prep's limit)
-MAX_ABS_TIME_S = 1e10  # [s] |t| above this is no time in seconds (unix seconds are 1.7e9; data_prep's limit)
-_ROW_LIMITS = (("t", MAX_ABS_TIME_S, "s", "not a time in seconds (milliseconds, microseconds or nanoseconds?)"),
+MAX_ABS_POSITION_M = 1e8  # [m] |x|, |y| above this are no positions in metres (UTM stays below 1e7; data_prep uses these)
+MAX_ABS_TIME_S = 1e10  # [s] |t| above this is no time in seconds (unix seconds are 1.7e9; data_prep uses these)
+ROW_LIMITS = (("t", MAX_ABS_TIME_S, "s", "not a time in seconds (milliseconds, microseconds or nanoseconds?)"),
                ("x", MAX_ABS_POSITION_M, "m", "not a position in metres"),
                ("y", MAX_ABS_POSITION_M, "m", "not a position in metres"))
 
@@ -496,7 +438,7 @@ def check_rows(t, ids, x, y, source="tracks"):
     beyond MAX_ABS_TIME_S / MAX_ABS_POSITION_M (float64 cannot carry a walk at 1e200 m, and such values are
     other units or garbage), or a float id that is NaN or infinite (NaN ids never compare equal: every row
     would be a person of its own). t, x, y: float64 arrays of one length."""
-    for (name, limit, unit, why), v in zip(_ROW_LIMITS, (t, x, y)):
+    for (name, limit, unit, why), v in zip(ROW_LIMITS, (t, x, y)):
         bad = ~np.isfinite(v)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
@@ -566,7 +508,7 @@ MAX_RATE_HZ = 1000.0  # [Hz] model rates above this are refused (no tracker publ
 MAX_STEPS = 10000  # t_obs, t_pred above this are refused (4000 s at 2.5 Hz; the default model: 8 and 12)
 MAX_NEIGHBOURS = 1000  # model option neighbours above this is refused (the windows are (B, k, 4))
 MAX_LAYERS = 100  # model options lstm_layers, len(dense_hidden) above this are refused (the default: 3, 3)
-N_CONTEXT_CLASSES = 3
+N_CONTEXT_CLASSES = len(clustering.CONTEXT_CLASSES)
 MODEL_KINDS = ("context", "free")
 MODEL_REQUIRED = ("lstm_hidden", "lstm_layers", "ctx_hidden", "dense_hidden", "residual_cv")  # in every file
 HEADER_REQUIRED = ("model_kind", "rate_hz", "t_obs", "t_pred", "feature_names", "context_classes", "clustering",
@@ -663,7 +605,7 @@ def check_header(header, path):
         refuse("min_obs", "an int in 1..t_obs ({})".format(h["t_obs"]), h["min_obs"])
     names = h["feature_names"]  # a list from JSON; a tuple in a header built in memory
     if not (isinstance(names, (list, tuple)) and list(names) == list(features.FEATURE_NAMES)):  # the columns computed
-        refuse("feature_names", "{} (the features of export/features.py)".format(list(features.FEATURE_NAMES)),
+        refuse("feature_names", "{} (the features of export/robot/features.py)".format(list(features.FEATURE_NAMES)),
                h["feature_names"])
     cc = h["context_classes"]
     if not (isinstance(cc, (list, tuple)) and len(cc) == N_CONTEXT_CLASSES and all(isinstance(c, str) for c in cc)):
@@ -994,7 +936,7 @@ class Model(object):
         m_xy, m_ctx, m_nbr = mirror_inputs(obs_xy, ctx, nbr)
         pred, logits = self._members_mean(_stack(obs_xy, m_xy), _stack(obs_mask, obs_mask), _stack(ctx, m_ctx),
                                           _stack(nbr, m_nbr), _stack(nbr_mask, nbr_mask))
-        return 0.5 * (pred[:b] + pred[b:] * MIRROR_XY), 0.5 * (logits[:b] + logits[b:])
+        return 0.5 * (pred[:b] + mirror_xy(pred[b:])), 0.5 * (logits[:b] + logits[b:])
 
     def _members_mean(self, obs_xy, obs_mask, ctx, nbr, nbr_mask):
         """The network's (pred, logits), or the mean over an ensemble's members."""
@@ -1008,7 +950,7 @@ class Model(object):
                                self.norm["kf_r"].astype(f32), sequence=mcfg["smooth_inputs"])
             bank = tuple(np.asarray(a, self.dtype) for a in bank)
         track = bank[3:] if mcfg["smooth_inputs"] else None
-        rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, obs_mask, ctx, nbr, mcfg["frame"], track)
+        rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, ctx, nbr, mcfg["frame"], track)
         if lnbr is not None:  # the encoder's inputs, (B, K, 4 or 7)
             lnbr = neighbour_inputs(lnbr, self.t_pred, mcfg["nbr_interaction"])
         disp = lctx[..., 0:2] if track is None else to_local(track[1], cos, sin)  # the LSTM's displacement input

@@ -1,5 +1,5 @@
-"""Numpy-only context features of a crowd: DBSCAN, cluster-validity indices,
-per-agent motion features and the scene structure score.
+"""Numpy-only clustering of the people in view: DBSCAN, the four cluster-validity indices, the
+per-frame structure score and the context classes.
 
 This module is shared by the training-data preparation and by the robot
 runtime (Python 3.8, numpy 1.17).  It imports only numpy and the standard
@@ -11,13 +11,6 @@ against scikit-learn (tests/test_features.py).
 
 Definitions
 -----------
-FEATURE_NAMES
-    The 10 columns of ``grid_features``: dx, dy, speed, cos_heading,
-    sin_heading (per agent) and n_clusters, silhouette, davies_bouldin,
-    log1p_calinski_harabasz, dunn (per frame, the same for every agent
-    present).  Calinski-Harabasz enters as log1p(CH): CH is unbounded (it
-    reaches 1e12 and more when a cluster is a near-duplicated point) and
-    would swamp the standardisation of the model inputs.
 CONTEXT_CLASSES
     ("chaotic", "mixed", "structured"), class index 0, 1, 2.
 CHAOTIC_BELOW, STRUCTURED_ABOVE
@@ -119,49 +112,15 @@ context_class(score)
     0 (chaotic) if score < CHAOTIC_BELOW, 2 (structured) if score >
     STRUCTURED_ABOVE, else 1 (mixed); exactly -0.5 and 0.5 are mixed.
     A scalar gives an int, an array gives an int64 array.
-
-Velocities (grid_features, structure_scores, window_structure_score)
-    Backward differences only, never future frames: the displacement
-    (dx, dy) of agent a at frame f is xy[f, a] - xy[f-1, a] if the agent is
-    present (mask True) at both f and f-1, else (0, 0) (so always (0, 0) at
-    the first frame of the given block); vel = (dx, dy) / dt.  Positions
-    where mask is False never enter any arithmetic (NaN there cannot leak).
-
-grid_features(xy, mask, dt, eps, min_samples, vel_weight_s, cache=None,
-              from_frame=0)
-    (F, A, 10) float32 in FEATURE_NAMES order, zeros where mask is False.
-    speed = |(dx, dy)| / dt; (cos_heading, sin_heading) = (dx, dy) /
-    |(dx, dy)| (the cos and sin of atan2(dy, dx)) when |(dx, dy)| > 1e-9 m,
-    else (0, 0).  Columns 5..9 are frame_indices over the agents present in
-    that frame, with log1p applied to calinski_harabasz; only for frames
-    >= from_frame (earlier frames keep 0 there).  cache: an optional dict
-    the caller keeps between calls; a frame whose present agents' positions
-    and velocities are bitwise those of a cached frame reuses its indices
-    (so identical results), and the dict is left in least-recently-used
-    order (the caller trims it from the front).
-
-structure_scores(xy, mask, dt, eps, min_samples, vel_weight_s)
-    Two (F,) arrays: frame_structure's score_sum (float64) and n_people
-    (int64) per frame, with the velocities above, so a caller can sum any
-    frame range.
-
-window_structure_score(xy, mask, dt, eps, min_samples, vel_weight_s)
-    sum of score_sum / sum of n_people over the given frames (the
-    velocities restart at the first frame of the block), in [-1, 1];
-    0.0 if there are no people.
 """
 
 import numpy as np
 
-FEATURE_NAMES = ("dx", "dy", "speed", "cos_heading", "sin_heading",
-                 "n_clusters", "silhouette", "davies_bouldin",
-                 "log1p_calinski_harabasz", "dunn")
 CONTEXT_CLASSES = ("chaotic", "mixed", "structured")  # class index 0, 1, 2
 CHAOTIC_BELOW = -0.5
 STRUCTURED_ABOVE = 0.5
 DUNN_MAX = 100.0
 
-_HEADING_MIN_DISP = 1e-9  # metres
 _ISCLOSE_ATOL = 1e-8      # sklearn's isclose(x, 0) in davies_bouldin_score
 
 _CHUNK_PAIRS = 1 << 18  # point pairs per batch of frames in cluster_frames (bounds its temporaries)
@@ -201,7 +160,7 @@ def _sq_to(P, c):
 # ---------------------------------------------------------------- DBSCAN
 
 
-def _check_dbscan(eps, min_samples):
+def check_dbscan(eps, min_samples):
     """eps as float; ValueError unless eps > 0 (eps = -1 would act as 1,
     being squared; NaN would make everyone noise) and min_samples >= 1."""
     eps = float(eps)
@@ -222,7 +181,7 @@ def _batch_dbscan(sq, eps, min_samples):
     point's cluster is the lowest root among the cores within eps of it,
     and clusters are numbered in the order of their roots."""
     B, n = sq.shape[:2]
-    eps = _check_dbscan(eps, min_samples)
+    eps = check_dbscan(eps, min_samples)
     neigh = sq <= eps * eps                               # (B, n, n)
     core = neigh.sum(axis=2) >= min_samples               # (B, n)
     link = neigh & core[:, :, None] & core[:, None, :]   # core-core within eps
@@ -245,7 +204,7 @@ def dbscan(X, eps, min_samples):
     """DBSCAN labels (n,) int64, -1 = noise; identical to
     sklearn.cluster.DBSCAN(eps=eps, min_samples=min_samples).fit(X).labels_
     """
-    _check_dbscan(eps, min_samples)
+    check_dbscan(eps, min_samples)
     X = _as_points(X)
     if X.shape[0] == 0:
         return np.full(0, -1, dtype=np.int64)
@@ -414,7 +373,7 @@ def cluster_frames(points, eps, min_samples):
     calinski_harabasz, dunn], score_sum (B,) float64 of frame_structure);
     frame b's values are those of dbscan / frame_indices / frame_structure
     on points[b], bitwise, whatever the other frames."""
-    _check_dbscan(eps, min_samples)
+    check_dbscan(eps, min_samples)
     P = np.asarray(points, dtype=np.float64)
     B, n = P.shape[:2]
     labels = np.full((B, n), -1, np.int64)
@@ -466,108 +425,3 @@ def context_class(score):
 
 
 # --------------------------------------------------------- grid features
-
-
-def _backward_displacements(xy, mask):
-    """(disp (F, A, 2) float64, mask (F, A) bool); disp is xy[f] - xy[f-1]
-    where the agent is present at f and f-1, else 0.  Masked positions are
-    replaced by 0 before any arithmetic."""
-    mask = np.asarray(mask, dtype=bool)
-    xy = np.asarray(xy, dtype=np.float64)
-    safe = np.where(mask[..., None], xy, 0.0)
-    disp = np.zeros(safe.shape, np.float64)
-    if safe.shape[0] > 1:
-        both = mask[1:] & mask[:-1]
-        step = safe[1:] - safe[:-1]
-        disp[1:] = np.where(both[..., None], step, 0.0)
-    return disp, safe, mask
-
-
-def _grid_clusters(safe, vel, mask, frames, eps, min_samples, vel_weight_s):
-    """(indices (len(frames), 5), score_sum (len(frames),)) of cluster_frames
-    on the people present in each of the given grid frames (frames with the
-    same number of people go into one batch; nobody present gives zeros)."""
-    indices = np.zeros((frames.shape[0], 5), np.float64)
-    score_sum = np.zeros(frames.shape[0], np.float64)
-    counts = mask[frames].sum(axis=1)
-    for n in np.unique(counts):
-        if n == 0:
-            continue
-        sel = np.flatnonzero(counts == n)
-        f = frames[sel]
-        who = np.argsort(~mask[f], axis=1, kind="stable")[:, :n]   # the present agents, in index order
-        xy = safe[f[:, None], who]                                   # (B, n, 2)
-        if vel_weight_s == 0:
-            P = xy
-        else:
-            P = np.concatenate([xy, float(vel_weight_s) * vel[f[:, None], who]], axis=2)
-        _, idx, score = cluster_frames(P, eps, min_samples)
-        indices[sel] = idx
-        score_sum[sel] = score
-    return indices, score_sum
-
-
-def grid_features(xy, mask, dt, eps, min_samples, vel_weight_s, cache=None,
-                  from_frame=0):
-    """(F, A, 10) float32 features (columns FEATURE_NAMES) of every agent at
-    every frame of one scene; zeros where mask is False; backward
-    differences only.  Cluster indices for frames >= from_frame, reused
-    from `cache` (a dict kept by the caller) where a frame's inputs are
-    bitwise those of a cached frame."""
-    _check_dbscan(eps, min_samples)
-    disp, safe, mask = _backward_displacements(xy, mask)
-    F, A = mask.shape
-    out = np.zeros((F, A, len(FEATURE_NAMES)), np.float64)
-    norm = np.sqrt(np.sum(disp * disp, axis=-1))
-    moving = norm > _HEADING_MIN_DISP
-    out[..., 0] = disp[..., 0]
-    out[..., 1] = disp[..., 1]
-    out[..., 2] = norm / dt
-    safe_norm = np.where(moving, norm, 1.0)
-    out[..., 3] = np.where(moving, disp[..., 0] / safe_norm, 0.0)
-    out[..., 4] = np.where(moving, disp[..., 1] / safe_norm, 0.0)
-    vel = disp / dt
-    frames = np.arange(min(max(int(from_frame), 0), F), F)
-    frames = frames[mask[frames].any(axis=1)]
-    args = (eps, min_samples, vel_weight_s)
-    if cache is None:
-        idx = _grid_clusters(safe, vel, mask, frames, *args)[0]
-        idx[:, 3] = np.log1p(idx[:, 3])  # unbounded index -> log scale (see FEATURE_NAMES)
-    else:
-        keys = [(safe[f][mask[f]].tobytes(), vel[f][mask[f]].tobytes()) for f in frames]
-        first = {}
-        for i, key in enumerate(keys):
-            if key not in cache and key not in first:
-                first[key] = i
-        todo = np.array(sorted(first.values()), np.int64)
-        new = _grid_clusters(safe, vel, mask, frames[todo], *args)[0]
-        new[:, 3] = np.log1p(new[:, 3])
-        computed = {keys[i]: new[j] for j, i in enumerate(todo)}
-        idx = np.zeros((frames.shape[0], 5), np.float64)
-        for i, key in enumerate(keys):  # the cache's order: least recently used first
-            value = cache.pop(key, None)
-            cache[key] = computed[key] if value is None else value
-            idx[i] = cache[key]
-    out[frames, :, 5:] = idx[:, None, :]
-    out[~mask] = 0.0
-    return out.astype(np.float32)
-
-
-def structure_scores(xy, mask, dt, eps, min_samples, vel_weight_s):
-    """(score_sum (F,) float64, n_people (F,) int64) of frame_structure at
-    every frame, with grid_features' backward-difference velocities."""
-    disp, safe, mask = _backward_displacements(xy, mask)
-    frames = np.arange(mask.shape[0])
-    sums = _grid_clusters(safe, disp / dt, mask, frames, eps, min_samples, vel_weight_s)[1]
-    return sums, mask.sum(axis=1).astype(np.int64)
-
-
-def window_structure_score(xy, mask, dt, eps, min_samples, vel_weight_s):
-    """Structure score of a block of frames: sum of per-frame score sums /
-    total people-frames, in [-1, 1]; 0.0 if there are no people."""
-    sums, counts = structure_scores(xy, mask, dt, eps, min_samples,
-                                    vel_weight_s)
-    total = int(np.sum(counts))
-    if total == 0:
-        return 0.0
-    return float(np.sum(sums) / total)
