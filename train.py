@@ -26,7 +26,7 @@ def main(argv=None) -> int:
     from ctxjax.train import NonFiniteLossError
     from data_prep.tensors import TensorFileError
     from data_prep.tracks import TrackFileError
-    from eval.evaluate import to_markdown
+    from eval.tables import markdown
 
     try:
         cfg = config_lib.load(args.config, args.set)
@@ -36,10 +36,10 @@ def main(argv=None) -> int:
         # cannot be used or that another training holds, an output that cannot be written): one line, exit 2
         print(f"error: {' '.join(str(e).split()) or type(e).__name__}", file=sys.stderr)
         return 2
-    print("\nTest split:\n" + to_markdown(result["table"]))
+    print("\nTest split:\n" + markdown(result["table"]))
     if result["agreement"] is not None:
         print("\nContext label rule vs true scene kind (test split, agent-windows):\n"
-              + to_markdown(result["agreement"].reset_index().rename(columns={"index": ""}), ".0f"))
+              + markdown(result["agreement"].reset_index().rename(columns={"index": ""}), ".0f"))
     for kind, path in result["exports"].items():
         print(f"exported {kind} model: {path}")
     return 0
