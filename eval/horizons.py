@@ -97,9 +97,9 @@ THESIS_CITED = (
     _thesis("6.7", _ZARA, 5.0, "S-LSTM", "0.470", "1.00", cited=True),
 )
 THESIS_NOTE = (
-    "Comparability: none. The thesis's numbers are on its own data, split and protocol (../shared/REFERENCE.md §1: "
-    "ATC / JRDB windows of 35 poses at a claimed 7.5 Hz, ADE summed over the steps, MR inverted, padding counted), "
-    "quoted as printed; ours are means over the known future steps of our own test splits at 2.5 Hz."
+    "Comparability: none -- other data, split and protocol (../shared/REFERENCE.md §1: trained on JRDB, 5 s windows of "
+    "35 poses at a claimed 7.5 Hz, ATC not resampled, padding counted, ADE summed over the steps, MR inverted); the "
+    "thesis's numbers are quoted as printed, ours are means over the known future steps of our own test splits."
 )
 THESIS_MISSING = (
     "ATC (Tables 6.1-6.4) is not in ../shared/data, so no row of ours is on the thesis's data there: Tables 6.1-6.3 "

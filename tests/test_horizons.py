@@ -203,3 +203,40 @@ def test_refuses_missing_files(workdir, tmp_path, capsys, missing):
     assert len(err.splitlines()) == 1 and err.startswith("error: ")
     assert (str(wd) if missing == "workdir" else str(wd / missing)) in err
     assert not out.exists()
+
+
+def _eth_result(smoke_cfg, fold="eth"):
+    cfg = dataclasses.replace(smoke_cfg, data=dataclasses.replace(smoke_cfg.data, source="eth_ucy",
+                                                                   options={"fold": fold}))
+    n = 25
+    scores = {"windows": np.arange(n, 0, -1) * 10, "full_history": np.arange(n, 0, -1) * 5,
+              **{m: (np.linspace(0.1, 2.5, n) + i, np.linspace(0.2, 5.0, n) + i)
+                 for i, m in enumerate(names.HORIZON_MODELS)}}
+    return horizons.Result(fold, Path(f"runs/ethucy/{fold}"), cfg, 2.5, 12, [5.0, 7.5, 10.0], [12, 19, 25], scores, 250)
+
+
+def test_thesis_numbers_beside_ours(smoke_cfg):
+    res = _eth_result(smoke_cfg)
+    md = horizons.thesis_section([res])
+    ctx_5s = horizons._pair(res.scores[names.CTX][0][11], res.scores[names.CTX][1][11])  # 12 steps = 4.8 s
+    assert f"| 6.5 | ETH-UNIV, 5 s | context-based | 0.521 / 0.528 | 0.977 / 5.111 / 0.787 | eth, 4.8 s | {ctx_5s} | 140 |" in md
+    free_10s = horizons._pair(res.scores[names.FREE][0][24], res.scores[names.FREE][1][24])
+    assert f"| 6.3 | 10 s | context-free | 16.89 / 22.34 | 0.278 / 47.32 / 0.175 | {free_10s} |" in md
+    assert "| 6.6 | UCY-ZARA01, 5 s | context-based | 0.507 / 0.518 | 0.978 / 5.110 / 0.788 | no work dir of the zara1 " in md
+    assert "Comparability: none" in md
+
+
+def test_thesis_numbers_are_reference_md_s(smoke_cfg):
+    """Every number of REFERENCE.md §1's table of the thesis's Tables 6.1-6.7 is in the comparison, as printed."""
+    import re
+
+    ref = Path(__file__).resolve().parents[2] / "shared" / "REFERENCE.md"
+    if not ref.is_file():
+        pytest.skip(f"{ref} not here")
+    rows = [ln for ln in ref.read_text().splitlines() if re.match(r"\| 6\.\d \|", ln)]
+    assert len(rows) == 7
+    md = horizons.thesis_section([_eth_result(smoke_cfg)])
+    shown = set(re.findall(r"\d+\.\d+", md))
+    for ln in rows:
+        for number in re.findall(r"\d+\.\d+", ln.split("|", 3)[3]):  # past the table number and "data, horizon"
+            assert number in shown, (number, ln)
