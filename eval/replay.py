@@ -248,8 +248,8 @@ def check_units(rec, skip_occluded=False, max_rows=None, progress=False) -> None
     header.stamp in integer nanoseconds, the same source and hint), so the one-line TrackFileError is
     read_file's own for a file within the sample. Kept in typed arrays (32 bytes a row: 32 MB at most);
     a message that does not decode or lacks the fields used is refused as the replay would refuse it. Costs one
-    more decoding of the sample's messages (measured: ROS 1 ~0.13 ms, ROS 2 ~0.8 ms a message of 10 persons,
-    i.e. up to ~80 s for a ROS 2 sample of 1e6 rows); progress shows a bar meanwhile.
+    more decoding of the sample's messages (ROS 2 messages decode several times slower than ROS 1 ones, so a
+    full ROS 2 sample takes a while); progress shows a bar meanwhile.
     """
     max_rows = UNIT_SAMPLE_ROWS if max_rows is None else max_rows
     path, topic, get = rec.path, rec.topic, ros_messages._get

@@ -12,8 +12,8 @@ min_samples 2, velocity weight 1 s). Two implementations on the same float64 poi
               davies_bouldin_score and calinski_harabasz_score of sklearn.metrics and a numpy Dunn
               index, with the same degenerate rule (noise left out; fewer than 2 clusters, or no more
               clustered points than clusters, gives 0 for all four); run on one thread (threadpoolctl),
-              as ours runs: with its default OpenMP pool, DBSCAN's neighbour search took ~25 ms per
-              frame of 5 people on the shared 2-core development machine, 20x the one-thread time
+              as ours runs: with its default OpenMP pool, DBSCAN's neighbour search on frames of a few
+              people is many times slower than on one thread
 
 The values must be identical: DBSCAN labels equal, every index within 1e-9 (relative to max(1, |value|),
 as Calinski-Harabasz reaches 1e6 and more). Prints a markdown table of frames per second and the
@@ -101,7 +101,7 @@ def compare(points: np.ndarray, eps: float = EPS_M, min_samples: int = MIN_SAMPL
         t = time.perf_counter()
         labels, indices, _ = clustering.cluster_frames(points, eps, min_samples)
         best = min(best, time.perf_counter() - t)
-    with threadpool_limits(limits=1):  # one thread like ours (its OpenMP pool costs ~25 ms a DBSCAN at 5 people here)
+    with threadpool_limits(limits=1):  # one thread like ours (its OpenMP pool makes a small DBSCAN many times slower)
         t = time.perf_counter()
         ref = [sklearn_frame(p, eps, min_samples) for p in points]
         sk_s = time.perf_counter() - t
