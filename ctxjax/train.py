@@ -253,7 +253,7 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
         trainer = Trainer(cfg, t_obs, t_pred, n_feat, total_steps=total)
         mesh = trainer.mesh
         rows = parallel.process_rows(bs, mesh)  # this process's part of every global batch
-        norm = (shards.fit_norm_streaming(train_arrays, cfg.model) if isinstance(train_arrays, shards.ShardedSplit)
+        norm = (normalize.fit_streaming(train_arrays, cfg.model) if isinstance(train_arrays, shards.ShardedSplit)
                 else normalize.fit_for(train_arrays, cfg.model))  # a sharded split: in chunks, never whole
         state = parallel.replicate(trainer.init_state(norm), mesh)
 

@@ -82,13 +82,10 @@ def fit_kalman_bank(obs_xy, obs_mask, fut_xy, fut_mask, rs=runtime.KF_BANK_R, ma
     return float(10 ** best)
 
 
-def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 0, nbr_interaction: bool = False,
-        cv_base: str = "last", smooth_inputs: bool = False) -> dict:
-    """Statistics of the training split: trajectory inputs, context features and targets (future - base),
-    all in the model's frame (export.robot.geometry.local_inputs); with neighbours > 0 also the neighbour inputs;
-    with cv_base "kalman" first the filter's noise parameters kf_q, kf_r (fit_kalman), shape (1,); with
-    "adaptive" kf_q (1,) (fit_kalman_bank) and kf_r (J,) the bank of runtime.KF_BANK_R; smooth_inputs:
-    the trajectory inputs of the filter bank's track (export.robot.runtime.Model._members_mean)."""
+def _stat_inputs(train: dict, residual_cv: bool, frame: str, neighbours: int, nbr_interaction: bool, cv_base: str,
+                 kf, smooth_inputs: bool) -> dict:
+    """{statistic: (values, weights, axis)} of rows of the training split: what fit() and fit_streaming()
+    standardise (one definition of the model's inputs for both)."""
     obs_mask, fut_mask = train["obs_mask"], train["fut_mask"]
     m = obs_mask[..., None]
     obs_xy = np.where(m, train["obs_xy"], 0.0).astype(np.float64)
@@ -97,13 +94,6 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
     if neighbours:
         nbr_mask = train["nbr_mask"][:, :neighbours]
         nbr = np.where(nbr_mask[..., None], train["nbr"][:, :neighbours], 0.0).astype(np.float64)
-    kf = None
-    if cv_base in ("kalman", "mix"):  # "mix": statistics of the Kalman base (gate 0)
-        kf = fit_kalman(obs_xy, obs_mask, train["fut_xy"], fut_mask)
-    elif cv_base == "adaptive":  # q fitted, the bank of r hypotheses fixed (export.robot.runtime.KF_BANK_R)
-        kf = (fit_kalman_bank(obs_xy, obs_mask, train["fut_xy"], fut_mask), np.asarray(runtime.KF_BANK_R))
-    if smooth_inputs and cv_base != "adaptive":
-        raise ValueError(f"model smooth_inputs needs cv_base 'adaptive', got {cv_base!r}")
     bank = track = None
     if cv_base == "adaptive":  # run once: the base's state and (smooth_inputs) the input track; with the
         # stored float32 kf_q, kf_r that the runtime and the model use
@@ -112,25 +102,48 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
         track = bank[3:] if smooth_inputs else None
     rel, lctx, lnbr, cos, sin = geometry.local_inputs(obs_xy, ctx, nbr, frame, track)
     disp = lctx[..., 0:2] if track is None else geometry.to_local(track[1], cos, sin)
-    traj = np.concatenate([rel * m, disp * m], axis=-1)
-    traj_mean, traj_std = _mean_std(traj, m, (0, 1))
-    ctx_mean, ctx_std = _mean_std(lctx, m, (0, 1))
     if bank is not None:
         base = runtime.base_prediction(obs_xy, obs_mask, ctx, fut_mask.shape[1], residual_cv, cv_base, state=bank[:2])
     else:
         base = base_prediction(obs_xy, ctx, fut_mask.shape[1], residual_cv, obs_mask, cv_base, kf)
-    tgt = geometry.to_local((train["fut_xy"] - base) * fut_mask[..., None], cos, sin)
-    tgt_mean, tgt_std = _mean_std(tgt, fut_mask[..., None], (0,))
     out = {
-        "traj_mean": traj_mean, "traj_std": traj_std,  # (4,)
-        "ctx_mean": ctx_mean, "ctx_std": ctx_std,  # (F,)
-        "tgt_mean": tgt_mean, "tgt_std": tgt_std,  # (T_pred, 2)
+        "traj": (np.concatenate([rel * m, disp * m], axis=-1), m, (0, 1)),  # (4,)
+        "ctx": (lctx, m, (0, 1)),  # (F,)
+        "tgt": (geometry.to_local((train["fut_xy"] - base) * fut_mask[..., None], cos, sin), fut_mask[..., None], (0,)),
     }
+    if neighbours:  # (4,), or (7,) with interaction
+        out["nbr"] = (runtime.neighbour_inputs(lnbr, fut_mask.shape[1], nbr_interaction), nbr_mask[..., None], (0, 1))
+    return out
+
+
+def _fit_kf(train: dict, cv_base: str, smooth_inputs: bool):
+    """The base's filter parameters fitted on the training split: (kf_q, kf_r) for "kalman"/"mix" (fit_kalman),
+    (kf_q, the bank's r) for "adaptive" (fit_kalman_bank), None for "last"."""
+    if smooth_inputs and cv_base != "adaptive":
+        raise ValueError(f"model smooth_inputs needs cv_base 'adaptive', got {cv_base!r}")
+    if cv_base not in ("kalman", "mix", "adaptive"):
+        return None
+    obs_mask = train["obs_mask"]
+    obs_xy = np.where(obs_mask[..., None], train["obs_xy"], 0.0).astype(np.float64)
+    if cv_base == "adaptive":  # q fitted, the bank of r hypotheses fixed (export.robot.runtime.KF_BANK_R)
+        return fit_kalman_bank(obs_xy, obs_mask, train["fut_xy"], train["fut_mask"]), np.asarray(runtime.KF_BANK_R)
+    return fit_kalman(obs_xy, obs_mask, train["fut_xy"], train["fut_mask"])  # "mix": statistics of the Kalman base
+
+
+def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 0, nbr_interaction: bool = False,
+        cv_base: str = "last", smooth_inputs: bool = False) -> dict:
+    """Statistics of the training split: trajectory inputs, context features and targets (future - base),
+    all in the model's frame (export.robot.geometry.local_inputs); with neighbours > 0 also the neighbour inputs;
+    with cv_base "kalman" first the filter's noise parameters kf_q, kf_r (fit_kalman), shape (1,); with
+    "adaptive" kf_q (1,) (fit_kalman_bank) and kf_r (J,) the bank of runtime.KF_BANK_R; smooth_inputs:
+    the trajectory inputs of the filter bank's track (export.robot.runtime.Model._members_mean)."""
+    kf = _fit_kf(train, cv_base, smooth_inputs)
+    stats = _stat_inputs(train, residual_cv, frame, neighbours, nbr_interaction, cv_base, kf, smooth_inputs)
+    out = {}
+    for key, (x, w, axis) in stats.items():
+        out[f"{key}_mean"], out[f"{key}_std"] = _mean_std(x, w, axis)
     if kf is not None:
         out["kf_q"], out["kf_r"] = np.array([kf[0]], np.float32), np.array(kf[1], np.float32).reshape(-1)
-    if neighbours:
-        e = runtime.neighbour_inputs(lnbr, fut_mask.shape[1], nbr_interaction)
-        out["nbr_mean"], out["nbr_std"] = _mean_std(e, nbr_mask[..., None], (0, 1))  # (4,), or (7,) with interaction
     return out
 
 
@@ -138,3 +151,61 @@ def fit_for(train: dict, model_cfg) -> dict:
     """fit() with the frame, residual and neighbours of a configs.schema.ModelConfig."""
     return fit(train, model_cfg.residual_cv, model_cfg.frame, model_cfg.neighbours, model_cfg.nbr_interaction,
                model_cfg.cv_base, model_cfg.smooth_inputs)
+
+
+# ----------------------------------------------------------------------------- streaming (sharded splits)
+
+CHUNK_ROWS = 8192  # rows per chunk in fit_streaming (~10 MB of float64 temporaries)
+
+
+class StreamingMeanStd:
+    """Two-pass weighted mean and std over chunks, with the result rules of _mean_std."""
+
+    def __init__(self):
+        self.wx = self.w = self.sq = None
+        self.mean = None
+
+    def add(self, pass_: int, x: np.ndarray, w: np.ndarray, axis: tuple) -> None:
+        w = np.broadcast_to(w, x.shape).astype(np.float64)
+        if pass_ == 0:
+            wx, ws = (x * w).sum(axis), w.sum(axis)
+            self.wx = wx if self.wx is None else self.wx + wx
+            self.w = ws if self.w is None else self.w + ws
+        else:
+            if self.mean is None:
+                self.mean = self.wx / np.maximum(self.w, 1.0)
+            sq = (((x - self.mean) ** 2) * w).sum(axis)
+            self.sq = sq if self.sq is None else self.sq + sq
+
+    def result(self) -> tuple:
+        n = np.maximum(self.w, 1.0)
+        std = np.sqrt(self.sq / n)
+        return (self.wx / n).astype(np.float32), np.where(std < STD_FLOOR, 1.0, std).astype(np.float32)
+
+
+def fit_streaming(arrays, model_cfg, chunk_rows: int = CHUNK_ROWS) -> dict:
+    """fit_for(arrays, model_cfg) in two passes over chunks of `chunk_rows` rows.
+
+    arrays: anything whose arrays slice by rows (a data_prep.shards.ShardedSplit, or a dict of numpy arrays).
+    At most one chunk and its float64 temporaries are in memory. The first pass sums weights and weighted
+    values, the second the weighted squared deviations from the means of the first -- the formulas of
+    _mean_std, so the numbers equal fit_for's up to the order of float64 summation. The Kalman bases fit
+    their parameters on the whole split and are refused here.
+    """
+    if model_cfg.cv_base != "last" or model_cfg.smooth_inputs:
+        raise ValueError(f"model.cv_base={model_cfg.cv_base!r} is not supported with sharded data (its Kalman "
+                         f"parameters are fitted in memory); use data.source='prepared'")
+    n = arrays["label"].shape[0]
+    names = ("obs_xy", "obs_mask", "ctx", "fut_xy", "fut_mask") + (("nbr", "nbr_mask") if model_cfg.neighbours else ())
+    stats = {}
+    for pass_ in (0, 1):
+        for lo in range(0, n, chunk_rows):
+            chunk = {k: np.asarray(arrays[k][lo:lo + chunk_rows]) for k in names}
+            inputs = _stat_inputs(chunk, model_cfg.residual_cv, model_cfg.frame, model_cfg.neighbours,
+                                  model_cfg.nbr_interaction, "last", None, False)
+            for key, (x, w, axis) in inputs.items():
+                stats.setdefault(key, StreamingMeanStd()).add(pass_, x, w, axis)
+    out = {}
+    for key, s in stats.items():
+        out[f"{key}_mean"], out[f"{key}_std"] = s.result()
+    return out

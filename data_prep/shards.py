@@ -29,7 +29,7 @@ random batches; keeping the mappings would let the resident set grow to the whol
 what ctxjax.train needs from the training split (arrays[k][idx] in batch_slice, .shape), so a split
 larger than memory can be trained on; np.asarray(a) reads it whole.
 
-fit_norm_streaming gives the statistics of data_prep.normalize.fit_for in chunks of rows.
+data_prep.normalize.fit_streaming gives the statistics of data_prep.normalize.fit_for in chunks of rows.
 """
 from __future__ import annotations
 
@@ -41,16 +41,14 @@ from pathlib import Path
 
 import numpy as np
 
-from data_prep import normalize
 from data_prep import tensors
 from export.files import atomic_write
-from export.robot import geometry
 
 FORMAT = "ctxjax-shards"
 FORMAT_VERSION = 1
 INDEX = "index.json"
 SHARD = "shard-{:05d}"
-CHUNK_ROWS = 8192  # rows per chunk in fit_norm_streaming and ShardedSplit.chunks (~10 MB of float64 temporaries)
+CHUNK_ROWS = 8192  # rows per chunk in ShardedSplit.chunks (~10 MB of float64 temporaries)
 
 
 def write_shard(path: str | Path, arrays: dict, meta: dict) -> int:
@@ -307,80 +305,4 @@ def load_sharded(root: str | Path, lazy=("train",)) -> dict:
         for key in ("rate_hz", "t_obs", "t_pred", "feature_names"):
             if meta[key] != ref[key]:
                 raise tensors.TensorFileError(f"{root / split / INDEX}: {key}={meta[key]} differs from train's {ref[key]}")
-    return out
-
-
-# ----------------------------------------------------------------------------- normalisation
-
-
-class _MeanStd:
-    """Two-pass weighted mean and std over chunks, with the result rules of data_prep.normalize._mean_std."""
-
-    def __init__(self):
-        self.wx = self.w = self.sq = None
-        self.mean = None
-
-    def add(self, pass_: int, x: np.ndarray, w: np.ndarray, axis: tuple) -> None:
-        w = np.broadcast_to(w, x.shape).astype(np.float64)
-        if pass_ == 0:
-            wx, ws = (x * w).sum(axis), w.sum(axis)
-            self.wx = wx if self.wx is None else self.wx + wx
-            self.w = ws if self.w is None else self.w + ws
-        else:
-            if self.mean is None:
-                self.mean = self.wx / np.maximum(self.w, 1.0)
-            sq = (((x - self.mean) ** 2) * w).sum(axis)
-            self.sq = sq if self.sq is None else self.sq + sq
-
-    def result(self) -> tuple:
-        n = np.maximum(self.w, 1.0)
-        std = np.sqrt(self.sq / n)
-        return (self.wx / n).astype(np.float32), np.where(std < normalize.STD_FLOOR, 1.0, std).astype(np.float32)
-
-
-def _norm_inputs(chunk: dict, model_cfg) -> dict:
-    """{statistic: (values, weights, axis)} of one chunk of rows: what data_prep.normalize.fit_for standardises."""
-    obs_mask, fut_mask = chunk["obs_mask"], chunk["fut_mask"]
-    m = obs_mask[..., None]
-    obs_xy = np.where(m, chunk["obs_xy"], 0.0).astype(np.float64)
-    ctx = np.where(m, chunk["ctx"], 0.0).astype(np.float64)
-    k = model_cfg.neighbours
-    nbr = None
-    if k:
-        nbr_mask = chunk["nbr_mask"][:, :k]
-        nbr = np.where(nbr_mask[..., None], chunk["nbr"][:, :k], 0.0).astype(np.float64)
-    rel, lctx, lnbr, cos, sin = geometry.local_inputs(obs_xy, ctx, nbr, model_cfg.frame)
-    base = normalize.base_prediction(obs_xy, ctx, fut_mask.shape[1], model_cfg.residual_cv)
-    out = {
-        "traj": (np.concatenate([rel * m, lctx[..., 0:2] * m], axis=-1), m, (0, 1)),
-        "ctx": (lctx, m, (0, 1)),
-        "tgt": (geometry.to_local((chunk["fut_xy"] - base) * fut_mask[..., None], cos, sin), fut_mask[..., None], (0,)),
-    }
-    if k:
-        out["nbr"] = (lnbr, nbr_mask[..., None], (0, 1))
-    return out
-
-
-def fit_norm_streaming(arrays, model_cfg, chunk_rows: int = CHUNK_ROWS) -> dict:
-    """data_prep.normalize.fit_for(arrays, model_cfg) in two passes over chunks of `chunk_rows` rows.
-
-    arrays: anything whose arrays slice by rows (a ShardedSplit, or a dict of numpy arrays). At most
-    one chunk and its float64 temporaries are in memory. The first pass sums weights and weighted
-    values, the second the weighted squared deviations from the means of the first -- the formulas
-    of normalize._mean_std, so the numbers equal fit_for's up to the order of float64 summation.
-    """
-    if model_cfg.cv_base != "last":
-        raise ValueError(f"model.cv_base={model_cfg.cv_base!r} is not supported with sharded data (its Kalman "
-                         f"parameters are fitted in memory); use data.source='prepared'")
-    n = arrays["label"].shape[0]
-    names = ("obs_xy", "obs_mask", "ctx", "fut_xy", "fut_mask") + (("nbr", "nbr_mask") if model_cfg.neighbours else ())
-    stats = {}
-    for pass_ in (0, 1):
-        for lo in range(0, n, chunk_rows):
-            chunk = {k: np.asarray(arrays[k][lo:lo + chunk_rows]) for k in names}
-            for key, (x, w, axis) in _norm_inputs(chunk, model_cfg).items():
-                stats.setdefault(key, _MeanStd()).add(pass_, x, w, axis)
-    out = {}
-    for key, s in stats.items():
-        out[f"{key}_mean"], out[f"{key}_std"] = s.result()
     return out

@@ -117,7 +117,7 @@ def test_streaming_norm_equals_fit(tmp_path, smoke_cfg, smoke_splits, frame, nei
         lo += r
     shards.write_index(tmp_path / "train", entries, meta)
     for source in (arrays, shards.ShardedSplit(tmp_path / "train")):
-        got = shards.fit_norm_streaming(source, model_cfg, chunk_rows=37)  # chunks across the shard borders
+        got = normalize.fit_streaming(source, model_cfg, chunk_rows=37)  # chunks across the shard borders
         assert set(got) == set(want)
         for k in want:
             assert got[k].dtype == want[k].dtype and got[k].shape == want[k].shape

@@ -182,12 +182,13 @@ def phase_read(out: Path) -> dict:
     """The child of phase 3: the lazy training split's normalisation statistics, then every batch of an epoch."""
     from configs.schema import Config
     from ctxjax.train import batch_slice, epoch_order
-    from data_prep.shards import ShardedSplit, fit_norm_streaming
+    from data_prep.normalize import fit_streaming
+    from data_prep.shards import ShardedSplit
 
     cfg = Config()
     split = ShardedSplit(out / "train")
     t = time.perf_counter()
-    fit_norm_streaming(split, cfg.model)
+    fit_streaming(split, cfg.model)
     norm_s = time.perf_counter() - t
     bs, n = cfg.train.batch_size, split.n_windows
     order = epoch_order(n, cfg.train.seed, 0)
