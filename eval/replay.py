@@ -252,7 +252,7 @@ def check_units(rec, skip_occluded=False, max_rows=None, progress=False) -> None
     full ROS 2 sample takes a while); progress shows a bar meanwhile.
     """
     max_rows = UNIT_SAMPLE_ROWS if max_rows is None else max_rows
-    path, topic, get = rec.path, rec.topic, ros_messages._get
+    path, topic, get = rec.path, rec.topic, ros_messages.field
     stamps, ids, xs, ys = array("q"), array("Q"), array("d"), array("d")
     it = rec.messages()
     bar = tqdm(unit="msg", desc=f"{path.name}: checking units", disable=not progress, leave=False)
@@ -262,7 +262,7 @@ def check_units(rec, skip_occluded=False, max_rows=None, progress=False) -> None
             try:
                 sec, nsec = ros_messages.stamp_to_sec_nanosec(get(get(msg, "header"), "stamp"))
                 ns = sec * 1_000_000_000 + nsec
-                for track, _, x, y in ros_messages._kept_tracks(msg, skip_occluded):
+                for track, _, x, y in ros_messages.kept_tracks(msg, skip_occluded):
                     tid = int(get(track, "track_id"))
                     if 0 <= tid < 2**64 and -2**63 <= ns < 2**63:  # else not a row the sample can hold
                         stamps.append(ns)

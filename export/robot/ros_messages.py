@@ -79,7 +79,7 @@ PRIMITIVES = frozenset(["bool", "byte", "char", "int8", "uint8", "int16", "uint1
                         "uint64", "float32", "float64", "string"])
 
 
-def _get(obj, name):
+def field(obj, name):
     """Field of a message: dict key or attribute."""
     if isinstance(obj, Mapping):
         return obj[name]
@@ -149,19 +149,19 @@ def quaternion_from_yaw(yaw):
 
 def frame_id_of(msg):
     """header.frame_id of a message (the tracker's frame, normally odom)."""
-    return str(_get(_get(msg, "header"), "frame_id"))
+    return str(field(field(msg, "header"), "frame_id"))
 
 
-def _kept_tracks(msg, skip_occluded):
+def kept_tracks(msg, skip_occluded):
     """(track, pose, x, y) of the tracks of a TrackedPersons that the predictor gets: a finite x and y,
     and not occluded if skip_occluded. One rule for the update and for the CoHAN agents, so that every
     predicted path has its agent."""
-    for track in _get(msg, "tracks"):
-        if skip_occluded and _get(track, "is_occluded"):
+    for track in field(msg, "tracks"):
+        if skip_occluded and field(track, "is_occluded"):
             continue
-        pose = _get(_get(track, "pose"), "pose")
-        pos = _get(pose, "position")
-        x, y = float(_get(pos, "x")), float(_get(pos, "y"))
+        pose = field(field(track, "pose"), "pose")
+        pos = field(pose, "position")
+        x, y = float(field(pos, "x")), float(field(pos, "y"))
         if math.isfinite(x) and math.isfinite(y):
             yield track, pose, x, y
 
@@ -172,17 +172,17 @@ def tracked_persons_to_update(msg, skip_occluded=False):
     Rows with a non-finite x or y are dropped; occluded tracks (predicted by the tracker without a
     detection) are kept unless skip_occluded.
     """
-    stamp = stamp_to_float(_get(_get(msg, "header"), "stamp"))
+    stamp = stamp_to_float(field(field(msg, "header"), "stamp"))
     rows = []
-    for track, pose, x, y in _kept_tracks(msg, skip_occluded):
-        q = _get(pose, "orientation")
-        heading = yaw_from_quaternion(float(_get(q, "x")), float(_get(q, "y")), float(_get(q, "z")), float(_get(q, "w")))
-        rows.append((int(_get(track, "track_id")), x, y, heading))
+    for track, pose, x, y in kept_tracks(msg, skip_occluded):
+        q = field(pose, "orientation")
+        heading = yaw_from_quaternion(float(field(q, "x")), float(field(q, "y")), float(field(q, "z")), float(field(q, "w")))
+        rows.append((int(field(track, "track_id")), x, y, heading))
     return stamp, rows
 
 
 def _vector(v, names):
-    return {k: float(_get(v, k)) for k in names}
+    return {k: float(field(v, k)) for k in names}
 
 
 def tracked_persons_to_tracked_agents(msg, skip_occluded=False):
@@ -194,21 +194,21 @@ def tracked_persons_to_tracked_agents(msg, skip_occluded=False):
     tracked_persons_to_update keeps (the same skip_occluded), each one human with one torso segment
     carrying the tracker's pose and velocity (CoHAN's planner reads both from the torso).
     """
-    header = _get(msg, "header")
-    sec, nsec = stamp_to_sec_nanosec(_get(header, "stamp"))
+    header = field(msg, "header")
+    sec, nsec = stamp_to_sec_nanosec(field(header, "stamp"))
     agents = []
-    for track, pose, _, _ in _kept_tracks(msg, skip_occluded):
-        tid = int(_get(track, "track_id"))
-        pose_cov, twist_cov = _get(track, "pose"), _get(track, "twist")
-        twist = _get(twist_cov, "twist")
+    for track, pose, _, _ in kept_tracks(msg, skip_occluded):
+        tid = int(field(track, "track_id"))
+        pose_cov, twist_cov = field(track, "pose"), field(track, "twist")
+        twist = field(twist_cov, "twist")
         agents.append({"track_id": tid, "type": AGENT_TYPE_HUMAN, "name": "human{}".format(tid), "segments": [{
             "type": SEGMENT_TORSO,
-            "pose": {"pose": {"position": _vector(_get(pose, "position"), "xyz"),
-                              "orientation": _vector(_get(pose, "orientation"), "xyzw")},
-                     "covariance": [float(c) for c in _get(pose_cov, "covariance")]},
-            "twist": {"twist": {"linear": _vector(_get(twist, "linear"), "xyz"),
-                                "angular": _vector(_get(twist, "angular"), "xyz")},
-                      "covariance": [float(c) for c in _get(twist_cov, "covariance")]},
+            "pose": {"pose": {"position": _vector(field(pose, "position"), "xyz"),
+                              "orientation": _vector(field(pose, "orientation"), "xyzw")},
+                     "covariance": [float(c) for c in field(pose_cov, "covariance")]},
+            "twist": {"twist": {"linear": _vector(field(twist, "linear"), "xyz"),
+                                "angular": _vector(field(twist, "angular"), "xyz")},
+                      "covariance": [float(c) for c in field(twist_cov, "covariance")]},
         }]})
     return {"header": _header(frame_id_of(msg), sec, nsec), "agents": agents}
 
@@ -219,11 +219,11 @@ def _items(preds):
     """Predictions as (track_id, prediction) pairs: a mapping in its order, or an iterable of predictions."""
     if isinstance(preds, Mapping):
         return list(preds.items())
-    return [(_get(p, "track_id"), p) for p in preds]
+    return [(field(p, "track_id"), p) for p in preds]
 
 
 def _xy(pred):
-    xy = np.asarray(_get(pred, "xy"), np.float64).reshape(-1, 2)
+    xy = np.asarray(field(pred, "xy"), np.float64).reshape(-1, 2)
     return xy
 
 
@@ -260,7 +260,7 @@ def predictions_to_predicted_trajectories(preds, frame_id, stamp):
     sec, nsec = stamp_to_sec_nanosec(stamp)
     out = []
     for tid, p in _items(preds):
-        context = _get(p, "context")
+        context = field(p, "context")
         out.append({"track_id": int(tid),
                     "trajectory": {"header": _header(frame_id, sec, nsec), "poses": _poses(_xy(p))},
                     "context": "" if context is None else str(context)})
@@ -273,7 +273,7 @@ def predictions_to_agent_path_array(preds, frame_id, stamp):
     t0 = sec + nsec * 1e-9
     paths = []
     for tid, p in _items(preds):
-        t = np.asarray(_get(p, "t"), np.float64).reshape(-1)
+        t = np.asarray(field(p, "t"), np.float64).reshape(-1)
         poses = []
         for tk, pose in zip(t.tolist(), _poses(_xy(p))):
             poses.append({"header": _header(frame_id, *_offset_stamp(sec, nsec, tk - t0)), "pose": pose})
@@ -296,7 +296,7 @@ def predictions_to_marker_array(preds, frame_id, stamp):
             "header": _header(frame_id, sec, nsec), "ns": NS, "id": int(tid) % MARKER_ID_MOD,
             "type": LINE_STRIP, "action": ADD,
             "pose": _pose(0.0, 0.0, 0.0), "scale": {"x": LINE_WIDTH_M, "y": 0.0, "z": 0.0},
-            "color": marker_colour(_get(p, "context")),
+            "color": marker_colour(field(p, "context")),
             "points": [{"x": float(x), "y": float(y), "z": 0.0} for x, y in _xy(p).tolist()],
         })
     return {"markers": markers}
@@ -381,8 +381,8 @@ def process_tracked_persons(predictor, msg, jump_back_s=1.0, skip_occluded=False
     the predictor, and the tick has no outputs. The outputs carry the input's header stamp and frame.
     """
     t0 = clock()
-    header = _get(msg, "header")
-    stamp_obj = _get(header, "stamp")
+    header = field(msg, "header")
+    stamp_obj = field(header, "stamp")
     stamp, rows = tracked_persons_to_update(msg, skip_occluded)
     frame_id = frame_id_of(msg)
     latest = predictor.latest_stamp
