@@ -4,8 +4,8 @@ Run:  python -m eval.bench.runtime [--model PATH] [--people 1,10,20,50] [--ticks
 
 One tick = what the robot does every 0.4 s: the context features of the (T_obs + 1)-frame grid of the
 N tracked people (`export.robot.features`, DBSCAN + validity indices per frame) and the network forward pass
-for those N people. Without --model, an untrained model of the deployed size (configs/default.py) is
-built and exported to a temp dir (weight values do not matter for timing). Columns, each median / p95
+for those N people. Without --model, an untrained plain network (configs.schema's ModelConfig defaults:
+3 LSTM layers of 64, no model options) is built and exported to a temp dir (weight values do not matter for timing). Columns, each median / p95
 over --ticks ticks of synthetic walking people (groups of 1-3, full histories, on the model grid):
 
   numpy runtime     export.robot.runtime.Model.predict_tracks, the whole tick as it runs on the robot
@@ -163,11 +163,11 @@ def synthetic_norm(t_obs: int, t_pred: int, rate_hz: float, eps: float, min_samp
 
 def build_model(path, model_cfg: ModelConfig | None = None, t_obs: int | None = None, t_pred: int | None = None,
                 seed: int = 0) -> Path:
-    """Export an untrained model (default: configs/default.py's model and horizons) to `path`."""
-    from configs.default import get_config
+    """Export an untrained model (default: the plain network and horizons of the schema's defaults) to `path`."""
+    from configs.schema import Config
     from export.writer import export_model
 
-    cfg = get_config()
+    cfg = Config()
     data = dataclasses.replace(cfg.data, t_obs=t_obs or cfg.data.t_obs, t_pred=t_pred or cfg.data.t_pred)
     cfg = dataclasses.replace(cfg, data=data, model=model_cfg or cfg.model)
     norm = synthetic_norm(data.t_obs, data.t_pred, data.rate_hz, data.dbscan_eps, data.dbscan_min_samples,
