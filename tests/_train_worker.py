@@ -24,8 +24,12 @@ def launch(args: list, log_path: Path, env: dict | None = None):
     import os
     import subprocess
 
-    full_env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS" and not k.startswith("JAX_")}
-    full_env.update(env or {})
+    env = dict(env or {})
+    # not this process's distributed settings; but its compilation cache and compiler flags (tests/conftest.py)
+    full_env = {k: v for k, v in os.environ.items()
+                if k != "XLA_FLAGS" and not (k.startswith("JAX_") and "CACHE" not in k)}
+    full_env["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {env.pop('XLA_FLAGS', '')}".strip()
+    full_env.update(env)
     with open(log_path, "w") as log:
         proc = subprocess.Popen([sys.executable, __file__, *map(str, args)], env=full_env, cwd=ROOT,
                                 stdout=log, stderr=subprocess.STDOUT)

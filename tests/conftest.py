@@ -1,13 +1,47 @@
-"""Shared fixtures: the shrunk smoke config and its prepared data (simulated; seconds to build)."""
+"""Shared fixtures: the shrunk smoke config and its prepared data (simulated; seconds to build).
+
+Before jax starts, this sets for the whole test session (and every subprocess a test starts, which inherits
+the environment):
+- XLA_FLAGS += TEST_XLA_FLAGS: XLA's CPU compiler at its lowest optimisation level. Compiling, not running,
+  is most of the suite's time (tiny models, a few steps each); this compiles about 3x faster and every
+  tolerance still holds (the arithmetic is the same float32 operations; parity with the numpy runtime stays
+  <= 1e-5). Flags already in XLA_FLAGS come after these and win.
+- JAX_COMPILATION_CACHE_DIR: a persistent compilation cache in a temporary folder of this run (removed at
+  the end; a folder already set in the environment is used and kept), every compilation written
+  (min compile time 0), so subprocesses (a killed training, the CLI, the 2-device worker) load what this
+  process or an earlier subprocess compiled instead of compiling it again.
+"""
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
-import pytest
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false "
+                  "--xla_cpu_parallel_codegen_split_count=1")
+os.environ["XLA_FLAGS"] = f"{TEST_XLA_FLAGS} {os.environ.get('XLA_FLAGS', '')}".strip()
+_OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ
+if _OWN_CACHE:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="ctxjax-test-jax-cache-")
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
 
-from configs import schema as config_lib
+import jax  # noqa: E402  (after the environment above: jax reads it when imported)
+import pytest  # noqa: E402
+
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])  # if imported earlier
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+from configs import schema as config_lib  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def pytest_unconfigure(config):
+    if _OWN_CACHE and not hasattr(config, "workerinput"):  # the pytest-xdist controller or a plain run
+        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
