@@ -90,3 +90,46 @@ def smoke_models(tmp_path_factory, smoke_cfg, smoke_splits):
                             training_data="smoke")
         out[kind] = (trainer, state, path)
     return out
+
+
+@pytest.fixture(scope="session")
+def smoke_trained(tmp_path_factory, smoke_cfg, smoke_splits):
+    """(work dir, final state) of one uninterrupted train() on the smoke config and data, run once per session
+    and shared by the tests that compare with it (resume, kill, restore, 2 devices, 2 processes). Read only:
+    a test that trains on in it works on a copy (shutil.copytree)."""
+    from ctxjax.train import train
+
+    (tr, _), (va, _) = smoke_splits["train"], smoke_splits["val"]
+    work = tmp_path_factory.mktemp("smoke_trained") / "w"
+    return work, train(smoke_cfg, tr, va, work, progress=False)
+
+
+@pytest.fixture(scope="session")
+def tiny_splits(smoke_splits):
+    """The smoke splits cut to 64 train / 32 val / 32 test windows: 4 train steps an epoch (batch 16), 8 in all;
+    for the tests whose property does not depend on the run length (2 devices, 2 processes)."""
+    rows = {"train": 64, "val": 32, "test": 32}
+    return {s: ({k: v[:rows[s]] for k, v in arrays.items()}, meta) for s, (arrays, meta) in smoke_splits.items()}
+
+
+@pytest.fixture(scope="session")
+def tiny_trained(tmp_path_factory, smoke_cfg, tiny_splits):
+    """(work dir, final state) of one uninterrupted train() on the smoke config and tiny_splits, once per session.
+    Read only, like smoke_trained."""
+    from ctxjax.train import train
+
+    (tr, _), (va, _) = tiny_splits["train"], tiny_splits["val"]
+    work = tmp_path_factory.mktemp("tiny_trained") / "w"
+    return work, train(smoke_cfg, tr, va, work, progress=False)
+
+
+@pytest.fixture(scope="session")
+def smoke_job(tmp_path_factory, smoke_cfg):
+    """(work dir, result, log lines) of the main job (eval.pipeline.run) on the smoke config, run once per
+    session (tests/test_pipeline.py, tests/test_report.py). Read only: copy it to change it."""
+    from eval.pipeline import run
+
+    wd = tmp_path_factory.mktemp("smoke_job") / "smoke"
+    logs = []
+    res = run(smoke_cfg, wd, progress=False, log=logs.append)
+    return wd, res, logs

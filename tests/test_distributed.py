@@ -30,9 +30,11 @@ def _leaves(tree) -> dict:
     return {jax.tree_util.keystr(p): np.asarray(x) for p, x in paths}
 
 
-def test_two_processes_train_like_one_on_the_global_batch(tmp_path, smoke_cfg, smoke_splits):
-    (tr, _), (va, _) = smoke_splits["train"], smoke_splits["val"]
-    write_prepared(tmp_path / "data", smoke_splits)
+@pytest.mark.slow
+def test_two_processes_train_like_one_on_the_global_batch(tmp_path, smoke_cfg, tiny_splits, tiny_trained):
+    """On tiny_splits (tests/conftest.py): 8 steps, 2 epochs, checkpoints at 4, 5 and 8."""
+    (tr, _), (va, _) = tiny_splits["train"], tiny_splits["val"]
+    write_prepared(tmp_path / "data", tiny_splits)
     address = f"localhost:{_free_port()}"
     procs = [launch(["--data", tmp_path / "data", "--workdir", tmp_path / "dist", "--out", tmp_path / f"p{i}.npz"],
                     tmp_path / f"p{i}.log",
@@ -47,7 +49,7 @@ def test_two_processes_train_like_one_on_the_global_batch(tmp_path, smoke_cfg, s
     for k in states[0]:  # replicated: both processes hold the very same values
         np.testing.assert_array_equal(states[0][k], states[1][k], err_msg=k)
 
-    single = train(smoke_cfg, tr, va, tmp_path / "single", progress=False)
+    single_dir, single = tiny_trained  # train(smoke_cfg, tr, va, single_dir), once per session (tests/conftest.py)
     ref = _leaves(single)
     assert ref.keys() == states[0].keys()
     assert int(states[0]["['step']"]) == int(single["step"]) > 0
@@ -56,7 +58,7 @@ def test_two_processes_train_like_one_on_the_global_batch(tmp_path, smoke_cfg, s
 
     # process 0 alone wrote the metrics; losses and validation agree with the single process
     lines = [json.loads(ln) for ln in (tmp_path / "dist" / "metrics.jsonl").read_text().splitlines()]
-    ref_lines = [json.loads(ln) for ln in (tmp_path / "single" / "metrics.jsonl").read_text().splitlines()]
+    ref_lines = [json.loads(ln) for ln in (single_dir / "metrics.jsonl").read_text().splitlines()]
     assert len(lines) == len(ref_lines) == smoke_cfg.train.epochs
     for a, b in zip(lines, ref_lines):
         assert a["step"] == b["step"]

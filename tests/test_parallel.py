@@ -35,13 +35,15 @@ def _metrics(path) -> list:
     return [json.loads(ln) for ln in path.read_text().splitlines()]
 
 
-def test_two_devices_train_like_one_and_their_checkpoint_resumes_on_one(tmp_path, smoke_cfg, smoke_splits):
-    (tr, _), (va, _) = smoke_splits["train"], smoke_splits["val"]
+@pytest.mark.slow
+def test_two_devices_train_like_one_and_their_checkpoint_resumes_on_one(tmp_path, smoke_cfg, tiny_splits, tiny_trained):
+    """On tiny_splits (tests/conftest.py): 8 steps, 2 epochs."""
+    (tr, _), (va, _) = tiny_splits["train"], tiny_splits["val"]
     steps_per_epoch = tr["label"].shape[0] // smoke_cfg.train.batch_size
     stop = steps_per_epoch + 3  # mid second epoch: past the first epoch end (one metrics line)
     total = smoke_cfg.train.epochs * steps_per_epoch
     assert stop < total
-    write_prepared(tmp_path / "data", smoke_splits)
+    write_prepared(tmp_path / "data", tiny_splits)
     proc = launch(["--data", tmp_path / "data", "--workdir", tmp_path / "two", "--out", tmp_path / "two.npz",
                    "--stop-at", stop, "--compare-steps", 3], tmp_path / "two.log", TWO_DEVICES)
     finish([proc])
@@ -72,7 +74,7 @@ def test_two_devices_train_like_one_and_their_checkpoint_resumes_on_one(tmp_path
     ckpt_steps = sorted(int(p.name) for p in (tmp_path / "two" / "ckpt").iterdir() if p.name.isdigit())
     assert ckpt_steps[-1] == stop
     resumed = train(smoke_cfg, tr, va, tmp_path / "two", progress=False)
-    full = train(smoke_cfg, tr, va, tmp_path / "full", progress=False)
+    full = tiny_trained[1]  # train(smoke_cfg, tr, va, ...) uninterrupted, once per session (tests/conftest.py)
     assert int(resumed["step"]) == int(full["step"]) == total
     assert all(x.sharding.is_equivalent_to(parallel.replicated(parallel.make_mesh()), x.ndim)
                for x in jax.tree_util.tree_leaves(resumed))

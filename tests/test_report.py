@@ -8,7 +8,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from eval.pipeline import run
 from data_prep import tensors
 from eval import baselines, names, report
 
@@ -16,10 +15,9 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.fixture(scope="module")
-def workdir(tmp_path_factory, smoke_cfg):
-    wd = tmp_path_factory.mktemp("wd") / "smoke"
-    run(smoke_cfg, wd, progress=False, log=lambda m: None)
-    return wd
+def workdir(smoke_job):
+    """The smoke main job's work dir (tests/conftest.py, shared with tests/test_pipeline.py; read only)."""
+    return smoke_job[0]
 
 
 @pytest.fixture(scope="module")

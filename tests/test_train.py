@@ -1,5 +1,6 @@
 """Model, loss and training: masking, one step, checkpoint round trip, exact resume."""
 import dataclasses
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -121,9 +122,10 @@ def _leaves(tree):
     return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
 
 
-def test_checkpoint_restore_gives_identical_parameters(tmp_path, smoke_cfg, smoke_splits):
+def test_checkpoint_restore_gives_identical_parameters(tmp_path, smoke_cfg, smoke_splits, smoke_trained):
     (tr, _), (va, _) = smoke_splits["train"], smoke_splits["val"]
-    s1 = train(smoke_cfg, tr, va, tmp_path / "m", progress=False)
+    work, s1 = smoke_trained  # train(smoke_cfg, tr, va, work), once per session (tests/conftest.py)
+    shutil.copytree(work, tmp_path / "m")
     # a second call finds the finished run and restores it from the checkpoint without training
     s2 = train(smoke_cfg, tr, va, tmp_path / "m", progress=False)
     assert int(s1["step"]) == int(s2["step"]) > 0
@@ -131,11 +133,16 @@ def test_checkpoint_restore_gives_identical_parameters(tmp_path, smoke_cfg, smok
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ema_decay", [0.0, 0.9], ids=["plain", "ema"])
-def test_interrupted_then_resumed_equals_uninterrupted(tmp_path, smoke_cfg, smoke_splits, ema_decay):
+def test_interrupted_then_resumed_equals_uninterrupted(tmp_path, smoke_cfg, smoke_splits, ema_decay, request):
     (tr, _), (va, _) = smoke_splits["train"], smoke_splits["val"]
     smoke_cfg = dataclasses.replace(smoke_cfg, train=dataclasses.replace(smoke_cfg.train, ema_decay=ema_decay))
-    full = train(smoke_cfg, tr, va, tmp_path / "full", progress=False)
+    if ema_decay:
+        full_dir = tmp_path / "full"
+        full = train(smoke_cfg, tr, va, full_dir, progress=False)
+    else:  # the plain smoke training, once per session (tests/conftest.py)
+        full_dir, full = request.getfixturevalue("smoke_trained")
     assert ("ema_params" in full) == bool(ema_decay)
     total = int(full["step"])
     stop = total // 2 + 1  # mid-epoch, not on a checkpoint interval
@@ -145,7 +152,7 @@ def test_interrupted_then_resumed_equals_uninterrupted(tmp_path, smoke_cfg, smok
     assert int(resumed["step"]) == total
     for a, b in zip(_leaves(full), _leaves(resumed)):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)
-    lines_full = (tmp_path / "full" / "metrics.jsonl").read_text().splitlines()
+    lines_full = (full_dir / "metrics.jsonl").read_text().splitlines()
     lines_res = (tmp_path / "resumed" / "metrics.jsonl").read_text().splitlines()
     assert len(lines_full) == len(lines_res) == smoke_cfg.train.epochs
 
@@ -184,7 +191,8 @@ train_lib.train(cfg, splits["train"][0], splits["val"][0], {work!r}, progress=Fa
 """
 
 
-def test_killed_process_resumes_to_the_same_parameters(tmp_path, smoke_cfg, smoke_splits):
+@pytest.mark.slow
+def test_killed_process_resumes_to_the_same_parameters(tmp_path, smoke_cfg, smoke_splits, smoke_trained):
     """A training process killed with SIGKILL between checkpoints resumes from its last checkpoint exactly."""
     import subprocess
     import sys
@@ -195,7 +203,7 @@ def test_killed_process_resumes_to_the_same_parameters(tmp_path, smoke_cfg, smok
     root = Path(__file__).resolve().parents[1]
     write_prepared(tmp_path / "data", smoke_splits)
     (tr, _), (va, _) = smoke_splits["train"], smoke_splits["val"]
-    full = train(smoke_cfg, tr, va, tmp_path / "full", progress=False)
+    full = smoke_trained[1]  # train(smoke_cfg, tr, va, ...) uninterrupted, once per session (tests/conftest.py)
     every = smoke_cfg.train.checkpoint_every
     kill_at = every + 2  # two steps past a checkpoint: those two are lost and redone
     assert kill_at < int(full["step"])
