@@ -19,6 +19,13 @@ ALL_ON = dict(frame="heading", neighbours=3, decoder="lstm", decoder_hidden=8, n
               residual_gate=True, mirror_average=True, ensemble=2, nbr_interaction=True, cv_base="kalman")
 
 
+def _heading_cfg(smoke_cfg):
+    """The heading-frame model with 3 neighbours, trained with rotations and the ADE loss: one configuration for the
+    equivariance, mirror and ensemble tests, so that they share its compilations (ctxjax.train._compiled)."""
+    return dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, frame="heading", neighbours=3),
+                               train=dataclasses.replace(smoke_cfg.train, augment="rotate", loss="ade"))
+
+
 def _trained(cfg, arrays, meta, steps=3):
     trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
     state = trainer.init_state(normalize.fit_for(arrays, cfg.model))
@@ -126,7 +133,7 @@ def _rotate(v, theta):
 def test_heading_frame_makes_the_model_rotation_equivariant(smoke_cfg, smoke_splits):
     """In the heading frame, rotating the whole scene rotates the prediction (and changes nothing else)."""
     arrays, meta = smoke_splits["train"]
-    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, frame="heading", neighbours=3))
+    cfg = _heading_cfg(smoke_cfg)
     trainer, state = _trained(cfg, arrays, meta)
     sub = {k: v[:200] for k, v in arrays.items()}
     theta = 0.9
@@ -162,7 +169,7 @@ def test_mirror_average_is_the_mean_of_the_two_passes_and_reflection_equivariant
     """mirror_average = (f(x) + M f(Mx)) / 2 with the same weights; mirroring the scene then mirrors the
     prediction exactly, which the plain network (trained with reflections, but not exactly symmetric) does not."""
     arrays, meta = smoke_splits["train"]
-    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, frame="heading", neighbours=3))
+    cfg = _heading_cfg(smoke_cfg)
     trainer, state = _trained(cfg, arrays, meta)
     mcfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, mirror_average=True))
     mtrainer = Trainer(mcfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
@@ -189,8 +196,7 @@ def test_ensemble_is_the_mean_of_its_members_each_trained_on_its_own_loss(smoke_
     """An ensemble of 2: init, one train step and the prediction equal those of two single networks run with
     the members' keys (the runtime's average is covered by the parity test above)."""
     arrays, meta = smoke_splits["train"]
-    single = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, frame="heading", neighbours=3),
-                                 train=dataclasses.replace(smoke_cfg.train, augment="rotate", loss="ade"))
+    single = _heading_cfg(smoke_cfg)
     ens = dataclasses.replace(single, model=dataclasses.replace(single.model, ensemble=2))
     t_obs, t_pred, n_feat = meta["t_obs"], meta["t_pred"], len(meta["feature_names"])
     t1, t2 = Trainer(single, t_obs, t_pred, n_feat), Trainer(ens, t_obs, t_pred, n_feat)
