@@ -159,7 +159,8 @@ def test_interrupted_then_resumed_equals_uninterrupted(tmp_path, smoke_cfg, smok
 
 def test_non_finite_loss_is_a_clear_error(tmp_path, smoke_cfg, smoke_splits):
     (tr, _), (va, _) = smoke_splits["train"], smoke_splits["val"]
-    cfg = dataclasses.replace(smoke_cfg, train=dataclasses.replace(smoke_cfg.train, lr=float("nan")))
+    # a learning rate so large that the first update overflows the weights (a NaN rate is refused by the config)
+    cfg = dataclasses.replace(smoke_cfg, train=dataclasses.replace(smoke_cfg.train, lr=1e30))
     with pytest.raises(NonFiniteLossError, match=r"non-finite loss .* at step 1 .*context model"):
         train(cfg, tr, va, tmp_path / "nan", progress=False)
 
