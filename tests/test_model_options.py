@@ -36,6 +36,16 @@ def _trained(cfg, arrays, meta, steps=3):
     return trainer, state
 
 
+def _perturbed(cfg, arrays, meta, scale=0.05, seed=0):
+    """A model of cfg whose init weights are moved by seeded Gaussian noise (scale x N(0, 1)): weights away from their
+    init, as after training, without compiling a train step for every option set."""
+    trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
+    state = trainer.init_state(normalize.fit_for(arrays, cfg.model))
+    rng = np.random.default_rng(seed)
+    params = jax.tree.map(lambda p: p + jnp.asarray(scale * rng.standard_normal(p.shape), p.dtype), state["params"])
+    return trainer, dict(state, params=params)
+
+
 @pytest.mark.parametrize("kind, options", [("context", ALL_ON), ("free", ALL_ON), ("context", dict(frame="heading")),
                                            ("context", dict(neighbours=2)),
                                            ("free", dict(decoder="lstm", decoder_hidden=8)),
@@ -49,9 +59,8 @@ def _trained(cfg, arrays, meta, steps=3):
                               "adaptive", "smooth-heading", "smooth-world"])
 def test_runtime_matches_jax_with_model_options(tmp_path, smoke_cfg, smoke_splits, kind, options):
     arrays, meta = smoke_splits["train"]
-    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind, **options),
-                              train=dataclasses.replace(smoke_cfg.train, augment="rotate", loss="ade"))
-    trainer, state = _trained(cfg, arrays, meta)
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind, **options))
+    trainer, state = _perturbed(cfg, arrays, meta)
     path = export_model(tmp_path / "m.npz", cfg, state["params"], state["norm"], meta)
     pred_j, logits_j = trainer.predict(state["params"], state["norm"], arrays)
     model = runtime.Model.load(path)
