@@ -1,6 +1,7 @@
 """A training work dir: its checkpoints, metrics log and lock (ctxjax.train.train uses them).
 
-    ckpt/<step>/             orbax checkpoints of the state, the last two kept, written synchronously
+    ckpt/<step>/             orbax checkpoints of the state, the last two kept, written synchronously, packed:
+                             one 1-D array per dtype and the state's layout (PACKED)
     ckpt-unreadable/<step>/  checkpoints that failed to restore, set aside (never deleted) when an older one was used
     metrics.jsonl            one JSON record per epoch (step, epoch, val_ade, ...), appended as the run goes
     config.json              the config of the latest run in it
@@ -38,11 +39,18 @@ import warnings
 from pathlib import Path
 
 import jax
+import numpy as np
 import orbax.checkpoint as ocp
 
 from export.files import atomic_write
 
 ITEM = "default"  # the item name orbax's CheckpointManager gives a single StandardSave
+# A checkpoint holds {PACKED: {"layout": uint8 JSON of [key path, shape, dtype] per leaf, <dtype>: the leaves of that
+# dtype raveled and concatenated in tree order}}: orbax writes each array as its own tensorstore array at about 3 ms
+# apiece, so the state's ~150 small leaves took 0.45 s a save (most of a short training); packed, a few arrays.
+# The layout is compared exactly on restore: another structure, shape or dtype is refused, not reinterpreted.
+# Checkpoints written before packing (one orbax array per leaf) still restore.
+PACKED = "ctxjax_packed"
 UNREADABLE = "ckpt-unreadable"
 LOCK = ".lock"
 # config fields that may differ between the processes (or runs) of one training without changing it
@@ -286,7 +294,7 @@ class Checkpoints:
             for step in sorted(self.mngr.all_steps(), reverse=True):
                 try:
                     check_step_files(self.step_dir(step))
-                    restored = self.mngr.restore(step, args=ocp.args.StandardRestore(abstract))
+                    restored = self._restore_step(step, abstract)
                     held = int(restored["step"])
                     if held != step:
                         raise CheckpointError(f"{self.step_dir(step)}: holds step {held}, not {step}")
@@ -311,6 +319,19 @@ class Checkpoints:
                  f"(step {int(state['step'])}); set aside in {moved}")
         return state
 
+    def _restore_step(self, step: int, abstract):
+        if PACKED not in (self.step_dir(step) / ITEM / "_METADATA").read_text():  # written before packing
+            return self.mngr.restore(step, args=ocp.args.StandardRestore(abstract))
+        entries, layout, sizes = _layout(abstract)
+        sharding = _sharding(abstract)
+        target = {PACKED: {"layout": jax.ShapeDtypeStruct((len(layout),), "uint8", sharding=sharding),
+                           **{dt: jax.ShapeDtypeStruct((n,), dt, sharding=sharding) for dt, n in sizes.items()}}}
+        packed = jax.tree.map(_host, self.mngr.restore(step, args=ocp.args.StandardRestore(target))[PACKED])
+        if packed["layout"].tobytes() != layout:
+            raise CheckpointError(f"{self.step_dir(step)}: holds another state than this config's "
+                                  f"({_layout_difference(packed['layout'].tobytes(), entries)})")
+        return _unpack(packed, abstract)
+
     def _set_aside(self, steps) -> Path:
         """Move the unusable steps to workdir/ckpt-unreadable/ (process 0; every process then rereads the steps)."""
         dest = self.workdir / UNREADABLE
@@ -328,13 +349,79 @@ class Checkpoints:
 
     def save(self, step: int, state) -> None:
         try:
-            self.mngr.save(step, args=ocp.args.StandardSave(state), force=True)
+            self.mngr.save(step, args=ocp.args.StandardSave(_pack(state)), force=True)
         except Exception as e:  # a full disk, say: one line naming the checkpoint
             raise CheckpointError(f"{self.step_dir(step)}: cannot write the checkpoint ({reason(e)})") from None
 
     def close(self) -> None:
         self.mngr.wait_until_finished()
         self.mngr.close()
+
+
+def _layout(tree) -> tuple[list, bytes, dict]:
+    """([[key path, shape, dtype] per leaf], that list as JSON bytes, {dtype: total size}) in tree order."""
+    entries, sizes = [], {}
+    for path, x in jax.tree_util.tree_flatten_with_path(tree)[0]:
+        dt = np.dtype(x.dtype).name
+        entries.append([jax.tree_util.keystr(path), [int(d) for d in np.shape(x)], dt])
+        sizes[dt] = sizes.get(dt, 0) + int(np.prod(np.shape(x), dtype=np.int64))
+    return entries, json.dumps(entries).encode(), sizes
+
+
+def _layout_difference(saved: bytes, entries: list) -> str:
+    try:
+        old = {e[0]: e[1:] for e in json.loads(saved)}
+    except ValueError:
+        return "its layout is not JSON"
+    new = {e[0]: e[1:] for e in entries}
+    diff = [f"{k}: {old.get(k, 'absent')} -> {new.get(k, 'absent')}" for k in list(old) + [k for k in new if k not in old]
+            if old.get(k) != new.get(k)]
+    return f"{len(diff)} leaves differ, " + "; ".join(diff[:3])
+
+
+def _sharding(tree):
+    """The sharding of the tree's first leaf (the training state is replicated: every leaf has the same one), or
+    None for host arrays."""
+    return getattr(jax.tree.leaves(tree)[0], "sharding", None)
+
+
+def _host(x) -> np.ndarray:
+    """This process's copy of a replicated array, as numpy."""
+    if isinstance(x, jax.Array) and not x.is_fully_addressable:
+        x = x.addressable_data(0)
+    return np.asarray(x)
+
+
+def _placed(a: np.ndarray, sharding):
+    """The host array on `sharding` (replicated: every process holds the same value), or as is without one."""
+    if sharding is None:
+        return a
+    return jax.make_array_from_callback(a.shape, sharding, lambda index: a[index])
+
+
+def _pack(state) -> dict:
+    """The state as PACKED (see above), on the state's sharding."""
+    _, layout, _ = _layout(state)
+    groups = {}
+    for x in jax.tree.leaves(state):
+        a = _host(x)
+        groups.setdefault(a.dtype.name, []).append(a.ravel())
+    sharding = _sharding(state)
+    packed = {"layout": np.frombuffer(layout, np.uint8).copy(), **{dt: np.concatenate(v) for dt, v in groups.items()}}
+    return {PACKED: {k: _placed(a, sharding) for k, a in packed.items()}}
+
+
+def _unpack(packed: dict, abstract):
+    """The state of `abstract`'s structure from its PACKED arrays (host numpy), each leaf on its sharding."""
+    offsets = dict.fromkeys(packed, 0)
+    leaves, treedef = jax.tree.flatten(abstract)
+    out = []
+    for x in leaves:
+        dt, n = np.dtype(x.dtype).name, int(np.prod(x.shape, dtype=np.int64))
+        a = packed[dt][offsets[dt]:offsets[dt] + n].reshape(x.shape)
+        offsets[dt] += n
+        out.append(_placed(a, getattr(x, "sharding", None)))
+    return jax.tree.unflatten(treedef, out)
 
 
 # ---------------------------------------------------------------- what a resumed run does

@@ -109,7 +109,7 @@ def _empty_step(d):
 
 @pytest.mark.parametrize("corrupt, why", [
     (_garbage_checkpoint_metadata, r"8/_CHECKPOINT_METADATA: not valid JSON \(Expecting property name"),
-    (_truncated_metadata, r"8/default/_METADATA: not valid JSON \(Expecting .*\(char 100\)\)"),
+    (_truncated_metadata, r"8/default/_METADATA: not valid JSON \((Expecting|Unterminated) .*\(char \d+\)\)"),
     (_no_metadata, r"8/default/_METADATA: missing"),
     (_truncated_manifest, r"8/default/manifest.ocdbt: Error decoding manifest: .* \(DATA_LOSS\)"),
     (_empty_step, r"8/_CHECKPOINT_METADATA: missing"),
@@ -274,3 +274,58 @@ def test_checkpoint_that_cannot_be_written_is_one_line(tmp_path, finished, monke
         ck.close()
     assert str(e.value) == (f"{work / 'ckpt' / '10'}: cannot write the checkpoint "
                             f"(OSError: [Errno 28] No space left on device)")
+
+
+def _small_state():
+    return {"params": {"a": np.arange(6, dtype=np.float32).reshape(2, 3), "b": np.float32([7.0, 8.0])},
+            "step": np.int32(5), "mask": np.array([True, False])}
+
+
+def test_packed_checkpoint_round_trips_and_holds_one_array_per_dtype(tmp_path):
+    state = _small_state()
+    ck = checkpoints.Checkpoints(tmp_path, log=lambda m: None)
+    try:
+        ck.save(5, state)
+        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), state)
+        back = ck.restore(abstract)
+    finally:
+        ck.close()
+    assert jax.tree.structure(back) == jax.tree.structure(state)
+    for a, b in zip(_leaves(back), _leaves(state)):
+        assert a.dtype == b.dtype and a.shape == b.shape
+        np.testing.assert_array_equal(a, b)
+    meta = json.loads((tmp_path / "ckpt" / "5" / "default" / "_METADATA").read_text())["tree_metadata"]
+    assert sorted(meta) == sorted(f"('{checkpoints.PACKED}', '{k}')" for k in ("layout", "float32", "int32", "bool"))
+
+
+def test_packed_checkpoint_of_another_layout_with_the_same_sizes_is_refused(tmp_path):
+    state = _small_state()
+    ck = checkpoints.Checkpoints(tmp_path, log=lambda m: None)
+    try:
+        ck.save(5, state)
+        # the same dtypes and sizes (a 3x2 kernel instead of 2x3): a byte-for-byte restore would succeed
+        other = dict(state, params=dict(state["params"], a=state["params"]["a"].reshape(3, 2)))
+        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), other)
+        with pytest.raises(CheckpointError, match=r"no checkpoint restores \(.*ckpt/5: holds another state than this "
+                                                  r"config's \(1 leaves differ, \['params'\]\['a'\]: "
+                                                  r"\[\[2, 3\], 'float32'\] -> \[\[3, 2\], 'float32'\]\)"):
+            ck.restore(abstract)
+    finally:
+        ck.close()
+
+
+def test_checkpoint_written_before_packing_still_restores(tmp_path):
+    import orbax.checkpoint as ocp
+
+    state = _small_state()
+    mngr = ocp.CheckpointManager((tmp_path / "ckpt").absolute(), options=ocp.CheckpointManagerOptions(
+        create=True, enable_async_checkpointing=False))
+    mngr.save(5, args=ocp.args.StandardSave(state), force=True)  # one orbax array per leaf, as before packing
+    mngr.close()
+    ck = checkpoints.Checkpoints(tmp_path, log=lambda m: None)
+    try:
+        back = ck.restore(jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), state))
+    finally:
+        ck.close()
+    for a, b in zip(_leaves(back), _leaves(state)):
+        np.testing.assert_array_equal(a, b)

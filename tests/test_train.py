@@ -31,6 +31,7 @@ def test_padded_values_change_neither_output_nor_loss(smoke_cfg, smoke_splits, k
     garbage["ctx"] = np.where(b["obs_mask"][..., None], b["ctx"], 1e6).astype(np.float32)
     garbage["fut_xy"] = np.where(b["fut_mask"][..., None], b["fut_xy"], -1e6).astype(np.float32)
 
+    @jax.jit  # one compilation for both batches (op-by-op dispatch compiled each of ~350 primitives)
     def out(batch):
         pred, logits = model.apply({"params": params}, norm, batch["obs_xy"], batch["obs_mask"], batch["ctx"])
         total, _ = loss_lib.total_loss(pred, logits, batch, 0.1, kind == "context")
