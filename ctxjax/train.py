@@ -16,7 +16,7 @@ from tqdm.auto import tqdm
 from ctxjax import checkpoints, parallel
 from ctxjax import loss as loss_lib
 from ctxjax.augment import rotate_reflect
-from configs.schema import Config, validate
+from configs.schema import Config, TrainConfig, validate
 from ctxjax.model import init_params, make_model, member_keys
 from ctxjax.model import predict as model_predict
 from data_prep import normalize, shards
@@ -46,6 +46,41 @@ def make_optimizer(cfg: Config, total_steps: int):
     return optax.adam(optax.cosine_decay_schedule(t.lr, max(total_steps, 1), alpha=t.lr_final))
 
 
+LR_TABLE_MIN = 1 << 16  # the rate table's least length: every run of up to 65 535 steps shares one compiled step
+
+
+def lr_table(cfg: Config, total_steps: int) -> np.ndarray:
+    """make_optimizer's rate at every step 0 .. L-1 (float32; L = LR_TABLE_MIN, or the next power of two above the
+    run length), which the compiled train step reads at its step count (the last entry beyond L-1); a constant rate
+    is compiled into the step (one unused entry).
+
+    The rate is a table, not computed in the step, so that the step is compiled once for every run length: with
+    the length a constant of the step (as optax's schedule has it), each fold of a benchmark and each test
+    training compiled its own. The table is computed by optax's schedule, with the run length a constant, in one
+    small jitted function: bitwise the rates the step computed itself (tested; a length traced in the step
+    rounds the rate differently at about a quarter of the steps, and changes every trained number)."""
+    t = cfg.train
+    if t.lr_schedule == "constant":
+        return np.zeros(1, np.float32)
+    total = max(int(total_steps), 1)
+    return _cosine_table(float(t.lr), float(t.lr_final), total, max(LR_TABLE_MIN, 1 << total.bit_length()))
+
+
+@functools.lru_cache(maxsize=64)
+def _cosine_table(lr: float, lr_final: float, total: int, length: int) -> np.ndarray:
+    schedule = optax.cosine_decay_schedule(lr, total, alpha=lr_final)
+    table = np.asarray(jax.jit(jax.vmap(schedule))(jnp.arange(length, dtype=jnp.int32)))
+    table.setflags(write=False)
+    return table
+
+
+def _table_optimizer(cfg: Config, table):
+    """make_optimizer with the cosine rate read from `table` (traced) at the step count: the same optimiser state."""
+    if cfg.train.lr_schedule == "constant":
+        return optax.adam(cfg.train.lr)
+    return optax.adam(lambda count: table[jnp.minimum(count, table.shape[0] - 1)])
+
+
 def batch_slice(arrays: dict, idx: np.ndarray, size: int) -> dict:
     """Rows idx padded to `size` rows (pad rows have weight 0 and all-False masks except the present step)."""
     n = idx.shape[0]
@@ -68,21 +103,20 @@ def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
     return np.random.default_rng([seed, epoch]).permutation(n)
 
 
-def _step_key(cfg: Config, t_pred: int, total_steps: int, mesh) -> tuple:
+def _step_key(cfg: Config, t_pred: int, mesh) -> tuple:
     """What the compiled train step and predictor depend on: the model, the loss and optimiser settings, the
-    horizon, the run length (a constant of the schedule: XLA folds it, so that a traced length would change
-    the rounding of the learning rate and every trained number) and the mesh; not the seed, the epochs or
-    the batch size (the batch shape is the input's) or the data."""
+    horizon and the mesh; not the run length (the rate comes from lr_table, an input of the step), the seed, the
+    epochs or the batch size (the batch shape is the input's) or the data."""
     run_only = dict(batch_size=0, epochs=0, checkpoint_every=0, seed=0, coordinator_address="", num_processes=0,
                     process_id=-1)
-    return (cfg.model, dataclasses.replace(cfg.train, **run_only), t_pred, max(int(total_steps), 1), mesh)
+    return (cfg.model, dataclasses.replace(cfg.train, **run_only), t_pred, mesh)
 
 
 @functools.lru_cache(maxsize=32)
 def _compiled(key: tuple):
-    """(jitted train step, model, optimiser) for one _step_key, built once per process: every Trainer of the same
-    configuration and run length reuses the compilation."""
-    model_cfg, train_cfg, t_pred, total_steps, mesh = key
+    """(jitted train step (state, batch, key, lr_table), model) for one _step_key, built once per process: every
+    Trainer of the same configuration reuses the compilation, whatever its run length."""
+    model_cfg, train_cfg, t_pred, mesh = key
     cfg = Config(model=model_cfg, train=train_cfg)
     model = make_model(model_cfg, t_pred)
     use_ctx = model_cfg.kind == "context"
@@ -93,7 +127,6 @@ def _compiled(key: tuple):
     final_weight = train_cfg.loss_final_weight
     ema_decay = train_cfg.ema_decay
     augment = train_cfg.augment
-    tx = make_optimizer(cfg, total_steps)
 
     def loss_fn(params, norm, batch, key):
         if augment == "rotate":
@@ -116,8 +149,9 @@ def _compiled(key: tuple):
 
     objective = loss_fn if members == 1 else ensemble_loss
 
-    def train_step(state, batch, key):
-        """Pure: (state, batch, key) -> (state, metrics); the reported loss is the members' mean."""
+    def train_step(state, batch, key, table):
+        """Pure: (state, batch, key, lr_table) -> (state, metrics); the reported loss is the members' mean."""
+        tx = _table_optimizer(cfg, table)
         (loss, parts), grads = jax.value_and_grad(objective, has_aux=True)(state["params"], state["norm"], batch, key)
         updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
         params = optax.apply_updates(state["params"], updates)
@@ -128,8 +162,8 @@ def _compiled(key: tuple):
         return new, {"loss": loss / members, **parts}
 
     repl, rows = parallel.replicated(mesh), parallel.batch_sharding(mesh)
-    step = jax.jit(train_step, donate_argnums=0, in_shardings=(repl, rows, repl), out_shardings=(repl, repl))
-    return step, model, tx
+    step = jax.jit(train_step, donate_argnums=0, in_shardings=(repl, rows, repl, repl), out_shardings=(repl, repl))
+    return step, model
 
 
 @functools.lru_cache(maxsize=32)
@@ -140,10 +174,30 @@ def _compiled_predict(model):
 
 
 @functools.lru_cache(maxsize=32)
-def _compiled_init(model, t_obs: int, n_features: int):
-    """init_params jitted, once per model and input shape (eagerly it is hundreds of small compilations;
-    jitted it gives bitwise the same weights, tested)."""
-    return jax.jit(lambda key, norm: init_params(model, key, norm, t_obs, n_features))
+def _compiled_init(model, lr_schedule: str, t_obs: int, n_features: int, ema: bool):
+    """The initial training state jitted, once per model, optimiser kind and input shape: eagerly, init_params,
+    the optimiser's zeros and the weight copies are hundreds of small compilations (one per primitive and leaf
+    shape); jitted they give bitwise the same weights (tested) and every leaf its own buffer (the step donates
+    "params"). Adam's initial state does not depend on the rate or the run length: one compilation serves every
+    run length (tested against the trainer's own optimiser)."""
+    tx = make_optimizer(Config(train=TrainConfig(lr_schedule=lr_schedule)), 1)
+
+    def init(key, norm):
+        params = init_params(model, key, norm, t_obs, n_features)
+        state = {
+            "params": params,
+            "opt_state": tx.init(params),
+            "step": jnp.zeros((), jnp.int32),
+            "norm": norm,
+            "best_params": jax.tree.map(jnp.copy, params),
+            "best_val_ade": jnp.asarray(np.inf, jnp.float32),
+            "best_step": jnp.asarray(-1, jnp.int32),
+        }
+        if ema:
+            state["ema_params"] = jax.tree.map(jnp.copy, params)
+        return state
+
+    return jax.jit(init)
 
 
 class Trainer:
@@ -151,32 +205,32 @@ class Trainer:
 
     The train step runs data-parallel on `mesh` (default: all devices, ctxjax/parallel.py): state and
     key replicated, batch rows split over the devices; with one device it is the plain jitted step.
-    The jitted functions are shared by every Trainer of the same configuration and mesh (_compiled: the train
-    step per run length too; _compiled_predict; _compiled_init), so a job, a benchmark or a test session
-    compiles each once.
+    The jitted functions are shared by every Trainer of the same configuration and mesh, whatever its run length
+    (_compiled: the train step, which reads the rate from the trainer's lr_table; _compiled_predict;
+    _compiled_init), so a job, a benchmark or a test session compiles each once.
     """
 
     def __init__(self, cfg: Config, t_obs: int, t_pred: int, n_features: int, total_steps: int = 1, mesh=None):
         self.cfg = validate(cfg)  # ConfigError naming the field: the config's rules are configs.schema's
         self.mesh = parallel.make_mesh() if mesh is None else mesh
         self.t_obs, self.t_pred, self.n_features = t_obs, t_pred, n_features
-        self.train_step, self.model, self.tx = _compiled(_step_key(cfg, t_pred, total_steps, self.mesh))
+        self.compiled_step, self.model = _compiled(_step_key(cfg, t_pred, self.mesh))
+        self.tx = make_optimizer(cfg, total_steps)  # what the step applies (its rate read from lr_table)
+        self.lr_table = parallel.replicate(jnp.asarray(lr_table(cfg, total_steps)), self.mesh)
         self.predict_fn = _compiled_predict(self.model)
 
-    def init_state(self, norm: dict) -> dict:
-        key = jax.random.PRNGKey(self.cfg.train.seed)
+    def train_step(self, state, batch, key):
+        """(state, metrics) after one step of this trainer's run length: the compiled step with its rate table."""
+        return self.compiled_step(state, batch, key, self.lr_table)
+
+    def init_state(self, norm: dict, key=None) -> dict:
+        """The initial state; its weights from `key` (default: the config's seed, as training does)."""
+        if key is None:
+            key = jax.random.fold_in(jax.random.PRNGKey(self.cfg.train.seed), 0)
         norm = jax.tree.map(jnp.asarray, norm)
-        params = _compiled_init(self.model, self.t_obs, self.n_features)(jax.random.fold_in(key, 0), norm)
-        return {
-            "params": params,
-            "opt_state": self.tx.init(params),
-            "step": jnp.zeros((), jnp.int32),
-            "norm": norm,
-            "best_params": jax.tree.map(jnp.copy, params),  # own buffers: the step donates "params"
-            "best_val_ade": jnp.asarray(np.inf, jnp.float32),
-            "best_step": jnp.asarray(-1, jnp.int32),
-            **({"ema_params": jax.tree.map(jnp.copy, params)} if self.cfg.train.ema_decay else {}),
-        }
+        init = _compiled_init(self.model, self.cfg.train.lr_schedule, self.t_obs, self.n_features,
+                              bool(self.cfg.train.ema_decay))
+        return init(key, norm)
 
     def eval_params(self, state):
         """The weights that are validated, selected and exported: the moving average when train.ema_decay > 0."""

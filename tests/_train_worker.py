@@ -91,8 +91,9 @@ def compare_steps(cfg, arrays: dict, n_steps: int) -> dict:
         parallel.check_batch_size(bs + 1, parallel.make_mesh())
     except ValueError as e:
         out["odd_batch_error"] = np.asarray(str(e))
+    total = (arrays["label"].shape[0] // bs) * cfg.train.epochs  # train()'s run length on these arrays
     for name, mesh in (("all", parallel.make_mesh()), ("one", parallel.make_mesh(jax.devices()[:1]))):
-        trainer = Trainer(cfg, t_obs, t_pred, n_feat, total_steps=n_steps, mesh=mesh)
+        trainer = Trainer(cfg, t_obs, t_pred, n_feat, total_steps=total, mesh=mesh)
         state = parallel.replicate(trainer.init_state(norm), mesh)
         losses = []
         for i in range(n_steps):
@@ -100,7 +101,7 @@ def compare_steps(cfg, arrays: dict, n_steps: int) -> dict:
             key = parallel.replicate(jax.random.PRNGKey(100 + i), mesh)
             if i == 0:
                 out[f"{name}/batch_devices"] = np.asarray(len(batch["obs_xy"].sharding.device_set))
-                hlo = trainer.train_step.lower(state, batch, key).compile().as_text()
+                hlo = trainer.compiled_step.lower(state, batch, key, trainer.lr_table).compile().as_text()
                 out[f"{name}/has_all_reduce"] = np.asarray("all-reduce" in hlo)
             state, m = trainer.train_step(state, batch, key)
             losses.append(float(m["loss"]))

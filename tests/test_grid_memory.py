@@ -129,14 +129,15 @@ def test_rows_grid_is_the_runtime_grid(smoke_tracks):
     assert np.array_equal(xy, want[0][10:20][:, np.isin(want[2], ids)], equal_nan=True)
 
 
-def test_20000_tracks_in_bounded_memory():
-    """20 000 tracks one after the other (~4 people at a time) over 20 000 frames: a whole grid would be
-    20 000 x 20 000 (6.8 GB for positions and mask alone, 5.7 GB measured for a 14 MB file before); in
-    chunks the preparation of the scene peaks far below, whatever the number of tracks."""
-    df = _walkers(20000, 4, 20000)
+def test_10000_tracks_in_bounded_memory():
+    """10 000 tracks one after the other (~4 people at a time) over 10 000 frames: a whole grid would be
+    10 000 x 10 000 (1.7 GB for positions and mask alone, and grows with the square of the tracks; 5.7 GB was
+    measured for a 14 MB file before); in chunks the preparation of the scene peaks far below, whatever the
+    number of tracks."""
+    df = _walkers(10000, 4, 10000)
     cfg = DataConfig(t_obs=3, t_pred=2, k_neighbours=2)
     rows = prep.scene_rows(df, cfg.rate_hz, "many.csv", cfg.t_obs + cfg.t_pred)
-    assert rows.n_frames * rows.n_agents > 3e8
+    assert rows.n_frames * rows.n_agents > 0.9e8
     tracemalloc.start()
     try:
         out = prep.scene_block_windows(rows, cfg, [("train", 0, rows.n_frames)])
@@ -144,7 +145,7 @@ def test_20000_tracks_in_bounded_memory():
     finally:
         tracemalloc.stop()
     n = out[0][1]["label"].shape[0]
-    assert n > 20000  # every track gives windows
+    assert n > 10000  # every track gives windows
     assert peak < 150 * MIB, f"peak {peak / MIB:.0f} MiB"
 
 

@@ -37,13 +37,21 @@ def _trained(cfg, arrays, meta, steps=3):
 
 
 def _perturbed(cfg, arrays, meta, scale=0.05, seed=0):
-    """A model of cfg whose init weights are moved by seeded Gaussian noise (scale x N(0, 1)): weights away from their
-    init, as after training, without compiling a train step for every option set."""
+    """A model of cfg with seeded random weights of its init's shapes and scales (kernels N(0, 1/fan_in), biases
+    scale x N(0, 1), layer-norm scales 1 + scale x N(0, 1)): weights away from any init, as after training,
+    without compiling the init or a train step for every option set (the shapes come from tracing the init)."""
     trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
-    state = trainer.init_state(normalize.fit_for(arrays, cfg.model))
+    norm = jax.tree.map(jnp.asarray, normalize.fit_for(arrays, cfg.model))
+    shapes = jax.eval_shape(lambda: init_params(trainer.model, jax.random.PRNGKey(0), norm, meta["t_obs"],
+                                                len(meta["feature_names"])))
     rng = np.random.default_rng(seed)
-    params = jax.tree.map(lambda p: p + jnp.asarray(scale * rng.standard_normal(p.shape), p.dtype), state["params"])
-    return trainer, dict(state, params=params)
+
+    def draw(path, leaf):
+        name, z = jax.tree_util.keystr(path), rng.standard_normal(leaf.shape)
+        a = z / np.sqrt(leaf.shape[-2]) if name.endswith("kernel']") else (1.0 if name.endswith("scale']") else 0.0) + scale * z
+        return jnp.asarray(a, leaf.dtype)
+
+    return trainer, {"params": jax.tree_util.tree_map_with_path(draw, shapes), "norm": norm}
 
 
 @pytest.mark.parametrize("kind, options", [("context", ALL_ON), ("free", ALL_ON), ("context", dict(frame="heading")),
@@ -156,9 +164,9 @@ def test_heading_frame_makes_the_model_rotation_equivariant(smoke_cfg, smoke_spl
     pred_r, logits_r = trainer.predict(state["best_params"], state["norm"], rot)
     assert np.max(np.abs(pred_r - _rotate(pred, theta))) < 1e-4
     assert np.max(np.abs(logits_r - logits)) < 1e-4
-    # the world-frame model is not equivariant
+    # the world-frame model is not equivariant (weights away from their init: no train step to compile)
     wcfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, frame="world"))
-    wtrainer, wstate = _trained(wcfg, arrays, meta)
+    wtrainer, wstate = _perturbed(wcfg, arrays, meta)
     p, _ = wtrainer.predict(wstate["params"], wstate["norm"], sub)
     p_r, _ = wtrainer.predict(wstate["params"], wstate["norm"], rot)
     assert np.max(np.abs(p_r - _rotate(p, theta))) > 1e-3
@@ -216,8 +224,7 @@ def test_ensemble_is_the_mean_of_its_members_each_trained_on_its_own_loss(smoke_
     init_key = jax.random.fold_in(jax.random.PRNGKey(single.train.seed), 0)  # Trainer.init_state's
     losses, preds = [], []
     for i, (k_init, k_step) in enumerate(zip(member_keys(init_key, 2), member_keys(key, 2))):
-        params = init_params(t1.model, k_init, jax.tree.map(jnp.asarray, norm), t_obs, n_feat)
-        s1, m1 = t1.train_step(dict(t1.init_state(norm), params=params, opt_state=t1.tx.init(params)), batch, k_step)
+        s1, m1 = t1.train_step(t1.init_state(norm, key=k_init), batch, k_step)  # the member's init key
         member = jax.tree.map(lambda a, i=i: a[i], s2["params"])
         for a, b in zip(jax.tree_util.tree_leaves(member), jax.tree_util.tree_leaves(s1["params"])):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)

@@ -28,11 +28,20 @@ def test_trainers_share_compilations_and_keep_their_own_schedule():
     a = train_lib.Trainer(cfg, 8, 12, 10, total_steps=3)
     a2 = train_lib.Trainer(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=5, epochs=2)), 8, 12, 10,
                            total_steps=3)
-    assert a.train_step is a2.train_step and a.predict_fn is a2.predict_fn  # seed and epochs are not constants
     b = train_lib.Trainer(cfg, 8, 12, 10, total_steps=50)
-    assert b.train_step is not a.train_step and b.predict_fn is a.predict_fn  # the run length is the schedule's
+    # the seed, the epochs and the run length are not constants of the step (the rate comes from lr_table)
+    assert a.compiled_step is a2.compiled_step is b.compiled_step and a.predict_fn is b.predict_fn
     c = train_lib.Trainer(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, lr=2e-3)), 8, 12, 10)
-    assert c.train_step is not a.train_step
+    assert c.compiled_step is not a.compiled_step
+    # the rate table is optax's schedule with the run length a constant, bitwise, clamped after the run
+    for total in (3, 50, 70000):
+        table = train_lib.lr_table(cfg, total)
+        assert table.dtype == np.float32 and table.shape == (max(train_lib.LR_TABLE_MIN, 1 << total.bit_length()),)
+        schedule = jax.jit(optax.cosine_decay_schedule(cfg.train.lr, total, alpha=cfg.train.lr_final))
+        steps = sorted({0, 1, total // 3, total // 2, total - 1, total, total + 1, table.shape[0] - 1})
+        np.testing.assert_array_equal(table[steps], np.array([schedule(jnp.int32(i)) for i in steps]))
+    assert train_lib.lr_table(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, lr_schedule="constant")),
+                              50).shape == (1,)
     # the shared step follows each trainer's run length as optax's schedule with that constant would
     norm = normalize.fit(arrays, True)
     batch = train_lib.batch_slice(arrays, np.arange(16), 16)
@@ -63,10 +72,17 @@ def test_jitted_init_gives_the_eager_weights():
         arrays["nbr"] = np.random.default_rng(0).normal(size=(32, 3, 4)).astype(np.float32)
         arrays["nbr_mask"] = np.ones((32, 3), bool)
         norm = jax.tree.map(jnp.asarray, normalize.fit_for(arrays, cfg.model))
-        trainer = train_lib.Trainer(cfg, 8, 12, 10)
+        trainer = train_lib.Trainer(cfg, 8, 12, 10, total_steps=7)
         eager = init_params(make_model(cfg.model, 12), jax.random.fold_in(jax.random.PRNGKey(cfg.train.seed), 0), norm, 8,
                             10)
-        for x, y in zip(jax.tree.leaves(trainer.init_state(norm)["params"]), jax.tree.leaves(eager)):
+        state = trainer.init_state(norm)
+        for x, y in zip(jax.tree.leaves(state["params"]), jax.tree.leaves(eager)):
+            np.testing.assert_array_equal(x, y)
+        # the optimiser state is the trainer's own optimiser's initial state (built for another run length)
+        own = trainer.tx.init(eager)
+        assert jax.tree.structure(state["opt_state"]) == jax.tree.structure(own)
+        for x, y in zip(jax.tree.leaves(state["opt_state"]), jax.tree.leaves(own)):
+            assert x.dtype == y.dtype
             np.testing.assert_array_equal(x, y)
 
 
