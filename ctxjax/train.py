@@ -105,10 +105,12 @@ def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
 
 def _step_key(cfg: Config, t_pred: int, mesh) -> tuple:
     """What the compiled train step and predictor depend on: the model, the loss and optimiser settings, the
-    horizon and the mesh; not the run length (the rate comes from lr_table, an input of the step), the seed, the
-    epochs or the batch size (the batch shape is the input's) or the data."""
+    horizon and the mesh; not the run length or a cosine schedule's rates (they come from lr_table, an input of
+    the step), the seed, the epochs or the batch size (the batch shape is the input's) or the data."""
     run_only = dict(batch_size=0, epochs=0, checkpoint_every=0, seed=0, coordinator_address="", num_processes=0,
                     process_id=-1)
+    if cfg.train.lr_schedule == "cosine":
+        run_only.update(lr=0.0, lr_final=0.0)
     return (cfg.model, dataclasses.replace(cfg.train, **run_only), t_pred, mesh)
 
 

@@ -101,14 +101,15 @@ def test_one_train_step_lowers_loss_on_its_batch(smoke_cfg, smoke_splits):
 def test_ema_of_the_weights_by_hand(smoke_cfg, smoke_splits):
     """ema_params after 3 steps equals the recursion computed here from the raw weights of each step."""
     arrays, _ = smoke_splits["train"]
-    cfg = dataclasses.replace(smoke_cfg, train=dataclasses.replace(smoke_cfg.train, ema_decay=0.5, lr=3e-3))
-    tr = Trainer(cfg, arrays["obs_xy"].shape[1], arrays["fut_xy"].shape[1], arrays["ctx"].shape[2])
+    # ema_decay as the interrupted-and-resumed ema test below: the same compiled step (the rate is its input)
+    cfg = dataclasses.replace(smoke_cfg, train=dataclasses.replace(smoke_cfg.train, ema_decay=0.9, lr=3e-3))
+    tr = Trainer(cfg, arrays["obs_xy"].shape[1], arrays["fut_xy"].shape[1], arrays["ctx"].shape[2], total_steps=100)
     state = tr.init_state(normalize.fit(arrays, cfg.model.residual_cv))
     ema = jax.tree.map(np.asarray, state["params"])
     assert tr.eval_params(state) is state["ema_params"]
     for step in range(3):
         state, _ = tr.train_step(state, _batch(arrays, 16), jax.random.PRNGKey(step))
-        d = min(0.5, (1 + step) / (10 + step))  # warm-up: 0.1, 0.18, 0.25
+        d = min(0.9, (1 + step) / (10 + step))  # warm-up: 0.1, 0.18, 0.25
         ema = jax.tree.map(lambda e, p, d=d: d * e + (1 - d) * np.asarray(p), ema, state["params"])
     for a, b in zip(_leaves(ema), _leaves(state["ema_params"])):
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)

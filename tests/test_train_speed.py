@@ -15,13 +15,13 @@ from eval.bench.train import synthetic_windows
 from configs.schema import Config, ModelConfig, TrainConfig
 
 
-def _tiny(**model):
-    return Config(model=ModelConfig(lstm_hidden=8, lstm_layers=2, ctx_hidden=4, dense_hidden=(8,), **model),
+def _tiny(lstm_layers=2, **model):
+    return Config(model=ModelConfig(lstm_hidden=8, lstm_layers=lstm_layers, ctx_hidden=4, dense_hidden=(8,), **model),
                   train=TrainConfig(batch_size=16))
 
 
 def test_trainers_share_compilations_and_keep_their_own_schedule():
-    cfg = _tiny()
+    cfg = _tiny(lstm_layers=1)  # the schedule does not depend on the network: the cheapest to compile
     arrays = synthetic_windows(32, 8, 12, 10)
     from data_prep import normalize
 
@@ -29,10 +29,13 @@ def test_trainers_share_compilations_and_keep_their_own_schedule():
     a2 = train_lib.Trainer(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=5, epochs=2)), 8, 12, 10,
                            total_steps=3)
     b = train_lib.Trainer(cfg, 8, 12, 10, total_steps=50)
-    # the seed, the epochs and the run length are not constants of the step (the rate comes from lr_table)
-    assert a.compiled_step is a2.compiled_step is b.compiled_step and a.predict_fn is b.predict_fn
-    c = train_lib.Trainer(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, lr=2e-3)), 8, 12, 10)
-    assert c.compiled_step is not a.compiled_step
+    # the seed, the epochs, the run length and the cosine rates are not constants of the step (lr_table is)
+    c = train_lib.Trainer(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, lr=2e-3, lr_final=0.5)), 8, 12, 10)
+    assert a.compiled_step is a2.compiled_step is b.compiled_step is c.compiled_step and a.predict_fn is b.predict_fn
+    # a constant rate is compiled into the step
+    const = [train_lib.Trainer(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, lr=lr, lr_schedule="constant")),
+                               8, 12, 10) for lr in (1e-3, 2e-3)]
+    assert const[0].compiled_step is not const[1].compiled_step and const[0].compiled_step is not a.compiled_step
     # the rate table is optax's schedule with the run length a constant, bitwise, clamped after the run
     for total in (3, 50, 70000):
         table = train_lib.lr_table(cfg, total)
@@ -65,8 +68,10 @@ def test_jitted_init_gives_the_eager_weights():
     from data_prep import normalize
     from ctxjax.model import init_params, make_model
 
-    for options in ({}, dict(frame="heading", neighbours=3, nbr_interaction=True, decoder="lstm", cv_base="adaptive",
-                             smooth_inputs=True)):
+    # one network with every module that has weights (the plain network's modules are among them; flax derives
+    # each module's key from its name; the adaptive filter bank has no weights, and eagerly it is most of the time)
+    for options in (dict(frame="heading", neighbours=3, nbr_interaction=True, decoder="lstm", cv_base="mix",
+                         layer_norm=True, residual_gate=True),):
         cfg = dataclasses.replace(_tiny(**options), data=dataclasses.replace(Config().data, k_neighbours=3))
         arrays = synthetic_windows(32, 8, 12, 10)
         arrays["nbr"] = np.random.default_rng(0).normal(size=(32, 3, 4)).astype(np.float32)
