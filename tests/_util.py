@@ -39,3 +39,25 @@ def refused(fn, *args, **kwargs) -> str:
     msg = str(e.value)
     assert "\n" not in msg
     return msg
+
+
+def drawn_weights(trainer, norm, t_obs: int, n_features: int, scale: float = 0.05, seed: int = 0):
+    """Seeded random weights of the trainer's network at its init's shapes and scales (kernels N(0, 1/fan_in),
+    biases scale x N(0, 1), layer-norm scales 1 + scale x N(0, 1)): weights away from any init, as after training,
+    without compiling the init or a train step (the shapes come from tracing the init)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from ctxjax.model import init_params
+
+    shapes = jax.eval_shape(lambda: init_params(trainer.model, jax.random.PRNGKey(0), norm, t_obs, n_features))
+    rng = np.random.default_rng(seed)
+
+    def draw(path, leaf):
+        name, z = jax.tree_util.keystr(path), rng.standard_normal(leaf.shape)
+        if name.endswith("kernel']"):
+            return jnp.asarray(z / np.sqrt(leaf.shape[-2]), leaf.dtype)
+        return jnp.asarray((1.0 if name.endswith("scale']") else 0.0) + scale * z, leaf.dtype)
+
+    return jax.tree_util.tree_map_with_path(draw, shapes)

@@ -66,26 +66,27 @@ def smoke_splits(smoke_cfg, smoke_tracks):
 
 @pytest.fixture(scope="session")
 def smoke_models(tmp_path_factory, smoke_cfg, smoke_splits):
-    """{kind: (trainer, state, exported path)}: a smoke model of each kind after a few Adam steps
-    (weights away from their init), exported with export.writer."""
+    """{kind: (trainer, state {"params", "norm"}, exported path)}: a smoke model of each kind with seeded random
+    weights away from any init (_util.drawn_weights; no init or train step to compile), exported with
+    export.writer."""
     import dataclasses
 
     import jax
-    import numpy as np
+    import jax.numpy as jnp
 
+    from _util import drawn_weights
     from data_prep import normalize
-    from ctxjax.train import Trainer, batch_slice
+    from ctxjax.train import Trainer
     from export.writer import export_model
 
     tr_arrays, meta = smoke_splits["train"]
     out = {}
-    for kind in ("context", "free"):
+    for seed, kind in enumerate(("context", "free")):
         cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind))
         trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
-        state = trainer.init_state(normalize.fit(tr_arrays, cfg.model.residual_cv))
-        for i in range(5):
-            b = batch_slice(tr_arrays, np.arange(i * 16, (i + 1) * 16), 16)
-            state, _ = trainer.train_step(state, b, jax.random.PRNGKey(i))
+        norm = jax.tree.map(jnp.asarray, normalize.fit(tr_arrays, cfg.model.residual_cv))
+        state = {"params": drawn_weights(trainer, norm, meta["t_obs"], len(meta["feature_names"]), seed=seed),
+                 "norm": norm}
         path = export_model(tmp_path_factory.mktemp(kind) / f"{kind}.npz", cfg, state["params"], state["norm"], meta,
                             training_data="smoke")
         out[kind] = (trainer, state, path)
@@ -126,7 +127,7 @@ def tiny_trained(tmp_path_factory, smoke_cfg, tiny_splits):
 @pytest.fixture(scope="session")
 def smoke_job(tmp_path_factory, smoke_cfg):
     """(work dir, result, log lines) of the main job (eval.pipeline.run) on the smoke config, run once per
-    session (tests/test_pipeline.py, tests/test_report.py). Read only: copy it to change it."""
+    session (tests/test_report.py). Read only: copy it to change it."""
     from eval.pipeline import run
 
     wd = tmp_path_factory.mktemp("smoke_job") / "smoke"

@@ -7,9 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from _util import drawn_weights
+
 from ctxjax import loss as loss_lib
 from data_prep import normalize
-from ctxjax.model import init_params, member_keys
+from ctxjax.model import member_keys
 from ctxjax.train import Trainer, batch_slice
 from export.robot import geometry, runtime
 from export.writer import export_model
@@ -36,22 +38,13 @@ def _trained(cfg, arrays, meta, steps=3):
     return trainer, state
 
 
-def _perturbed(cfg, arrays, meta, scale=0.05, seed=0):
-    """A model of cfg with seeded random weights of its init's shapes and scales (kernels N(0, 1/fan_in), biases
-    scale x N(0, 1), layer-norm scales 1 + scale x N(0, 1)): weights away from any init, as after training,
-    without compiling the init or a train step for every option set (the shapes come from tracing the init)."""
+def _perturbed(cfg, arrays, meta, seed=0):
+    """A model of cfg with seeded random weights (_util.drawn_weights: no init or train step compiled per option
+    set)."""
     trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
     norm = jax.tree.map(jnp.asarray, normalize.fit_for(arrays, cfg.model))
-    shapes = jax.eval_shape(lambda: init_params(trainer.model, jax.random.PRNGKey(0), norm, meta["t_obs"],
-                                                len(meta["feature_names"])))
-    rng = np.random.default_rng(seed)
-
-    def draw(path, leaf):
-        name, z = jax.tree_util.keystr(path), rng.standard_normal(leaf.shape)
-        a = z / np.sqrt(leaf.shape[-2]) if name.endswith("kernel']") else (1.0 if name.endswith("scale']") else 0.0) + scale * z
-        return jnp.asarray(a, leaf.dtype)
-
-    return trainer, {"params": jax.tree_util.tree_map_with_path(draw, shapes), "norm": norm}
+    params = drawn_weights(trainer, norm, meta["t_obs"], len(meta["feature_names"]), seed=seed)
+    return trainer, {"params": params, "norm": norm}
 
 
 @pytest.mark.parametrize("kind, options", [("context", ALL_ON), ("free", ALL_ON), ("context", dict(frame="heading")),
