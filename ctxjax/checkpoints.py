@@ -42,6 +42,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from ctxjax import parallel
 from export.files import atomic_write
 
 ITEM = "default"  # the item name orbax's CheckpointManager gives a single StandardSave
@@ -326,7 +327,8 @@ class Checkpoints:
         sharding = _sharding(abstract)
         target = {PACKED: {"layout": jax.ShapeDtypeStruct((len(layout),), "uint8", sharding=sharding),
                            **{dt: jax.ShapeDtypeStruct((n,), dt, sharding=sharding) for dt, n in sizes.items()}}}
-        packed = jax.tree.map(_host, self.mngr.restore(step, args=ocp.args.StandardRestore(target))[PACKED])
+        restored = self.mngr.restore(step, args=ocp.args.StandardRestore(target))[PACKED]
+        packed = jax.tree.map(np.asarray, parallel.local_copy(restored))
         if packed["layout"].tobytes() != layout:
             raise CheckpointError(f"{self.step_dir(step)}: holds another state than this config's "
                                   f"({_layout_difference(packed['layout'].tobytes(), entries)})")
@@ -385,13 +387,6 @@ def _sharding(tree):
     return getattr(jax.tree.leaves(tree)[0], "sharding", None)
 
 
-def _host(x) -> np.ndarray:
-    """This process's copy of a replicated array, as numpy."""
-    if isinstance(x, jax.Array) and not x.is_fully_addressable:
-        x = x.addressable_data(0)
-    return np.asarray(x)
-
-
 def _placed(a: np.ndarray, sharding):
     """The host array on `sharding` (replicated: every process holds the same value), or as is without one."""
     if sharding is None:
@@ -403,8 +398,8 @@ def _pack(state) -> dict:
     """The state as PACKED (see above), on the state's sharding."""
     _, layout, _ = _layout(state)
     groups = {}
-    for x in jax.tree.leaves(state):
-        a = _host(x)
+    for x in jax.tree.leaves(parallel.local_copy(state)):
+        a = np.asarray(x)
         groups.setdefault(a.dtype.name, []).append(a.ravel())
     sharding = _sharding(state)
     packed = {"layout": np.frombuffer(layout, np.uint8).copy(), **{dt: np.concatenate(v) for dt, v in groups.items()}}

@@ -217,9 +217,15 @@ class Trainer:
         self.mesh = parallel.make_mesh() if mesh is None else mesh
         self.t_obs, self.t_pred, self.n_features = t_obs, t_pred, n_features
         self.compiled_step, self.model = _compiled(_step_key(cfg, t_pred, self.mesh))
+        self.total_steps = total_steps
         self.tx = make_optimizer(cfg, total_steps)  # what the step applies (its rate read from lr_table)
-        self.lr_table = parallel.replicate(jnp.asarray(lr_table(cfg, total_steps)), self.mesh)
         self.predict_fn = _compiled_predict(self.model)
+
+    @functools.cached_property
+    def lr_table(self):
+        """lr_table of this trainer's run length on the mesh, made at the first step (a trainer that only
+        predicts never computes it)."""
+        return parallel.replicate(jnp.asarray(lr_table(self.cfg, self.total_steps)), self.mesh)
 
     def train_step(self, state, batch, key):
         """(state, metrics) after one step of this trainer's run length: the compiled step with its rate table."""
