@@ -103,6 +103,9 @@ def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
     return np.random.default_rng([seed, epoch]).permutation(n)
 
 
+PASS_THROUGH = ("best_params", "best_val_ade", "best_step")  # parts of the state that no train step changes
+
+
 def _step_key(cfg: Config, t_pred: int, mesh) -> tuple:
     """What the compiled train step and predictor depend on: the model, the loss and optimiser settings, the
     horizon and the mesh; not the run length or a cosine schedule's rates (they come from lr_table, an input of
@@ -228,8 +231,14 @@ class Trainer:
         return parallel.replicate(jnp.asarray(lr_table(self.cfg, self.total_steps)), self.mesh)
 
     def train_step(self, state, batch, key):
-        """(state, metrics) after one step of this trainer's run length: the compiled step with its rate table."""
-        return self.compiled_step(state, batch, key, self.lr_table)
+        """(state, metrics) after one step of this trainer's run length: the compiled step with its rate table.
+
+        The selected weights and their score (PASS_THROUGH) do not enter the compiled step: a step does not
+        change them, and each array of its input costs dispatch time (the step's 269 arrays took 5 ms of
+        host time per step; about a quarter of them are best_params)."""
+        new, metrics = self.compiled_step({k: v for k, v in state.items() if k not in PASS_THROUGH}, batch, key,
+                                          self.lr_table)
+        return {k: new.get(k, v) for k, v in state.items()}, metrics
 
     def init_state(self, norm: dict, key=None) -> dict:
         """The initial state; its weights from `key` (default: the config's seed, as training does)."""
@@ -382,11 +391,12 @@ def _train_loop(cfg, trainer, state, ckpts, train_arrays, val_arrays, workdir, s
         pending.clear()
 
     bar = tqdm(total=total, initial=start, desc=f"train {cfg.model.kind}", unit="step", disable=not progress, leave=False)
-    step = start
+    step, order, order_epoch = start, None, -1
     try:
         while step < total:
             epoch, pos = divmod(step, steps_per_epoch)
-            order = epoch_order(n, cfg.train.seed, epoch)
+            if epoch != order_epoch:  # once per epoch (about 1 ms for 50k windows: a step's dispatch time)
+                order, order_epoch = epoch_order(n, cfg.train.seed, epoch), epoch
             idx = order[pos * bs:(pos + 1) * bs]
             batch = parallel.put_batch(batch_slice(train_arrays, idx[rows], rows.stop - rows.start), mesh, bs)
             key = parallel.replicate(jax.random.fold_in(dropout_key, step), mesh)

@@ -8,13 +8,25 @@ test/ in the standard Social-GAN windows. An interrupted benchmark resumes (fini
 reused). Writes WORKDIR/benchmark.{md,csv}: ADE/FDE per scene and AVG (mean of the 5 scenes) for the
 baselines and both models measured in this run, and the published single-prediction numbers of the
 literature (marked "cited"; only their AVG is known here).
+
+--jobs N (default 1) runs the work side by side: each fold's data preparation, each of its two trainings
+and its finish (predict, evaluate, export) are tasks of N spawned worker processes, each pinned to one
+core with XLA's compute on one thread, the folds with the most training data first. One training in
+this process keeps about 1.6 of 2 cores busy (XLA's compute and the loop's host work); N = 2 on 2 cores
+keeps both busy. XLA on one thread rounds some sums otherwise than on two, so the trained weights, and
+the table's last digits, differ from --jobs 1 (eth fold, seed 0, context-based: 0.854/1.877 at
+--jobs 1, 0.849/1.856 at --jobs 2); the numbers of README "ETH/UCY benchmark" are --jobs 1's.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import multiprocessing
+import os
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +60,132 @@ def fold_rows(result: dict, test: dict) -> dict:
     return rows
 
 
+def run_fold(cfg, workdir: Path, progress: bool, train_log=None) -> tuple[dict, int, float]:
+    """One fold's main job in workdir: ({model: (ADE, FDE)}, test agent-windows, seconds)."""
+    from data_prep.prepare import load_prepared
+    from eval import workdir as layout
+    from eval.pipeline import run
+
+    tf = time.time()
+    res = run(cfg, workdir, progress=progress, log=lambda m: None, train_log=train_log)
+    test = load_prepared(layout.data_dir(workdir))["test"][0]
+    return fold_rows(res, test), int(test["label"].shape[0]), time.time() - tf
+
+
+def _timed(fn, *args):
+    t = time.time()
+    return fn(*args), time.time() - t
+
+
+def _task(what: str, cfg, workdir: Path, kind: str | None = None):
+    """One task of a worker: ("prepare" | "train" | "finish", seconds); finish returns the fold's rows too."""
+    from eval import pipeline
+
+    if what == "prepare":
+        return _timed(pipeline.prepare, cfg, workdir)
+    if what == "train":
+        return _timed(pipeline.train_kind, cfg, workdir, kind)
+    return _timed(run_fold, cfg, workdir, False, _quiet_restore)
+
+
+def _quiet_restore(line: str) -> None:
+    """train()'s lines at the finish: the models were trained by this benchmark, so "restored, nothing to
+    train" is expected and dropped; anything else (a config that differs from the checkpoint's) is shown."""
+    if "restored, nothing to train" not in line:
+        print(line, file=sys.stderr, flush=True)
+
+
+def fold_order(data: Path, folds: list) -> list:
+    """Folds with the most training data (bytes of <fold>/train/) first: the longest trainings start first,
+    so that side-by-side work ends close together."""
+    def size(fold):
+        return sum(f.stat().st_size for f in (data / fold / "train").glob("*") if f.is_file())
+    return sorted(folds, key=lambda f: -size(f))
+
+
+def _pin_worker(cores) -> None:
+    """Pool initializer: this worker on one core of the queue, XLA's compute on one thread (set before jax
+    makes its CPU client, at the worker's first task). Unpinned, two workers' XLA thread pools (one thread per
+    core each) and their host loops fight over the cores: the eth fold's two trainings took longer side by side
+    than one after the other."""
+    _die_with_parent()
+    os.sched_setaffinity(0, {cores.get()})
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + ONE_THREAD).strip()
+
+
+def _die_with_parent() -> None:
+    """Linux: this worker gets SIGTERM when the benchmark process ends, however it ends (a killed benchmark
+    left its workers training). By hand with ctypes: prctl(PR_SET_PDEATHSIG) has no wrapper in the standard
+    library; elsewhere a no-op (Ctrl-C still reaches the workers, which share the terminal's process group)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # 1 = PR_SET_PDEATHSIG
+
+
+ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+PRIORITY = {"finish": 0, "prepare": 1, "train": 2}  # results early, then what unlocks trainings
+
+
+def next_task(ready: list, rank: dict) -> tuple:
+    """Take the next (step, fold, kind) off `ready`: a finish before a preparation before a training, then the
+    fold's rank (its place in the run order)."""
+    best = min(range(len(ready)), key=lambda i: (PRIORITY[ready[i][0]], rank[ready[i][1]]))
+    return ready.pop(best)
+
+
+def run_folds(cfgs: dict, root: Path, jobs: int, progress: bool, executor=None):
+    """Yield (fold, rows, count, seconds of work) as each fold of cfgs {fold: Config} ends.
+
+    jobs 1: each fold's main job in this process, one after the other. jobs > 1: `jobs` spawned worker
+    processes, each pinned to a core with XLA on one thread (_pin_worker); each fold is three steps, each a task
+    -- prepare its data, train each model (one task per model, so that the last fold's two models still train
+    side by side), then restore both, predict, evaluate and export (the fold's main job, which finds its data
+    and models done). At most `jobs` tasks run at a time; a free worker takes a finish first, then a
+    preparation, then the next training in cfgs' order. `executor` replaces the pool (tests)."""
+    if jobs <= 1 and executor is None:
+        for fold, cfg in cfgs.items():
+            yield fold, *run_fold(cfg, root / fold, progress)
+        return
+    if executor is None:
+        ctx = multiprocessing.get_context("spawn")
+        cores = ctx.Queue()
+        for c in sorted(os.sched_getaffinity(0))[:jobs]:
+            cores.put(c)
+        executor = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_pin_worker, initargs=(cores,))
+    rank = {fold: i for i, fold in enumerate(cfgs)}
+    ready = [("prepare", fold, None) for fold in cfgs]
+    busy = {fold: 0.0 for fold in cfgs}
+    trainings = {}  # fold -> trainings not yet done
+    running = {}
+    try:
+        while ready or running:
+            while ready and len(running) < jobs:
+                what, fold, kind = next_task(ready, rank)
+                running[executor.submit(_task, what, cfgs[fold], root / fold, kind)] = (what, fold)
+            done = next(as_completed(running))
+            what, fold = running.pop(done)
+            try:
+                result, seconds = done.result()
+            except BrokenProcessPool:
+                raise OSError(f"{root / fold}: a worker process died during its {what} step (killed? out of "
+                              f"memory?); --jobs 1 runs the folds in this process") from None
+            busy[fold] += seconds
+            if what == "prepare":
+                trainings[fold] = len(cfgs[fold].models)
+                ready += [("train", fold, kind) for kind in cfgs[fold].models]
+            elif what == "train":
+                trainings[fold] -= 1
+                if trainings[fold] == 0:
+                    ready.append(("finish", fold, None))
+            else:
+                rows, count, _ = result
+                yield fold, rows, count, busy[fold]
+    finally:
+        executor.shutdown(wait=True, cancel_futures=True)
+
+
 def table(per_fold: dict, counts: dict) -> pd.DataFrame:
     """One row per model, one "ADE/FDE" column per fold and AVG (the mean of the 5 scenes: left empty unless every
     fold was run), then the cited rows and the test window counts."""
@@ -76,17 +214,21 @@ def main(argv=None) -> int:
     parser.add_argument("--folds", default=",".join(FOLDS), help="comma-separated subset of the folds")
     parser.add_argument("--seed", type=int, help="train.seed (parameter init, dropout, shuffling); default: the config's; "
                         "the same as --set train.seed=N")
+    usable = len(os.sched_getaffinity(0))
+    parser.add_argument("--jobs", type=int, default=1,
+                        help=f"worker processes, each on one core, for the folds' preparations, trainings and finishes "
+                             f"(at most the {usable} usable cores; default 1: the folds one after the other in this "
+                             "process, the README's numbers; 2 on 2 cores: faster, last digits differ)")
     parser.add_argument("--no-progress", action="store_true")
     from configs import schema as config_lib
 
     config_lib.add_set_argument(parser)
     args = parser.parse_args(argv)
 
-    from eval.pipeline import run
-    from data_prep.prepare import load_prepared
+    from tqdm.auto import tqdm
+
     from data_prep.tensors import TensorFileError
     from data_prep.tracks import TrackFileError
-    from eval import workdir as layout
     from eval.tables import write_table
 
     folds = [f.strip() for f in args.folds.split(",") if f.strip()]
@@ -94,6 +236,9 @@ def main(argv=None) -> int:
     if bad or not Path(args.data).is_dir():
         print(f"error: unknown folds {bad}" if bad else f"error: {args.data}: ETH/UCY root not found", file=sys.stderr)
         return 2
+    if not 1 <= args.jobs <= usable:
+        parser.error(f"--jobs must be between 1 and the {usable} usable cores; not {args.jobs}")  # more: no gain
+    jobs = min(2 * len(folds), args.jobs)
     t0 = time.time()
     try:
         base = config_lib.load(args.config, args.set + ([f"train.seed={args.seed}"] if args.seed is not None else []))
@@ -101,26 +246,31 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     per_fold, counts = {}, {}
+    data = Path(args.data).resolve()
+    order = fold_order(data, folds) if jobs > 1 else folds
+    cfgs = {fold: dataclasses.replace(base, data=dataclasses.replace(
+        base.data, source="eth_ucy", path=str(data), options={"fold": fold}, test_windows="standard"))
+        for fold in order}
+    bar = tqdm(total=len(folds), desc=f"folds ({jobs} workers)", unit="fold",
+               disable=args.no_progress or jobs == 1, leave=False)
     try:
-        for fold in folds:
-            cfg = dataclasses.replace(base, data=dataclasses.replace(
-                base.data, source="eth_ucy", path=str(Path(args.data).resolve()), options={"fold": fold},
-                test_windows="standard"))
-            tf = time.time()
-            res = run(cfg, Path(args.workdir) / fold, progress=not args.no_progress, log=lambda m: None)
-            test = load_prepared(layout.data_dir(Path(args.workdir) / fold))["test"][0]
-            per_fold[fold] = fold_rows(res, test)
-            counts[fold] = int(test["label"].shape[0])
-            print(f"{fold}: done in {time.time() - tf:.0f} s", flush=True)
+        for fold, rows, count, seconds in run_folds(cfgs, Path(args.workdir), jobs, not args.no_progress):
+            per_fold[fold], counts[fold] = rows, count
+            bar.write(f"{fold}: done in {seconds:.0f} s")
+            bar.update(1)
     except (TrackFileError, TensorFileError, ValueError, FloatingPointError, OSError) as e:
         # FloatingPointError: ctxjax.train.NonFiniteLossError (a training without a usable model); OSError:
         # export.files.OutputError, a work dir that cannot be written ("<path>: cannot write (<cause>)")
         print(f"error: {' '.join(str(e).split()) or type(e).__name__}", file=sys.stderr)
         return 2
+    finally:
+        bar.close()
+    per_fold = {f: per_fold[f] for f in folds}  # the table's columns in the folds' order, whatever ended first
+    counts = {f: counts[f] for f in folds}
     df = table(per_fold, counts)
     out = Path(args.workdir)
     lead = (f"ETH/UCY leave-one-out, standard windows (8 observed / 12 predicted at 2.5 Hz), ADE/FDE [m]; "
-            f"AVG = mean of the 5 scenes. Wall time {time.time() - t0:.0f} s.\n\n")
+            f"AVG = mean of the 5 scenes. Wall time {time.time() - t0:.0f} s ({jobs} worker process(es)).\n\n")
     try:  # both or neither
         csv, md = write_table(df, out / "benchmark", lead=lead)
     except OSError as e:

@@ -85,11 +85,32 @@ def load_data(cfg: Config, workdir: Path, log=print, progress: bool = False) -> 
     return splits, source
 
 
-def run(cfg: Config, workdir: str | Path, progress: bool = True, log=print) -> dict:
+def prepare(cfg: Config, workdir: str | Path) -> None:
+    """The work dir's data prepared (or reused) and the config written: what run() does before training."""
+    validate(cfg)
+    workdir = Path(workdir)
+    load_data(cfg, workdir, log=lambda m: None)
+    text = to_json(cfg)
+    atomic_write(layout.config_path(workdir), lambda tmp: Path(tmp).write_text(text))
+
+
+def train_kind(cfg: Config, workdir: str | Path, kind: str, log=None) -> float:
+    """Train one model of the work dir on its prepared data (prepare() first), as run() trains it; run() then
+    restores it instead of training. Returns the best val ADE."""
+    validate(cfg)
+    workdir = Path(workdir)
+    splits, _ = load_data(cfg, workdir, log=lambda m: None)
+    kcfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, kind=kind))
+    state = train(kcfg, splits["train"][0], splits["val"][0], layout.model_dir(workdir, kind), progress=False, log=log)
+    return float(state["best_val_ade"])
+
+
+def run(cfg: Config, workdir: str | Path, progress: bool = True, log=print, train_log=None) -> dict:
     """Run the whole job in workdir (resumable); returns {"table", "exports", "agreement"}.
 
     The config is validated and the data checked before anything is written; the models are exported and
-    the table written only once every model has trained and predicted finite values on the test split."""
+    the table written only once every model has trained and predicted finite values on the test split.
+    train_log: where the trainings' own lines go (ctxjax.train.train's log; default stderr)."""
     validate(cfg)  # configs.schema: every rule of the config, the noise section's included
     workdir = Path(workdir)
     splits, source = load_data(cfg, workdir, log, progress)
@@ -103,7 +124,7 @@ def run(cfg: Config, workdir: str | Path, progress: bool = True, log=print) -> d
     for kind in cfg.models:
         kcfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, kind=kind))
         t0 = time.time()
-        state = train(kcfg, tr, va, layout.model_dir(workdir, kind), progress=progress)  # its warnings: stderr
+        state = train(kcfg, tr, va, layout.model_dir(workdir, kind), progress=progress, log=train_log)
         log(f"train {kind}: best val ADE {float(state['best_val_ade']):.3f} m at step {int(state['best_step'])} "
             f"({time.time() - t0:.1f} s)")
         trainer = Trainer(kcfg, meta["t_obs"], t_pred, te["ctx"].shape[2])

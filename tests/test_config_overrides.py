@@ -207,7 +207,7 @@ def captured_run(monkeypatch):
 
     seen = []
 
-    def fake_run(cfg, workdir, progress=True, log=print):
+    def fake_run(cfg, workdir, progress=True, log=print, train_log=None):
         seen.append(cfg)
         raise ValueError("stopped by the test")
 

@@ -162,3 +162,59 @@ def test_benchmark_avg_is_empty_unless_every_fold_ran():
                             {f: 1 for f in benchmark.FOLDS})
     assert df.columns.tolist() == ["model", "eth", "AVG"]
     assert every.loc[every["model"] == "context-based", "AVG"].item() == "2.500/3.000"
+
+
+def test_benchmark_side_by_side_schedule(tmp_path, monkeypatch):
+    """--jobs N: each fold prepared, then its models trained, then finished; at most N tasks at a time, a free
+    worker takes a finish before a training; a fold's time is the sum of its tasks'; an error stops the run."""
+    import threading
+    import types
+    from concurrent.futures import ThreadPoolExecutor
+
+    from data_prep.tracks import TrackFileError
+    from eval import benchmark
+
+    log, lock, live = [], threading.Lock(), [0, 0]  # (task, fold, kind) in start order; running now, most at once
+    seconds = {"prepare": 1.0, "train": 10.0, "finish": 0.5}
+
+    def task(what, cfg, workdir, kind=None):
+        with lock:
+            log.append((what, workdir.name, kind))
+            live[0] += 1
+            live[1] = max(live[1], live[0])
+        threading.Event().wait(0.01)
+        with lock:
+            live[0] -= 1
+        if what == "finish":
+            return ({"cv": (len(workdir.name), 2.0)}, 7, 0.0), seconds[what]
+        return None, seconds[what]
+
+    monkeypatch.setattr(benchmark, "_task", task)
+    cfg = types.SimpleNamespace(models=("context", "free"))
+    cfgs = {"eth": cfg, "zara1": cfg, "univ": cfg}
+    out = list(benchmark.run_folds(cfgs, tmp_path, 2, False, executor=ThreadPoolExecutor(2)))
+    assert sorted(out) == [(f, {"cv": (len(f), 2.0)}, 7, 1.0 + 2 * 10.0 + 0.5) for f in sorted(cfgs)]
+    assert live[1] == 2 and len(log) == 3 * 4
+    for fold in cfgs:
+        at = {(w, k): i for i, (w, f, k) in enumerate(log) if f == fold}
+        assert at[("prepare", None)] < min(at[("train", "context")], at[("train", "free")])
+        assert max(at[("train", "context")], at[("train", "free")]) < at[("finish", None)]
+    trains = [f for w, f, _ in log if w == "train"]
+    assert trains == sorted(trains, key=list(cfgs).index)  # trainings in the folds' order
+    ready = [("train", "univ", "free"), ("train", "eth", "free"), ("prepare", "univ", None), ("finish", "zara1", None),
+             ("finish", "eth", None)]
+    rank = {f: i for i, f in enumerate(cfgs)}
+    assert [benchmark.next_task(ready, rank) for _ in range(5)] == [
+        ("finish", "eth", None), ("finish", "zara1", None), ("prepare", "univ", None), ("train", "eth", "free"),
+        ("train", "univ", "free")] and ready == []
+
+    def broken(what, cfg, workdir, kind=None):
+        if what == "train":
+            raise TrackFileError(f"{workdir}: bad file")
+        return None, 0.0
+
+    monkeypatch.setattr(benchmark, "_task", broken)
+    pool = ThreadPoolExecutor(2)
+    with pytest.raises(TrackFileError, match="bad file"):
+        list(benchmark.run_folds(cfgs, tmp_path, 2, False, executor=pool))
+    assert pool._shutdown  # stopped, nothing left running
