@@ -208,7 +208,7 @@ def test_non_finite_test_predictions_export_nothing(tmp_path, monkeypatch):
     from eval import pipeline
     from ctxjax.train import NonFinitePredictionError, Trainer
 
-    def fake_train(cfg, tr, va, workdir, progress=True):
+    def fake_train(cfg, tr, va, workdir, progress=True, log=None):
         return {"best_params": {}, "norm": {}, "best_val_ade": jax.numpy.float32(1.0), "best_step": 1}
 
     def nan_predict(self, params, norm, arrays, batch_size=1024):
