@@ -1,0 +1,166 @@
+"""Calibration of predicted uncertainty: coverage, sharpness and NLL per scene and context class, reliability diagram.
+
+    python -m eval.calibration --data ../shared/data --datasets ethucy,magni,thor --out runs/calibration
+
+The test windows of eval.robustness (clean; ETH/UCY: the standard windows of every leave-one-out fold,
+THÖR-MAGNI: its test run, THÖR: the last 20 %), each scene's method fitted on that scene's training split
+only. Methods today: the constant-velocity Gaussian (eval/uncertainty.py: the last-step constant velocity
+with a per-step 2-D covariance in the heading frame, fitted on train, its spread growing with the horizon).
+The networks' multimodal output comes later (issue "What the planner needs").
+
+Per scene and method, and per context class of the window's label (chaotic / mixed / structured), over all
+horizon steps: ADE/FDE of the mean, NLL [nats per step, positions in metres], the fraction of true positions
+inside the predicted 50 / 90 / 95 % regions, and the mean area of the 90 % region [m^2]. The csv has the
+coverage per horizon step too.
+
+Writes OUT/calibration.{md,csv} and OUT/reliability.png (observed against nominal coverage, one line per
+scene, all horizons pooled; the diagonal is perfect calibration) -- all or nothing.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from tqdm.auto import tqdm
+
+from eval import uncertainty as unc
+
+CV_GAUSSIAN = "constant-velocity Gaussian (fitted on train)"
+DATASETS = ("ethucy", "magni", "thor")
+
+
+def score(weights, means, covs, w: dict, levels=unc.LEVELS) -> dict:
+    """The calibration metrics of one prediction on windows w: {"ADE", "FDE", "NLL", "cover@a" per level,
+    "area@0.9", "per_step": {a: (P,) coverage}, "levels": diagram coverage}, every value already divided."""
+    from eval import metrics
+
+    fut, mask = w["fut_xy"], w["fut_mask"]
+    ml = unc.most_likely(weights, means)
+    out = {"ADE": metrics.finalize({"a": metrics.ade(ml, fut, mask)})["a"],
+           "FDE": metrics.finalize({"a": metrics.fde(ml, fut, mask)})["a"]}
+    s, c = unc.nll(weights, means, covs, fut, mask)
+    out["NLL"] = s / c if c else float("nan")
+    wanted = tuple(sorted(set(levels) | set(unc.DIAGRAM_LEVELS)))
+    cov = unc.coverage(weights, means, covs, fut, mask, levels=wanted)
+    total = max(int(cov["count"].sum()), 1)
+    by_level = {a: float(cov["covered"][i].sum() / total) for i, a in enumerate(wanted)}
+    for a in levels:
+        out[f"cover@{a:g}"] = by_level[a]
+    i90 = wanted.index(0.9)
+    out["area@0.9"] = float(cov["area"][i90].sum() / total)
+    out["per_step"] = {a: cov["covered"][i] / np.maximum(cov["count"], 1) for i, a in enumerate(wanted) if a in levels}
+    out["diagram"] = {a: by_level[a] for a in unc.DIAGRAM_LEVELS}
+    return out
+
+
+def evaluate_scene(scene) -> list:
+    """Rows of one scene (eval.robustness.Scene): every method, for all windows and per context class."""
+    from export.robot.clustering import CONTEXT_CLASSES
+
+    w = scene.test_fn(lambda i: None)
+    tr = scene.train
+    cov_local = unc.fit_cv_gaussian(tr["obs_xy"], tr["obs_mask"], tr["fut_xy"], tr["fut_mask"])
+    methods = {CV_GAUSSIAN: unc.cv_gaussian(w["obs_xy"], w["obs_mask"], cov_local)}
+    rows = []
+    for name, (wt, mu, cv) in methods.items():
+        groups = [("all", np.ones(w["label"].shape[0], bool))]
+        groups += [(c, w["label"] == k) for k, c in enumerate(CONTEXT_CLASSES)]
+        for group, sel in groups:
+            if not sel.any():
+                continue
+            part = {k: w[k][sel] for k in ("fut_xy", "fut_mask")}
+            r = score(wt[sel], mu[sel], cv[sel], part)
+            row = {"dataset": scene.dataset, "scene": scene.name, "method": name, "context": group,
+                   "windows": int(sel.sum())}
+            row.update({k: v for k, v in r.items() if k not in ("per_step", "diagram")})
+            for a, per in r["per_step"].items():
+                row.update({f"cover@{a:g} step {t + 1}": float(x) for t, x in enumerate(per)})
+            row.update({f"diagram@{a:g}": v for a, v in r["diagram"].items()})
+            rows.append(row)
+    return rows
+
+
+def markdown(df: pd.DataFrame, seconds: float) -> str:
+    cols = ["dataset", "scene", "method", "context", "windows", "ADE", "FDE", "NLL", "cover@0.5", "cover@0.9",
+            "cover@0.95", "area@0.9"]
+    lines = [f"Calibration on the clean test windows (all horizon steps pooled; coverage = fraction of true positions "
+             f"inside the predicted region; area in m^2; NLL in nats per step). {seconds:.0f} s.", "",
+             "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, r in df.iterrows():
+        cells = [str(r[c]) if c in ("dataset", "scene", "method", "context", "windows") else f"{r[c]:.3f}" for c in cols]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(df: pd.DataFrame, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    nominal = np.array(unc.DIAGRAM_LEVELS)
+    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    ax.plot([0, 1], [0, 1], "k--", lw=1, label="calibrated")
+    for _, r in df[df["context"] == "all"].iterrows():
+        ax.plot(nominal, [r[f"diagram@{a:g}"] for a in nominal], marker="o", label=f"{r['scene']}: {r['method']}")
+    ax.set_xlabel("nominal coverage of the predicted region")
+    ax.set_ylabel("observed fraction of true positions inside")
+    ax.set_title("Reliability (clean test windows, all horizons)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m eval.calibration", description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    parser.add_argument("--data", default="../shared/data", help="folder with eth_ucy/, thor_magni_sc5/, thor_cliff/")
+    parser.add_argument("--datasets", default="ethucy", help="comma-separated, of: " + ", ".join(DATASETS))
+    parser.add_argument("--out", default="runs/calibration", help="output folder")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    datasets = [d.strip() for d in args.datasets.split(",") if d.strip()]
+    bad = [d for d in datasets if d not in DATASETS]
+    root = Path(args.data)
+    if bad or not datasets or not root.is_dir():
+        print(f"error: --datasets: unknown {bad} (one of {', '.join(DATASETS)})" if bad or not datasets
+              else f"error: {root}: data folder not found", file=sys.stderr)
+        return 2
+    from data_prep.tensors import TensorFileError
+    from data_prep.tracks import TrackFileError
+    from eval.robustness import load_scenes
+    from export.files import output_folder
+
+    t0 = time.time()
+    rows = []
+    try:
+        scenes = [s for d in datasets for s in load_scenes(d, root)]
+        for scene in tqdm(scenes, desc="calibration", unit="scene", disable=args.no_progress):
+            rows += evaluate_scene(scene)
+    except (TrackFileError, TensorFileError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    df = pd.DataFrame(rows)
+    md = markdown(df, time.time() - t0)
+    out = Path(args.out)
+    try:
+        with output_folder(out) as tmp:  # all or nothing; export.files.OutputError naming out
+            df.to_csv(tmp / "calibration.csv", index=False)
+            (tmp / "calibration.md").write_text(md)
+            plot(df, tmp / "reliability.png")
+    except OSError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(md)
+    print(f"wrote {out / 'calibration.md'}, {out / 'calibration.csv'} and {out / 'reliability.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
