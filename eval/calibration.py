@@ -135,7 +135,7 @@ def main(argv=None) -> int:
     from data_prep.tensors import TensorFileError
     from data_prep.tracks import TrackFileError
     from eval.robustness import load_scenes
-    from export.files import output_folder
+    from eval.tables import write_folder, wrote
 
     t0 = time.time()
     rows = []
@@ -148,17 +148,13 @@ def main(argv=None) -> int:
         return 2
     df = pd.DataFrame(rows)
     md = markdown(df, time.time() - t0)
-    out = Path(args.out)
     try:
-        with output_folder(out) as tmp:  # all or nothing; export.files.OutputError naming out
-            df.to_csv(tmp / "calibration.csv", index=False)
-            (tmp / "calibration.md").write_text(md)
-            plot(df, tmp / "reliability.png")
-    except OSError as e:
+        paths = write_folder(Path(args.out), df, md, "calibration", {"reliability.png": lambda path: plot(df, path)})
+    except OSError as e:  # export.files.OutputError naming the folder
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(md)
-    print(f"wrote {out / 'calibration.md'}, {out / 'calibration.csv'} and {out / 'reliability.png'}")
+    print(wrote(paths))
     return 0
 
 

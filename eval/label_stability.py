@@ -186,7 +186,7 @@ def main(argv=None) -> int:
         print(f"error: {problem}", file=sys.stderr)
         return 2
     from data_prep.tracks import TrackFileError
-    from export.files import output_folder
+    from eval.tables import write_folder, wrote
 
     t0 = time.time()
     try:
@@ -196,17 +196,13 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     md = markdown(df, time.time() - t0)
-    out = Path(args.out)
     try:
-        with output_folder(out) as tmp:  # all or nothing; export.files.OutputError naming out
-            df.to_csv(tmp / "label_stability.csv", index=False)
-            (tmp / "label_stability.md").write_text(md)
-            plot(df, tmp / "label_stability.png")
-    except OSError as e:
+        paths = write_folder(Path(args.out), df, md, "label_stability", {"label_stability.png": lambda path: plot(df, path)})
+    except OSError as e:  # export.files.OutputError naming the folder
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(md)
-    print(f"wrote {out / 'label_stability.md'}, {out / 'label_stability.csv'} and {out / 'label_stability.png'}")
+    print(wrote(paths))
     return 0
 
 

@@ -63,3 +63,23 @@ def write_table(df: pd.DataFrame, path_base: Path, index: bool = False, lead: st
     text = lead + markdown(df, index=index) + "\n"
     atomic_write_all({csv: lambda tmp: df.to_csv(tmp, index=index), md: lambda tmp: Path(tmp).write_text(text)})
     return csv, md
+
+
+def write_folder(out: Path, df: pd.DataFrame, md: str, stem: str, figures: dict) -> list:
+    """OUT/stem.csv (df), OUT/stem.md (md) and each figure {file name: plot(path)} into the folder out, all or
+    nothing (export.files.output_folder; OutputError naming out when it cannot be written); returns the paths."""
+    from export.files import output_folder
+
+    out = Path(out)
+    with output_folder(out) as tmp:
+        df.to_csv(tmp / f"{stem}.csv", index=False)
+        (tmp / f"{stem}.md").write_text(md)
+        for name, draw in figures.items():
+            draw(tmp / name)
+    return [out / f"{stem}.md", out / f"{stem}.csv", *[out / name for name in figures]]
+
+
+def wrote(paths: list) -> str:
+    """"wrote A, B and C" """
+    names = [str(p) for p in paths]
+    return "wrote " + (", ".join(names[:-1]) + " and " + names[-1] if len(names) > 1 else names[0])
