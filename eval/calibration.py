@@ -135,7 +135,7 @@ def main(argv=None) -> int:
     from data_prep.tensors import TensorFileError
     from data_prep.tracks import TrackFileError
     from eval.robustness import load_scenes
-    from eval.tables import write_folder, wrote
+    from eval.tables import publish
 
     t0 = time.time()
     rows = []
@@ -148,14 +148,7 @@ def main(argv=None) -> int:
         return 2
     df = pd.DataFrame(rows)
     md = markdown(df, time.time() - t0)
-    try:
-        paths = write_folder(Path(args.out), df, md, "calibration", {"reliability.png": lambda path: plot(df, path)})
-    except OSError as e:  # export.files.OutputError naming the folder
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(md)
-    print(wrote(paths))
-    return 0
+    return publish(Path(args.out), df, md, "calibration", {"reliability.png": lambda path: plot(df, path)})
 
 
 if __name__ == "__main__":

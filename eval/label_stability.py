@@ -186,7 +186,7 @@ def main(argv=None) -> int:
         print(f"error: {problem}", file=sys.stderr)
         return 2
     from data_prep.tracks import TrackFileError
-    from eval.tables import write_folder, wrote
+    from eval.tables import publish
 
     t0 = time.time()
     try:
@@ -196,14 +196,7 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     md = markdown(df, time.time() - t0)
-    try:
-        paths = write_folder(Path(args.out), df, md, "label_stability", {"label_stability.png": lambda path: plot(df, path)})
-    except OSError as e:  # export.files.OutputError naming the folder
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(md)
-    print(wrote(paths))
-    return 0
+    return publish(Path(args.out), df, md, "label_stability", {"label_stability.png": lambda path: plot(df, path)})
 
 
 if __name__ == "__main__":

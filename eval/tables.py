@@ -83,3 +83,18 @@ def wrote(paths: list) -> str:
     """"wrote A, B and C" """
     names = [str(p) for p in paths]
     return "wrote " + (", ".join(names[:-1]) + " and " + names[-1] if len(names) > 1 else names[0])
+
+
+def publish(out: Path, df: pd.DataFrame, md: str, stem: str, figures: dict) -> int:
+    """A command's last step: write_folder, then print the table and what was written; 0, or 2 with the
+    one-line error (OutputError naming the folder) on stderr."""
+    import sys
+
+    try:
+        paths = write_folder(out, df, md, stem, figures)
+    except OSError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(md)
+    print(wrote(paths))
+    return 0
