@@ -82,7 +82,9 @@ def _task(what: str, cfg, workdir: Path, kind: str | None = None):
     from eval import pipeline
 
     if what == "prepare":
-        return _timed(pipeline.prepare, cfg, workdir)
+        t = time.time()
+        pipeline.prepare(cfg, workdir, log=lambda m: None)
+        return None, time.time() - t
     if what == "train":
         return _timed(pipeline.train_kind, cfg, workdir, kind)
     return _timed(run_fold, cfg, workdir, False, _quiet_restore)

@@ -40,8 +40,7 @@ def score(weights, means, covs, w: dict, levels=unc.LEVELS) -> dict:
 
     fut, mask = w["fut_xy"], w["fut_mask"]
     ml = unc.most_likely(weights, means)
-    out = {"ADE": metrics.finalize({"a": metrics.ade(ml, fut, mask)})["a"],
-           "FDE": metrics.finalize({"a": metrics.fde(ml, fut, mask)})["a"]}
+    out = metrics.finalize({"ADE": metrics.ade(ml, fut, mask), "FDE": metrics.fde(ml, fut, mask)})
     s, c = unc.nll(weights, means, covs, fut, mask)
     out["NLL"] = s / c if c else float("nan")
     wanted = tuple(sorted(set(levels) | set(unc.DIAGRAM_LEVELS)))

@@ -85,13 +85,24 @@ def load_data(cfg: Config, workdir: Path, log=print, progress: bool = False) -> 
     return splits, source
 
 
-def prepare(cfg: Config, workdir: str | Path) -> None:
-    """The work dir's data prepared (or reused) and the config written: what run() does before training."""
-    validate(cfg)
+def prepare(cfg: Config, workdir: str | Path, log=print, progress: bool = False) -> tuple[dict, str]:
+    """The work dir's data prepared (or reused) and the config written: run()'s first step, and the benchmark's
+    preparation task. Returns load_data's (splits, source)."""
+    validate(cfg)  # configs.schema: every rule of the config, the noise section's included
     workdir = Path(workdir)
-    load_data(cfg, workdir, log=lambda m: None)
+    splits, source = load_data(cfg, workdir, log, progress)
     text = to_json(cfg)
     atomic_write(layout.config_path(workdir), lambda tmp: Path(tmp).write_text(text))
+    return splits, source
+
+
+def train_model(cfg: Config, kind: str, splits: dict, workdir: Path, progress: bool = False, log=None):
+    """(config of the kind, trained state) of one model of the work dir (ctxjax.train.train: resumes, or restores
+    a finished training)."""
+    kcfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, kind=kind))
+    state = train(kcfg, splits["train"][0], splits["val"][0], layout.model_dir(workdir, kind), progress=progress,
+                  log=log)
+    return kcfg, state
 
 
 def train_kind(cfg: Config, workdir: str | Path, kind: str, log=None) -> float:
@@ -100,9 +111,7 @@ def train_kind(cfg: Config, workdir: str | Path, kind: str, log=None) -> float:
     validate(cfg)
     workdir = Path(workdir)
     splits, _ = load_data(cfg, workdir, log=lambda m: None)
-    kcfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, kind=kind))
-    state = train(kcfg, splits["train"][0], splits["val"][0], layout.model_dir(workdir, kind), progress=False, log=log)
-    return float(state["best_val_ade"])
+    return float(train_model(cfg, kind, splits, workdir, log=log)[1]["best_val_ade"])
 
 
 def run(cfg: Config, workdir: str | Path, progress: bool = True, log=print, train_log=None) -> dict:
@@ -111,20 +120,16 @@ def run(cfg: Config, workdir: str | Path, progress: bool = True, log=print, trai
     The config is validated and the data checked before anything is written; the models are exported and
     the table written only once every model has trained and predicted finite values on the test split.
     train_log: where the trainings' own lines go (ctxjax.train.train's log; default stderr)."""
-    validate(cfg)  # configs.schema: every rule of the config, the noise section's included
     workdir = Path(workdir)
-    splits, source = load_data(cfg, workdir, log, progress)
-    text = to_json(cfg)
-    atomic_write(layout.config_path(workdir), lambda tmp: Path(tmp).write_text(text))
-    (tr, meta), (va, _), (te, _) = splits["train"], splits["val"], splits["test"]
+    splits, source = prepare(cfg, workdir, log, progress)
+    meta, te = splits["train"][1], splits["test"][0]
     t_pred = meta["t_pred"]
 
     predictions = {CV: (baselines.constant_velocity(te["obs_xy"], te["obs_mask"], t_pred), None)}
     trained = {}
     for kind in cfg.models:
-        kcfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, kind=kind))
         t0 = time.time()
-        state = train(kcfg, tr, va, layout.model_dir(workdir, kind), progress=progress, log=train_log)
+        kcfg, state = train_model(cfg, kind, splits, workdir, progress, train_log)
         log(f"train {kind}: best val ADE {float(state['best_val_ade']):.3f} m at step {int(state['best_step'])} "
             f"({time.time() - t0:.1f} s)")
         trainer = Trainer(kcfg, meta["t_obs"], t_pred, te["ctx"].shape[2])

@@ -36,13 +36,18 @@ def chi2_radius2(alpha) -> np.ndarray:
     return -2.0 * np.log1p(-np.asarray(alpha, np.float64))
 
 
-def gaussian_logpdf(x, mean, cov) -> np.ndarray:
-    """log N(x; mean, cov) of 2-D points, broadcast over the leading axes; cov (..., 2, 2) positive definite."""
+def mahalanobis2(x, mean, cov) -> tuple:
+    """(squared Mahalanobis distance, det cov) of 2-D points, broadcast over the leading axes."""
     d = np.asarray(x, np.float64) - np.asarray(mean, np.float64)
     c = np.asarray(cov, np.float64)
     a, b, e = c[..., 0, 0], c[..., 0, 1], c[..., 1, 1]
     det = a * e - b * b
-    m2 = (e * d[..., 0] ** 2 - 2.0 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
+    return (e * d[..., 0] ** 2 - 2.0 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det, det
+
+
+def gaussian_logpdf(x, mean, cov) -> np.ndarray:
+    """log N(x; mean, cov) of 2-D points, broadcast over the leading axes; cov (..., 2, 2) positive definite."""
+    m2, det = mahalanobis2(x, mean, cov)
     return -0.5 * m2 - 0.5 * np.log(det) - np.log(2.0 * np.pi)
 
 
@@ -68,9 +73,8 @@ def best_of_k(means, fut, mask) -> dict:
     e = np.linalg.norm(np.asarray(means, np.float64) - np.asarray(fut, np.float64)[:, None], axis=-1)  # (N, K, P)
     e = np.where(m[:, None], e, 0.0)
     final = m[:, -1]
-    best_fde = e[:, :, -1].min(axis=1) if e.shape[1] else np.zeros(e.shape[0])
-    return {"ADE": (float(e.sum(axis=2).min(axis=1, initial=np.inf).sum()) if e.shape[0] else 0.0, int(m.sum())),
-            "FDE": (float(np.where(final, best_fde, 0.0).sum()), int(final.sum()))}
+    return {"ADE": (float(e.sum(axis=2).min(axis=1).sum()), int(m.sum())),
+            "FDE": (float(np.where(final, e[:, :, -1].min(axis=1), 0.0).sum()), int(final.sum()))}
 
 
 def most_likely(weights, means) -> np.ndarray:
@@ -91,10 +95,9 @@ def _thresholds(w, mu, c, levels, samples: int, rng) -> tuple:
     """Per agent-step (N, P) and level: the log-density threshold c_alpha of the alpha region, and the region's
     area, from `samples` draws of each mixture (Monte Carlo; see the module docstring)."""
     n, p, k = w.shape
-    comp = np.empty((n, p, samples), np.int64)
     cdf = np.cumsum(w, axis=-1)
     u = rng.random((n, p, samples))
-    comp[...] = np.minimum((u[..., None] > cdf[:, :, None, :]).sum(-1), k - 1)
+    comp = np.minimum((u[..., None] > cdf[:, :, None, :]).sum(-1), k - 1)  # (N, P, S) drawn component
     z = rng.standard_normal((n, p, samples, 2))
     chol = np.linalg.cholesky(c)  # (N, P, K, 2, 2)
     sel = np.take_along_axis(chol, comp[..., None, None], axis=2)  # (N, P, S, 2, 2)
@@ -116,10 +119,7 @@ def coverage(weights, means, covs, fut, mask, levels=LEVELS, samples: int = 512,
     covered = np.zeros((len(levels), p))
     area = np.zeros((len(levels), p))
     if k == 1:
-        cv = np.asarray(covs, np.float64)[:, 0]
-        lp = gaussian_logpdf(fut, np.asarray(means, np.float64)[:, 0], cv)
-        det = cv[..., 0, 0] * cv[..., 1, 1] - cv[..., 0, 1] ** 2
-        m2 = -2.0 * (lp + 0.5 * np.log(det) + np.log(2.0 * np.pi))  # squared Mahalanobis distance
+        m2, det = mahalanobis2(fut, np.asarray(means)[:, 0], np.asarray(covs)[:, 0])
         for i, a in enumerate(levels):
             covered[i] = np.sum(m & (m2 <= chi2_radius2(a)), axis=0)
             area[i] = np.sum(np.where(m, np.pi * chi2_radius2(a) * np.sqrt(det), 0.0), axis=0)
