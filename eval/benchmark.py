@@ -9,13 +9,15 @@ reused). Writes WORKDIR/benchmark.{md,csv}: ADE/FDE per scene and AVG (mean of t
 baselines and both models measured in this run, and the published single-prediction numbers of the
 literature (marked "cited"; only their AVG is known here).
 
---jobs N (default 1) runs the work side by side: each fold's data preparation, each of its two trainings
-and its finish (predict, evaluate, export) are tasks of N spawned worker processes, each pinned to one
-core with XLA's compute on one thread, the folds with the most training data first. One training in
-this process keeps about 1.6 of 2 cores busy (XLA's compute and the loop's host work); N = 2 on 2 cores
-keeps both busy. XLA on one thread rounds some sums otherwise than on two, so the trained weights, and
-the table's last digits, differ from --jobs 1 (eth fold, seed 0, context-based: 0.854/1.877 at
---jobs 1, 0.849/1.856 at --jobs 2); the numbers of README "ETH/UCY benchmark" are --jobs 1's.
+--jobs N (default: every usable core, at most 10 tasks at a time) runs the work side by side: each fold's
+data preparation, each of its two trainings and its finish (predict, evaluate, export) are tasks of N
+spawned worker processes, each pinned to one core with XLA's compute on one thread, the folds with the
+most training data first. Every task computes on one thread whatever N is, so any N >= 2 trains
+bitwise the same weights. --jobs 1 runs the folds one after the other in this process with XLA's
+default threads (one training keeps about 1.6 of 2 cores busy: XLA's compute and the loop's host
+work); XLA on two threads rounds some sums otherwise than on one, so its weights, and the table's
+last digits, differ (eth fold, seed 0, context-based: 0.854/1.877 at --jobs 1, 0.849/1.856 at
+--jobs 2). The numbers of README "ETH/UCY benchmark" are the default's (N >= 2).
 """
 from __future__ import annotations
 
@@ -217,10 +219,11 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, help="train.seed (parameter init, dropout, shuffling); default: the config's; "
                         "the same as --set train.seed=N")
     usable = len(os.sched_getaffinity(0))
-    parser.add_argument("--jobs", type=int, default=1,
-                        help=f"worker processes, each on one core, for the folds' preparations, trainings and finishes "
-                             f"(at most the {usable} usable cores; default 1: the folds one after the other in this "
-                             "process, the README's numbers; 2 on 2 cores: faster, last digits differ)")
+    parser.add_argument("--jobs", type=int, default=usable,
+                        help=f"worker processes, each on one core with XLA on one thread, for the folds' preparations, "
+                             f"trainings and finishes (default: the {usable} usable cores; any N >= 2 trains the same "
+                             "weights, the README's numbers; 1: the folds one after the other in this process, other "
+                             "last digits)")
     parser.add_argument("--no-progress", action="store_true")
     from configs import schema as config_lib
 

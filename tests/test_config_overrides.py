@@ -240,7 +240,7 @@ def test_train_cli_set(tmp_path, capsys, captured_run):
 def test_benchmark_seed_is_the_override(tmp_path, capsys, captured_run):
     from eval import benchmark
 
-    args = ["--data", str(tmp_path), "--workdir", str(tmp_path / "b"), "--folds", "eth", "--no-progress"]
+    args = ["--data", str(tmp_path), "--workdir", str(tmp_path / "b"), "--folds", "eth", "--no-progress", "--jobs", "1"]
     assert benchmark.main(args + ["--seed", "3", "--set", "model.neighbours=4", "train.seed=9"]) == 2
     assert "stopped by the test" in capsys.readouterr().err
     cfg = captured_run[0]

@@ -31,7 +31,7 @@ import pandas as pd
 
 from data_prep import plausibility
 from data_prep.plausibility import CUT_HINT, FINAL_FIELD_SAMPLE, check_final_field, check_value
-from data_prep.tracks import TrackFileError, exact_int
+from data_prep.tracks import TrackFileError, exact_int, read_text
 
 NAME = "eth_ucy"
 HELP = "ETH/UCY text files (frame ped_id x y, tab-separated) or the leave-one-out root <root>/<fold>/<split>/*.txt"
@@ -79,12 +79,7 @@ def read_file(path, fps: float = DEFAULT_FPS) -> pd.DataFrame:
     path = Path(path)
     if not fps > 0 or not math.isfinite(fps):
         raise TrackFileError(f"{path}: fps must be a positive number, got {fps!r}")
-    if not path.is_file():
-        raise TrackFileError(f"{path}: file not found")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as e:
-        raise TrackFileError(f"{path}: not a text file ({e.reason} at byte {e.start})") from None
+    text = read_text(path)
     frames, ids, xs, ys, lines, last_fields = [], [], [], [], [], []
     first_line = {}
     all_lines = text.splitlines()

@@ -39,7 +39,7 @@ import pandas as pd
 
 from data_prep import plausibility
 from data_prep.plausibility import MAX_ABS_TIME_S, check_value
-from data_prep.tracks import TrackFileError, exact_int
+from data_prep.tracks import TrackFileError, exact_int, read_text
 
 NAME = "jrdb"
 HELP = "JRDB labels_3d JSON (one file per sequence, or a folder of them): pedestrian boxes, robot-centric metres"
@@ -73,12 +73,7 @@ def read_file(path, label_rate: float = DEFAULT_LABEL_RATE) -> pd.DataFrame:
     path = Path(path)
     if not (label_rate > 0 and math.isfinite(label_rate)):
         raise TrackFileError(f"{path}: label rate must be a positive number of Hz, got {label_rate!r}")
-    if not path.is_file():
-        raise TrackFileError(f"{path}: file not found")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as e:
-        raise TrackFileError(f"{path}: not a text file ({e.reason} at byte {e.start})") from None
+    text = read_text(path)
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as e:
