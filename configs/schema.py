@@ -17,7 +17,7 @@ from typing import Any, Dict, Optional, Tuple
 # the model limits and choices are export.robot.runtime's (configs may import export, never the other way): a config
 # beyond what export.robot.runtime.Model.load accepts would train a model the robot's runtime refuses, so it is refused
 # on load. Re-exported here: configs.schema.MAX_STEPS is export.robot.runtime.MAX_STEPS.
-from export.robot.runtime import CV_BASES, MAX_LAYERS, MAX_NEIGHBOURS, MAX_RATE_HZ, MAX_STEPS, MODEL_KINDS  # noqa: F401
+from export.robot.runtime import CV_BASES, MAX_LAYERS, MAX_MODES, MAX_NEIGHBOURS, MAX_RATE_HZ, MAX_STEPS, MODEL_KINDS  # noqa: F401
 
 
 @dataclass(frozen=True)
@@ -96,6 +96,10 @@ class ModelConfig:
     # scene (y -> -y), which makes the predictor exactly reflection-equivariant; twice the network cost
     mirror_average: bool = False
     ensemble: int = 1  # independently initialised and trained networks whose predictions are averaged
+    # several futures (0: one trajectory, today's head): a mixture density head of this many modes, each a
+    # probability and, at every future step, a 2-D Gaussian (mean, Cholesky factor in the model's frame); trained
+    # by winner-takes-all on the modes (train.nll_weight); the single prediction is the most likely mode's mean
+    modes: int = 0
 
 
 @dataclass(frozen=True)
@@ -117,6 +121,9 @@ class TrainConfig:
     loss_horizon: str = "full"  # "full": every future step; "final": the last step only
     loss_final_weight: float = 0.0  # "full" only: add this times the last step's error to the loss (0: off)
     ce_weight: float = 0.1  # weight of the context cross-entropy against the trajectory RMSE [1/m]
+    # model.modes > 0: the winning mode's (closest mean) Gaussian negative log-likelihood [nats per step] enters the
+    # loss with this weight, beside its trajectory error and the cross-entropy of the mode probabilities on the winner
+    nll_weight: float = 0.1
     # steps between checkpoints (and at every epoch end): the time the saves cost against the training a killed
     # run loses (at most this many steps); the measured cost of a save: README "Scaling"
     checkpoint_every: int = 1000
@@ -362,6 +369,11 @@ def _model_rules(r: _Rules, m: ModelConfig) -> None:
            m.lstm_layers > MAX_LAYERS else "dense_hidden", f"at most {MAX_LAYERS} layers (what the runtime loads)")
     r.in_range("neighbours", 0, MAX_NEIGHBOURS)
     r.need(not m.smooth_inputs or m.cv_base == "adaptive", "smooth_inputs", "False unless model.cv_base is 'adaptive'")
+    r.in_range("modes", 0, MAX_MODES)
+    # the mean of two mixtures (scene and mirror) or of M members is a mixture of 2K or M*K modes: not built yet
+    r.need(not m.modes or not m.mirror_average, "mirror_average", "False when model.modes > 0")
+    r.need(not m.modes or m.ensemble == 1, "ensemble", "1 when model.modes > 0")
+    r.need(not m.modes or not m.residual_gate, "residual_gate", "False when model.modes > 0")
 
 
 def _train_rules(r: _Rules, t: TrainConfig) -> None:
@@ -375,6 +387,7 @@ def _train_rules(r: _Rules, t: TrainConfig) -> None:
     r.need(not t.loss_final_weight or t.loss_horizon == "full", "loss_final_weight",
            "0 unless train.loss_horizon is 'full'")
     r.non_negative("ce_weight")
+    r.non_negative("nll_weight")
     r.at_least("checkpoint_every", 1)
     r.at_least("seed", 0)
     r.at_least("num_processes", 0)

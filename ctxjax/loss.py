@@ -1,8 +1,12 @@
-"""Training loss: masked trajectory RMSE (or mean Euclidean error) plus weighted context cross-entropy."""
+"""Training loss: masked trajectory RMSE (or mean Euclidean error) plus weighted context cross-entropy; for a mixture
+head (model.modes > 0) winner-takes-all over the modes with the winner's Gaussian likelihood."""
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import optax
+
+from export.robot import geometry, mixture  # the model frame and the mixture's Gaussian, one definition
 
 RMSE_EPS = 1e-9  # keeps the sqrt differentiable at zero error
 
@@ -52,3 +56,32 @@ def total_loss(pred, logits, batch, ce_weight: float, use_context_head: bool, st
         term = term + final_weight * error(pred, fut, fut_mask & last_step)
     ce = masked_cross_entropy(logits, batch["label"], batch["weight"]) if use_context_head else jnp.zeros(())
     return term + ce_weight * ce, {"rmse": term, "ce": ce}
+
+
+def winner(means_BxKxPx2, fut_BxPx2, mask_BxP):
+    """The mode closest to the future (B,) int: the smallest mean Euclidean error over the valid steps
+    (winner-takes-all; no gradient flows through the choice)."""
+    fut = jnp.where(mask_BxP[..., None], fut_BxPx2, 0.0)[:, None]
+    dist = jnp.sqrt(jnp.sum((means_BxKxPx2 - fut) ** 2, -1) + RMSE_EPS)  # (B,K,P)
+    m = mask_BxP[:, None, :]
+    err = jnp.sum(jnp.where(m, dist, 0.0), -1) / jnp.maximum(jnp.sum(m, -1), 1)
+    return jnp.argmin(jax.lax.stop_gradient(err), axis=-1)
+
+
+def mixture_loss(mix, logits, batch, ce_weight: float, use_context_head: bool, nll_weight: float, **trajectory):
+    """(loss, parts) of a mixture head (model.modes > 0), winner-takes-all: total_loss of the winning mode's mean
+    (the closest to the future; `trajectory`: total_loss's step_scale, kind, horizon, final_weight), plus
+    nll_weight times that mode's Gaussian negative log-likelihood per valid step [nats, metres], plus the
+    cross-entropy of the mode probabilities against the winner (weight 1)."""
+    fut_mask = batch["fut_mask"] & (batch["weight"][:, None] > 0)
+    k = winner(mix["means"], batch["fut_xy"], fut_mask)
+    take = lambda a: jnp.take_along_axis(a, k.reshape((-1, 1) + (1,) * (a.ndim - 2)), axis=1)[:, 0]  # noqa: E731
+    mean, abc = take(mix["means"]), take(mix["abc"])  # (B,P,2), (B,P,3)
+    loss, parts = total_loss(mean, logits, batch, ce_weight, use_context_head, **trajectory)
+    err = geometry.to_local(jnp.where(fut_mask[..., None], batch["fut_xy"], 0.0) - mean, mix["cos"], mix["sin"], jnp)
+    nll = mixture.local_nll(err, abc[..., 0], abc[..., 1], abc[..., 2], jnp)
+    nll = jnp.sum(jnp.where(fut_mask, nll, 0.0)) / jnp.maximum(jnp.sum(fut_mask), 1)
+    rows = jnp.any(fut_mask, -1)
+    mode_ce = -jnp.take_along_axis(mix["log_w"], k[:, None], axis=1)[:, 0]
+    mode_ce = jnp.sum(jnp.where(rows, mode_ce, 0.0)) / jnp.maximum(jnp.sum(rows), 1)
+    return loss + nll_weight * nll + mode_ce, {**parts, "nll": nll, "mode_ce": mode_ce}

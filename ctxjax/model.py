@@ -32,6 +32,7 @@ import jax.numpy as jnp
 
 from configs.schema import ModelConfig, validate_section
 from export.robot import geometry  # the model's frame and mirror, one definition (jax.numpy passed in)
+from export.robot import mixture  # the mixture head's outputs (model.modes > 0), one definition
 from export.robot.runtime import (
     base_prediction,  # where the offset starts (constant velocity, last step or Kalman), one definition
     N_CONTEXT_CLASSES,  # the context classes: export.robot.clustering.CONTEXT_CLASSES
@@ -73,7 +74,11 @@ class Predictor(nn.Module):
     cfg: ModelConfig
     t_pred: int
 
-    def __call__(self, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None, train: bool = False):
+    def __call__(self, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None, train: bool = False,
+                 with_mixture: bool = False):
+        """(pred (B,P,2), logits (B,3)); with_mixture (model.modes > 0): (pred, logits, mixture) with mixture
+        {"log_w" (B,K), "means" (B,K,P,2), "abc" (B,K,P,3) the factor L in the model frame, "covs" (B,K,P,2,2),
+        "cos", "sin" (B,) the frame}."""
         cfg = self.cfg
         # zero every padded entry first, so nothing there (even NaN) reaches the network or its gradients
         obs_xy = jnp.where(obs_mask[..., None], obs_xy, 0.0)
@@ -82,19 +87,20 @@ class Predictor(nn.Module):
         if k:
             nbr_mask = nbr_mask[:, :k]
             nbr = jnp.where(nbr_mask[..., None], nbr[:, :k], 0.0)
-        if train or not cfg.mirror_average:  # mirror averaging is for inference only
-            return self._forward(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train)
+        if train or not cfg.mirror_average:  # mirror averaging is for inference only (never with modes: schema)
+            out = self._forward(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train)
+            return out if with_mixture else out[:2]
         # the scene and its mirror image in one batch of 2B; the mirror's prediction is mirrored back
         b = obs_xy.shape[0]
         m_xy, m_ctx, m_nbr = geometry.mirror_inputs(obs_xy, ctx, nbr if k else None, jnp)
-        pred, logits = self._forward(
+        pred, logits, _ = self._forward(
             norm, _stack(obs_xy, m_xy), _stack(obs_mask, obs_mask), _stack(ctx, m_ctx),
             _stack(nbr, m_nbr) if k else None, _stack(nbr_mask, nbr_mask) if k else None, train)
         return 0.5 * (pred[:b] + geometry.mirror_xy(pred[b:], jnp)), 0.5 * (logits[:b] + logits[b:])
 
     @nn.compact
     def _forward(self, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train):
-        """The network on inputs whose padded entries are zero."""
+        """(pred, logits, mixture or None) of the network on inputs whose padded entries are zero."""
         cfg = self.cfg
         m = obs_mask[..., None].astype(obs_xy.dtype)  # (B,T,1)
         k = cfg.neighbours
@@ -132,24 +138,35 @@ class Predictor(nn.Module):
             z = nn.LayerNorm(name="layer_norm")(z)
         for i, width in enumerate(cfg.dense_hidden):
             z = nn.relu(nn.Dense(width, name=f"dense_{i}")(z))
+        width = mixture.HEAD_WIDTH * cfg.modes if cfg.modes else 2  # per future step
+        head = "mix_head" if cfg.modes else "traj_head"
         if cfg.decoder == "lstm":
             seq = jnp.repeat(z[:, None, :], self.t_pred, axis=1)  # the summary at every future step
             hd = MaskedLSTM(cfg.decoder_hidden, name="decoder")(seq, jnp.ones(seq.shape[:2], bool))
-            out = nn.Dense(2, name="traj_head")(hd)  # (B,P,2)
+            out = nn.Dense(width, name=head)(hd)  # (B,P,width)
         else:
-            out = nn.Dense(self.t_pred * 2, name="traj_head")(z).reshape(-1, self.t_pred, 2)
+            out = nn.Dense(self.t_pred * width, name=head)(z).reshape(-1, self.t_pred, width)
         gate = nn.sigmoid(nn.Dense(1, name="base_gate")(z)) if cfg.cv_base == "mix" else None  # (B,1)
         base = base_prediction(obs_xy, obs_mask, ctx, self.t_pred, cfg.residual_cv, cfg.cv_base,
                                norm.get("kf_q"), norm.get("kf_r"), jnp, gate, state)  # (B,P,2)
-        resid = out * norm["tgt_std"] + norm["tgt_mean"]  # (B,P,2) metres, model frame
-        if cfg.residual_gate:  # one learned factor in (0, 1) per window: easy to predict "no change" exactly
-            resid = resid * nn.sigmoid(nn.Dense(1, name="gate")(z))[:, :, None]
-        pred = base + geometry.to_world(resid, cos, sin, jnp)  # (B,P,2) metres
+        mix = None
+        if cfg.modes:  # K modes: weights, means, covariances (export.robot.mixture); pred = the most likely mean
+            head_k = out.reshape(out.shape[0], self.t_pred, cfg.modes, mixture.HEAD_WIDTH)
+            log_w, means, abc, covs = mixture.outputs(head_k, nn.Dense(cfg.modes, name="mode_head")(z), base, cos, sin,
+                                                      norm["tgt_mean"], norm["tgt_std"], jnp)
+            best = jnp.argmax(log_w, axis=-1)
+            pred = jnp.take_along_axis(means, best[:, None, None, None], axis=1)[:, 0]
+            mix = {"log_w": log_w, "means": means, "abc": jnp.stack(abc, axis=-1), "covs": covs, "cos": cos, "sin": sin}
+        else:
+            resid = out * norm["tgt_std"] + norm["tgt_mean"]  # (B,P,2) metres, model frame
+            if cfg.residual_gate:  # one learned factor in (0, 1) per window: easy to predict "no change" exactly
+                resid = resid * nn.sigmoid(nn.Dense(1, name="gate")(z))[:, :, None]
+            pred = base + geometry.to_world(resid, cos, sin, jnp)  # (B,P,2) metres
         if cfg.kind == "context":
             logits = nn.Dense(N_CONTEXT_CLASSES, name="ctx_head")(z)
         else:
             logits = jnp.zeros((pred.shape[0], N_CONTEXT_CLASSES), pred.dtype)
-        return pred, logits
+        return pred, logits, mix
 
 
 def make_model(cfg: ModelConfig, t_pred: int) -> Predictor:

@@ -130,6 +130,7 @@ def _compiled(key: tuple):
     loss_space = train_cfg.loss_space
     loss_kind, loss_horizon = train_cfg.loss, train_cfg.loss_horizon
     final_weight = train_cfg.loss_final_weight
+    nll_weight = train_cfg.nll_weight
     ema_decay = train_cfg.ema_decay
     augment = train_cfg.augment
 
@@ -137,13 +138,15 @@ def _compiled(key: tuple):
         if augment == "rotate":
             key, k_aug = jax.random.split(key)
             batch = rotate_reflect(batch, k_aug)
-        pred, logits = model.apply(
+        out = model.apply(
             {"params": params}, norm, batch["obs_xy"], batch["obs_mask"], batch["ctx"], batch.get("nbr"),
-            batch.get("nbr_mask"), train=True, rngs={"dropout": key},
+            batch.get("nbr_mask"), train=True, rngs={"dropout": key}, with_mixture=True,
         )
         scale = norm["tgt_std"] if loss_space == "standardised" else None
-        return loss_lib.total_loss(pred, logits, batch, ce_weight, use_ctx, step_scale=scale, kind=loss_kind,
-                                   horizon=loss_horizon, final_weight=final_weight)
+        trajectory = dict(step_scale=scale, kind=loss_kind, horizon=loss_horizon, final_weight=final_weight)
+        if model_cfg.modes:
+            return loss_lib.mixture_loss(out[2], out[1], batch, ce_weight, use_ctx, nll_weight, **trajectory)
+        return loss_lib.total_loss(out[0], out[1], batch, ce_weight, use_ctx, **trajectory)
 
     members = model_cfg.ensemble
 

@@ -88,15 +88,16 @@ import numpy as np
 from numpy.lib import format as npy_format
 
 try:  # the runtime works as `export.robot.runtime` in the project and as a lone `runtime.py` on the robot
-    from export.robot import clustering, features
+    from export.robot import clustering, features, mixture
     from export.robot.geometry import local_inputs, mirror_inputs, mirror_xy, to_local, to_world
 except ImportError:  # pragma: no cover - exercised on the robot only
     import clustering  # type: ignore
     import features  # type: ignore
+    import mixture  # type: ignore
     from geometry import local_inputs, mirror_inputs, mirror_xy, to_local, to_world  # type: ignore
 
 MAGIC = "CTXJAX-MODEL"
-FORMAT_VERSION = 3  # the newest format this runtime reads (it reads every version from 1)
+FORMAT_VERSION = 4  # the newest format this runtime reads (it reads every version from 1)
 GRID_TOLERANCE = 1e-3  # largest allowed |t * rate - round(t * rate)| [steps]
 
 
@@ -104,17 +105,20 @@ LAYER_NORM_EPS = 1e-6  # flax.linen.LayerNorm's default epsilon
 MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "nbr_interaction": False,
                   "decoder": "dense", "decoder_hidden": 64, "layer_norm": False, "ctx_clip": None,
                   "residual_gate": False, "mirror_average": False, "ensemble": 1,
-                  "cv_base": "last", "smooth_inputs": False}  # header["model"] keys absent from older files
+                  "cv_base": "last", "smooth_inputs": False, "modes": 0}  # header["model"] keys absent from older files
 
 
 VERSION_3_OPTIONS = ("cv_base", "smooth_inputs")  # options that runtimes reading up to version 2 do not know
+VERSION_4_OPTIONS = ("modes",)  # options that runtimes reading up to version 3 do not know
 
 
 def format_version_for(model):
     """The lowest format version that describes a file with header["model"] `model`: 1 when every
     option has its MODEL_DEFAULTS value (the network the first runtimes compute), 3 when an option of
     VERSION_3_OPTIONS is set (cv_base "kalman": a version-2 runtime would silently use the last step),
-    else 2."""
+    else 2; 4 when an option of VERSION_4_OPTIONS is set (modes: a mixture head)."""
+    if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_4_OPTIONS):
+        return 4
     if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_3_OPTIONS):
         return 3
     return 1 if all(model.get(k, v) == v for k, v in MODEL_DEFAULTS.items()) else 2
@@ -507,6 +511,7 @@ NPY_HEADER_MAX = 1024  # [bytes] a .npy member's own header (~128 for the shapes
 MAX_RATE_HZ = 1000.0  # [Hz] model rates above this are refused (no tracker publishes that fast)
 MAX_STEPS = 10000  # t_obs, t_pred above this are refused (4000 s at 2.5 Hz; the default model: 8 and 12)
 MAX_NEIGHBOURS = 1000  # model option neighbours above this is refused (the windows are (B, k, 4))
+MAX_MODES = 1000  # model option modes above this is refused (the mixture head: (B, K, P, ...))
 MAX_LAYERS = 100  # model options lstm_layers, len(dense_hidden) above this are refused (the default: 3, 3)
 N_CONTEXT_CLASSES = len(clustering.CONTEXT_CLASSES)
 MODEL_KINDS = ("context", "free")
@@ -552,6 +557,7 @@ OPTION_RULES = {
     "ctx_hidden": (_int_in(1), "an int >= 1"), "nbr_hidden": (_int_in(1), "an int >= 1"),
     "decoder_hidden": (_int_in(1), "an int >= 1"), "ensemble": (_int_in(1), "an int >= 1 (members)"),
     "neighbours": (_int_in(0, MAX_NEIGHBOURS), "an int in 0..{}".format(MAX_NEIGHBOURS)),
+    "modes": (_int_in(0, MAX_MODES), "an int in 0..{}".format(MAX_MODES)),
     "dense_hidden": (lambda v: isinstance(v, (list, tuple)) and len(v) <= MAX_LAYERS and all(_int_in(1)(w) for w in v),
                      "a list of at most {} ints >= 1".format(MAX_LAYERS)),
     "ctx_clip": (lambda v: v is None or (_is_finite(v) and v > 0), "null or a finite number > 0"),
@@ -659,7 +665,7 @@ def check_model_options(model, kind, version, path):
             raise ModelFileError("{}: header model.{} must be {}, got {}".format(path, key, want, _short(model[key])))
     need = format_version_for(model)
     if need > version:
-        limited = MODEL_DEFAULTS if version == 1 else VERSION_3_OPTIONS
+        limited = {1: MODEL_DEFAULTS, 2: VERSION_3_OPTIONS + VERSION_4_OPTIONS}.get(version, VERSION_4_OPTIONS)
         key = next(k for k in sorted(limited) if model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k])
         raise ModelFileError("{}: header model.{}={} needs format version {}, the file says {} (a runtime of "
                              "version {} would silently compute another network)".format(
@@ -711,11 +717,14 @@ def model_tensors(header, bank=None):
     for i, w in enumerate(m["dense_hidden"]):
         dense("dense_{}".format(i), width, w)
         width = w
+    head, per_step = ("mix_head", mixture.HEAD_WIDTH * m["modes"]) if m["modes"] else ("traj_head", 2)
     if m["decoder"] == "lstm":
         lstm("decoder", width, m["decoder_hidden"])
-        dense("traj_head", m["decoder_hidden"], 2)
+        dense(head, m["decoder_hidden"], per_step)
     else:
-        dense("traj_head", width, t_pred * 2)
+        dense(head, width, t_pred * per_step)
+    if m["modes"]:
+        dense("mode_head", width, m["modes"])
     if m["cv_base"] == "mix":
         dense("base_gate", width, 1)
     if m["residual_gate"]:
@@ -876,6 +885,10 @@ class Model(object):
             if (self.model_cfg["cv_base"] == "adaptive") != (kr.size > 1):
                 raise ModelFileError("{}: cv_base {!r} with {} values in norm/kf_r".format(
                     source, self.model_cfg["cv_base"], kr.size))
+        if self.model_cfg["modes"] and (self.model_cfg["mirror_average"] or self.model_cfg["ensemble"] > 1
+                                        or self.model_cfg["residual_gate"]):
+            raise ModelFileError("{}: modes > 0 needs mirror_average false, ensemble 1 and residual_gate false".format(
+                source))
         self.k_neighbours = int(self.model_cfg["neighbours"])
         self.members = int(self.model_cfg["ensemble"])
         per_member = ([params] if self.members == 1 else  # an ensemble's tensors are stacked on a leading axis
@@ -916,7 +929,19 @@ class Model(object):
 
         obs_xy (B, T_obs, 2), obs_mask (B, T_obs) bool (True at the present step T_obs-1), ctx (B, T_obs, F);
         nbr (B, K, 4), nbr_mask (B, K) (neighbours(); needed when the model uses K >= model k neighbours).
+        A model with modes: pred is the most likely mode's mean (predict_mixture has them all).
         """
+        return self._predict(obs_xy, obs_mask, ctx, nbr, nbr_mask)[:2]
+
+    def predict_mixture(self, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None):
+        """predict()'s windows -> {"pred", "logits" (as predict), "weights" (B, K) summing to 1, "means" (B, K,
+        T_pred, 2) [m], "covs" (B, K, T_pred, 2, 2) [m^2]} of a model with modes > 0 (export/robot/mixture.py)."""
+        if not self.model_cfg["modes"]:
+            raise ValueError("{}: the model has one trajectory (modes 0), no mixture".format(self.source))
+        pred, logits, (weights, means, covs) = self._predict(obs_xy, obs_mask, ctx, nbr, nbr_mask)
+        return {"pred": pred, "logits": logits, "weights": weights, "means": means, "covs": covs}
+
+    def _predict(self, obs_xy, obs_mask, ctx, nbr, nbr_mask):
         obs_mask = np.asarray(obs_mask, bool)
         mk = obs_mask[..., None]
         obs_xy = np.where(mk, np.asarray(obs_xy, self.dtype), 0.0)
@@ -934,12 +959,12 @@ class Model(object):
             return self._members_mean(obs_xy, obs_mask, ctx, nbr, nbr_mask)
         b = obs_xy.shape[0]  # the scene and its mirror image in one batch of 2B; the mirror's prediction mirrored back
         m_xy, m_ctx, m_nbr = mirror_inputs(obs_xy, ctx, nbr)
-        pred, logits = self._members_mean(_stack(obs_xy, m_xy), _stack(obs_mask, obs_mask), _stack(ctx, m_ctx),
+        pred, logits, _ = self._members_mean(_stack(obs_xy, m_xy), _stack(obs_mask, obs_mask), _stack(ctx, m_ctx),
                                           _stack(nbr, m_nbr), _stack(nbr_mask, nbr_mask))
-        return 0.5 * (pred[:b] + mirror_xy(pred[b:])), 0.5 * (logits[:b] + logits[b:])
+        return 0.5 * (pred[:b] + mirror_xy(pred[b:])), 0.5 * (logits[:b] + logits[b:]), None  # no modes (refused)
 
     def _members_mean(self, obs_xy, obs_mask, ctx, nbr, nbr_mask):
-        """The network's (pred, logits), or the mean over an ensemble's members."""
+        """The network's (pred, logits, mixture or None), or the mean over an ensemble's members."""
         mcfg = self.model_cfg
         bank = None  # the adaptive filter (cv_base "adaptive"): state, posterior [, filtered track]
         if mcfg["cv_base"] == "adaptive":  # in float32 as in JAX: the posterior is exp of likelihood differences
@@ -958,7 +983,7 @@ class Model(object):
         outs = [self._forward(m, obs_xy, obs_mask, ctx, nbr_mask, local) for m in self._members]
         if len(outs) == 1:
             return outs[0]
-        return sum(o[0] for o in outs) / len(outs), sum(o[1] for o in outs) / len(outs)
+        return sum(o[0] for o in outs) / len(outs), sum(o[1] for o in outs) / len(outs), None  # no modes (refused)
 
     def _forward(self, member, obs_xy, obs_mask, ctx, nbr_mask, local):
         """One network (`member`: _prepare's weights) on inputs whose padded entries are zero; `local`:
@@ -993,24 +1018,32 @@ class Model(object):
             z = _layer_norm(p, "layer_norm", z)
         for i in range(len(mcfg["dense_hidden"])):
             z = np.maximum(_dense(p, "dense_{}".format(i), z), 0.0)
+        modes = mcfg["modes"]
+        head, per_step = ("mix_head", mixture.HEAD_WIDTH * modes) if modes else ("traj_head", 2)
         if member["decoder"] is not None:
             seq = np.repeat(z[:, None, :], self.t_pred, axis=1)
             hd = lstm_layer_fused(member["decoder"], seq, np.ones(seq.shape[:2], bool))  # (B, P, Hd)
-            out = _dense(p, "traj_head", hd).astype(self.dtype)
+            out = _dense(p, head, hd).astype(self.dtype)
         else:
-            out = _dense(p, "traj_head", z).astype(self.dtype).reshape(-1, self.t_pred, 2)
+            out = _dense(p, head, z).astype(self.dtype).reshape(-1, self.t_pred, per_step)
         gate = None
         if mcfg["cv_base"] == "mix":  # (B, 1): how much of the last step's extrapolation, against the filter's
             gate = 1.0 / (1.0 + np.exp(-_dense(p, "base_gate", z).astype(self.dtype)))
         base = base_prediction(obs_xy, obs_mask, ctx, self.t_pred, mcfg["residual_cv"], mcfg["cv_base"],
                                nm.get("kf_q"), nm.get("kf_r"), gate=gate, state=state)
+        logits = _dense(p, "ctx_head", z).astype(self.dtype) if self.kind == "context" else np.zeros((z.shape[0], 3))
+        if modes:  # the mixture (export/robot/mixture.py); the single prediction is the most likely mode's mean
+            head_k = out.reshape(out.shape[0], self.t_pred, modes, mixture.HEAD_WIDTH)
+            log_w, means, _, covs = mixture.outputs(head_k, _dense(p, "mode_head", z).astype(self.dtype), base, cos,
+                                                    sin, nm["tgt_mean"], nm["tgt_std"])
+            best = np.argmax(log_w, axis=-1)
+            return means[np.arange(means.shape[0]), best], logits, (np.exp(log_w), means, covs)
         resid = out * nm["tgt_std"] + nm["tgt_mean"]
         if mcfg["residual_gate"]:
             g = _dense(p, "gate", z).astype(self.dtype)  # (B, 1)
             resid = resid * (1.0 / (1.0 + np.exp(-g)))[:, :, None]
         pred = base + to_world(resid, cos, sin)
-        logits = _dense(p, "ctx_head", z).astype(self.dtype) if self.kind == "context" else np.zeros((pred.shape[0], 3))
-        return pred, logits
+        return pred, logits, None
 
     def windows_from_tracks(self, t, ids, x, y, min_obs=None):
         """Windows ending at the latest time in the tracks, for every agent present then with >= min_obs steps.
