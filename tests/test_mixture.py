@@ -1,0 +1,151 @@
+"""The mixture density head (model.modes = K): its Gaussian by hand, JAX vs numpy runtime parity of every output,
+winner-takes-all gradients, a short training, and the config's refusals."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal
+
+from _util import drawn_weights
+
+from configs.schema import ConfigError, validate
+from ctxjax import loss as loss_lib
+from ctxjax.train import Trainer, batch_slice
+from data_prep import normalize
+from eval import uncertainty
+from export.robot import mixture, runtime
+from export.writer import export_model
+
+TOL = 1e-5
+
+
+def _softplus(x):
+    return np.log1p(np.exp(x))
+
+
+def test_outputs_by_hand():
+    """One window, two modes, one step, heading 90 degrees: means, weights and covariances from the formulas."""
+    head = np.array([[[[0.5, -1.0, 0.2, 0.3, -0.4], [0.0, 2.0, -1.0, -0.5, 1.5]]]])  # (B=1, P=1, K=2, 5)
+    logits = np.array([[1.0, -1.0]])
+    base = np.array([[[10.0, 20.0]]])
+    cos, sin = np.array([0.0]), np.array([1.0])  # the model's +x is the world's +y
+    tgt_mean, tgt_std = np.array([[0.1, 0.0]]), np.array([[2.0, 0.5]])
+    log_w, means, (a, b, c), covs = mixture.outputs(head, logits, base, cos, sin, tgt_mean, tgt_std)
+    np.testing.assert_allclose(np.exp(log_w), [[np.e / (np.e + 1 / np.e), (1 / np.e) / (np.e + 1 / np.e)]], rtol=1e-12)
+    rot = np.array([[0.0, -1.0], [1.0, 0.0]])
+    for k in range(2):
+        h = head[0, 0, k]
+        off = h[0:2] * tgt_std[0] + tgt_mean[0]
+        np.testing.assert_allclose(means[0, k, 0], base[0, 0] + rot @ off, rtol=1e-12)
+        ak, ck = _softplus(h[2]) * 2.0 + mixture.SCALE_FLOOR_M, _softplus(h[4]) * 0.5 + mixture.SCALE_FLOOR_M
+        bk = h[3] * 0.5
+        assert (a[0, k, 0], b[0, k, 0], c[0, k, 0]) == pytest.approx((ak, bk, ck), rel=1e-12)
+        chol = np.array([[ak, 0.0], [bk, ck]])
+        np.testing.assert_allclose(covs[0, k, 0], rot @ chol @ chol.T @ rot.T, rtol=1e-12, atol=1e-15)
+        # the NLL in the model's frame is the Gaussian's, and the world frame's (eval.uncertainty) too
+        err_world = np.array([0.7, -0.2])
+        err_local = rot.T @ err_world
+        nll = mixture.local_nll(err_local, ak, bk, ck)
+        assert nll == pytest.approx(-multivariate_normal(np.zeros(2), chol @ chol.T).logpdf(err_local), rel=1e-10)
+        assert nll == pytest.approx(-uncertainty.gaussian_logpdf(err_world, np.zeros(2), covs[0, k, 0]), rel=1e-10)
+
+
+MODELS = {"lstm": dict(frame="heading", neighbours=2, decoder="lstm", decoder_hidden=8, nbr_hidden=8, modes=3,
+                       cv_base="adaptive", smooth_inputs=True),
+          "dense": dict(modes=2)}
+
+
+@pytest.mark.parametrize("kind, name", [("context", "lstm"), ("free", "dense")])
+def test_runtime_matches_jax_mixture(tmp_path, smoke_cfg, smoke_splits, kind, name):
+    arrays, meta = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind, **MODELS[name]))
+    trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
+    norm = jax.tree.map(jnp.asarray, normalize.fit_for(arrays, cfg.model))
+    params = drawn_weights(trainer, norm, meta["t_obs"], len(meta["feature_names"]), seed=1)
+    path = export_model(tmp_path / "m.npz", cfg, params, norm, meta)
+    model = runtime.Model.load(path)
+    assert model.header["format_version"] == 4  # runtimes of format 3 refuse it: they would compute one trajectory
+    assert (~arrays["obs_mask"]).any(), "parity must cover padding"
+    pred_j, logits_j, mix = trainer.model.apply({"params": params}, norm, arrays["obs_xy"], arrays["obs_mask"],
+                                                arrays["ctx"], arrays.get("nbr"), arrays.get("nbr_mask"),
+                                                with_mixture=True)
+    out = model.predict_mixture(arrays["obs_xy"], arrays["obs_mask"], arrays["ctx"], arrays.get("nbr"),
+                                arrays.get("nbr_mask"))
+    k = MODELS[name]["modes"]
+    assert out["weights"].shape == (arrays["obs_xy"].shape[0], k) and out["covs"].shape[1:] == (k, meta["t_pred"], 2, 2)
+    np.testing.assert_allclose(out["weights"].sum(-1), 1.0, rtol=1e-12)
+    assert np.max(np.abs(out["weights"] - np.exp(np.asarray(mix["log_w"])))) <= TOL
+    assert np.max(np.abs(out["means"] - np.asarray(mix["means"]))) <= TOL
+    assert np.max(np.abs(out["covs"] - np.asarray(mix["covs"]))) <= TOL
+    assert np.max(np.abs(out["pred"] - np.asarray(pred_j))) <= TOL and np.max(np.abs(out["logits"] - logits_j)) <= TOL
+    # the single prediction is the most likely mode's mean, in predict() and in the Trainer's predictor alike
+    best = np.argmax(out["weights"], -1)
+    np.testing.assert_array_equal(out["pred"], out["means"][np.arange(best.size), best])
+    np.testing.assert_array_equal(model.predict_windows(arrays)[0], out["pred"])
+    assert np.max(np.abs(trainer.predict(params, norm, arrays)[0] - out["pred"])) <= TOL
+    # every covariance is symmetric positive definite
+    c = out["covs"]
+    assert np.allclose(c[..., 0, 1], c[..., 1, 0]) and np.all(c[..., 0, 0] > 0)
+    assert np.all(c[..., 0, 0] * c[..., 1, 1] - c[..., 0, 1] ** 2 > 0)
+
+
+def test_winner_takes_all():
+    """The loss reaches the closest mode's mean alone; the mode cross-entropy is that mode's -log weight."""
+    rng = np.random.default_rng(0)
+    b, k, p = 4, 3, 5
+    fut = rng.normal(size=(b, p, 2)).astype(np.float32)
+    means = rng.normal(size=(b, k, p, 2)).astype(np.float32)
+    means[np.arange(b), [2, 0, 1, 2]] = fut + 0.01  # the winners
+    mask = np.ones((b, p), bool)
+    mask[1, 3:] = False
+    mix = {"means": jnp.asarray(means), "abc": jnp.asarray(np.abs(rng.normal(size=(b, k, p, 3))) + 0.1, jnp.float32),
+           "log_w": jax.nn.log_softmax(jnp.asarray(rng.normal(size=(b, k)), jnp.float32)),
+           "cos": jnp.ones(b), "sin": jnp.zeros(b)}
+    batch = {"fut_xy": jnp.asarray(fut), "fut_mask": jnp.asarray(mask), "weight": jnp.ones(b),
+             "label": -jnp.ones(b, jnp.int32)}
+    np.testing.assert_array_equal(loss_lib.winner(mix["means"], batch["fut_xy"], batch["fut_mask"]), [2, 0, 1, 2])
+
+    def f(means):
+        return loss_lib.mixture_loss(dict(mix, means=means), jnp.zeros((b, 3)), batch, 0.1, False, 0.5,
+                                     kind="ade")[0]
+
+    g = np.asarray(jax.grad(f)(mix["means"]))
+    won = np.zeros((b, k), bool)
+    won[np.arange(b), [2, 0, 1, 2]] = True
+    assert np.all(g[~won] == 0.0) and np.all(np.abs(g[won]).sum(axis=(-1, -2)) > 0)
+    _, parts = loss_lib.mixture_loss(mix, jnp.zeros((b, 3)), batch, 0.1, False, 0.5, kind="ade")
+    want = -np.mean(np.asarray(mix["log_w"])[np.arange(b), [2, 0, 1, 2]])
+    assert float(parts["mode_ce"]) == pytest.approx(want, rel=1e-6)
+
+
+def test_mixture_trains(smoke_cfg, smoke_splits):
+    """A few steps lower the loss and its likelihood term; every part is finite."""
+    arrays, meta = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, modes=3))
+    trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
+    state = trainer.init_state(normalize.fit_for(arrays, cfg.model))
+    batch = batch_slice(arrays, np.arange(64), 64)
+    seen = []
+    for i in range(25):
+        state, m = trainer.train_step(state, batch, jax.random.PRNGKey(i))
+        seen.append({k: float(v) for k, v in m.items()})
+    assert all(np.isfinite(v) for s in seen for v in s.values()) and {"nll", "mode_ce"} <= set(seen[0])
+    assert seen[-1]["loss"] < seen[0]["loss"] and seen[-1]["nll"] < seen[0]["nll"]
+
+
+@pytest.mark.parametrize("option, value, field", [("mirror_average", True, "mirror_average"),
+                                                  ("ensemble", 2, "ensemble"), ("residual_gate", True, "residual_gate")])
+def test_modes_refuse_what_has_no_mixture_yet(smoke_cfg, option, value, field):
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, modes=3, **{option: value}))
+    with pytest.raises(ConfigError, match=f"model.{field} must be .* when model.modes > 0"):
+        validate(cfg)
+
+
+def test_one_trajectory_model_has_no_mixture(smoke_models):
+    model = runtime.Model.load(smoke_models["context"][2])
+    assert model.header["format_version"] <= 3 and "modes" not in model.header["model"]  # older runtimes read it
+    with pytest.raises(ValueError, match="modes 0"):
+        model.predict_mixture(np.zeros((1, model.t_obs, 2)), np.ones((1, model.t_obs), bool),
+                              np.zeros((1, model.t_obs, 13)))
