@@ -1,15 +1,17 @@
 """Calibration of predicted uncertainty: coverage, sharpness and NLL per scene and context class, reliability diagram.
 
     python -m eval.calibration --data ../shared/data --datasets ethucy,magni,thor --out runs/calibration
+    python -m eval.calibration --model ethucy:K6=runs/ethucy_k6 --out runs/calibration_k6
 
 The test windows of eval.robustness (clean; ETH/UCY: the standard windows of every leave-one-out fold,
 THÖR-MAGNI: its test run, THÖR: the last 20 %), each scene's method fitted on that scene's training split
-only. Methods today: the constant-velocity Gaussian (eval/uncertainty.py: the last-step constant velocity
-with a per-step 2-D covariance in the heading frame, fitted on train, its spread growing with the horizon).
-The networks' multimodal output comes later (issue "What the planner needs").
+only. Methods: the constant-velocity Gaussian (eval/uncertainty.py: the last-step constant velocity with a
+per-step 2-D covariance in the heading frame, fitted on train, its spread growing with the horizon), and each
+--model's networks with a mixture head (model.modes > 0; the exported files, numpy runtime; a benchmark work
+dir's per-fold exports for ETH/UCY, as in eval.robustness).
 
 Per scene and method, and per context class of the window's label (chaotic / mixed / structured), over all
-horizon steps: ADE/FDE of the mean, NLL [nats per step, positions in metres], the fraction of true positions
+horizon steps: ADE/FDE of the most likely mode, best-of-K ADE/FDE (minADE/minFDE; K = the method's modes), NLL [nats per step, positions in metres], the fraction of true positions
 inside the predicted 50 / 90 / 95 % regions, and the mean area of the 90 % region [m^2]. The csv has the
 coverage per horizon step too.
 
@@ -40,7 +42,8 @@ def score(weights, means, covs, w: dict, levels=unc.LEVELS) -> dict:
 
     fut, mask = w["fut_xy"], w["fut_mask"]
     ml = unc.most_likely(weights, means)
-    out = metrics.finalize({"ADE": metrics.ade(ml, fut, mask), "FDE": metrics.fde(ml, fut, mask)})
+    best = {f"min{k}": v for k, v in unc.best_of_k(means, fut, mask).items()}
+    out = metrics.finalize({"ADE": metrics.ade(ml, fut, mask), "FDE": metrics.fde(ml, fut, mask), **best})
     s, c = unc.nll(weights, means, covs, fut, mask)
     out["NLL"] = s / c if c else float("nan")
     wanted = tuple(sorted(set(levels) | set(unc.DIAGRAM_LEVELS)))
@@ -56,14 +59,25 @@ def score(weights, means, covs, w: dict, levels=unc.LEVELS) -> dict:
     return out
 
 
-def evaluate_scene(scene) -> list:
-    """Rows of one scene (eval.robustness.Scene): every method, for all windows and per context class."""
+def evaluate_scene(scene, models: dict | None = None) -> list:
+    """Rows of one scene (eval.robustness.Scene): every method, for all windows and per context class; models
+    {label: path} as eval.robustness's (a file per kind, or a benchmark work dir), each kind with modes > 0."""
+    from eval.names import KIND_NAMES
+    from eval.robustness import model_files
+    from eval.rollout import predict_mixture
+    from export.robot import runtime
     from export.robot.clustering import CONTEXT_CLASSES
 
     w = scene.test_fn(lambda i: None)
     tr = scene.train
     cov_local = unc.fit_cv_gaussian(tr["obs_xy"], tr["obs_mask"], tr["fut_xy"], tr["fut_mask"])
     methods = {CV_GAUSSIAN: unc.cv_gaussian(w["obs_xy"], w["obs_mask"], cov_local)}
+    for label, path in (models or {}).items():
+        for kind, f in model_files(path, scene).items():
+            model = runtime.Model.load(f)
+            if not model.model_cfg["modes"]:
+                raise ValueError(f"{f}: one trajectory (modes 0); calibration needs a mixture head (model.modes > 0)")
+            methods[f"{label}: {KIND_NAMES[kind]}"] = predict_mixture(model, w)
     rows = []
     for name, (wt, mu, cv) in methods.items():
         groups = [("all", np.ones(w["label"].shape[0], bool))]
@@ -84,7 +98,7 @@ def evaluate_scene(scene) -> list:
 
 
 def markdown(df: pd.DataFrame, seconds: float) -> str:
-    cols = ["dataset", "scene", "method", "context", "windows", "ADE", "FDE", "NLL", "cover@0.5", "cover@0.9",
+    cols = ["dataset", "scene", "method", "context", "windows", "ADE", "FDE", "minADE", "minFDE", "NLL", "cover@0.5", "cover@0.9",
             "cover@0.95", "area@0.9"]
     lines = [f"Calibration on the clean test windows (all horizon steps pooled; coverage = fraction of true positions "
              f"inside the predicted region; area in m^2; NLL in nats per step). {seconds:.0f} s.", "",
@@ -121,10 +135,20 @@ def main(argv=None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     parser.add_argument("--data", default="../shared/data", help="folder with eth_ucy/, thor_magni_sc5/, thor_cliff/")
     parser.add_argument("--datasets", default="ethucy", help="comma-separated, of: " + ", ".join(DATASETS))
+    parser.add_argument("--model", action="append", default=[], metavar="DATASET:NAME=PATH",
+                        help="mixture models to score on a dataset (repeatable; their dataset is scored too)")
     parser.add_argument("--out", default="runs/calibration", help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     datasets = [d.strip() for d in args.datasets.split(",") if d.strip()]
+    from eval.robustness import parse_model
+
+    try:
+        specs = [parse_model(m) for m in args.model]
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    datasets += [d for d, _, _ in specs if d not in datasets]
     bad = [d for d in datasets if d not in DATASETS]
     root = Path(args.data)
     if bad or not datasets or not root.is_dir():
@@ -141,7 +165,7 @@ def main(argv=None) -> int:
     try:
         scenes = [s for d in datasets for s in load_scenes(d, root)]
         for scene in tqdm(scenes, desc="calibration", unit="scene", disable=args.no_progress):
-            rows += evaluate_scene(scene)
+            rows += evaluate_scene(scene, {n: p for d, n, p in specs if d == scene.dataset})
     except (TrackFileError, TensorFileError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

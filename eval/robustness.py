@@ -139,7 +139,8 @@ def load_scenes(dataset: str, root: Path, split: str = "test"):
 # -------------------------------------------------------------------------------------- methods
 
 
-def _model_files(path: Path, scene: Scene):
+def model_files(path: Path, scene: Scene):
+    """{kind: file} of a --model PATH for a scene: a benchmark work dir's fold export (ETH/UCY) or a folder of exports."""
     per_fold = layout.export_dir(path / scene.name)
     folder = per_fold if scene.dataset == "ethucy" and per_fold.is_dir() else path
     files = {k: folder / f"{k}.npz" for k in KIND_NAMES if (folder / f"{k}.npz").is_file()}
@@ -169,7 +170,7 @@ def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
 
     loaded = {}
     for label, path in models.items():
-        for kind, f in _model_files(path, scene).items():
+        for kind, f in model_files(path, scene).items():
             loaded[f"{label}: {KIND_NAMES[kind]}"] = runtime.Model.load(f)
     rows = []
     t_pred = scene.train["fut_xy"].shape[1]

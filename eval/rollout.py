@@ -96,6 +96,14 @@ def predict(model, windows: dict, bar=None) -> tuple:
     return np.concatenate(preds), np.concatenate(logits)
 
 
+def predict_mixture(model, windows: dict) -> tuple:
+    """(weights (N, K), means (N, K, T_pred, 2), covs (N, K, T_pred, 2, 2)) of an exported model with modes > 0
+    (export.robot.runtime.Model.predict_mixture), BATCH windows a call."""
+    parts = [model.predict_mixture(*(windows[k][lo:lo + BATCH] for k in WINDOW_KEYS))
+             for lo in range(0, windows["obs_xy"].shape[0], BATCH)]
+    return tuple(np.concatenate([p[k] for p in parts]) for k in ("weights", "means", "covs"))
+
+
 def n_stages(model, n_steps: int) -> int:
     """Runtime calls of a rollout to n_steps: ceil(n_steps / t_pred)."""
     return -(-int(n_steps) // model.t_pred)

@@ -66,3 +66,51 @@ def test_command_errors_are_one_line_and_write_nothing(tmp_path, monkeypatch, ca
     assert calibration.main(["--data", str(tmp_path), "--out", str(tmp_path / "file"), "--no-progress"]) == 2
     assert capsys.readouterr().err.strip() == f"error: {tmp_path / 'file'}: cannot write (it is a file, not a folder)"
     assert (tmp_path / "file").read_text() == "mine" and not (tmp_path / "o").exists()
+
+
+def test_mixture_model_scored_like_the_metrics(tmp_path, monkeypatch, capsys, smoke_cfg, smoke_splits, smoke_models):
+    """--model: an exported mixture model's rows are eval/uncertainty.py of its runtime output; a one-trajectory
+    model is refused in one line naming the file."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+    from _util import drawn_weights
+
+    from ctxjax.train import Trainer
+    from data_prep import normalize
+    from eval.rollout import predict_mixture
+    from export.robot import runtime
+    from export.writer import export_model
+
+    train, meta = smoke_splits["train"]
+    test = smoke_splits["test"][0]
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, modes=2))
+    trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
+    norm = jax.tree.map(jnp.asarray, normalize.fit_for(train, cfg.model))
+    params = drawn_weights(trainer, norm, meta["t_obs"], len(meta["feature_names"]), seed=2)
+    path = export_model(tmp_path / "m" / "context.npz", cfg, params, norm, meta)
+    scene = _Scene()
+    scene.train, scene.test = train, test
+    monkeypatch.setattr("eval.robustness.load_scenes", lambda d, root: [scene])
+    out = tmp_path / "cal"
+    assert calibration.main(["--data", str(tmp_path), "--model", f"ethucy:K2={tmp_path / 'm'}", "--out", str(out),
+                             "--no-progress"]) == 0
+    df = pd.read_csv(out / "calibration.csv")
+    row = df[(df["method"] == "K2: context-based") & (df["context"] == "all")].iloc[0]
+    w, mu, cv = predict_mixture(runtime.Model.load(path), test)
+    best = unc.best_of_k(mu, test["fut_xy"], test["fut_mask"])
+    s, c = unc.nll(w, mu, cv, test["fut_xy"], test["fut_mask"])
+    assert row["minADE"] == pytest.approx(best["ADE"][0] / best["ADE"][1]) and row["NLL"] == pytest.approx(s / c)
+    assert row["minADE"] <= row["ADE"] and row["windows"] == test["label"].shape[0]
+    cv_row = df[(df["method"] == calibration.CV_GAUSSIAN) & (df["context"] == "all")].iloc[0]
+    assert cv_row["minADE"] == pytest.approx(cv_row["ADE"])  # one mode: best-of-1 is the mean
+    capsys.readouterr()
+    one = tmp_path / "one"
+    one.mkdir()
+    (one / "context.npz").write_bytes(smoke_models["context"][2].read_bytes())
+    assert calibration.main(["--data", str(tmp_path), "--model", f"ethucy:one={one}", "--out", str(tmp_path / "o2"),
+                             "--no-progress"]) == 2
+    assert capsys.readouterr().err.strip() == (f"error: {one / 'context.npz'}: one trajectory (modes 0); calibration "
+                                               "needs a mixture head (model.modes > 0)")
+    assert not (tmp_path / "o2").exists()

@@ -1,0 +1,21 @@
+"""Several futures on ETH/UCY: configs/ethucy.py with a mixture density head of K = 20 modes (the field's
+best-of-20 comparison; `--set model.modes=6` for the robot's K).
+
+    python -m eval.benchmark --data ../shared/data/eth_ucy --config configs/ethucy_modes.py --workdir runs/ethucy_k20
+    python -m eval.calibration --model ethucy:K20=runs/ethucy_k20 --out runs/calibration_k20
+
+Each mode has a probability and a 2-D Gaussian per future step (export/robot/mixture.py); training is
+winner-takes-all: the mean-Euclidean loss of the mode closest to the future, plus train.nll_weight times its
+Gaussian negative log-likelihood, plus the cross-entropy of the mode probabilities on that mode. Mirror
+averaging is off (the mean of two mixtures is a mixture of 2K modes; not built yet). The benchmark's table is
+the most likely mode's; eval.calibration scores the mixture (best-of-K, NLL, coverage, area). Results: README
+"Predicted uncertainty (calibration)".
+"""
+import dataclasses
+
+from configs.ethucy import get_config as base
+
+
+def get_config():
+    cfg = base()
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, modes=20, mirror_average=False))
