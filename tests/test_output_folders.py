@@ -338,7 +338,7 @@ def test_benchmark_command_errors_are_one_line(tmp_path, monkeypatch, capsys):
 
     (tmp_path / "eth_ucy").mkdir()
     args = ["--data", str(tmp_path / "eth_ucy"), "--workdir", str(tmp_path / "wd"), "--folds", "eth",
-            "--config", SMOKE, "--no-progress"]
+            "--config", SMOKE, "--no-progress", "--jobs", "1"]  # in this process: pipeline.run is replaced below
 
     def nan_loss(*a, **k):
         raise NonFiniteLossError("context model: the training loss became NaN at step 3")
