@@ -38,7 +38,9 @@ CHILD_TIMEOUT_S = 120
 MODELS = {"context": {"kind": "context"}, "free": {"kind": "free"},  # the smoke models, and one with every option
           "options": {"kind": "context", "frame": "heading", "neighbours": 3, "decoder": "lstm", "decoder_hidden": 8,
                       "nbr_hidden": 8, "layer_norm": True, "residual_gate": True, "mirror_average": True,
-                      "ensemble": 2, "nbr_interaction": True, "cv_base": "adaptive", "smooth_inputs": True}}
+                      "ensemble": 2, "nbr_interaction": True, "cv_base": "adaptive", "smooth_inputs": True},
+          "modes": {"kind": "context", "frame": "heading", "neighbours": 3, "decoder": "lstm", "decoder_hidden": 8,
+                    "nbr_hidden": 8, "modes": 4}}  # a mixture head: its most likely mode
 
 CHILD = r'''
 import sys
@@ -52,7 +54,7 @@ for name in ("ctxjax", "export", "data_prep", "jax", "flax"):
 assert np.__version__ == expect, (np.__version__, expect)
 assert np.__file__.startswith(sys.argv[1]) and runtime.features.__file__.startswith(sys.argv[2])
 out = {"numpy": np.__version__, "numpy_file": np.__file__, "python": sys.version.split()[0]}
-for kind in ("context", "free", "options"):
+for kind in ("context", "free", "options", "modes"):
     m = runtime.Model.load(data_dir + "/" + kind + ".npz")
     w = np.load(data_dir + "/" + kind + "_windows.npz")
     pred, logits = m.predict(w["obs_xy"], w["obs_mask"], w["ctx"], w["nbr"], w["nbr_mask"])
