@@ -35,9 +35,13 @@ CV_GAUSSIAN = "constant-velocity Gaussian (fitted on train)"
 DATASETS = ("ethucy", "magni", "thor")
 
 
-def score(weights, means, covs, w: dict, levels=unc.LEVELS) -> dict:
-    """The calibration metrics of one prediction on windows w: {"ADE", "FDE", "NLL", "cover@a" per level,
-    "area@0.9", "per_step": {a: (P,) coverage}, "levels": diagram coverage}, every value already divided."""
+WANTED = tuple(sorted(set(unc.LEVELS) | set(unc.DIAGRAM_LEVELS)))  # the levels whose regions are computed
+
+
+def score(weights, means, covs, w: dict, levels=unc.LEVELS, per_agent=None) -> dict:
+    """The calibration metrics of one prediction on windows w: {"ADE", "FDE", "minADE", "minFDE", "NLL", "cover@a"
+    per level, "area@0.9", "per_step": {a: (P,) coverage}, "levels": diagram coverage}, every value already
+    divided. per_agent: unc.coverage_per_agent of these windows at WANTED (computed here when None)."""
     from eval import metrics
 
     fut, mask = w["fut_xy"], w["fut_mask"]
@@ -46,8 +50,10 @@ def score(weights, means, covs, w: dict, levels=unc.LEVELS) -> dict:
     out = metrics.finalize({"ADE": metrics.ade(ml, fut, mask), "FDE": metrics.fde(ml, fut, mask), **best})
     s, c = unc.nll(weights, means, covs, fut, mask)
     out["NLL"] = s / c if c else float("nan")
-    wanted = tuple(sorted(set(levels) | set(unc.DIAGRAM_LEVELS)))
-    cov = unc.coverage(weights, means, covs, fut, mask, levels=wanted)
+    wanted = WANTED
+    if per_agent is None:
+        per_agent = unc.coverage_per_agent(weights, means, covs, fut, levels=wanted)
+    cov = unc.summed(per_agent, mask)
     total = max(int(cov["count"].sum()), 1)
     by_level = {a: float(cov["covered"][i].sum() / total) for i, a in enumerate(wanted)}
     for a in levels:
@@ -80,13 +86,15 @@ def evaluate_scene(scene, models: dict | None = None) -> list:
             methods[f"{label}: {KIND_NAMES[kind]}"] = predict_mixture(model, w)
     rows = []
     for name, (wt, mu, cv) in methods.items():
+        per_agent = unc.coverage_per_agent(wt, mu, cv, w["fut_xy"], levels=WANTED)  # once; each group sums its part
         groups = [("all", np.ones(w["label"].shape[0], bool))]
         groups += [(c, w["label"] == k) for k, c in enumerate(CONTEXT_CLASSES)]
         for group, sel in groups:
             if not sel.any():
                 continue
             part = {k: w[k][sel] for k in ("fut_xy", "fut_mask")}
-            r = score(wt[sel], mu[sel], cv[sel], part)
+            r = score(wt[sel], mu[sel], cv[sel], part,
+                      per_agent={"inside": per_agent["inside"][sel], "area": per_agent["area"][sel], "levels": WANTED})
             row = {"dataset": scene.dataset, "scene": scene.name, "method": name, "context": group,
                    "windows": int(sel.sum())}
             row.update({k: v for k, v in r.items() if k not in ("per_step", "diagram")})

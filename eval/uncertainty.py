@@ -51,14 +51,31 @@ def gaussian_logpdf(x, mean, cov) -> np.ndarray:
     return -0.5 * m2 - 0.5 * np.log(det) - np.log(2.0 * np.pi)
 
 
-def mixture_logpdf(x, weights, means, covs) -> np.ndarray:
-    """log sum_k w_k N(x; mean_k, cov_k): x (..., 2), weights (..., K), means (..., K, 2), covs (..., K, 2, 2)."""
-    lp = gaussian_logpdf(np.asarray(x, np.float64)[..., None, :], means, covs)
+def mixture_terms(weights, means, covs) -> tuple:
+    """What the mixture's density needs, computed once per component: (means (..., K, 2), the inverse covariance's
+    entries ia, ib, ie (..., K), log w_k - log(2 pi sqrt(det cov_k)) (..., K))."""
+    c = np.asarray(covs, np.float64)
+    a, b, e = c[..., 0, 0], c[..., 0, 1], c[..., 1, 1]
+    det = a * e - b * b
     with np.errstate(divide="ignore"):  # a zero weight is log 0 = -inf, which logsumexp handles
-        lw = np.log(np.asarray(weights, np.float64))
-    z = lp + lw
+        const = np.log(np.asarray(weights, np.float64)) - 0.5 * np.log(det) - np.log(2.0 * np.pi)
+    return np.asarray(means, np.float64), e / det, -b / det, a / det, const
+
+
+def mixture_logpdf(x, weights, means, covs, terms=None) -> np.ndarray:
+    """log sum_k w_k N(x; mean_k, cov_k): x (..., 2), weights (..., K), means (..., K, 2), covs (..., K, 2, 2);
+    terms: mixture_terms of them, broadcastable against x's leading axes (then weights, means, covs are unused)."""
+    mu, ia, ib, ie, const = mixture_terms(weights, means, covs) if terms is None else terms
+    x = np.asarray(x, np.float64)
+    dx = x[..., None, 0] - mu[..., 0]  # (..., K)
+    dy = x[..., None, 1] - mu[..., 1]
+    q = ia * dx * dx
+    q += 2.0 * ib * dx * dy
+    q += ie * dy * dy
+    z = const - 0.5 * q
     top = np.max(z, axis=-1, keepdims=True)
-    return (top + np.log(np.sum(np.exp(z - top), axis=-1, keepdims=True)))[..., 0]
+    z -= top
+    return top[..., 0] + np.log(np.sum(np.exp(z), axis=-1))
 
 
 def _steps(weights, means, covs):
@@ -102,38 +119,55 @@ def _thresholds(w, mu, c, levels, samples: int, rng) -> tuple:
     chol = np.linalg.cholesky(c)  # (N, P, K, 2, 2)
     sel = np.take_along_axis(chol, comp[..., None, None], axis=2)  # (N, P, S, 2, 2)
     x = np.take_along_axis(mu, comp[..., None], axis=2) + np.einsum("npsij,npsj->npsi", sel, z)
-    lp = mixture_logpdf(x, w[:, :, None], mu[:, :, None], c[:, :, None])  # (N, P, S)
-    thr = np.stack([np.quantile(lp, 1.0 - a, axis=-1) for a in levels], axis=-1)  # (N, P, L)
+    terms = tuple(t[:, :, None] for t in mixture_terms(w, mu, c))  # per component once, broadcast over the draws
+    lp = mixture_logpdf(x, None, None, None, terms)  # (N, P, S)
+    thr = np.quantile(lp, [1.0 - a for a in levels], axis=-1).transpose(1, 2, 0)  # (N, P, L)
     inside = lp[..., None] >= thr[:, :, None, :]  # (N, P, S, L)
     area = np.mean(np.where(inside, np.exp(-lp)[..., None], 0.0), axis=2)  # (N, P, L)
     return thr, area
 
 
 def coverage(weights, means, covs, fut, mask, levels=LEVELS, samples: int = 512, seed: int = 0,
-             chunk: int = 256) -> dict:
+             chunk: int | None = None) -> dict:
     """{"covered": (L, P) counts, "count": (P,), "area": (L, P) summed areas [m^2]} of the alpha regions at each
     level: exact for K = 1, else Monte Carlo with `samples` draws per agent-step (seeded; in chunks of agents)."""
-    m = np.asarray(mask, bool)
+    return summed(coverage_per_agent(weights, means, covs, fut, levels, samples, seed, chunk), mask)
+
+
+CHUNK_ELEMENTS = 1 << 20  # agent-step-draw-component entries per Monte Carlo chunk: temporaries of ~8 MB, which stay
+# in the allocator's reach (chunks of 256 agents at K = 20 made 250 MB temporaries and ran 4x slower, page faults)
+
+
+def coverage_per_agent(weights, means, covs, fut, levels=LEVELS, samples: int = 512, seed: int = 0,
+                       chunk: int | None = None) -> dict:
+    """{"inside": (N, P, L) bool, "area": (N, P, L) [m^2], "levels"}: whether each true position lies in each alpha
+    region and the region's area, every agent-step (masked steps too; summed() leaves them out), so that groups of
+    agents are summed without computing the regions again."""
     levels = tuple(float(a) for a in levels)
     n, k, p = np.asarray(means).shape[:3]
-    covered = np.zeros((len(levels), p))
-    area = np.zeros((len(levels), p))
     if k == 1:
         m2, det = mahalanobis2(fut, np.asarray(means)[:, 0], np.asarray(covs)[:, 0])
-        for i, a in enumerate(levels):
-            covered[i] = np.sum(m & (m2 <= chi2_radius2(a)), axis=0)
-            area[i] = np.sum(np.where(m, np.pi * chi2_radius2(a) * np.sqrt(det), 0.0), axis=0)
-        return {"covered": covered, "count": m.sum(axis=0), "area": area, "levels": levels}
+        r2 = chi2_radius2(np.array(levels))
+        return {"inside": m2[..., None] <= r2, "area": np.pi * r2 * np.sqrt(det)[..., None], "levels": levels}
     rng = np.random.default_rng(seed)
+    chunk = chunk or max(1, CHUNK_ELEMENTS // (p * samples * k))  # agents a chunk (the draws depend on it: seeded)
+    inside, area = np.zeros((n, p, len(levels)), bool), np.zeros((n, p, len(levels)))
     for lo in range(0, n, chunk):
         sl = slice(lo, min(lo + chunk, n))
         w, mu, c = _steps(np.asarray(weights)[sl], np.asarray(means)[sl], np.asarray(covs)[sl])
-        thr, ar = _thresholds(w, mu, c, levels, samples, rng)
+        thr, area[sl] = _thresholds(w, mu, c, levels, samples, rng)
         lp = mixture_logpdf(np.asarray(fut, np.float64)[sl], w, mu, c)  # (n, P)
-        ms = m[sl]
-        covered += np.sum(ms[..., None] & (lp[..., None] >= thr), axis=0).T
-        area += np.sum(np.where(ms[..., None], ar, 0.0), axis=0).T
-    return {"covered": covered, "count": m.sum(axis=0), "area": area, "levels": levels}
+        inside[sl] = lp[..., None] >= thr
+    return {"inside": inside, "area": area, "levels": levels}
+
+
+def summed(per_agent: dict, mask, select=None) -> dict:
+    """coverage()'s sums of coverage_per_agent over the valid steps of the selected agents (select (N,) bool)."""
+    m = np.asarray(mask, bool)
+    if select is not None:
+        m = m & np.asarray(select, bool)[:, None]
+    return {"covered": np.sum(m[..., None] & per_agent["inside"], axis=0).T, "count": m.sum(axis=0),
+            "area": np.sum(np.where(m[..., None], per_agent["area"], 0.0), axis=0).T, "levels": per_agent["levels"]}
 
 
 # ---------------------------------------------------------------- the constant-velocity Gaussian baseline
