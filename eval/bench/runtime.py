@@ -323,7 +323,7 @@ def matmul_floor(model: runtime.Model, n: int):
         h = rng.standard_normal((n, u.shape[0]))
         lstm.append((w, u, xs, h, np.empty((n, w.shape[1])), np.empty((n, u.shape[1]))))
     names = (["ctx_dense"] if model.kind == "context" else []) + [f"dense_{i}" for i in range(len(mcfg["dense_hidden"]))]
-    names += ["traj_head"] + (["ctx_head"] if model.kind == "context" else [])
+    names += (["mix_head", "mode_head"] if mcfg["modes"] else ["traj_head"]) + (["ctx_head"] if model.kind == "context" else [])
     dense = []
     for name in names:
         kern = np.ascontiguousarray(p[name + "/kernel"])
