@@ -37,16 +37,6 @@ def id_rule(value) -> str:
     return "ids must be integers"
 
 
-def read_text(path: Path) -> str:
-    """A track file's text (UTF-8); TrackFileError naming the file when it is missing or not text."""
-    if not path.is_file():
-        raise TrackFileError(f"{path}: file not found")
-    try:
-        return path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as e:
-        raise TrackFileError(f"{path}: not a text file ({e.reason} at byte {e.start})") from None
-
-
 def exact_int(value) -> int | None:
     """value (int, integral float, or text such as '12', '12.0', '1.2e1') as an exact int64-range int, else None.
 
