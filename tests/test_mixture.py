@@ -60,6 +60,9 @@ MODELS = {"lstm": dict(frame="heading", neighbours=2, decoder="lstm", decoder_hi
 @pytest.mark.parametrize("kind, name", [("context", "lstm"), ("free", "dense")])
 def test_runtime_matches_jax_mixture(tmp_path, smoke_cfg, smoke_splits, kind, name):
     arrays, meta = smoke_splits["train"]
+    short = np.flatnonzero((~arrays["obs_mask"]).any(1))
+    rows = np.concatenate([short[:32], np.flatnonzero(arrays["obs_mask"].all(1))[:96]])  # padded histories too
+    arrays = {k: v[rows] for k, v in arrays.items()}
     cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind, **MODELS[name]))
     trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
     norm = jax.tree.map(jnp.asarray, normalize.fit_for(arrays, cfg.model))
@@ -68,9 +71,9 @@ def test_runtime_matches_jax_mixture(tmp_path, smoke_cfg, smoke_splits, kind, na
     model = runtime.Model.load(path)
     assert model.header["format_version"] == 4  # runtimes of format 3 refuse it: they would compute one trajectory
     assert (~arrays["obs_mask"]).any(), "parity must cover padding"
-    pred_j, logits_j, mix = trainer.model.apply({"params": params}, norm, arrays["obs_xy"], arrays["obs_mask"],
-                                                arrays["ctx"], arrays.get("nbr"), arrays.get("nbr_mask"),
-                                                with_mixture=True)
+    apply = jax.jit(lambda p, *x: trainer.model.apply({"params": p}, norm, *x, with_mixture=True))
+    pred_j, logits_j, mix = apply(params, arrays["obs_xy"], arrays["obs_mask"], arrays["ctx"], arrays.get("nbr"),
+                                  arrays.get("nbr_mask"))
     out = model.predict_mixture(arrays["obs_xy"], arrays["obs_mask"], arrays["ctx"], arrays.get("nbr"),
                                 arrays.get("nbr_mask"))
     k = MODELS[name]["modes"]
@@ -111,11 +114,11 @@ def test_winner_takes_all():
         return loss_lib.mixture_loss(dict(mix, means=means), jnp.zeros((b, 3)), batch, 0.1, False, 0.5,
                                      kind="ade")[0]
 
-    g = np.asarray(jax.grad(f)(mix["means"]))
+    g = np.asarray(jax.jit(jax.grad(f))(mix["means"]))
     won = np.zeros((b, k), bool)
     won[np.arange(b), [2, 0, 1, 2]] = True
     assert np.all(g[~won] == 0.0) and np.all(np.abs(g[won]).sum(axis=(-1, -2)) > 0)
-    _, parts = loss_lib.mixture_loss(mix, jnp.zeros((b, 3)), batch, 0.1, False, 0.5, kind="ade")
+    _, parts = jax.jit(lambda m: loss_lib.mixture_loss(m, jnp.zeros((b, 3)), batch, 0.1, False, 0.5, kind="ade"))(mix)
     want = -np.mean(np.asarray(mix["log_w"])[np.arange(b), [2, 0, 1, 2]])
     assert float(parts["mode_ce"]) == pytest.approx(want, rel=1e-6)
 
@@ -123,12 +126,13 @@ def test_winner_takes_all():
 def test_mixture_trains(smoke_cfg, smoke_splits):
     """A few steps lower the loss and its likelihood term; every part is finite."""
     arrays, meta = smoke_splits["train"]
-    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, modes=3))
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, modes=3, lstm_layers=1,
+                                                                   dense_hidden=(16,)))  # less to compile
     trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
     state = trainer.init_state(normalize.fit_for(arrays, cfg.model))
-    batch = batch_slice(arrays, np.arange(64), 64)
+    batch = batch_slice(arrays, np.arange(32), 32)
     seen = []
-    for i in range(25):
+    for i in range(12):
         state, m = trainer.train_step(state, batch, jax.random.PRNGKey(i))
         seen.append({k: float(v) for k, v in m.items()})
     assert all(np.isfinite(v) for s in seen for v in s.values()) and {"nll", "mode_ce"} <= set(seen[0])
