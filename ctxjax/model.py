@@ -138,14 +138,13 @@ class Predictor(nn.Module):
             z = nn.LayerNorm(name="layer_norm")(z)
         for i, width in enumerate(cfg.dense_hidden):
             z = nn.relu(nn.Dense(width, name=f"dense_{i}")(z))
-        width = mixture.HEAD_WIDTH * cfg.modes if cfg.modes else 2  # per future step
-        head = "mix_head" if cfg.modes else "traj_head"
+        head, per_step = ("mix_head", mixture.HEAD_WIDTH * cfg.modes) if cfg.modes else ("traj_head", 2)  # as runtime
         if cfg.decoder == "lstm":
             seq = jnp.repeat(z[:, None, :], self.t_pred, axis=1)  # the summary at every future step
             hd = MaskedLSTM(cfg.decoder_hidden, name="decoder")(seq, jnp.ones(seq.shape[:2], bool))
-            out = nn.Dense(width, name=head)(hd)  # (B,P,width)
+            out = nn.Dense(per_step, name=head)(hd)  # (B,P,per_step)
         else:
-            out = nn.Dense(self.t_pred * width, name=head)(z).reshape(-1, self.t_pred, width)
+            out = nn.Dense(self.t_pred * per_step, name=head)(z).reshape(-1, self.t_pred, per_step)
         gate = nn.sigmoid(nn.Dense(1, name="base_gate")(z)) if cfg.cv_base == "mix" else None  # (B,1)
         base = base_prediction(obs_xy, obs_mask, ctx, self.t_pred, cfg.residual_cv, cfg.cv_base,
                                norm.get("kf_q"), norm.get("kf_r"), jnp, gate, state)  # (B,P,2)

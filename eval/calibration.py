@@ -50,7 +50,7 @@ def score(weights, means, covs, w: dict, levels=unc.LEVELS, per_agent=None) -> d
     out = metrics.finalize({"ADE": metrics.ade(ml, fut, mask), "FDE": metrics.fde(ml, fut, mask), **best})
     s, c = unc.nll(weights, means, covs, fut, mask)
     out["NLL"] = s / c if c else float("nan")
-    wanted = WANTED
+    wanted = WANTED  # levels must be among them
     if per_agent is None:
         per_agent = unc.coverage_per_agent(weights, means, covs, fut, levels=wanted)
     cov = unc.summed(per_agent, mask)
