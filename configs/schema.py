@@ -124,6 +124,10 @@ class TrainConfig:
     # model.modes > 0: the winning mode's (closest mean) Gaussian negative log-likelihood [nats per step] enters the
     # loss with this weight, beside its trajectory error and the cross-entropy of the mode probabilities on the winner
     nll_weight: float = 0.1
+    # model.modes > 0: the winner is the mode of the smallest ADE + winner_final_weight x FDE (0: ADE alone)
+    winner_final_weight: float = 0.0
+    # model.modes > 0: add this times the trajectory error of the most likely mode (0: off; see ctxjax/loss.py)
+    top_mode_weight: float = 0.0
     # steps between checkpoints (and at every epoch end): the time the saves cost against the training a killed
     # run loses (at most this many steps); the measured cost of a save: README "Scaling"
     checkpoint_every: int = 1000
@@ -388,6 +392,8 @@ def _train_rules(r: _Rules, t: TrainConfig) -> None:
            "0 unless train.loss_horizon is 'full'")
     r.non_negative("ce_weight")
     r.non_negative("nll_weight")
+    r.non_negative("winner_final_weight")
+    r.non_negative("top_mode_weight")
     r.at_least("checkpoint_every", 1)
     r.at_least("seed", 0)
     r.at_least("num_processes", 0)

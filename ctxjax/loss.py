@@ -58,26 +58,44 @@ def total_loss(pred, logits, batch, ce_weight: float, use_context_head: bool, st
     return term + ce_weight * ce, {"rmse": term, "ce": ce}
 
 
-def winner(means_BxKxPx2, fut_BxPx2, mask_BxP):
-    """The mode closest to the future (B,) int: the smallest mean Euclidean error over the valid steps
-    (winner-takes-all; no gradient flows through the choice)."""
+def winner(means_BxKxPx2, fut_BxPx2, mask_BxP, final_weight: float = 0.0):
+    """The mode closest to the future (B,) int: the smallest mean Euclidean error over the valid steps, plus
+    final_weight times the error at the last valid step (the FDE), (winner-takes-all; no gradient flows
+    through the choice)."""
     fut = jnp.where(mask_BxP[..., None], fut_BxPx2, 0.0)[:, None]
     dist = jnp.sqrt(jnp.sum((means_BxKxPx2 - fut) ** 2, -1) + RMSE_EPS)  # (B,K,P)
     m = mask_BxP[:, None, :]
     err = jnp.sum(jnp.where(m, dist, 0.0), -1) / jnp.maximum(jnp.sum(m, -1), 1)
+    if final_weight:
+        n = mask_BxP.shape[1]
+        last = jnp.max(jnp.where(mask_BxP, jnp.arange(n), -1), axis=-1)  # (B,) -1: no valid step
+        at_last = jnp.take_along_axis(dist, jnp.maximum(last, 0)[:, None, None], axis=-1)[..., 0]  # (B,K)
+        err = err + final_weight * jnp.where(last[:, None] >= 0, at_last, 0.0)
     return jnp.argmin(jax.lax.stop_gradient(err), axis=-1)
 
 
-def mixture_loss(mix, logits, batch, ce_weight: float, use_context_head: bool, nll_weight: float, **trajectory):
+def _take(a, k):
+    """a[b, k[b]] for every row b: one mode's entries (B, ...) of (B, K, ...)."""
+    return jnp.take_along_axis(a, k.reshape((-1, 1) + (1,) * (a.ndim - 2)), axis=1)[:, 0]
+
+
+def mixture_loss(mix, logits, batch, ce_weight: float, use_context_head: bool, nll_weight: float,
+                 winner_final_weight: float = 0.0, top_mode_weight: float = 0.0, **trajectory):
     """(loss, parts) of a mixture head (model.modes > 0), winner-takes-all: total_loss of the winning mode's mean
-    (the closest to the future; `trajectory`: total_loss's step_scale, kind, horizon, final_weight), plus
-    nll_weight times that mode's Gaussian negative log-likelihood per valid step [nats, metres], plus the
-    cross-entropy of the mode probabilities against the winner (weight 1)."""
+    (the closest to the future, by ADE + winner_final_weight x FDE; `trajectory`: total_loss's step_scale, kind,
+    horizon, final_weight), plus nll_weight times that mode's Gaussian negative log-likelihood per valid step
+    [nats, metres], plus the cross-entropy of the mode probabilities against the winner (weight 1), plus
+    top_mode_weight times the trajectory error of the most likely mode (the single prediction a planner gets;
+    its choice carries no gradient): without it the most likely mode is trained only on the windows it wins."""
     fut_mask = batch["fut_mask"] & (batch["weight"][:, None] > 0)
-    k = winner(mix["means"], batch["fut_xy"], fut_mask)
-    take = lambda a: jnp.take_along_axis(a, k.reshape((-1, 1) + (1,) * (a.ndim - 2)), axis=1)[:, 0]  # noqa: E731
-    mean, abc = take(mix["means"]), take(mix["abc"])  # (B,P,2), (B,P,3)
+    k = winner(mix["means"], batch["fut_xy"], fut_mask, winner_final_weight)
+    mean, abc = _take(mix["means"], k), _take(mix["abc"], k)  # (B,P,2), (B,P,3)
     loss, parts = total_loss(mean, logits, batch, ce_weight, use_context_head, **trajectory)
+    if top_mode_weight:
+        top = jnp.argmax(jax.lax.stop_gradient(mix["log_w"]), axis=-1)
+        top_term, _ = total_loss(_take(mix["means"], top), logits, batch, 0.0, False, **trajectory)
+        loss = loss + top_mode_weight * top_term
+        parts = {**parts, "top_mode": top_term}
     err = geometry.to_local(jnp.where(fut_mask[..., None], batch["fut_xy"], 0.0) - mean, mix["cos"], mix["sin"], jnp)
     nll = mixture.local_nll(err, abc[..., 0], abc[..., 1], abc[..., 2], jnp)
     nll = jnp.sum(jnp.where(fut_mask, nll, 0.0)) / jnp.maximum(jnp.sum(fut_mask), 1)

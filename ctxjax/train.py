@@ -131,6 +131,7 @@ def _compiled(key: tuple):
     loss_kind, loss_horizon = train_cfg.loss, train_cfg.loss_horizon
     final_weight = train_cfg.loss_final_weight
     nll_weight = train_cfg.nll_weight
+    mode_terms = dict(winner_final_weight=train_cfg.winner_final_weight, top_mode_weight=train_cfg.top_mode_weight)
     ema_decay = train_cfg.ema_decay
     augment = train_cfg.augment
 
@@ -145,7 +146,8 @@ def _compiled(key: tuple):
         scale = norm["tgt_std"] if loss_space == "standardised" else None
         trajectory = dict(step_scale=scale, kind=loss_kind, horizon=loss_horizon, final_weight=final_weight)
         if model_cfg.modes:
-            return loss_lib.mixture_loss(out[2], out[1], batch, ce_weight, use_ctx, nll_weight, **trajectory)
+            return loss_lib.mixture_loss(out[2], out[1], batch, ce_weight, use_ctx, nll_weight, **mode_terms,
+                                         **trajectory)
         return loss_lib.total_loss(out[0], out[1], batch, ce_weight, use_ctx, **trajectory)
 
     members = model_cfg.ensemble

@@ -37,6 +37,10 @@ import pandas as pd
 from data_prep.formats.eth_ucy import FOLDS
 from eval.names import CV_MEAN, LS
 
+CITED_BEST_OF_20 = {  # AVG best-of-20 ADE/FDE on the same protocol (issue 14; shown when a model has modes)
+    "Social-GAN, best of 20 samples": (0.58, 1.18),
+    "EigenTrajectory (LB-EBM), best of 20": (0.21, 0.34),
+}
 CITED = {  # AVG ADE/FDE on the same protocol, single prediction (REFERENCE.md ยง3)
     "vanilla LSTM (Social-GAN paper)": (0.70, 1.52),
     "Social-LSTM (Social-GAN paper)": (0.72, 1.54),
@@ -48,8 +52,30 @@ CITED = {  # AVG ADE/FDE on the same protocol, single prediction (REFERENCE.md ย
 }
 
 
+def best_of_k_rows(exports: dict, test: dict) -> dict:
+    """{"<model>, best of K": (ADE, FDE)} of the exported mixture models (modes K > 0) among exports ({kind: path}):
+    the ADE and FDE of each window's closest mode (eval.uncertainty.best_of_k), on the numpy runtime the robot
+    runs; models with one trajectory give no row."""
+    from eval.names import KIND_NAMES
+    from eval.rollout import predict_mixture
+    from eval.uncertainty import best_of_k
+    from export.robot.runtime import Model
+
+    rows = {}
+    for kind, path in exports.items():
+        model = Model.load(path)
+        if not model.model_cfg["modes"]:
+            continue
+        _, means, _ = predict_mixture(model, test)
+        s = best_of_k(means, test["fut_xy"], test["fut_mask"])
+        rows[f"{KIND_NAMES[kind]}, best of {model.model_cfg['modes']}"] = tuple(
+            s[m][0] / max(s[m][1], 1) for m in ("ADE", "FDE"))
+    return rows
+
+
 def fold_rows(result: dict, test: dict) -> dict:
-    """{model: (ADE, FDE)} of one fold: the pipeline's table plus the two extra baselines."""
+    """{model: (ADE, FDE)} of one fold: the pipeline's table (a mixture model's row is its most likely mode),
+    the two extra baselines, and the best of K of mixture models."""
     from eval import baselines, metrics
 
     rows = {r["model"]: (r["ADE"], r["FDE"]) for _, r in result["table"].iterrows()}
@@ -59,6 +85,7 @@ def fold_rows(result: dict, test: dict) -> dict:
         sums = metrics.trajectory_sums(pred, test["fut_xy"], test["fut_mask"], 2.0, 0.5)
         m = metrics.finalize(sums)
         rows[name] = (m["ADE"], m["FDE"])
+    rows.update(best_of_k_rows(result.get("exports") or {}, test))
     return rows
 
 
@@ -202,7 +229,10 @@ def table(per_fold: dict, counts: dict) -> pd.DataFrame:
         row["AVG"] = ("{:.3f}/{:.3f}".format(*(np.mean([per_fold[f][name][i] for f in per_fold]) for i in range(2)))
                       if len(per_fold) == len(FOLDS) else "")
         out.append(row)
-    for name, (a, f) in CITED.items():
+    cited = dict(CITED)
+    if any(", best of " in name for name in models):
+        cited.update(CITED_BEST_OF_20)
+    for name, (a, f) in cited.items():
         out.append({"model": f"{name} (cited)", **{k: "" for k in per_fold}, "AVG": f"{a:.2f}/{f:.2f}"})
     out.append({"model": "test agent-windows", **{f: str(counts[f]) for f in per_fold},
                 "AVG": str(sum(counts.values()))})

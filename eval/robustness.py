@@ -22,7 +22,9 @@ Methods, all on the same windows in the same run:
   adaptive Kalman filter              shown beside the baselines, not one of them: export.robot.runtime.kalman_bank
                                       (cv_base "adaptive"), q fitted once on the clean training split, the
                                       noise level weighted per window by its likelihood (never told the level)
-  each --model's context-based and context-free network (the exported files, numpy runtime)
+  each --model's context-based and context-free network (the exported files, numpy runtime); a mixture model
+                                      (model.modes K > 0) scores its most likely mode, plus a row "<model>, best
+                                      of K": each window's closest mode, not compared with the baselines
 
 --model DATASET:NAME=PATH: PATH is an export folder with context.npz / free.npz (one model for every
 scene), or for ethucy a benchmark work dir with <fold>/export/*.npz (one model per fold).
@@ -64,6 +66,7 @@ BASELINES = (CV_LAST, CV_MEAN, KALMAN)
 ADAPTIVE = "adaptive Kalman filter (robot model's base)"
 DATASETS = ("ethucy", "magni", "thor")
 KF_SEED = 1000  # noise stream of the perturbed training split the Kalman baseline is fitted on
+BEST_OF = ", best of "  # a mixture model's best-of-K row: "<model>, best of K"
 
 
 # ----------------------------------------------------------------------------------------- data
@@ -156,6 +159,14 @@ def _score(pred, w):
     return m["ADE"], m["FDE"]
 
 
+def _best_of_k(means, w):
+    """(ADE, FDE) of each window's closest mode (eval.uncertainty.best_of_k) of means (N, K, P, 2)."""
+    from eval.uncertainty import best_of_k
+
+    s = best_of_k(means, w["fut_xy"], w["fut_mask"])
+    return tuple(s[m][0] / max(s[m][1], 1) for m in ("ADE", "FDE"))
+
+
 def _checked(pred, where):
     if not np.all(np.isfinite(pred)):
         raise FloatingPointError(f"{where}: non-finite predictions")
@@ -165,7 +176,8 @@ def _checked(pred, where):
 def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
     """Rows {dataset, scene, level, method, ADE, FDE, windows, kf_q, kf_r} of one scene, every level."""
     from eval import baselines
-    from eval.rollout import predict
+    from eval.rollout import predict, predict_mixture
+    from eval.uncertainty import most_likely
     from export.robot import runtime
 
     loaded = {}
@@ -189,10 +201,19 @@ def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
                 BASELINES[2]: baselines.kalman_cv(w["obs_xy"], w["obs_mask"], t_pred, q, r),
                 ADAPTIVE: baselines.adaptive_kalman_cv(w["obs_xy"], w["obs_mask"], t_pred, q_bank),
             }
+            best_of = {}
             for name, model in loaded.items():
-                preds[name] = _checked(predict(model, w)[0], f"{scene.dataset}/{scene.name} {lname} {name}")
+                where = f"{scene.dataset}/{scene.name} {lname} {name}"
+                if model.model_cfg["modes"]:  # a mixture: its most likely mode, and the best of its K modes
+                    weights, means, _ = predict_mixture(model, w)
+                    preds[name] = _checked(most_likely(weights, means), where)
+                    best_of[f"{name}{BEST_OF}{model.model_cfg['modes']}"] = _best_of_k(_checked(means, where), w)
+                else:
+                    preds[name] = _checked(predict(model, w)[0], where)
             for name, p in preds.items():
                 acc.setdefault(name, []).append(_score(p, w))
+            for name, score in best_of.items():
+                acc.setdefault(name, []).append(score)
             if progress is not None:
                 progress.update(1)
         for name, vals in acc.items():
@@ -221,7 +242,8 @@ def versus_baselines(df: pd.DataFrame) -> pd.DataFrame:
         base = grp[grp["method"].isin(BASELINES)]
         best_ade, best_fde = base["ADE"].min(), base["FDE"].min()
         per_scene = df[(df["dataset"] == dataset) & (df["level"] == level)]
-        for _, r in grp[~grp["method"].isin(BASELINES)].iterrows():
+        # a best-of-K row is an oracle choice among K futures, not a prediction to hold against one baseline's
+        for _, r in grp[~grp["method"].isin(BASELINES) & ~grp["method"].str.contains(BEST_OF, regex=False)].iterrows():
             worst = []
             for _, sg in per_scene.groupby("scene", sort=False):
                 b = sg[sg["method"].isin(BASELINES)]
@@ -287,7 +309,7 @@ def plot(df: pd.DataFrame, path: Path) -> None:
             ax = axes[i, j]
             for method in sub["method"].unique():
                 m = sub[sub["method"] == method].set_index("level").reindex(levels)
-                style = "--" if method in BASELINES else (":" if method == ADAPTIVE else "-")
+                style = "--" if method in BASELINES else (":" if method in (ADAPTIVE,) or BEST_OF in method else "-")
                 ax.plot(range(len(levels)), m[metric].to_numpy(), style, marker="o", label=method)
             ax.set_xticks(range(len(levels)))
             ax.set_xticklabels(levels, rotation=30, ha="right", fontsize=8)

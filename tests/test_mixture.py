@@ -5,6 +5,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 import pytest
 from scipy.stats import multivariate_normal
 
@@ -153,3 +154,106 @@ def test_one_trajectory_model_has_no_mixture(smoke_models):
     with pytest.raises(ValueError, match="modes 0"):
         model.predict_mixture(np.zeros((1, model.t_obs, 2)), np.ones((1, model.t_obs), bool),
                               np.zeros((1, model.t_obs, 13)))
+
+
+def test_winner_on_ade_and_fde():
+    """winner_final_weight adds the error at each window's last valid step: a mode that ends closer wins then."""
+    fut = np.zeros((2, 4, 2), np.float32)
+    means = np.zeros((2, 2, 4, 2), np.float32)
+    means[:, 0, :3, 0] = 0.1  # mode 0: close on the first three steps, 1.0 off at the last
+    means[:, 0, 3, 0] = 1.0   # ADE 0.325
+    means[:, 1, :, 0] = 0.4   # mode 1: 0.4 off everywhere (ADE 0.4, FDE 0.4)
+    mask = np.ones((2, 4), bool)
+    mask[1, 3] = False  # window 1 ends at step 2: mode 0's FDE there is 0.1
+    args = jnp.asarray(means), jnp.asarray(fut), jnp.asarray(mask)
+    np.testing.assert_array_equal(loss_lib.winner(*args), [0, 0])  # ADE alone: 0.325 < 0.4, 0.1 < 0.4
+    # + FDE: window 0: 0.325 + 1.0 > 0.4 + 0.4 -> mode 1; window 1 (last valid step 2): 0.1 + 0.1 < 0.8 -> mode 0
+    np.testing.assert_array_equal(loss_lib.winner(*args, final_weight=1.0), [1, 0])
+
+
+def test_top_mode_term_reaches_the_most_likely_mode():
+    """top_mode_weight adds the trajectory error of the most likely mode: the gradient then reaches that mode
+    (here not the winner) with the weight's share, and parts["top_mode"] is its error."""
+    b, k, p = 1, 3, 2
+    fut = np.zeros((b, p, 2), np.float32)
+    means = np.zeros((b, k, p, 2), np.float32)
+    means[0, 0, :, 0] = 0.01  # the winner
+    means[0, 1, :, 0] = 2.0   # the most likely mode (largest weight), 2 m off
+    means[0, 2, :, 0] = 3.0
+    mix = {"means": jnp.asarray(means), "abc": jnp.ones((b, k, p, 3), jnp.float32),
+           "log_w": jax.nn.log_softmax(jnp.asarray([[0.0, 2.0, 0.0]], jnp.float32)), "cos": jnp.ones(b),
+           "sin": jnp.zeros(b)}
+    batch = {"fut_xy": jnp.asarray(fut), "fut_mask": jnp.ones((b, p), bool), "weight": jnp.ones(b),
+             "label": -jnp.ones(b, jnp.int32)}
+
+    def f(means, top):
+        return loss_lib.mixture_loss(dict(mix, means=means), jnp.zeros((b, 3)), batch, 0.1, False, 0.0,
+                                     top_mode_weight=top, kind="ade")
+
+    g0 = np.asarray(jax.grad(lambda m: f(m, 0.0)[0])(mix["means"]))
+    g1 = np.asarray(jax.grad(lambda m: f(m, 0.5)[0])(mix["means"]))
+    assert np.all(g0[0, 1] == 0.0) and np.all(g0[0, 2] == 0.0)  # winner-takes-all alone: only mode 0
+    np.testing.assert_allclose(g1[0, 1, :, 0], 0.5 / p, rtol=1e-5)  # d(0.5 * mean distance)/dx = 0.5 / P per step
+    np.testing.assert_array_equal(g1[0, 0], g0[0, 0])
+    assert np.all(g1[0, 2] == 0.0)
+    assert float(f(mix["means"], 0.5)[1]["top_mode"]) == pytest.approx(2.0, rel=1e-5)
+
+
+def test_benchmark_best_of_k_rows(tmp_path, smoke_cfg, smoke_splits):
+    """eval.benchmark's best-of-K row of a mixture model: the mean over windows' steps of the closest mode's error,
+    by hand from predict_mixture; a one-trajectory model gives no row; the cited best-of-20 rows appear with it."""
+    from eval import benchmark
+
+    arrays, meta = smoke_splits["train"]
+    arrays = {k: v[:64] for k, v in arrays.items()}
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind="free", modes=3))
+    trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
+    norm = jax.tree.map(jnp.asarray, normalize.fit_for(arrays, cfg.model))
+    params = drawn_weights(trainer, norm, meta["t_obs"], len(meta["feature_names"]), seed=2)
+    path = export_model(tmp_path / "free.npz", cfg, params, norm, meta)
+    rows = benchmark.best_of_k_rows({"free": path}, arrays)
+    assert list(rows) == ["context-free, best of 3"]
+    means = runtime.Model.load(path).predict_mixture(*(arrays[k] for k in ("obs_xy", "obs_mask", "ctx", "nbr",
+                                                                            "nbr_mask")))["means"]
+    m = arrays["fut_mask"]
+    e = np.linalg.norm(means - arrays["fut_xy"][:, None], axis=-1)  # (N, K, P)
+    ade = sum(min(e[i, j][m[i]].sum() for j in range(3)) for i in range(len(m))) / m.sum()
+    fde = np.mean([e[i, :, -1].min() for i in range(len(m)) if m[i, -1]])
+    assert rows["context-free, best of 3"] == pytest.approx((ade, fde), rel=1e-9)
+    plain = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, modes=0))
+    one = export_model(tmp_path / "one.npz", plain, drawn_weights(Trainer(plain, meta["t_obs"], meta["t_pred"],
+                       len(meta["feature_names"])), norm, meta["t_obs"], len(meta["feature_names"]), seed=2), norm, meta)
+    assert benchmark.best_of_k_rows({"free": one}, arrays) == {}
+    df = benchmark.table({"eth": {"context-free": (0.5, 1.0), **rows}}, {"eth": 64})
+    assert "Social-GAN, best of 20 samples (cited)" in set(df["model"])
+    assert "Social-GAN, best of 20 samples (cited)" not in set(benchmark.table({"eth": {"x": (0.5, 1.0)}},
+                                                                              {"eth": 1})["model"])
+
+
+def test_robustness_scores_a_mixture_by_its_most_likely_mode_and_best_of_k(tmp_path, smoke_cfg, smoke_splits):
+    """eval.robustness on a mixture model: its row is the most likely mode's ADE/FDE, and a "best of K" row beside
+    it (each window's closest mode) that the comparison with the baselines leaves out."""
+    from eval import robustness as R
+    from eval.rollout import predict_mixture
+    from eval.uncertainty import most_likely
+
+    train, meta = smoke_splits["train"]
+    test = {k: v[:48] for k, v in smoke_splits["test"][0].items()}
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind="free", modes=3))
+    trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
+    norm = jax.tree.map(jnp.asarray, normalize.fit_for(train, cfg.model))
+    params = drawn_weights(trainer, norm, meta["t_obs"], len(meta["feature_names"]), seed=3)
+    path = export_model(tmp_path / "m" / "free.npz", cfg, params, norm, meta)
+    scene = R.Scene("thor", "thor", lambda perturbation_of: test, {k: v[:256] for k, v in train.items()},
+                    meta["rate_hz"])
+    df = pd.DataFrame(R.evaluate_scene(scene, {"K3": tmp_path / "m"}, seeds=1))
+    clean = df[df["level"] == "clean"].set_index("method")
+    w, mu, _ = predict_mixture(runtime.Model.load(path), test)
+    e = np.linalg.norm(most_likely(w, mu) - test["fut_xy"], axis=-1)
+    m = test["fut_mask"]
+    assert clean.loc["K3: context-free", "ADE"] == pytest.approx(e[m].mean(), rel=1e-9)
+    best = uncertainty.best_of_k(mu, test["fut_xy"], m)
+    assert clean.loc["K3: context-free, best of 3", "ADE"] == pytest.approx(best["ADE"][0] / best["ADE"][1], rel=1e-9)
+    assert clean.loc["K3: context-free, best of 3", "FDE"] <= clean.loc["K3: context-free", "FDE"]
+    vs = R.versus_baselines(df)
+    assert set(vs["method"]) == {"K3: context-free", R.ADAPTIVE}  # the oracle row is not held against a baseline
