@@ -16,7 +16,10 @@ inside the predicted 50 / 90 / 95 % regions, and the mean area of the 90 % regio
 coverage per horizon step too.
 
 Writes OUT/calibration.{md,csv} and OUT/reliability.png (observed against nominal coverage, one line per
-scene, all horizons pooled; the diagonal is perfect calibration) -- all or nothing.
+scene, all horizons pooled; the diagonal is perfect calibration), and with --model OUT/modes.png: per scene
+the EXAMPLES windows of the first model's context-based network (else its context-free one) where its two most
+likely modes end furthest apart (each with probability >= 0.15), every mode drawn with its probability and
+the 90 % ellipses of the most likely mode -- all or nothing.
 """
 from __future__ import annotations
 
@@ -65,9 +68,26 @@ def score(weights, means, covs, w: dict, levels=unc.LEVELS, per_agent=None) -> d
     return out
 
 
-def evaluate_scene(scene, models: dict | None = None) -> list:
+EXAMPLES = 2  # windows per scene in modes.png
+MIN_EXAMPLE_WEIGHT = 0.15  # both modes of an example window are at least this likely
+
+
+def pick_examples(wt, mu, n: int = EXAMPLES) -> np.ndarray:
+    """Indices of the n windows whose two most likely modes end furthest apart, both with weight >=
+    MIN_EXAMPLE_WEIGHT (fewer if fewer qualify): the windows where one mean trajectory would mislead most."""
+    order = np.argsort(-wt, axis=1)
+    rows = np.arange(wt.shape[0])
+    a, b = order[:, 0], order[:, 1] if wt.shape[1] > 1 else order[:, 0]
+    gap = np.linalg.norm(mu[rows, a, -1] - mu[rows, b, -1], axis=-1)
+    gap = np.where(wt[rows, b] >= MIN_EXAMPLE_WEIGHT, gap, -np.inf)
+    best = np.argsort(-gap, kind="stable")[:n]
+    return best[np.isfinite(gap[best])]
+
+
+def evaluate_scene(scene, models: dict | None = None, examples: list | None = None) -> list:
     """Rows of one scene (eval.robustness.Scene): every method, for all windows and per context class; models
-    {label: path} as eval.robustness's (a file per kind, or a benchmark work dir), each kind with modes > 0."""
+    {label: path} as eval.robustness's (a file per kind, or a benchmark work dir), each kind with modes > 0.
+    examples, a list: the scene's modes.png windows are appended to it (dicts of one window each)."""
     from eval.names import KIND_NAMES
     from eval.robustness import model_files
     from eval.rollout import predict_mixture
@@ -84,6 +104,13 @@ def evaluate_scene(scene, models: dict | None = None) -> list:
             if not model.model_cfg["modes"]:
                 raise ValueError(f"{f}: one trajectory (modes 0); calibration needs a mixture head (model.modes > 0)")
             methods[f"{label}: {KIND_NAMES[kind]}"] = predict_mixture(model, w)
+    shown = [n for n in methods if n.endswith(KIND_NAMES["context"])] + [n for n in methods if n != CV_GAUSSIAN]
+    if examples is not None and shown:
+        wt, mu, cv = methods[shown[0]]
+        for i in pick_examples(wt, mu).tolist():
+            examples.append({"scene": f"{scene.dataset}/{scene.name}", "method": shown[0], "window": i,
+                             "obs": w["obs_xy"][i][w["obs_mask"][i]], "fut": w["fut_xy"][i][w["fut_mask"][i]],
+                             "weights": wt[i], "means": mu[i], "covs": cv[i]})
     rows = []
     for name, (wt, mu, cv) in methods.items():
         per_agent = unc.coverage_per_agent(wt, mu, cv, w["fut_xy"], levels=WANTED)  # once; each group sums its part
@@ -138,6 +165,55 @@ def plot(df: pd.DataFrame, path: Path) -> None:
     plt.close(fig)
 
 
+def ellipse(mean, cov, radius: float, n: int = 48) -> np.ndarray:
+    """(n + 1, 2) closed outline of {x: (x - mean)^T cov^-1 (x - mean) = radius^2}."""
+    t = np.linspace(0.0, 2.0 * np.pi, n + 1)
+    return mean + radius * np.stack([np.cos(t), np.sin(t)], -1) @ np.linalg.cholesky(cov).T
+
+
+def modes_plot(examples: list, path: Path) -> None:
+    """modes.png: one panel per example window (module docstring)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    radius = float(np.sqrt(unc.chi2_radius2(0.9)))
+    cols = min(4, len(examples))
+    rows = -(-len(examples) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.2 * rows), squeeze=False)
+    for ax in axes.ravel()[len(examples):]:
+        ax.axis("off")
+    for ax, ex in zip(axes.ravel(), examples):
+        wt, mu, cv = ex["weights"], ex["means"], ex["covs"]
+        top = int(np.argmax(wt))
+        for k in np.argsort(wt):  # the likeliest drawn last, on top
+            start = ex["obs"][-1:] if len(ex["obs"]) else mu[k, :1]
+            line = np.concatenate([start, mu[k]])
+            if k == top:
+                ax.plot(line[:, 0], line[:, 1], "-", color="tab:red", lw=2.2, label=f"most likely ({wt[k]:.2f})")
+                for t in range(mu.shape[1]):
+                    e = ellipse(mu[k, t], cv[k, t], radius)
+                    ax.plot(e[:, 0], e[:, 1], "-", color="tab:red", lw=0.7, alpha=0.6)
+            else:
+                ax.plot(line[:, 0], line[:, 1], "-", color="tab:blue", lw=0.5 + 3.0 * wt[k],
+                        alpha=float(np.clip(0.25 + 2.0 * wt[k], 0.25, 0.9)))
+        ax.plot([], [], "-", color="tab:blue", lw=1.0, label=f"other modes ({len(wt) - 1}; width ~ probability)")
+        ax.plot(ex["obs"][:, 0], ex["obs"][:, 1], "k.-", lw=1.5, label="observed")
+        fut = np.concatenate([ex["obs"][-1:], ex["fut"]]) if len(ex["obs"]) else ex["fut"]
+        ax.plot(fut[:, 0], fut[:, 1], "g.--", lw=1.5, label="true future")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+        ax.set_title(f"{ex['scene']} window {ex['window']}\n{ex['method']}", fontsize=8)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.legend(fontsize=6, loc="best")
+    fig.suptitle("Predicted modes; red: the most likely mode with its 90 % ellipse at every step", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m eval.calibration", description=__doc__.splitlines()[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
@@ -169,17 +245,20 @@ def main(argv=None) -> int:
     from eval.tables import publish
 
     t0 = time.time()
-    rows = []
+    rows, examples = [], []
     try:
         scenes = [s for d in datasets for s in load_scenes(d, root)]
         for scene in tqdm(scenes, desc="calibration", unit="scene", disable=args.no_progress):
-            rows += evaluate_scene(scene, {n: p for d, n, p in specs if d == scene.dataset})
+            rows += evaluate_scene(scene, {n: p for d, n, p in specs if d == scene.dataset}, examples)
     except (TrackFileError, TensorFileError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     df = pd.DataFrame(rows)
     md = markdown(df, time.time() - t0)
-    return publish(Path(args.out), df, md, "calibration", {"reliability.png": lambda path: plot(df, path)})
+    figures = {"reliability.png": lambda path: plot(df, path)}
+    if examples:
+        figures["modes.png"] = lambda path: modes_plot(examples, path)
+    return publish(Path(args.out), df, md, "calibration", figures)
 
 
 if __name__ == "__main__":

@@ -96,6 +96,9 @@ def test_mixture_model_scored_like_the_metrics(tmp_path, monkeypatch, capsys, sm
     out = tmp_path / "cal"
     assert calibration.main(["--data", str(tmp_path), "--model", f"ethucy:K2={tmp_path / 'm'}", "--out", str(out),
                              "--no-progress"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["calibration.csv", "calibration.md", "modes.png",
+                                                     "reliability.png"]
+    assert (out / "modes.png").stat().st_size > 10000
     df = pd.read_csv(out / "calibration.csv")
     row = df[(df["method"] == "K2: context-based") & (df["context"] == "all")].iloc[0]
     w, mu, cv = predict_mixture(runtime.Model.load(path), test)
@@ -114,3 +117,19 @@ def test_mixture_model_scored_like_the_metrics(tmp_path, monkeypatch, capsys, sm
     assert capsys.readouterr().err.strip() == (f"error: {one / 'context.npz'}: one trajectory (modes 0); calibration "
                                                "needs a mixture head (model.modes > 0)")
     assert not (tmp_path / "o2").exists()
+
+
+def test_example_windows_and_ellipses_by_hand():
+    """modes.png's windows: the two most likely modes end furthest apart, both likely enough; its ellipse outline
+    lies at the 90 % Mahalanobis radius."""
+    means = np.zeros((4, 3, 2, 2))
+    means[:, 1, -1] = [[1.0, 0.0], [3.0, 0.0], [2.0, 0.0], [9.0, 0.0]]  # mode 1's end, 0 for modes 0 and 2
+    wt = np.array([[0.5, 0.4, 0.1], [0.5, 0.4, 0.1], [0.4, 0.5, 0.1], [0.85, 0.1, 0.05]])  # window 3: mode 1 unlikely
+    np.testing.assert_array_equal(calibration.pick_examples(wt, means, n=2), [1, 2])
+    np.testing.assert_array_equal(calibration.pick_examples(wt[3:], means[3:], n=2), [])
+    cov = np.array([[0.5, 0.2], [0.2, 0.3]])
+    mean = np.array([1.0, -2.0])
+    r = np.sqrt(unc.chi2_radius2(0.9))
+    assert r == pytest.approx(np.sqrt(-2 * np.log(0.1)))
+    e = calibration.ellipse(mean, cov, r) - mean
+    np.testing.assert_allclose(np.einsum("ni,ij,nj->n", e, np.linalg.inv(cov), e), r * r, rtol=1e-9)
