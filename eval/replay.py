@@ -11,7 +11,8 @@ and writes an MCAP in the input's encoding with, per input message, one message 
     /ctxjax/external_agent_paths     cohan_msgs/AgentPathArray         (CoHAN's external prediction input)
     /ctxjax/markers                  visualization_msgs/MarkerArray    (RViz / Foxglove)
 
-at the input message's log and publish time (layouts: export/robot/ros_messages.py). A message with an
+at the input message's log and publish time (layouts: export/robot/ros_messages.py; a mixture model's
+modes, their probabilities and covariances, and its ellipse markers included). A message with an
 out-of-order stamp that the predictor ignores gives no output (counted in the summary), as on the
 robot. Schemas carry the full dependent definitions: ROS 1 (profile ros1, ``ros1msg``) as gendeps
 writes them, dependencies after lines of 80 '=' and ``MSG: pkg/Type``, md5-compatible with the
@@ -96,7 +97,9 @@ COMMON = {
     "visualization_msgs/MarkerArray": "visualization_msgs/Marker[] markers",
     "cohan_msgs/AgentPath": "std_msgs/Header header\nuint64 id\nnav_msgs/Path path",
     "cohan_msgs/AgentPathArray": "std_msgs/Header header\ncohan_msgs/AgentPath[] paths",
-    "ctxjax_ros/PredictedTrajectory": "uint64 track_id\ngeometry_msgs/PoseArray trajectory\nstring context",
+    "ctxjax_ros/PredictedTrajectory": ("uint64 track_id\ngeometry_msgs/PoseArray trajectory\nstring context\n"
+                                       "float64 probability\nfloat64[] covariance\nctxjax_ros/PredictedMode[] modes"),
+    "ctxjax_ros/PredictedMode": "geometry_msgs/PoseArray trajectory\nfloat64 probability\nfloat64[] covariance",
     "ctxjax_ros/PredictedTrajectories": "ctxjax_ros/PredictedTrajectory[] pred_trajs",
 }
 ROS1 = dict(COMMON, **{

@@ -61,3 +61,23 @@ def drawn_weights(trainer, norm, t_obs: int, n_features: int, scale: float = 0.0
         return jnp.asarray((1.0 if name.endswith("scale']") else 0.0) + scale * z, leaf.dtype)
 
     return jax.tree_util.tree_map_with_path(draw, shapes)
+
+
+def export_mixture_model(path, smoke_cfg, smoke_splits, modes: int = 3, kind: str = "context", seed: int = 2, **options):
+    """A smoke-size mixture model (model.modes = modes, other options as given) with drawn_weights, exported to
+    path (export.writer.export_model; no init or train step compiled); returns the path."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from ctxjax.train import Trainer
+    from data_prep import normalize
+    from export.writer import export_model
+
+    arrays, meta = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind, modes=modes, **options))
+    trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
+    norm = jax.tree.map(jnp.asarray, normalize.fit_for(arrays, cfg.model))
+    params = drawn_weights(trainer, norm, meta["t_obs"], len(meta["feature_names"]), seed=seed)
+    return export_model(path, cfg, params, norm, meta, training_data="smoke")

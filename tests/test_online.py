@@ -480,3 +480,123 @@ def test_update_and_predict_from_two_threads(context_model):
         n += 1
     th.join()
     assert not errors and n > 0
+
+
+# ------------------------------------------------------------------------ mixture models (issue 14, item 4)
+
+@pytest.fixture(scope="module")
+def mixture_model(tmp_path_factory, smoke_cfg, smoke_splits):
+    """A smoke-size context model with 3 modes (seeded drawn weights: unequal mode weights)."""
+    from _util import export_mixture_model
+
+    return runtime.Model.load(export_mixture_model(tmp_path_factory.mktemp("mix") / "mix.npz", smoke_cfg,
+                                                   smoke_splits, modes=3))
+
+
+def _run_stream(pred, df, offset=(0.0, 0.0)):
+    """Feed df's frames (positions + offset) on the grid; yields (t, predict()) after each."""
+    for t, rows in _frames(df):
+        pred.update(t, [(i, x + offset[0], y + offset[1]) for i, x, y in rows])
+        yield t, pred.predict()
+
+
+def test_mixture_predictions_equal_the_runtime_mixture(mixture_model, smoke_tracks):
+    """Every mode of the online prediction is runtime.Model.predict_mixture's on the same windows (numpy both:
+    <= 1e-9); xy is the most likely mode's mean and covs its covariance; CV fallbacks carry no mixture."""
+    model, k = mixture_model, mixture_model.model_cfg["modes"]
+    tracks, _ = smoke_tracks
+    df = tracks[tracks["scene"] == sorted(tracks["scene"].unique())[0]]
+    n_model = n_cv = 0
+    for t_now, got in _run_stream(online.Predictor(model), df):
+        past = df[(df["t"] <= t_now + 1e-9) & (df["t"] >= t_now - 5.0)]
+        w = model.windows_from_tracks(past["t"].to_numpy(), past["id"].to_numpy(), past["x"].to_numpy(),
+                                      past["y"].to_numpy())
+        ref = model.predict_mixture(w["obs_xy"], w["obs_mask"], w["ctx"], w["nbr"], w["nbr_mask"]) if w["ids"].size else {}
+        by_model = {a: i for i, a in enumerate(w["ids"].tolist())}
+        for tid, p in got.items():
+            if tid not in by_model:
+                assert p.source == "constant_velocity"
+                assert p.covs is None and p.modes is None and p.mode_weights is None and p.mode_covs is None
+                n_cv += 1
+                continue
+            i = by_model[tid]
+            assert p.source == "model"
+            assert p.modes.shape == (k, model.t_pred, 2) and p.mode_covs.shape == (k, model.t_pred, 2, 2)
+            assert p.covs.shape == (model.t_pred, 2, 2) and p.mode_weights.shape == (k,)
+            assert abs(p.mode_weights.sum() - 1.0) <= 1e-12 and np.all(p.mode_weights > 0)
+            assert np.max(np.abs(p.mode_weights - ref["weights"][i])) <= TOL
+            assert np.max(np.abs(p.modes - ref["means"][i])) <= TOL
+            assert np.max(np.abs(p.mode_covs - ref["covs"][i])) <= TOL
+            best = int(np.argmax(p.mode_weights))
+            np.testing.assert_array_equal(p.xy, p.modes[best])
+            np.testing.assert_array_equal(p.covs, p.mode_covs[best])
+            assert np.max(np.abs(p.xy - ref["pred"][i])) <= TOL  # what Model.predict (and CoHAN) gets
+            assert np.max(np.abs(p.covs - ref["covs"][i, best])) <= TOL
+            n_model += 1
+    assert n_model > 100 and n_cv > 0
+    assert np.ptp(p.mode_weights) > 0.01  # the weights are not uniform: the argmax means something
+
+
+def test_mixture_in_a_far_map_frame(mixture_model, smoke_tracks):
+    """A UTM-like offset: the modes shift by it (the local origin is added back to every mode's mean), the
+    covariances and weights stay (a shift does not change them)."""
+    tracks, _ = smoke_tracks
+    df = tracks[tracks["scene"] == sorted(tracks["scene"].unique())[1]]
+    offset = (512345.25, 4234567.75)
+    near, far = online.Predictor(mixture_model), online.Predictor(mixture_model)
+    n = 0
+    for (_, a), (_, b) in zip(_run_stream(near, df), _run_stream(far, df, offset)):
+        assert set(a) == set(b)
+        for tid in a:
+            p, q = a[tid], b[tid]
+            assert p.source == q.source
+            if p.source != "model":
+                assert q.covs is None and q.modes is None
+                continue
+            # float32 network on inputs rounded at 5e6 m: ~2e-7 m, ~3e-8 of the covariances here
+            np.testing.assert_allclose(q.modes - np.array(offset), p.modes, rtol=0, atol=2e-6)
+            np.testing.assert_allclose(q.xy - np.array(offset), p.xy, rtol=0, atol=2e-6)
+            scale = np.abs(p.mode_covs).max()
+            np.testing.assert_allclose(q.mode_covs, p.mode_covs, rtol=0, atol=1e-6 * scale)
+            np.testing.assert_allclose(q.covs, p.covs, rtol=0, atol=1e-6 * scale)
+            np.testing.assert_allclose(q.mode_weights, p.mode_weights, rtol=0, atol=1e-7)
+            n += 1
+    assert far._origin != (0.0, 0.0) and near._origin == (0.0, 0.0)
+    assert n > 50
+
+
+def test_single_trajectory_predictions_carry_no_mixture(context_model):
+    pred = online.Predictor(context_model)
+    for k in range(6):
+        pred.update(k / 2.5, [(0, 0.3 * k, 0.0), (1, 0.3 * k, 1.0)] + ([(2, 5.0, 0.0)] if k == 5 else []))
+    got = pred.predict()
+    assert {p.source for p in got.values()} == {"model", "constant_velocity"}
+    assert all(p.covs is None and p.modes is None and p.mode_weights is None and p.mode_covs is None
+               for p in got.values())
+    old = online.TrackPrediction(3, np.zeros(2), np.zeros((2, 2)), "model", None)  # the five-field construction
+    assert old.covs is None and old.mode_weights is None and old._fields[:5] == ("track_id", "t", "xy", "source",
+                                                                               "context")
+
+
+def test_non_finite_mixture_output_falls_back_to_constant_velocity(mixture_model, monkeypatch):
+    """A NaN in any mode (not the most likely one's mean only) makes that track a constant-velocity fallback."""
+    pred = online.Predictor(mixture_model)
+    dt = 1 / pred.rate_hz
+    for k in range(4):
+        pred.update(k * dt, [_walk(0, k * dt), _walk(1, k * dt)])
+    assert {p.source for p in pred.predict().values()} == {"model"}
+    real = pred.model.predict_mixture
+
+    def broken(*a):
+        out = dict(real(*a))
+        out["covs"] = np.array(out["covs"], copy=True)
+        worst = int(np.argmin(out["weights"][0]))
+        out["covs"][0, worst, -1, 0, 0] = np.nan  # the least likely mode's covariance of the first window
+        return out
+
+    monkeypatch.setattr(pred.model, "predict_mixture", broken)
+    got = pred.predict()
+    assert sorted(p.source for p in got.values()) == ["constant_velocity", "model"]
+    assert pred.fallbacks["non-finite model output"] == 1
+    cv = next(p for p in got.values() if p.source == "constant_velocity")
+    assert cv.covs is None and cv.modes is None

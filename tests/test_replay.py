@@ -29,7 +29,7 @@ from ctxjax.train import Trainer, batch_slice
 from data_prep.formats import mcap_tracks
 from data_prep.tracks import TrackFileError
 from eval import replay
-from export.robot import runtime
+from export.robot import online, runtime
 from export.robot import ros_messages as rm
 from export.robot.runtime import ModelFileError
 from export.writer import export_model
@@ -332,6 +332,79 @@ def test_ros1_and_ros2_replays_agree(model_path, tmp_path):
     for topic in replay.TOPICS.values():
         for (_, _, a, _), (_, _, b, _) in zip(got["ros1"][topic], got["ros2"][topic]):
             assert _subset(a, b)  # ROS 2 has more Marker fields (texture, mesh_file): a subset
+
+
+# ------------------------------------------------------------------------- a mixture model (issue 14, item 4)
+
+@pytest.fixture(scope="module")
+def mixture_path(tmp_path_factory, smoke_cfg, smoke_splits):
+    from _util import export_mixture_model
+
+    return export_mixture_model(tmp_path_factory.mktemp("mix") / "mix.npz", smoke_cfg, smoke_splits, modes=3)
+
+
+def decoded_input(rec):
+    with open(rec, "rb") as f:
+        reader = make_reader(f, decoder_factories=[Ros1Decoders(), Ros2Decoders()])
+        return [m for *_, m in reader.iter_decoded_messages(log_time_order=True)]
+
+
+@pytest.mark.parametrize("enc", ["ros1", "ros2"])
+def test_mixture_fields_round_trip(mixture_path, tmp_path, enc):
+    """A mixture model's replay: probability, covariance and modes (PredictedMode[]) and the ellipse markers decode
+    (mcap's decoders and rosbags') to the dicts the node's code makes on the same messages."""
+    model = runtime.Model.load(mixture_path)
+    k, t_pred = model.model_cfg["modes"], model.t_pred
+    msgs = scenario(model.rate_hz)
+    rec = WRITERS[enc](tmp_path / "rec.mcap", msgs)
+    out = tmp_path / "out.mcap"
+    summary = replay.replay(mixture_path, rec, out, progress=False, **KW)
+    assert summary["model"] > 50 and summary["constant_velocity"] > 0
+    topics, schemas, _ = read_output(out)
+    text = schemas[replay.TOPICS["predicted_trajectories"]][0].data.decode()
+    assert "\nMSG: ctxjax_ros/PredictedMode\ngeometry_msgs/PoseArray trajectory\nfloat64 probability\n" in text
+    assert "float64 probability\nfloat64[] covariance\nctxjax_ros/PredictedMode[] modes\n" in text
+    predictor = online.Predictor.load(mixture_path, **KW)  # the replay's: the same options
+    ticks = [rm.process_tracked_persons(predictor, m) for m in decoded_input(rec)]
+    n_model = n_cv = 0
+    for i, tick in enumerate(ticks):
+        for name in rm.OUTPUTS:
+            assert _subset(tick.outputs[name], topics[replay.TOPICS[name]][i][2]), (i, name)
+        traj = topics[replay.TOPICS["predicted_trajectories"]][i][2]["pred_trajs"]
+        markers = topics[replay.TOPICS["markers"]][i][2]["markers"]
+        for p in traj:
+            src = tick.predictions[p["track_id"]]
+            if src.source == "model":
+                probs = [m["probability"] for m in p["modes"]]
+                assert len(probs) == k and abs(sum(probs) - 1.0) <= 1e-12 and p["probability"] == max(probs)
+                best = p["modes"][int(np.argmax(probs))]
+                assert best["trajectory"]["poses"] == p["trajectory"]["poses"]
+                assert best["covariance"] == p["covariance"]
+                assert len(p["covariance"]) == 4 * t_pred  # float64 on the wire: exact
+                assert p["covariance"] == src.covs.reshape(-1).tolist()
+                assert all(m["covariance"] == c.reshape(-1).tolist() for m, c in zip(p["modes"], src.mode_covs))
+                n_model += 1
+            else:
+                assert (p["probability"], p["covariance"], p["modes"]) == (0.0, [], [])
+                n_cv += 1
+        n_lines = len(traj)
+        assert [m["id"] for m in markers[1:1 + n_lines]] == [p["track_id"] % 2**31 for p in traj]  # as before
+        ids = [m["id"] for m in markers[1 + n_lines:]]  # the ellipses and other modes: -1, -2, ...
+        assert ids == list(range(-1, -1 - len(ids), -1))
+        assert sum(1 for m in markers[1 + n_lines:] if m["scale"]["x"] == rm.ELLIPSE_WIDTH_M) == t_pred * sum(
+            1 for p in tick.predictions.values() if p.source == "model")
+    assert n_model == summary["model"] and n_cv == summary["constant_velocity"]
+    try:
+        import rosbags.typesys as rosbags
+    except ImportError:  # test-only, optional: the mcap decoders above still checked it
+        return
+    store = rosbags.get_typestore(rosbags.Stores.ROS1_NOETIC if enc == "ros1" else rosbags.Stores.ROS2_HUMBLE)
+    for topic, (schema, _) in schemas.items():
+        name = schema.name if "/msg/" in schema.name else replay.ros2_name(schema.name)
+        store.register(rosbags.get_types_from_msg(schema.data.decode(), name))
+        for _, _, want, data in topics[topic]:
+            msg = store.deserialize_ros1(data, name) if enc == "ros1" else store.deserialize_cdr(data, name)
+            assert _subset(want, plain(msg)), topic
 
 
 # ------------------------------------------------------------------------------------- the rospy node

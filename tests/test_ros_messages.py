@@ -295,6 +295,143 @@ def test_marker_array_by_hand():
     assert {rm.marker_colour(c)["r"] for c in ("chaotic", "mixed", "structured", None)} == {0.9, 1.0, 0.15, 0.6}
 
 
+# --------------------------------------------------------------------------- mixture outputs (issue 14, item 4)
+
+MIX_MODES = np.array([[[1.0, 0.0], [2.0, 0.0], [3.0, 0.0]],
+                      [[1.0, 0.5], [1.5, 1.0], [2.0, 1.5]],
+                      [[0.0, 0.0], [-1.0, 0.0], [-2.0, 0.0]]])
+MIX_WEIGHTS = np.array([0.695, 0.3, 0.005])  # the third below MODE_MIN_WEIGHT: no line
+MIX_COVS = np.array([[[[0.04, 0.01], [0.01, 0.09]], [[0.08, 0.02], [0.02, 0.18]], [[0.16, -0.05], [-0.05, 0.25]]],
+                     [[[0.25, 0.0], [0.0, 0.01]], [[0.5, 0.1], [0.1, 0.3]], [[1.0, 0.2], [0.2, 0.6]]],
+                     [[[1.0, 0.0], [0.0, 1.0]], [[2.0, 0.0], [0.0, 2.0]], [[3.0, 0.0], [0.0, 3.0]]]])
+MIX = TrackPrediction(7, 1700000002.8 + np.arange(1, 4) / 2.5, MIX_MODES[0], "model", "mixed", covs=MIX_COVS[0],
+                      modes=MIX_MODES, mode_weights=MIX_WEIGHTS, mode_covs=MIX_COVS)
+PREDS_MIX = {7: MIX, **PREDS}  # a mixture model's prediction, then a model one without modes and a CV fallback
+
+
+def _mahalanobis2(points, mean, cov):
+    d = np.asarray(points) - np.asarray(mean)
+    return np.einsum("...i,ij,...j->...", d, np.linalg.inv(cov), d)
+
+
+def test_ellipse_points_are_on_the_90_percent_ellipse():
+    from scipy.stats import chi2
+
+    assert rm.ELLIPSE_RADIUS == pytest.approx(2.1460, abs=5e-5)
+    assert rm.ELLIPSE_RADIUS ** 2 == pytest.approx(chi2.ppf(0.9, 2), rel=1e-12)
+    r2 = -2.0 * math.log(0.1)
+    for mean, cov in [((1.0, -2.0), [[0.5, 0.3], [0.3, 0.2]]), ((0.0, 0.0), [[0.01, 0.0], [0.0, 0.04]]),
+                      ((5e5, 4e6), [[0.04, -0.03], [-0.03, 0.09]]), ((0.0, 0.0), [[2.0, 0.0], [0.0, 2.0]])]:
+        pts = rm.ellipse_points(mean, cov)
+        assert pts.shape == (rm.ELLIPSE_SEGMENTS + 1, 2)
+        np.testing.assert_array_equal(pts[0], pts[-1])  # closed
+        d2 = _mahalanobis2(pts - np.asarray(mean), np.zeros(2), np.asarray(cov))  # relative first: no cancellation
+        np.testing.assert_allclose(d2, r2, rtol=1e-6, atol=0)
+        # evenly around: the whitened angles step by 2 pi / segments
+        white = np.linalg.solve(np.linalg.cholesky(np.asarray(cov)), (pts - np.asarray(mean))[:-1].T).T
+        ang = np.unwrap(np.arctan2(white[:, 1], white[:, 0]))
+        np.testing.assert_allclose(np.abs(np.diff(ang)), 2 * np.pi / rm.ELLIPSE_SEGMENTS, rtol=1e-6)
+    batch = rm.ellipse_points(MIX_MODES[0], MIX_COVS[0])  # a whole track at once: (T, S + 1, 2)
+    assert batch.shape == (3, rm.ELLIPSE_SEGMENTS + 1, 2)
+    for k in range(3):
+        np.testing.assert_allclose(_mahalanobis2(batch[k], MIX_MODES[0, k], MIX_COVS[0, k]), r2, rtol=1e-6)
+
+
+def test_predicted_trajectories_of_a_mixture_by_hand():
+    d = rm.predictions_to_predicted_trajectories(PREDS_MIX, "odom", T_LAST)
+    t7, t4, cv = d["pred_trajs"]
+    single = rm.predictions_to_predicted_trajectories(PREDS, "odom", T_LAST)["pred_trajs"]
+    assert [t4, cv] == single  # predictions without modes: the dicts of before (no mixture keys)
+    assert set(t4) == set(cv) == {"track_id", "trajectory", "context"}
+    assert (t7["track_id"], t7["context"], t7["probability"]) == (7, "mixed", 0.695)
+    assert t7["trajectory"] == {"header": hdr(*T_LAST), "poses": [pose(1.0, 0.0, 0.0), pose(2.0, 0.0, 0.0),
+                                                                  pose(3.0, 0.0, 0.0)]}
+    # 4 numbers per pose, row-major xx, xy, yx, yy, pose after pose
+    assert t7["covariance"] == [0.04, 0.01, 0.01, 0.09, 0.08, 0.02, 0.02, 0.18, 0.16, -0.05, -0.05, 0.25]
+    assert len(t7["modes"]) == 3  # all of them, in the model's order, the most likely included
+    assert [m["probability"] for m in t7["modes"]] == [0.695, 0.3, 0.005]
+    assert t7["modes"][0]["trajectory"] == t7["trajectory"] and t7["modes"][0]["covariance"] == t7["covariance"]
+    m1 = t7["modes"][1]
+    assert m1["covariance"] == [0.25, 0.0, 0.0, 0.01, 0.5, 0.1, 0.1, 0.3, 1.0, 0.2, 0.2, 0.6]
+    assert m1["trajectory"]["header"] == hdr(*T_LAST)
+    assert [(q["position"]["x"], q["position"]["y"], q["position"]["z"]) for q in m1["trajectory"]["poses"]] == [
+        (1.0, 0.5, 0.0), (1.5, 1.0, 0.0), (2.0, 1.5, 0.0)]
+    yaw = [rm.yaw_from_quaternion(*(q["orientation"][c] for c in "xyzw")) for q in m1["trajectory"]["poses"]]
+    np.testing.assert_allclose(yaw, [math.pi / 4] * 3, atol=1e-15)  # along the mode's own motion
+    m2 = t7["modes"][2]
+    np.testing.assert_allclose([rm.yaw_from_quaternion(*(q["orientation"][c] for c in "xyzw"))
+                                for q in m2["trajectory"]["poses"]], [math.pi] * 3, atol=1e-15)
+    # a dict prediction (no namedtuple) reads the same; one without the mixture keys is a plain one
+    as_dict = {7: dict(MIX._asdict())}
+    assert rm.predictions_to_predicted_trajectories(as_dict, "odom", T_LAST)["pred_trajs"] == [t7]
+    plain = {4: {k: v for k, v in PREDS[4]._asdict().items() if k in ("t", "xy", "context")}}
+    assert rm.predictions_to_predicted_trajectories(plain, "odom", T_LAST)["pred_trajs"] == [t4]
+
+
+def test_headings_along_paths_is_the_rule_per_path():
+    paths = np.array([[[0, 0], [1, 0], [2, 0], [2, 1]], [[0, 0], [0, 0], [1, 1], [1, 1]], [[3, 3]] * 4,
+                      [[0, 0], [0, 1], [-1, 1], [-1, 1]]], np.float64)
+    got = rm.headings_along_paths(paths)
+    for p, g in zip(paths, got):
+        np.testing.assert_allclose(g, rm.headings_along_path(p), atol=1e-15)
+    assert rm.headings_along_paths(np.zeros((2, 1, 2))).shape == (2, 1)
+
+
+def test_marker_array_of_a_mixture():
+    d = rm.predictions_to_marker_array(PREDS_MIX, "odom", T_LAST)
+    m = d["markers"]
+    single = rm.predictions_to_marker_array(PREDS, "odom", T_LAST)["markers"]
+    assert m[0] == single[0]  # the DELETEALL first
+    lines, extra = m[1:4], m[4:]
+    assert [mk["id"] for mk in lines] == [7, 4, 3] and lines[1:] == single[1:]  # every track's line as before
+    assert lines[0] == dict(single[1], id=7, color=rm.marker_colour("mixed"),
+                            points=[{"x": x, "y": 0.0, "z": 0.0} for x in (1.0, 2.0, 3.0)])
+    assert len(extra) == 3 + 1  # an ellipse per step of track 7, and its second mode (the third is below 1 %)
+    keys = [(mk["ns"], mk["id"]) for mk in m[1:]]
+    assert len(set(keys)) == len(keys) and {mk["ns"] for mk in m} == {"ctxjax"}  # one ns: the DELETEALL clears all
+    assert all(-2**31 <= mk["id"] < 2**31 for mk in m) and [mk["id"] for mk in extra] == [-1, -2, -3, -4]
+    colour = rm.marker_colour("mixed")
+    r2 = -2.0 * math.log(0.1)
+    for k, mk in enumerate(extra[:3]):
+        assert (mk["type"], mk["action"], mk["header"], mk["pose"]) == (rm.LINE_STRIP, rm.ADD, hdr(*T_LAST),
+                                                                        pose(0.0, 0.0, 0.0))
+        assert mk["scale"] == {"x": rm.ELLIPSE_WIDTH_M, "y": 0.0, "z": 0.0}
+        assert mk["color"] == dict(colour, a=colour["a"] * rm.ELLIPSE_ALPHA)
+        pts = np.array([[p["x"], p["y"]] for p in mk["points"]])
+        assert len(pts) == rm.ELLIPSE_SEGMENTS + 1 and {p["z"] for p in mk["points"]} == {0.0}
+        np.testing.assert_allclose(_mahalanobis2(pts, MIX_MODES[0, k], MIX_COVS[0, k]), r2, rtol=1e-6)
+    mode = extra[3]
+    assert mode["scale"]["x"] == rm.MODE_WIDTH_M and mode["type"] == rm.LINE_STRIP
+    assert mode["color"] == dict(colour, a=pytest.approx(0.3 / 0.695))
+    assert [[p["x"], p["y"]] for p in mode["points"]] == MIX_MODES[1].tolist()
+    assert rm.predictions_to_marker_array(PREDS, "odom", T_LAST) == {"markers": single}
+
+
+def test_mixture_messages_fill_genpy_classes():
+    classes = {}
+    for t in replay.TYPES.values():
+        classes.update(replay.ros1_classes(t))
+    msg = rm.to_ros_message(rm.predictions_to_predicted_trajectories(PREDS_MIX, "odom", T_LAST),
+                            "ctxjax_ros/PredictedTrajectories", classes)
+    buf = io.BytesIO()
+    msg.serialize(buf)
+    back = classes["ctxjax_ros/PredictedTrajectories"]().deserialize(buf.getvalue())
+    t7, t4 = back.pred_trajs[0], back.pred_trajs[1]
+    assert t7.probability == 0.695 and list(t7.covariance) == MIX_COVS[0].reshape(-1).tolist()
+    assert [m.probability for m in t7.modes] == [0.695, 0.3, 0.005]
+    assert list(t7.modes[1].covariance) == MIX_COVS[1].reshape(-1).tolist()
+    assert [(p.position.x, p.position.y) for p in t7.modes[1].trajectory.poses] == [(1.0, 0.5), (1.5, 1.0), (2.0, 1.5)]
+    assert (t7.modes[1].trajectory.header.stamp.secs, t7.modes[1].trajectory.header.frame_id) == (T_LAST[0], "odom")
+    assert (t4.probability, list(t4.covariance), list(t4.modes)) == (0.0, [], [])  # the message defaults
+    mk = rm.to_ros_message(rm.predictions_to_marker_array(PREDS_MIX, "odom", T_LAST), "visualization_msgs/MarkerArray",
+                           classes)
+    buf = io.BytesIO()
+    mk.serialize(buf)
+    back = classes["visualization_msgs/MarkerArray"]().deserialize(buf.getvalue())
+    assert [m.id for m in back.markers] == [0, 7, 4, 3, -1, -2, -3, -4]
+    assert len(back.markers[4].points) == rm.ELLIPSE_SEGMENTS + 1
+
+
 # ------------------------------------------------------------------------------- ROS 1 message trees
 
 def test_to_ros_message_fills_genpy_classes():
@@ -427,11 +564,11 @@ def _body(text):
 
 def test_package_messages_match_the_replay_definitions():
     files = sorted(p.name for p in (PKG / "msg").iterdir())
-    assert files == ["PredictedTrajectories.msg", "PredictedTrajectory.msg"]
-    for name in ("PredictedTrajectory", "PredictedTrajectories"):
+    assert files == ["PredictedMode.msg", "PredictedTrajectories.msg", "PredictedTrajectory.msg"]
+    for name in ("PredictedMode", "PredictedTrajectory", "PredictedTrajectories"):
         text = (PKG / "msg" / f"{name}.msg").read_text()
         want = replay.ROS1[f"ctxjax_ros/{name}"].splitlines()
-        got = [re.sub(r"^PredictedTrajectory\[\]", "ctxjax_ros/PredictedTrajectory[]", line) for line in _body(text)]
+        got = [re.sub(r"^(PredictedTrajectory|PredictedMode)\[\]", r"ctxjax_ros/\1[]", line) for line in _body(text)]
         assert got == want
         # the md5 catkin computes from the file (comments and all) equals the replay schema's
         t = f"ctxjax_ros/{name}"
@@ -492,7 +629,7 @@ def test_package_xml_is_valid_for_catkin():
 def test_package_xml_cmake_and_launch():
     cmake = (PKG / "CMakeLists.txt").read_text()
     assert re.search(r"project\(ctxjax_ros\)", cmake)
-    assert re.search(r"add_message_files\(\s*DIRECTORY msg\s*FILES\s*PredictedTrajectory\.msg\s*"
+    assert re.search(r"add_message_files\(\s*DIRECTORY msg\s*FILES\s*PredictedMode\.msg\s*PredictedTrajectory\.msg\s*"
                      r"PredictedTrajectories\.msg\s*\)", cmake)
     assert re.search(r"generate_messages\(\s*DEPENDENCIES\s*std_msgs\s*geometry_msgs\s*\)", cmake)
     assert re.search(r"catkin_install_python\(PROGRAMS scripts/ctxjax_node\.py", cmake)
@@ -620,3 +757,32 @@ def test_node_bridge_is_off_by_default(monkeypatch):
     pn = node.PredictorNode(fake_online(FakePredictor()), rm)
     pn.on_tracks(genpy_tracks(classes, 100, 0, [(4, False, 1.0, 2.0, 0.5)]))
     assert [t for t, _ in rospy.published] == ["predicted_trajectories", "external_agent_paths", "markers"]
+
+
+class FakeMixturePredictor(FakePredictor):
+    """FakePredictor whose model predictions carry two modes (a mixture model's TrackPredictions)."""
+
+    def predict(self):
+        out = {}
+        for r in self.rows:
+            t = self.latest_stamp + np.array([0.4, 0.8])
+            modes = np.array([[r[1:3], [r[1] + 0.4, r[2]]], [r[1:3], [r[1], r[2] + 0.4]]], np.float64)
+            covs = np.tile(np.array([[0.04, 0.01], [0.01, 0.09]]), (2, 2, 1, 1))
+            out[r[0]] = TrackPrediction(r[0], t, modes[0], "model", "mixed", covs[0], modes, np.array([0.6, 0.4]), covs)
+        return out
+
+
+def test_node_publishes_the_modes(monkeypatch):
+    """The node's classes fill the nested PredictedMode[] and the ellipse markers (to_ros_message, as on the robot)."""
+    node, rospy, classes = node_with_fakes(monkeypatch, {"~model": "m.npz", "~report_every_s": 1e9}, cohan_agents=False)
+    assert "ctxjax_ros/PredictedMode" in node.CLASSES
+    pn = node.PredictorNode(fake_online(FakeMixturePredictor()), rm)
+    pn.on_tracks(genpy_tracks(classes, 100, 0, [(4, False, 1.0, 2.0, 0.5)]))
+    trajs, paths, markers = (m for _, m in rospy.published)
+    t = trajs.pred_trajs[0]
+    assert t.probability == 0.6 and len(t.covariance) == 8 and [m.probability for m in t.modes] == [0.6, 0.4]
+    assert (t.modes[1].trajectory.poses[1].position.x, t.modes[1].trajectory.poses[1].position.y) == (1.0, 2.4)
+    assert [(p.pose.position.x, p.pose.position.y) for p in paths.paths[0].path.poses] == [(1.0, 2.0), (1.4, 2.0)]
+    assert [m.id for m in markers.markers] == [0, 4, -1, -2, -3]  # the line, two ellipses, the other mode
+    for msg in (trajs, paths, markers):
+        msg.serialize(io.BytesIO())

@@ -8,6 +8,7 @@ Imports numpy and the standard library only; Python 3.8 syntax, numpy >= 1.17 AP
     pred.update(msg.header.stamp.to_sec(), [(p.track_id, p.pose.x, p.pose.y) for p in msg.tracks])
     for track_id, p in pred.predict().items():
         p.t, p.xy, p.source, p.context  # (T_pred,) stamps, (T_pred, 2) [m], "model" | "constant_velocity", str | None
+        p.covs, p.modes, p.mode_weights, p.mode_covs  # a mixture model's (below); None otherwise
 
 Rules (rate, t_obs, t_pred, min_obs and the clustering parameters come from the model file's header)
 ----------------------------------------------------------------------------------------------------
@@ -104,7 +105,7 @@ Resampling to the model rate
     before g_0 can mask g_0 rather than be interpolated.
     The grid goes through runtime.Model.windows_from_tracks (the offline path: context features of
     export.robot.features.grid_features with the model's clustering parameters, then the last t_obs frames
-    form the windows) and runtime.Model.predict.
+    form the windows) and runtime.Model.predict (predict_mixture for a mixture model).
 Model or constant velocity
     A track of the latest update with at least min_obs observed frames among the last t_obs grid
     frames is predicted by the model (source "model"; context = the argmax class of the context head,
@@ -116,9 +117,18 @@ Model or constant velocity
     two-sample velocity is off by 1.3 m/s on average; the slope by 0.22 m/s over 6 samples (0.33 s),
     0.08 m/s over 12; tests/test_online_stream.py.)
     Both give positions at t = latest + j / rate, j = 1..t_pred.
+Mixture models (model option modes = K > 0: export/robot/mixture.py)
+    The windows go through runtime.Model.predict_mixture instead of predict, and a track predicted by
+    the model also gets covs (T_pred, 2, 2) [m^2], modes (K, T_pred, 2) [m], mode_weights (K,) (summing
+    to 1) and mode_covs (K, T_pred, 2, 2) [m^2], the modes in the model's order; xy is the mean of the
+    most likely mode (argmax of mode_weights: what CoHAN gets, and what predict gives) and covs its
+    covariance, the Gaussian of each predicted step's position in the map frame. The local origin
+    (below) is added to xy and to every mode's mean, not to the covariances (a shift does not change
+    them). Constant-velocity fallbacks and single-trajectory models have None in all four fields.
 Nothing non-finite is returned
     A model prediction with a non-finite value (a corrupted file that passed the load checks, an
-    overflow) is replaced by the constant-velocity fallback of that track, counted in
+    overflow; for a mixture model, in any mode's weight, mean or covariance) is replaced by the
+    constant-velocity fallback of that track, counted in
     `fallbacks["non-finite model output"]`; a track whose fallback is not finite either is left out,
     counted in `fallbacks["non-finite output dropped"]`. So every returned pose is finite.
 Parity with the offline pipeline
@@ -134,7 +144,8 @@ Parity with the offline pipeline
 Map frames far from (0, 0) (UTM, say)
     Positions stay float64 here; the network runs in float32, where a UTM northing (5e6 m) is 0.5 m
     coarse. So predict() subtracts an origin from the grid (in float64) before the windows go to the
-    runtime and adds it back to the model's predictions: (0, 0) while every position held lies within
+    runtime and adds it back to the model's predictions (and to a mixture's mode means; the
+    covariances are the same in both frames): (0, 0) while every position held lies within
     LOCAL_EXTENT_M (1 km) of it -- streams near (0, 0) are computed exactly as without it -- and
     otherwise the centre of the held positions' bounding box rounded to whole metres, kept until a
     position lies more than 1 km from it (so that the frame cache of the runtime keeps working). The
@@ -176,9 +187,16 @@ UNIT_GAPS = 3  # this many such gaps in a row (and no shorter one between): the 
 STAMP_UNITS = (("milliseconds", 1e-3, "1e-3"), ("microseconds", 1e-6, "1e-6"), ("nanoseconds", 1e-9, "1e-9"))
 RESAMPLE_RULES = ("fit", "interpolate")  # Predictor(resample=...): local line fit (default) or the two-sample rule
 
-TrackPrediction = collections.namedtuple("TrackPrediction", ["track_id", "t", "xy", "source", "context"])
+TrackPrediction = collections.namedtuple("TrackPrediction", ["track_id", "t", "xy", "source", "context", "covs",
+                                                               "modes", "mode_weights", "mode_covs"],
+                                         defaults=(None, None, None, None))
 TrackPrediction.__doc__ = """One track's prediction: t (T_pred,) absolute stamps [s], xy (T_pred, 2) [m],
-source "model" or "constant_velocity", context (scene context class; None for a context-free model or CV)."""
+source "model" or "constant_velocity", context (scene context class; None for a context-free model or CV).
+A mixture model's (model option modes = K > 0) predictions by the model also carry covs (T_pred, 2, 2) [m^2]
+(the covariance of xy, the most likely mode's), modes (K, T_pred, 2) [m] (every mode's mean, in the model's
+mode order), mode_weights (K,) (their probabilities, summing to 1; xy = modes[argmax(mode_weights)]) and
+mode_covs (K, T_pred, 2, 2) [m^2]; all four are None for a single-trajectory model and for constant velocity.
+The five-field construction TrackPrediction(track_id, t, xy, source, context) still works."""
 
 
 def _since(samples, t0):
@@ -491,21 +509,35 @@ class Predictor(object):
             w = self.model.windows_from_tracks(t_rows, a, x, y, self.min_obs)
             sel = w["ids"]
             if sel.size:
-                pred, logits = self.model.predict_windows(w)
-                if origin != (0.0, 0.0):
-                    pred = pred + np.array([ox, oy])
+                shift = np.array([ox, oy]) + w["origin"]  # w["origin"]: (0, 0) here (the rows lie within 1 km)
+                moved = bool(np.any(shift != 0.0))
+                if self.model.model_cfg["modes"]:  # a mixture: every mode (module docstring, "Mixture models")
+                    mix = self.model.predict_mixture(w["obs_xy"], w["obs_mask"], w["ctx"], w.get("nbr"),
+                                                     w.get("nbr_mask"))
+                    logits, weights, means, covs = mix["logits"], mix["weights"], mix["means"], mix["covs"]
+                    if moved:  # means move with the origin; covariances do not
+                        means = means + shift
+                    best = np.argmax(weights, axis=-1)
+                else:
+                    pred, logits = self.model.predict_windows(w)
+                    if moved:
+                        pred = pred + shift
                 for i, ai in enumerate(sel.tolist()):
                     context = None
                     if self.model.kind == "context":
                         context = self.model.context_classes[int(np.argmax(logits[i]))]
-                    model_pred[ids[ai]] = (pred[i], context)
+                    if self.model.model_cfg["modes"]:
+                        b = int(best[i])
+                        model_pred[ids[ai]] = (means[i, b], context, (covs[i, b], means[i], weights[i], covs[i]))
+                    else:
+                        model_pred[ids[ai]] = (pred[i], context, ())
         t_future = latest + np.arange(1, self.t_pred + 1) / self.rate_hz
         steps = np.arange(1, self.t_pred + 1, dtype=np.float64)[:, None] / self.rate_hz
         for tid in present:
             if tid in model_pred:
-                p, context = model_pred[tid]
-                if np.all(np.isfinite(p)):
-                    out[tid] = TrackPrediction(tid, t_future.copy(), p, "model", context)
+                p, context, mix = model_pred[tid]
+                if np.all(np.isfinite(p)) and all(np.all(np.isfinite(m)) for m in mix):
+                    out[tid] = TrackPrediction(tid, t_future.copy(), p, "model", context, *mix)
                     continue
                 self._count("non-finite model output")
             s = np.array(recent[tid], np.float64)  # (n, 3) stamp, x, y; the latest sample last

@@ -22,11 +22,20 @@ Output dicts (plain dicts, lists, ints, floats and strings; the field names of t
 
   predictions_to_predicted_trajectories -> ctxjax_ros/PredictedTrajectories (the thesis's message):
     {"pred_trajs": [{"track_id", "trajectory": geometry_msgs/PoseArray {"header", "poses": [pose]},
-                     "context": "chaotic" | "mixed" | "structured" | "" (None: context-free or CV)}]}
+                     "context": "chaotic" | "mixed" | "structured" | "" (None: context-free or CV)[,
+                     "probability", "covariance", "modes"]}]}
+    The last three only for a mixture model's prediction (one with mode_weights, modes and mode_covs:
+    online.TrackPrediction): "probability" the most likely mode's weight (the mode of "trajectory"),
+    "covariance" its covariances as 4 floats per pose, row-major [xx, xy, yx, yy], pose after pose (m^2,
+    the header's frame), "modes" every mode in the model's order, the most likely included: [{"trajectory":
+    PoseArray as above of the mode's mean, "probability", "covariance" (the same layout)}]. Without modes
+    the keys are left out and the message fields keep their defaults (0, [], []): a single-trajectory
+    model's dicts are those of before the mixture fields.
   predictions_to_agent_path_array -> cohan_msgs/AgentPathArray (CoHAN's external prediction input):
     {"header", "paths": [{"header", "id": track_id, "path": nav_msgs/Path {"header",
                           "poses": [geometry_msgs/PoseStamped {"header": {stamp = that step's
-                          prediction time, frame_id}, "pose"}]}}]}
+                          prediction time, frame_id}, "pose"}]}}]}; xy only: a mixture model's most
+    likely mode (CoHAN takes one path per agent), the same for every model
   tracked_persons_to_tracked_agents -> cohan_msgs/TrackedAgents (the SPENCER -> CoHAN bridge, from the
   input message, not the predictions): {"header": the input's, "agents": [{"track_id", "type": 1
   (AgentType.HUMAN), "name": "human<track_id>", "segments": [{"type": 1 (TrackedSegmentType.TORSO),
@@ -37,8 +46,18 @@ Output dicts (plain dicts, lists, ints, floats and strings; the field names of t
   predictions_to_marker_array -> visualization_msgs/MarkerArray:
     {"markers": [DELETEALL, then one LINE_STRIP per track through its predicted positions,
                  ns "ctxjax", id = track_id mod 2^31 (Marker.id is int32), 5 cm wide, coloured by
-                 context (CONTEXT_COLOURS; grey for None)]}; the DELETEALL first removes the lines of
-                 tracks that vanished since the last tick.
+                 context (CONTEXT_COLOURS; grey for None), then the mixture markers below]}; the
+                 DELETEALL first removes the markers of tracks that vanished since the last tick.
+    Mixture markers (predictions with covs / modes; none for single-trajectory models and constant
+    velocity, whose markers stay as they were): per track, in track order, first one closed LINE_STRIP
+    per predicted step around the most likely mode's mean, the 90 % ellipse of that step's Gaussian
+    ((p - mu)^T S^-1 (p - mu) = ELLIPSE_RADIUS^2, ELLIPSE_RADIUS = sqrt(-2 ln 0.1) = 2.1460, the chi-square
+    quantile of 2 degrees of freedom; ELLIPSE_SEGMENTS = 24 segments, 2 cm wide, the track's colour at
+    alpha 0.6), then one LINE_STRIP per other mode with a probability >= MODE_MIN_WEIGHT (0.01) through
+    its mean, 1.5 cm wide, the track's colour at alpha = its probability / the most likely mode's. All
+    in ns "ctxjax" (so that the one DELETEALL clears them: RViz 2 scopes a DELETEALL to its ns), with
+    the ids -1, -2, ... in this order (after every track's line): negative, so they never meet a
+    line's id (>= 0), and each (track, mode, ellipse) has its own, within int32.
   pose: {"position": {"x", "y", "z": 0}, "orientation": {"x": 0, "y": 0, "z": sin(yaw/2), "w": cos(yaw/2)}},
     yaw along the direction of motion: step k >= 1 faces from point k-1 to point k, step 0 faces as
     step 1; a step that does not move (< 1e-6 m) keeps the heading of the step before it (the first
@@ -47,8 +66,9 @@ Output dicts (plain dicts, lists, ints, floats and strings; the field names of t
     (float64 seconds near 1.7e9 resolve only ~0.24 us; the rounding gives exact stamps on the grid).
 
 Predictions are TrackPrediction namedtuples from online.Predictor.predict() (or any objects or
-dicts with t (T,) absolute stamps [s], xy (T, 2) [m], context str | None), as a mapping
-{track_id: prediction} in its order (the tracker's order).
+dicts with t (T,) absolute stamps [s], xy (T, 2) [m], context str | None, and optionally a mixture
+model's covs (T, 2, 2), modes (K, T, 2), mode_weights (K,), mode_covs (K, T, 2, 2); None or absent
+without), as a mapping {track_id: prediction} in its order (the tracker's order).
 
 `process_tracked_persons` is one tick of the node and the replay: message -> predictor update +
 predict -> the three output dicts, with the tick's latency.
@@ -65,6 +85,13 @@ import numpy as np
 NS = "ctxjax"
 LINE_WIDTH_M = 0.05
 MARKER_ID_MOD = 2 ** 31  # visualization_msgs/Marker.id is int32
+ELLIPSE_LEVEL = 0.9  # the ellipse markers enclose this probability of each step's Gaussian
+ELLIPSE_RADIUS = math.sqrt(-2.0 * math.log(1.0 - ELLIPSE_LEVEL))  # Mahalanobis radius: sqrt(chi2_2(0.9)) = 2.1460
+ELLIPSE_SEGMENTS = 24  # an ellipse marker is a closed LINE_STRIP of this many segments (ELLIPSE_SEGMENTS + 1 points)
+ELLIPSE_WIDTH_M = 0.02
+ELLIPSE_ALPHA = 0.6
+MODE_WIDTH_M = 0.015  # the other modes' lines
+MODE_MIN_WEIGHT = 0.01  # modes less probable than this get no line (they stay in PredictedTrajectory.modes)
 LINE_STRIP, ADD, DELETEALL = 4, 0, 3  # visualization_msgs/Marker constants
 CONTEXT_COLOURS = {  # (r, g, b, a) per context class; None: context-free model or constant velocity
     "chaotic": (0.90, 0.15, 0.15, 1.0),
@@ -247,12 +274,59 @@ def headings_along_path(xy):
     return out
 
 
+def headings_along_paths(xy):
+    """headings_along_path of each of N paths xy (N, T, 2) at once -> (N, T) (the same rule, vectorised)."""
+    xy = np.asarray(xy, np.float64)
+    n, t = xy.shape[0], xy.shape[1]
+    out = np.zeros((n, t))
+    if t < 2 or n == 0:
+        return out
+    d = np.diff(xy, axis=1)  # (N, T-1, 2)
+    moving = np.hypot(d[..., 0], d[..., 1]) >= STILL_M
+    seg = np.arctan2(d[..., 1], d[..., 0])
+    idx = np.maximum.accumulate(np.where(moving, np.arange(t - 1)[None, :], -1), axis=1)
+    idx = np.where(idx < 0, np.argmax(moving, axis=1)[:, None], idx)
+    out[:, 1:] = np.where(moving.any(axis=1)[:, None], np.take_along_axis(seg, idx, axis=1), 0.0)
+    out[:, 0] = out[:, 1]
+    return out
+
+
 def _pose(x, y, yaw):
     return {"position": {"x": float(x), "y": float(y), "z": 0.0}, "orientation": quaternion_from_yaw(float(yaw))}
 
 
-def _poses(xy):
-    return [_pose(p[0], p[1], h) for p, h in zip(xy.tolist(), headings_along_path(xy).tolist())]
+def _poses(xy, yaw=None):
+    """Pose dicts along xy (T, 2), facing yaw (T,) (default headings_along_path(xy)); the values of _pose, built
+    inline (a mixture's modes make thousands per tick)."""
+    yaw = headings_along_path(xy) if yaw is None else yaw
+    sin, cos = math.sin, math.cos
+    return [{"position": {"x": x, "y": y, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": sin(0.5 * h), "w": cos(0.5 * h)}}
+            for (x, y), h in zip(np.asarray(xy, np.float64).tolist(), np.asarray(yaw, np.float64).tolist())]
+
+
+def optional_field(obj, name):
+    """Field of a message or prediction, None where it has none (a dict without the key, an object without it)."""
+    if isinstance(obj, Mapping):
+        return obj.get(name)
+    return getattr(obj, name, None)
+
+
+def mixture_of(pred):
+    """(weights (K,), means (K, T, 2), covs (K, T, 2, 2), best) of a mixture model's prediction (float64; best = the
+    index of the most likely mode), or None for one without modes (single-trajectory model, constant velocity)."""
+    weights, means, covs = (optional_field(pred, k) for k in ("mode_weights", "modes", "mode_covs"))
+    if weights is None or means is None or covs is None:
+        return None
+    weights = np.asarray(weights, np.float64).reshape(-1)
+    k = weights.shape[0]
+    means = np.asarray(means, np.float64).reshape(k, -1, 2)
+    covs = np.asarray(covs, np.float64).reshape(k, -1, 2, 2)
+    return weights, means, covs, int(np.argmax(weights))
+
+
+def covariance_list(covs):
+    """(T, 2, 2) covariances -> [xx, xy, yx, yy] per step, row-major, step after step (4 T floats)."""
+    return np.asarray(covs, np.float64).reshape(-1).tolist()
 
 
 def predictions_to_predicted_trajectories(preds, frame_id, stamp):
@@ -261,9 +335,18 @@ def predictions_to_predicted_trajectories(preds, frame_id, stamp):
     out = []
     for tid, p in _items(preds):
         context = field(p, "context")
-        out.append({"track_id": int(tid),
-                    "trajectory": {"header": _header(frame_id, sec, nsec), "poses": _poses(_xy(p))},
-                    "context": "" if context is None else str(context)})
+        d = {"track_id": int(tid), "trajectory": {"header": _header(frame_id, sec, nsec), "poses": _poses(_xy(p))},
+             "context": "" if context is None else str(context)}
+        mix = mixture_of(p)
+        if mix is not None:  # without modes the fields keep their defaults: 0, [], []
+            weights, means, covs, best = mix
+            d["probability"] = float(weights[best])
+            d["covariance"] = covariance_list(covs[best])
+            yaw = headings_along_paths(means)
+            d["modes"] = [{"trajectory": {"header": _header(frame_id, sec, nsec), "poses": _poses(means[k], yaw[k])},
+                           "probability": float(weights[k]), "covariance": covariance_list(covs[k])}
+                          for k in range(weights.shape[0])]
+        out.append(d)
     return {"pred_trajs": out}
 
 
@@ -287,18 +370,59 @@ def marker_colour(context):
     return {"r": r, "g": g, "b": b, "a": a}
 
 
+def ellipse_points(mean, cov, radius=ELLIPSE_RADIUS, segments=ELLIPSE_SEGMENTS):
+    """Points (..., segments + 1, 2) of the ellipses (p - mean)^T cov^-1 (p - mean) = radius^2 of means (..., 2) and
+    covariances (..., 2, 2) (symmetric positive semi-definite), each closed (its last point is its first):
+    mean + radius (sqrt(l1) cos a e1 + sqrt(l2) sin a e2), a = 2 pi j / segments, from the major axis's tip, with
+    the eigenvalues l1 >= l2 (l2 < 0 from rounding clipped to 0) and eigenvectors e1 = (cos th, sin th),
+    e2 = (-sin th, cos th), th = atan2(2 sxy, sxx - syy) / 2 (the 2x2 eigen decomposition in closed form)."""
+    cov = np.asarray(cov, np.float64)
+    mean = np.asarray(mean, np.float64)
+    sxx, sxy, syy = cov[..., 0, 0], 0.5 * (cov[..., 0, 1] + cov[..., 1, 0]), cov[..., 1, 1]
+    half, dev = 0.5 * (sxx + syy), np.hypot(0.5 * (sxx - syy), sxy)
+    r1, r2 = radius * np.sqrt(half + dev), radius * np.sqrt(np.maximum(half - dev, 0.0))
+    th = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    c, s = np.cos(th)[..., None], np.sin(th)[..., None]
+    a = 2.0 * np.pi * np.arange(segments + 1) / segments
+    a[-1] = 0.0  # exactly closed
+    u, v = r1[..., None] * np.cos(a), r2[..., None] * np.sin(a)  # (..., S + 1) along e1, e2
+    return np.stack([mean[..., 0:1] + c * u - s * v, mean[..., 1:2] + s * u + c * v], axis=-1)
+
+
+def _points(xy):
+    return [{"x": x, "y": y, "z": 0.0} for x, y in np.asarray(xy, np.float64).reshape(-1, 2).tolist()]
+
+
+def _line(header, mid, width, colour, xy):
+    return {"header": header, "ns": NS, "id": mid, "type": LINE_STRIP, "action": ADD, "pose": _pose(0.0, 0.0, 0.0),
+            "scale": {"x": width, "y": 0.0, "z": 0.0}, "color": colour, "points": _points(xy)}
+
+
 def predictions_to_marker_array(preds, frame_id, stamp):
-    """Predictions -> visualization_msgs/MarkerArray dict: DELETEALL, then a LINE_STRIP per track."""
+    """Predictions -> visualization_msgs/MarkerArray dict: DELETEALL, then a LINE_STRIP per track; for a mixture
+    model's prediction also its ellipses and other modes (layout: module docstring)."""
     sec, nsec = stamp_to_sec_nanosec(stamp)
     markers = [{"header": _header(frame_id, sec, nsec), "ns": NS, "id": 0, "action": DELETEALL}]
+    extra = []  # ellipses and other modes, after every track's line: ids -1, -2, ... in this order
     for tid, p in _items(preds):
-        markers.append({
-            "header": _header(frame_id, sec, nsec), "ns": NS, "id": int(tid) % MARKER_ID_MOD,
-            "type": LINE_STRIP, "action": ADD,
-            "pose": _pose(0.0, 0.0, 0.0), "scale": {"x": LINE_WIDTH_M, "y": 0.0, "z": 0.0},
-            "color": marker_colour(field(p, "context")),
-            "points": [{"x": float(x), "y": float(y), "z": 0.0} for x, y in _xy(p).tolist()],
-        })
+        colour = marker_colour(field(p, "context"))
+        xy = _xy(p)
+        markers.append(_line(_header(frame_id, sec, nsec), int(tid) % MARKER_ID_MOD, LINE_WIDTH_M, colour, xy))
+        covs = optional_field(p, "covs")
+        if covs is not None:
+            covs = np.asarray(covs, np.float64).reshape(-1, 2, 2)
+            faint = dict(colour, a=colour["a"] * ELLIPSE_ALPHA)
+            for pts in ellipse_points(xy, covs):  # (T, S + 1, 2): one per predicted step
+                extra.append((ELLIPSE_WIDTH_M, faint, pts))
+        mix = mixture_of(p)
+        if mix is not None:
+            weights, means, _, best = mix
+            for k in range(weights.shape[0]):
+                if k != best and weights[k] >= MODE_MIN_WEIGHT:
+                    alpha = colour["a"] * min(1.0, float(weights[k] / weights[best]))
+                    extra.append((MODE_WIDTH_M, dict(colour, a=alpha), means[k]))
+    for i, (width, colour, xy) in enumerate(extra):
+        markers.append(_line(_header(frame_id, sec, nsec), -1 - i, width, colour, xy))
     return {"markers": markers}
 
 
@@ -314,34 +438,77 @@ def _lookup(classes, name):
     return cls
 
 
-def _fill(msg, d, classes):
-    types = dict(zip(msg.__slots__, msg._slot_types))
+_PRIMITIVE, _MESSAGE, _PRIMITIVE_ARRAY, _MESSAGE_ARRAY, _TIME = range(5)
+_PLANS = {}  # message class -> {field: (kind, type)}: _fill's reading of its slots, once per class
+_FLAT = {}  # message class -> whether every field is a primitive (_flat)
+
+
+def _plan(cls):
+    plan = _PLANS.get(cls)
+    if plan is None:
+        plan = {}
+        for key, typ in zip(cls.__slots__, cls._slot_types):
+            if typ in ("time", "duration"):
+                plan[key] = (_TIME, typ)
+            elif typ.endswith("]"):
+                base = typ[:typ.index("[")]
+                plan[key] = (_PRIMITIVE_ARRAY, base) if base in PRIMITIVES else (_MESSAGE_ARRAY, base)
+            else:
+                plan[key] = (_PRIMITIVE, typ) if typ in PRIMITIVES else (_MESSAGE, typ)
+        _PLANS[cls] = plan
+    return plan
+
+
+def _flat(cls):
+    """True for a message class of primitive fields only (Point, Quaternion, ColorRGBA)."""
+    flat = _FLAT.get(cls)
+    if flat is None:
+        flat = _FLAT[cls] = all(kind == _PRIMITIVE for kind, _ in _plan(cls).values())
+    return flat
+
+
+def _fill_flat(msg, d):
+    """_fill of a _flat message."""
+    plan = _plan(type(msg))
     for key, value in d.items():
-        typ = types.get(key)
-        if typ is None:
+        if key not in plan:
             raise KeyError("{} has no field {!r} (fields: {})".format(msg._type, key, ", ".join(msg.__slots__)))
-        if typ in ("time", "duration"):
+        setattr(msg, key, value)
+    return msg
+
+
+def _fill(msg, d, classes):
+    plan = _plan(type(msg))
+    for key, value in d.items():
+        kind, typ = plan.get(key, (None, None))
+        if kind is None:
+            raise KeyError("{} has no field {!r} (fields: {})".format(msg._type, key, ", ".join(msg.__slots__)))
+        if kind == _PRIMITIVE:
+            setattr(msg, key, value)
+        elif kind == _MESSAGE:
+            sub = getattr(msg, key, None)
+            if sub is None:
+                sub = _lookup(classes, typ)()
+                setattr(msg, key, sub)
+            if _flat(type(sub)):
+                _fill_flat(sub, value)
+            else:
+                _fill(sub, value, classes)
+        elif kind == _MESSAGE_ARRAY:
+            cls = _lookup(classes, typ)
+            if _flat(cls):  # points, colours: no recursion per element (thousands per tick with a mixture)
+                setattr(msg, key, [_fill_flat(cls(), v) for v in value])
+            else:
+                setattr(msg, key, [_fill(cls(), v, classes) for v in value])
+        elif kind == _PRIMITIVE_ARRAY:
+            setattr(msg, key, list(value))
+        else:
             sec, nsec = stamp_to_sec_nanosec(value)
             t = getattr(msg, key, None)
             if t is None:
                 t = _lookup(classes, typ)()
                 setattr(msg, key, t)
             t.secs, t.nsecs = sec, nsec
-        elif typ.endswith("]"):
-            base = typ[:typ.index("[")]
-            if base in PRIMITIVES:
-                setattr(msg, key, list(value))
-            else:
-                cls = _lookup(classes, base)
-                setattr(msg, key, [_fill(cls(), v, classes) for v in value])
-        elif typ in PRIMITIVES:
-            setattr(msg, key, value)
-        else:
-            sub = getattr(msg, key, None)
-            if sub is None:
-                sub = _lookup(classes, typ)()
-                setattr(msg, key, sub)
-            _fill(sub, value, classes)
     return msg
 
 

@@ -10,6 +10,7 @@ find_package(catkin REQUIRED COMPONENTS
 add_message_files(
   DIRECTORY msg
   FILES
+  PredictedMode.msg
   PredictedTrajectory.msg
   PredictedTrajectories.msg
 )

@@ -2,9 +2,12 @@
 """ctxjax_node: SPENCER TrackedPersons -> ctxjax online predictions -> three topics (ROS 1, rospy, Python 3.8).
 
 Subscribes  tracked_persons         spencer_tracking_msgs/TrackedPersons
-Publishes   predicted_trajectories  ctxjax_ros/PredictedTrajectories
-            external_agent_paths    cohan_msgs/AgentPathArray (CoHAN's external prediction input)
-            markers                 visualization_msgs/MarkerArray (DELETEALL, then a LINE_STRIP per person)
+Publishes   predicted_trajectories  ctxjax_ros/PredictedTrajectories (with a mixture model: each person's modes,
+                                    their probabilities and per-step covariances)
+            external_agent_paths    cohan_msgs/AgentPathArray (CoHAN's external prediction input; the most
+                                    likely mode only)
+            markers                 visualization_msgs/MarkerArray (DELETEALL, then a LINE_STRIP per person;
+                                    with a mixture model also the 90 % ellipses and the other modes)
             tracked_agents          cohan_msgs/TrackedAgents, only with ~publish_tracked_agents
 (relative names: remap them, as launch/predictor.launch does; CoHAN 2.0 reads the paths on its
 agent_path_predict node's private topic, /agent_path_predict/external_agent_paths by default, and
@@ -36,13 +39,14 @@ import time
 
 import rospy
 from cohan_msgs.msg import AgentPath, AgentPathArray
-from ctxjax_ros.msg import PredictedTrajectories, PredictedTrajectory
+from ctxjax_ros.msg import PredictedMode, PredictedTrajectories, PredictedTrajectory
 from geometry_msgs.msg import Point, Pose, PoseStamped
 from spencer_tracking_msgs.msg import TrackedPersons
 from visualization_msgs.msg import Marker, MarkerArray
 
-CLASSES = {c._type: c for c in (PredictedTrajectories, PredictedTrajectory, AgentPathArray, AgentPath, Pose, PoseStamped,
-                                MarkerArray, Marker, Point)}
+# the element types of the message arrays the outputs fill (to_ros_message makes one per element)
+CLASSES = {c._type: c for c in (PredictedTrajectories, PredictedTrajectory, PredictedMode, AgentPathArray, AgentPath,
+                                Pose, PoseStamped, MarkerArray, Marker, Point)}
 OUTPUT_CLASSES = {"predicted_trajectories": PredictedTrajectories, "agent_paths": AgentPathArray,
                   "markers": MarkerArray}
 OUTPUT_TOPICS = {"predicted_trajectories": "predicted_trajectories", "agent_paths": "external_agent_paths",
