@@ -55,12 +55,35 @@ def test_bench_runs_and_jax_matches_numpy(tiny_model):
     d, tol = r["checks"]["JAX vs numpy"]
     assert d <= tol == bench.JAX_TOL
     assert r["checks"]["numpy predict_tracks == predict(windows)"][0] == 0.0
-    for col in ("numpy runtime", "features", "numpy network", "JAX network", "JAX total", "matmul floor"):
+    for col in ("numpy runtime", "features", "numpy network", "JAX network", "JAX total", "matmul floor", "robot tick"):
         assert r["times"][col].shape == (3,) and np.all(r["times"][col] > 0)
     assert "torch network" not in r["times"]
     table = bench.format_table(results)
     assert table.splitlines()[0].startswith("| N | numpy runtime | features |") and "| 2 |" in table
     assert bench.checks_ok(results) and any("JAX vs numpy" in ln and "ok" in ln for ln in lines)
+
+
+def test_robot_tick_of_a_mixture_model(tmp_path):
+    """The robot tick column: the node's whole tick (online predictor + the three messages, filled and serialised)
+    of a mixture model, its model predictions those of predict_tracks; the table says what it holds."""
+    path = bench.build_model(tmp_path / "mix.npz", dataclasses.replace(TINY, modes=2), t_obs=4, t_pred=3)
+    model = runtime.Model.load(path)
+    results, lines = _run(path, use_torch=False)
+    r = results[2]
+    d, tol = r["checks"]["robot tick == predict_tracks"]
+    assert d <= tol == bench.ONLINE_TOL and bench.checks_ok(results)
+    assert r["times"]["robot tick"].shape == (3,) and np.all(r["times"]["robot tick"] > 0)
+    assert bench.format_table(results).splitlines()[0].endswith("| matmul floor | robot tick |")
+    note = bench.table_note(model)
+    assert "2 modes" in note and "ellipse" in note and "serialised" in note
+    # the tick it times carries the modes
+    xy = bench.synthetic_walk(2, model.t_obs + 2, model.rate_hz)
+    history, msgs = bench.robot_tick_messages(xy, model.rate_hz, model.t_obs + 1, 1)
+    tick = bench.robot_tick(model, history)(msgs[0])
+    assert all(p.modes.shape == (2, 3, 2) for p in tick.predictions.values())
+    assert all(len(p["modes"]) == 2 for p in tick.outputs["predicted_trajectories"]["pred_trajs"])
+    assert "single-trajectory" in bench.table_note(runtime.Model.load(bench.build_model(tmp_path / "one.npz", TINY,
+                                                                                        t_obs=4, t_pred=3)))
 
 
 @pytest.mark.skipif(not HAS_TORCH, reason="torch is not installed (optional, not a project dependency); "

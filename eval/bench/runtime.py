@@ -17,13 +17,23 @@ over --ticks ticks of synthetic walking people (groups of 1-3, full histories, o
   torch total       features + torch network, per tick
   matmul floor      the same matrix products alone in numpy float64: per LSTM layer and step x@W and h@U
                     (gates fused, (D, 4H) and (H, 4H)), then the dense layers and heads; a bare loop
+  robot tick        what the ROS 1 node does per tracker message, short of the transport:
+                    export.robot.ros_messages.process_tracked_persons on a TrackedPersons dict (online.Predictor
+                    update + predict: the grid resampling, the features, the network; then the three output
+                    dicts PredictedTrajectories, AgentPathArray, MarkerArray), each dict filled into its genpy
+                    message (to_ros_message, eval.replay's ROS 1 classes) and serialised, as the node and
+                    rospy's publish do. For a mixture model (modes K > 0) the predictor takes every mode
+                    (Model.predict_mixture) and the messages carry the modes, probabilities, covariances and
+                    the 90 % ellipse markers. The other numpy columns compute a mixture model's modes too but
+                    return only the most likely mean (and build no messages).
 
 Every column's call for tick i runs in tick i (the order rotating), so load from elsewhere on the
 machine hits all columns alike; the numpy columns each use their own Model instance, so a runtime
 that keeps state between ticks sees each tick once, in order, as on the robot. Before timing, per N,
 the outputs are compared with the numpy runtime on the benchmark windows (full histories): JAX <= 1e-5,
 torch <= 1e-4 (torch's LSTM cannot hold its carry at masked steps, so torch is only checked and timed
-on full histories). A failed check makes the exit status 1.
+on full histories); the robot tick's model predictions against predict_tracks <= 1e-9 (its stream is
+the same frames, one message per grid frame). A failed check makes the exit status 1.
 
 Single core: the script re-executes itself with OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=MKL_NUM_THREADS=1
 and XLA_FLAGS=--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1 set before numpy, jax
@@ -78,6 +88,7 @@ if __name__ == "__main__":
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import gc  # noqa: E402
+import io  # noqa: E402
 import platform  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -91,8 +102,8 @@ from configs.schema import ModelConfig  # noqa: E402
 from ctxjax.model import init_params, make_model  # noqa: E402
 from ctxjax.model import predict as model_predict  # noqa: E402
 from data_prep.normalize import STD_FLOOR, trajectory_inputs  # noqa: E402
-from export.robot import clustering
-from export.robot import features, runtime  # noqa: E402
+from export.robot import clustering  # noqa: E402
+from export.robot import features, online, ros_messages, runtime  # noqa: E402
 
 JAX_TOL = 1e-5  # the project's runtime-vs-JAX tolerance
 TORCH_TOL = 1e-4
@@ -366,6 +377,49 @@ def time_interleaved(calls: dict, n: int) -> dict:
     return out
 
 
+ONLINE_TOL = 1e-9  # the online predictor against predict_tracks on grid updates (tests/test_online.py's)
+
+
+def tracked_persons(xy_frame: np.ndarray, t: float, frame_id: str = "odom") -> dict:
+    """One spencer_tracking_msgs/TrackedPersons as the dict process_tracked_persons reads: the people of one grid
+    frame (ids 1000 + index, as tick_inputs), facing +x, at stamp t [s]."""
+    sec, nsec = ros_messages.stamp_to_sec_nanosec(t)
+    still = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+    return {"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame_id}, "tracks": [
+        {"track_id": 1000 + i, "is_occluded": False,
+         "pose": {"pose": {"position": {"x": float(x), "y": float(y), "z": 0.0}, "orientation": still}}}
+        for i, (x, y) in enumerate(np.asarray(xy_frame, np.float64).tolist())]}
+
+
+def robot_tick_messages(xy: np.ndarray, rate_hz: float, n_frames: int, n_ticks: int, t0_step: int = 100):
+    """(the TrackedPersons of the n_frames - 1 frames before the first tick, [the one message of each tick]): the
+    stream whose window at tick k is tick_inputs' k-th (the same frames and stamps)."""
+    msgs = [tracked_persons(xy[f], (t0_step + f) / rate_hz) for f in range(n_frames - 1 + n_ticks)]
+    return msgs[:n_frames - 1], msgs[n_frames - 1:]
+
+
+def robot_tick(model: runtime.Model, history: list):
+    """fn(msg) -> ros_messages.Tick: process_tracked_persons on an online.Predictor of its own (fresh Model),
+    first fed the history messages (untimed), then every output filled into its ROS 1 (genpy) message and
+    serialised, as the node publishes them."""
+    from eval import replay  # its ROS 1 message classes (mcap_ros1's genpy), generated once per process
+
+    classes = {}
+    for t in replay.TYPES.values():
+        classes.update(replay.ros1_classes(t))
+    predictor = online.Predictor(runtime.Model(model.header, model.params, model.norm, model.source))
+    for msg in history:
+        ros_messages.process_tracked_persons(predictor, msg)
+
+    def fn(msg):
+        tick = ros_messages.process_tracked_persons(predictor, msg)
+        for name in ros_messages.OUTPUTS:
+            ros_messages.to_ros_message(tick.outputs[name], replay.TYPES[name], classes).serialize(io.BytesIO())
+        return tick
+
+    return fn
+
+
 def max_abs_diff(a, b) -> float:
     return float(np.max(np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64)))) if np.size(a) else 0.0
 
@@ -387,6 +441,12 @@ def bench_people(model: runtime.Model, n_people: int, n_ticks: int, jax_fn, torc
     checks["JAX vs numpy"] = (max(max_abs_diff(a, b) for a, b in zip(jax_fn(*wins[0]), ref)), JAX_TOL)
     if torch_fn is not None:
         checks["torch vs numpy"] = (max(max_abs_diff(a, b) for a, b in zip(torch_fn(*wins[0]), ref)), TORCH_TOL)
+    history, msgs = robot_tick_messages(xy, model.rate_hz, model.t_obs + 1, WARMUP + n_ticks)
+    tick = robot_tick(model, history)(msgs[0])
+    on = tick.predictions
+    if sorted(on) != sorted(got) or any(p.source != "model" for p in on.values()):
+        raise RuntimeError(f"{n_people} people: the robot tick must predict every person by the model")
+    checks["robot tick == predict_tracks"] = (max(max_abs_diff(on[a].xy, got[a]["xy"]) for a in got), ONLINE_TOL)
 
     # one fresh Model per column: a runtime that keeps state between ticks (e.g. a cache of per-frame
     # features) then sees the ticks in order, once each, as on the robot
@@ -401,6 +461,7 @@ def bench_people(model: runtime.Model, n_people: int, n_ticks: int, jax_fn, torc
     if torch_fn is not None:
         calls["torch network"] = split(torch_fn, wins)
     calls["matmul floor"] = split(matmul_floor(model, n_people), [()] * (WARMUP + n_ticks))
+    calls["robot tick"] = split(robot_tick(model, history), [(m,) for m in msgs])
     times = time_interleaved(calls, n_ticks)
     times["JAX total"] = times["features"] + times["JAX network"]
     if torch_fn is not None:
@@ -409,7 +470,7 @@ def bench_people(model: runtime.Model, n_people: int, n_ticks: int, jax_fn, torc
 
 
 COLUMNS = ("numpy runtime", "features", "numpy network", "JAX network", "JAX total", "torch network", "torch total",
-           "matmul floor")
+           "matmul floor", "robot tick")
 
 
 def stats_ms(seconds: np.ndarray) -> tuple:
@@ -424,6 +485,21 @@ def format_table(results: dict) -> str:
         cells = ["{:.3f} / {:.3f}".format(*stats_ms(r["times"][c])) if c in r["times"] else "–" for c in cols]
         lines.append(f"| {n} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def table_note(model: runtime.Model) -> str:
+    """What the numpy runtime and robot tick columns hold for this model (the module docstring's columns)."""
+    k = model.model_cfg["modes"]
+    if k:
+        head = (f"mixture model, {k} modes: numpy runtime = Model.predict_tracks (features + network, the modes "
+                f"computed, the most likely mean returned); robot tick = online.Predictor update + predict with "
+                f"every mode (Model.predict_mixture) + the three messages with the {k} modes, their "
+                f"probabilities and covariances and the 90 % ellipse markers")
+    else:
+        head = ("single-trajectory model: numpy runtime = Model.predict_tracks (features + network); robot tick = "
+                "online.Predictor update + predict + the three messages")
+    return head + (" (ros_messages.process_tracked_persons, then each dict filled into its ROS 1 message and "
+                   "serialised: the node's whole tick short of the transport).")
 
 
 def checks_ok(results: dict) -> bool:
@@ -532,9 +608,10 @@ def main(argv=None) -> int:
         path = args.model or build_model(Path(tmp) / "context.npz")
         model = runtime.Model.load(path)
         m = model.header["model"]
-        print("model: {} ({}), {} LSTM layers x {}, ctx {}, dense {}, T_obs {}, T_pred {}, {} Hz".format(
+        print("model: {} ({}), {} LSTM layers x {}, ctx {}, dense {}, T_obs {}, T_pred {}, {} Hz, {}".format(
             path if args.model else "untrained default-size, built in a temp dir", model.kind, m["lstm_layers"],
-            m["lstm_hidden"], m["ctx_hidden"], m["dense_hidden"], model.t_obs, model.t_pred, model.rate_hz))
+            m["lstm_hidden"], m["ctx_hidden"], m["dense_hidden"], model.t_obs, model.t_pred, model.rate_hz,
+            "{} modes (mixture)".format(model.model_cfg["modes"]) if model.model_cfg["modes"] else "one trajectory"))
         results = run(path, people, args.ticks, use_torch=not args.no_torch)
         if not args.no_torch:
             try:
@@ -545,11 +622,14 @@ def main(argv=None) -> int:
                 pass
         print(f"\nper-tick latency [ms], median / p95 over {args.ticks} ticks, one core:\n")
         print(format_table(results))
+        print("\n" + table_note(model))
         if 20 in results:
             t = results[20]["times"]
             med = stats_ms(t["numpy runtime"])[0]
             print("\nnumpy runtime at N=20: {:.2f} ms median, budget {:.1f} ms: {}".format(
                 med, args.budget_ms, "met" if med < args.budget_ms else "OVER BUDGET"))
+            print("robot tick at N=20: {:.2f} ms median (the node's whole tick{})".format(
+                stats_ms(t["robot tick"])[0], ", with the mixture outputs" if model.model_cfg["modes"] else ""))
             if "torch total" in t:
                 tt, tn, nn_ = stats_ms(t["torch total"])[0], stats_ms(t["torch network"])[0], stats_ms(t["numpy network"])[0]
                 print("vs PyTorch eager at N=20 (medians): network {:.2f} vs {:.2f} ms: numpy {} (the features are the "
