@@ -54,6 +54,9 @@ class DataConfig:
     dbscan_eps: float = 1.0  # DBSCAN radius in clustering space [m]
     dbscan_min_samples: int = 2  # DBSCAN core-point count (the point itself included)
     cluster_vel_weight_s: float = 1.0  # velocity weight in clustering space [s]; 0 = positions only
+    # the window label (the context head's target): "thesis" (per-frame DBSCAN structure score, one-step velocities) or
+    # "robust" (share of people moving with someone, from line fits over the window's future; data_prep/label_rule.py)
+    label_rule: str = "thesis"
     k_neighbours: int = 8  # nearest other people at the present step stored with every window (arrays nbr, nbr_mask)
     seed: int = 0  # split seed
 
@@ -198,6 +201,7 @@ MULTI_ENTRY_SOURCES = tuple(s for s in DATA_SOURCES if s not in ("sim", "prepare
 # the string choices of the config: checked here only (every reader takes a validated config)
 CHOICES = {
     "data.test_windows": ("train", "standard"),
+    "data.label_rule": ("thesis", "robust"),  # data_prep.label_rule.RULES
     "model.kind": MODEL_KINDS,
     "model.cv_base": CV_BASES,
     "model.frame": ("world", "heading"),

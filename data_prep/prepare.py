@@ -16,7 +16,9 @@ nobody is present cost nothing, so a scene's memory is bounded by GRID_CELLS and
 its time span or its number of tracks. The chunks give bitwise the windows of the whole grid --
 clean and perturbed alike (context features per frame over the people present there, in id order;
 labels from the scene's running sum of structure scores; perturbation noise drawn from the random
-stream exactly as for the whole grid) -- in the same order (tests/test_grid_memory.py).
+stream exactly as for the whole grid) -- in the same order (tests/test_grid_memory.py). With data.label_rule
+"robust" (data_prep/label_rule.py) a window's label comes from its own future frames of the clean grid, which
+every chunk holds whole.
 
 Refused before anything is allocated (TrackFileError naming the source, the scene and the cause,
 scene_rows): a scene spanning more than MAX_SCENE_SPAN_S (1e7 s: a stray stamp, named when a few
@@ -39,7 +41,7 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from configs.schema import DataConfig
-from data_prep import noise, tensors
+from data_prep import label_rule, noise, tensors
 from data_prep.tracks import TrackFileError, validate_tracks
 from export.robot import clustering, features, runtime
 
@@ -221,13 +223,16 @@ def scene_windows(xy, mask, ids, times, cfg: DataConfig, frame_lo: int = 0, fram
     dt = 1.0 / cfg.rate_hz
     oxy = xy if perturb is None else perturb.positions(xy, mask, cfg.rate_hz)  # what the tracker reports
     feats = features.grid_features(oxy, mask, dt, **_clustering(cfg))  # (F, A, n_features)
-    score_sum, score_n = features.structure_scores(xy, mask, dt, **_clustering(cfg))  # (F,), (F,): the label, a target
     starts = np.arange(frame_lo, frame_hi - (t_obs + t_pred) + 1, max(cfg.stride, 1))
-    # window label: structure score of everyone present over the future frames
-    csum = np.concatenate([[0.0], np.cumsum(score_sum)])
-    cn = np.concatenate([[0], np.cumsum(score_n)])
-    lo, hi = starts + t_obs, starts + t_obs + t_pred
-    w = _cut_windows(xy, oxy, mask, feats, ids, times, cfg, starts, csum[hi] - csum[lo], cn[hi] - cn[lo])
+    score_diff = n_people = None  # label rule "robust": _cut_windows labels each window from its future frames
+    if _label_rule(cfg) == "thesis":
+        score_sum, score_n = features.structure_scores(xy, mask, dt, **_clustering(cfg))  # (F,), (F,): the label, a target
+        # window label: structure score of everyone present over the future frames
+        csum = np.concatenate([[0.0], np.cumsum(score_sum)])
+        cn = np.concatenate([[0], np.cumsum(score_n)])
+        lo, hi = starts + t_obs, starts + t_obs + t_pred
+        score_diff, n_people = csum[hi] - csum[lo], cn[hi] - cn[lo]
+    w = _cut_windows(xy, oxy, mask, feats, ids, times, cfg, starts, score_diff, n_people)
     return w if perturb is None or w["label"].shape[0] == 0 else perturb.windows(w)
 
 
@@ -235,10 +240,15 @@ def _clustering(cfg: DataConfig) -> dict:
     return dict(eps=cfg.dbscan_eps, min_samples=cfg.dbscan_min_samples, vel_weight_s=cfg.cluster_vel_weight_s)
 
 
+def _label_rule(cfg: DataConfig) -> str:
+    return label_rule.check_rule(getattr(cfg, "label_rule", "thesis"))
+
+
 def _cut_windows(xy, oxy, mask, feats, ids, times, cfg, starts, score_diff, n_people):
     """The windows at grid frames `starts` (S,) of one grid: clean xy, observed (perturbed) oxy, mask, the
     features of oxy (at least up to the last observed frame), and per start the sum of the structure scores
-    (score_diff) and the people (n_people) over its future frames (the label)."""
+    (score_diff) and the people (n_people) over its future frames (the label of the rule "thesis"); both None:
+    the rule "robust" on the window's future frames of xy (data_prep.label_rule.window_labels)."""
     t_obs, t_pred = cfg.t_obs, cfg.t_pred
     empty = _empty_windows(t_obs, t_pred, feats.shape[-1], cfg.k_neighbours)
     if starts.size == 0:
@@ -252,8 +262,14 @@ def _cut_windows(xy, oxy, mask, feats, ids, times, cfg, starts, score_diff, n_pe
     s_idx, a_idx = np.nonzero(keep)
     if s_idx.size == 0:
         return empty
-    score = np.where(n_people > 0, score_diff / np.maximum(n_people, 1), 0.0)
-    label = np.where(n_people > 0, clustering.context_class(score), -1)
+    if score_diff is None:
+        u = np.unique(s_idx)  # the starts that have a window
+        score_u, label_u = label_rule.window_labels(xy, mask, fut_f[u], 1.0 / cfg.rate_hz)
+        score, label = np.zeros(starts.shape[0]), np.full(starts.shape[0], -1, np.int64)
+        score[u], label[u] = score_u, label_u
+    else:
+        score = np.where(n_people > 0, score_diff / np.maximum(n_people, 1), 0.0)
+        label = np.where(n_people > 0, clustering.context_class(score), -1)
     o = obs_f[s_idx]  # (N, T_obs)
     p = fut_f[s_idx]
     a = a_idx[:, None]
@@ -298,8 +314,11 @@ def _chunks(v, lead: int, span: int, rows: SceneRows, cells: int) -> list:
 def _scene_scores(rows: SceneRows, cfg: DataConfig, cells: int):
     """(frames (U,) with someone present, csum (U+1,), cn (U+1,)): the running sums of the clean grid's
     structure scores and people over those frames, in chunks; the sums up to grid frame j are
-    csum[searchsorted(frames, j)] -- bitwise the whole grid's cumulative sums (empty frames add 0)."""
+    csum[searchsorted(frames, j)] -- bitwise the whole grid's cumulative sums (empty frames add 0).
+    csum and cn are None with the label rule "robust" (it does not use them)."""
     occ = np.unique(rows.frame)
+    if _label_rule(cfg) != "thesis":
+        return occ, None, None
     ss = np.zeros(occ.shape[0], np.float64)
     nn = np.zeros(occ.shape[0], np.int64)
     for i0, i1 in _chunks(occ, 1, 1, rows, cells):
@@ -364,7 +383,9 @@ def _chunked_windows(rows: SceneRows, scores, cfg: DataConfig, frame_lo: int, fr
         n_obs = int(s[-1]) + t_obs - lo  # features up to the last observed frame
         feats = features.grid_features(oxy[:n_obs], mask[:n_obs], dt, **_clustering(cfg), from_frame=int(s[0]) - lo)
         j_lo, j_hi = np.searchsorted(occ, s + t_obs), np.searchsorted(occ, s + span)
-        w = _cut_windows(xy, oxy, mask, feats, ids, times, cfg, s - lo, csum[j_hi] - csum[j_lo], cn[j_hi] - cn[j_lo])
+        thesis = csum is not None
+        w = _cut_windows(xy, oxy, mask, feats, ids, times, cfg, s - lo, csum[j_hi] - csum[j_lo] if thesis else None,
+                         cn[j_hi] - cn[j_lo] if thesis else None)
         del xy, oxy, mask, feats
         if w["label"].shape[0]:
             parts.append(w)

@@ -23,9 +23,9 @@ and crashes when a person passes it with a row missing in between; here such a p
 Context features (``ctx``), neighbours (``nbr``) and window labels are those of data_prep/prepare.py: computed by
 export.robot.features on the file's time grid (t = frame / fps on the rate_hz grid, everyone present at a
 grid frame, backward differences) and looked up at each window's frames; the label is the structure
-score of everyone present over the window's 12 future frames. obs_mask and fut_mask are all True;
-kind is -1. With ``features=False`` ctx and nbr are zero (nbr_mask False), label -1 (label_score 0) and
-no grid is built.
+score of everyone present over the window's 12 future frames (by data.label_rule, data_prep/label_rule.py).
+obs_mask and fut_mask are all True; kind is -1. With ``features=False`` ctx and nbr are zero (nbr_mask False),
+label -1 (label_score 0) and no grid is built.
 
 Positions are relative to the file's origin (data_prep/prepare.py: (0, 0) for a file within 1 km of
 (0, 0), as every ETH/UCY file; else the rounded centre of its positions), subtracted in float64 after
@@ -39,6 +39,7 @@ import numpy as np
 import pandas as pd
 
 from configs.schema import DataConfig
+from data_prep import label_rule
 from data_prep import prepare as prep
 from data_prep.formats import eth_ucy
 from data_prep.prepare import KINDS, _empty_windows, scene_grid, scene_origin, window_neighbours
@@ -158,14 +159,19 @@ def _grid_context(tracks, times, ids, obs, fut, agents, rate_hz, cfg, source, pe
     dt = 1.0 / rate_hz
     clus = dict(eps=cfg.dbscan_eps, min_samples=cfg.dbscan_min_samples, vel_weight_s=cfg.cluster_vel_weight_s)
     feats = feat.grid_features(gxy, gmask, dt, **clus)  # (F, A, n_features)
-    score_sum, score_n = feat.structure_scores(clean_xy, gmask, dt, **clus)
     ctx = feats[g[obs], agents[:, None]].astype(np.float32)
     # label: structure score of everyone present over the future frames (the grid frames of the
     # window's 12 future annotated frames; the same as scene_windows' block when they are consecutive)
-    n_people = score_n[g[fut]].sum(axis=1)
-    total = score_sum[g[fut]].sum(axis=1)
-    score = np.where(n_people > 0, total / np.maximum(n_people, 1), 0.0)
-    label = np.where(n_people > 0, clustering.context_class(score), -1)
+    if label_rule.check_rule(getattr(cfg, "label_rule", "thesis")) == "robust":
+        fut_u, back = np.unique(g[fut], axis=0, return_inverse=True)  # one label per window, not per agent
+        score_u, label_u = label_rule.window_labels(clean_xy, gmask, fut_u, dt)
+        score, label = score_u[back.reshape(-1)], label_u[back.reshape(-1)]
+    else:
+        score_sum, score_n = feat.structure_scores(clean_xy, gmask, dt, **clus)
+        n_people = score_n[g[fut]].sum(axis=1)
+        total = score_sum[g[fut]].sum(axis=1)
+        score = np.where(n_people > 0, total / np.maximum(n_people, 1), 0.0)
+        label = np.where(n_people > 0, clustering.context_class(score), -1)
     nbr, nbr_mask = window_neighbours(gxy, gmask, feats, g[obs[:, -1]], agents, cfg.k_neighbours)
     obs_xy = gxy[g[obs], agents[:, None]].astype(np.float32)
     return ctx, label.astype(np.int32), score.astype(np.float32), nbr, nbr_mask, obs_xy
