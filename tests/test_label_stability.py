@@ -31,6 +31,9 @@ def test_jitter_is_seeded_white_noise_on_positions_only(smoke_tracks):
 
 
 def test_command_on_the_smoke_simulation(tmp_path, smoke_cfg, smoke_tracks, monkeypatch, capsys):
+    """Both rules by default, rows side by side, each equal to preparing by hand with that rule."""
+    import dataclasses
+
     from data_prep.prepare import prepare
 
     tracks, kinds = smoke_tracks
@@ -38,16 +41,30 @@ def test_command_on_the_smoke_simulation(tmp_path, smoke_cfg, smoke_tracks, monk
     out = tmp_path / "ls"
     assert ls.main(["--datasets", "sim", "--config", "configs/smoke.py", "--seeds", "1", "--out", str(out),
                     "--no-progress"]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["label_stability.csv", "label_stability.md", "label_stability.png"]
-    row = pd.read_csv(out / "label_stability.csv").iloc[0]
-    clean = prepare(tracks, smoke_cfg.data, "simulated", kinds)["test"][0]
-    noisy = [prepare(ls.jittered(tracks, 0.1, 0), smoke_cfg.data, "simulated", kinds)["test"][0]["label"]]
-    want = ls.compare(clean["label"], noisy, clean["kind"])
-    for k, v in want.items():
-        assert row[k] == pytest.approx(v), k
-    assert "| sim | simulated |" in (out / "label_stability.md").read_text()
+    assert sorted(p.name for p in out.iterdir()) == ["label_scenes.png", "label_stability.csv", "label_stability.md",
+                                                      "label_stability.png"]
+    table = pd.read_csv(out / "label_stability.csv")
+    assert table["rule"].tolist() == ["thesis", "robust"]
+    for _, row in table.iterrows():
+        cfg = dataclasses.replace(smoke_cfg.data, label_rule=row["rule"])
+        clean = prepare(tracks, cfg, "simulated", kinds)["test"][0]
+        noisy = [prepare(ls.jittered(tracks, 0.1, 0), cfg, "simulated", kinds)["test"][0]["label"]]
+        want = ls.compare(clean["label"], noisy, clean["kind"])
+        for k, v in want.items():
+            assert row[k] == pytest.approx(v), (row["rule"], k)
+    md = (out / "label_stability.md").read_text()
+    assert "| sim | simulated | thesis |" in md and "| sim | simulated | robust |" in md
     capsys.readouterr()
     assert ls.main(["--datasets", "sim,atc", "--out", str(out)]) == 2
     assert capsys.readouterr().err.strip() == "error: --datasets: unknown ['atc'] (one of sim, ethucy, magni, thor)"
     assert ls.main(["--datasets", "sim", "--sigma", "0", "--out", str(tmp_path / "o")]) == 2
     assert capsys.readouterr().err.strip() == "error: --sigma must be > 0" and not (tmp_path / "o").exists()
+    assert ls.main(["--datasets", "sim", "--rule", "thesis,dbscan", "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err.strip() == "error: --rule: unknown ['dbscan'] (one of thesis, robust)"
+    assert not (tmp_path / "o").exists()
+
+
+def test_busiest_span():
+    t = np.array([0.0, 1.0, 50.0, 50.4, 50.8, 51.2, 200.0])
+    assert ls._busiest(t, 2.0) == (50.0, 52.0)
+    assert ls._busiest(np.zeros(0), 60.0) == (0.0, 60.0)
