@@ -3,7 +3,7 @@
     python -m eval.calibration --data ../shared/data --datasets ethucy,magni,thor --out runs/calibration
     python -m eval.calibration --model ethucy:K6=runs/ethucy_k6 --out runs/calibration_k6
 
-The test windows of eval.robustness (clean; ETH/UCY: the standard windows of every leave-one-out fold,
+The test windows (--split val: the validation windows) of eval.robustness (clean; ETH/UCY: the standard windows of every leave-one-out fold,
 THÖR-MAGNI: its test run, THÖR: the last 20 %), each scene's method fitted on that scene's training split
 only. Methods: the constant-velocity Gaussian (eval/uncertainty.py: the last-step constant velocity with a
 per-step 2-D covariance in the heading frame, fitted on train, its spread growing with the horizon), and each
@@ -132,10 +132,10 @@ def evaluate_scene(scene, models: dict | None = None, examples: list | None = No
     return rows
 
 
-def markdown(df: pd.DataFrame, seconds: float) -> str:
+def markdown(df: pd.DataFrame, seconds: float, split: str = "test") -> str:
     cols = ["dataset", "scene", "method", "context", "windows", "ADE", "FDE", "minADE", "minFDE", "NLL", "cover@0.5", "cover@0.9",
             "cover@0.95", "area@0.9"]
-    lines = [f"Calibration on the clean test windows (all horizon steps pooled; coverage = fraction of true positions "
+    lines = [f"Calibration on the clean {split} windows (all horizon steps pooled; coverage = fraction of true positions "
              f"inside the predicted region; area in m^2; NLL in nats per step). {seconds:.0f} s.", "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for _, r in df.iterrows():
@@ -221,6 +221,8 @@ def main(argv=None) -> int:
     parser.add_argument("--datasets", default="ethucy", help="comma-separated, of: " + ", ".join(DATASETS))
     parser.add_argument("--model", action="append", default=[], metavar="DATASET:NAME=PATH",
                         help="mixture models to score on a dataset (repeatable; their dataset is scored too)")
+    parser.add_argument("--split", default="test", choices=("test", "val"),
+                        help="score the test windows (default) or the validation windows (to choose on)")
     parser.add_argument("--out", default="runs/calibration", help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
@@ -247,14 +249,14 @@ def main(argv=None) -> int:
     t0 = time.time()
     rows, examples = [], []
     try:
-        scenes = [s for d in datasets for s in load_scenes(d, root)]
+        scenes = [s for d in datasets for s in load_scenes(d, root, args.split)]
         for scene in tqdm(scenes, desc="calibration", unit="scene", disable=args.no_progress):
             rows += evaluate_scene(scene, {n: p for d, n, p in specs if d == scene.dataset}, examples)
     except (TrackFileError, TensorFileError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     df = pd.DataFrame(rows)
-    md = markdown(df, time.time() - t0)
+    md = markdown(df, time.time() - t0, args.split)
     figures = {"reliability.png": lambda path: plot(df, path)}
     if examples:
         figures["modes.png"] = lambda path: modes_plot(examples, path)
