@@ -83,7 +83,12 @@ def future_lines(xy, mask, frames, dt):
 def members(points, valid, eps, min_samples):
     """(S, K) bool: DBSCAN's non-noise points (labels_ != -1 of sklearn.cluster.DBSCAN(eps, min_samples) on the
     valid points of each of S sets; False where not valid): a core point has >= min_samples valid points within
-    eps (itself included, distance <= eps), a member is a core point or within eps of one."""
+    eps (itself included, distance <= eps), a member is a core point or within eps of one.
+
+    Written here rather than calling sklearn: only noise or not is needed (not cluster ids, which need the
+    expansion), and it runs batched over the S sets of a whole split (tens of thousands of windows of a few
+    people each), where one DBSCAN fit per set costs about a millisecond of Python overhead each; tested
+    against sklearn.cluster.DBSCAN in tests/test_label_rule.py."""
     eps = clustering.check_dbscan(eps, min_samples)
     P = np.asarray(points, np.float64)
     valid = np.asarray(valid, bool)
