@@ -391,7 +391,7 @@ def test_mixture_fields_round_trip(mixture_path, tmp_path, enc):
         assert [m["id"] for m in markers[1:1 + n_lines]] == [p["track_id"] % 2**31 for p in traj]  # as before
         ids = [m["id"] for m in markers[1 + n_lines:]]  # the ellipses and other modes: -1, -2, ...
         assert ids == list(range(-1, -1 - len(ids), -1))
-        assert sum(1 for m in markers[1 + n_lines:] if m["scale"]["x"] == rm.ELLIPSE_WIDTH_M) == t_pred * sum(
+        assert sum(1 for m in markers[1 + n_lines:] if m["scale"]["x"] == rm.ELLIPSE_WIDTH_M) == len(rm.ellipse_steps(t_pred)) * sum(
             1 for p in tick.predictions.values() if p.source == "model")
     assert n_model == summary["model"] and n_cv == summary["constant_velocity"]
     try:

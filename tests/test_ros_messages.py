@@ -386,13 +386,16 @@ def test_marker_array_of_a_mixture():
     assert [mk["id"] for mk in lines] == [7, 4, 3] and lines[1:] == single[1:]  # every track's line as before
     assert lines[0] == dict(single[1], id=7, color=rm.marker_colour("mixed"),
                             points=[{"x": x, "y": 0.0, "z": 0.0} for x in (1.0, 2.0, 3.0)])
-    assert len(extra) == 3 + 1  # an ellipse per step of track 7, and its second mode (the third is below 1 %)
+    np.testing.assert_array_equal(rm.ellipse_steps(12), [2, 5, 8, 11])  # every 1.2 s at 2.5 Hz, the last included
+    np.testing.assert_array_equal(rm.ellipse_steps(3), [2])
+    np.testing.assert_array_equal(rm.ellipse_steps(4), [0, 3])
+    assert len(extra) == 1 + 1  # track 7's ellipse at its last step (of 3), and its second mode (the third < 1 %)
     keys = [(mk["ns"], mk["id"]) for mk in m[1:]]
     assert len(set(keys)) == len(keys) and {mk["ns"] for mk in m} == {"ctxjax"}  # one ns: the DELETEALL clears all
-    assert all(-2**31 <= mk["id"] < 2**31 for mk in m) and [mk["id"] for mk in extra] == [-1, -2, -3, -4]
+    assert all(-2**31 <= mk["id"] < 2**31 for mk in m) and [mk["id"] for mk in extra] == [-1, -2]
     colour = rm.marker_colour("mixed")
     r2 = -2.0 * math.log(0.1)
-    for k, mk in enumerate(extra[:3]):
+    for k, mk in zip(rm.ellipse_steps(3), extra[:1]):
         assert (mk["type"], mk["action"], mk["header"], mk["pose"]) == (rm.LINE_STRIP, rm.ADD, hdr(*T_LAST),
                                                                         pose(0.0, 0.0, 0.0))
         assert mk["scale"] == {"x": rm.ELLIPSE_WIDTH_M, "y": 0.0, "z": 0.0}
@@ -400,7 +403,7 @@ def test_marker_array_of_a_mixture():
         pts = np.array([[p["x"], p["y"]] for p in mk["points"]])
         assert len(pts) == rm.ELLIPSE_SEGMENTS + 1 and {p["z"] for p in mk["points"]} == {0.0}
         np.testing.assert_allclose(_mahalanobis2(pts, MIX_MODES[0, k], MIX_COVS[0, k]), r2, rtol=1e-6)
-    mode = extra[3]
+    mode = extra[1]
     assert mode["scale"]["x"] == rm.MODE_WIDTH_M and mode["type"] == rm.LINE_STRIP
     assert mode["color"] == dict(colour, a=pytest.approx(0.3 / 0.695))
     assert [[p["x"], p["y"]] for p in mode["points"]] == MIX_MODES[1].tolist()
@@ -428,7 +431,7 @@ def test_mixture_messages_fill_genpy_classes():
     buf = io.BytesIO()
     mk.serialize(buf)
     back = classes["visualization_msgs/MarkerArray"]().deserialize(buf.getvalue())
-    assert [m.id for m in back.markers] == [0, 7, 4, 3, -1, -2, -3, -4]
+    assert [m.id for m in back.markers] == [0, 7, 4, 3, -1, -2]
     assert len(back.markers[4].points) == rm.ELLIPSE_SEGMENTS + 1
 
 
@@ -783,6 +786,6 @@ def test_node_publishes_the_modes(monkeypatch):
     assert t.probability == 0.6 and len(t.covariance) == 8 and [m.probability for m in t.modes] == [0.6, 0.4]
     assert (t.modes[1].trajectory.poses[1].position.x, t.modes[1].trajectory.poses[1].position.y) == (1.0, 2.4)
     assert [(p.pose.position.x, p.pose.position.y) for p in paths.paths[0].path.poses] == [(1.0, 2.0), (1.4, 2.0)]
-    assert [m.id for m in markers.markers] == [0, 4, -1, -2, -3]  # the line, two ellipses, the other mode
+    assert [m.id for m in markers.markers] == [0, 4, -1, -2]  # the line, the last step's ellipse, the other mode
     for msg in (trajs, paths, markers):
         msg.serialize(io.BytesIO())

@@ -50,7 +50,9 @@ Output dicts (plain dicts, lists, ints, floats and strings; the field names of t
                  DELETEALL first removes the markers of tracks that vanished since the last tick.
     Mixture markers (predictions with covs / modes; none for single-trajectory models and constant
     velocity, whose markers stay as they were): per track, in track order, first one closed LINE_STRIP
-    per predicted step around the most likely mode's mean, the 90 % ellipse of that step's Gaussian
+    per ELLIPSE_EVERY-th predicted step, counted back from the last (steps 3, 6, 9, 12 of 12: every
+    1.2 s at 2.5 Hz; an ellipse at every step costs 4x the markers, which dominated a mixture model's
+    tick), around the most likely mode's mean, the 90 % ellipse of that step's Gaussian
     ((p - mu)^T S^-1 (p - mu) = ELLIPSE_RADIUS^2, ELLIPSE_RADIUS = sqrt(-2 ln 0.1) = 2.1460, the chi-square
     quantile of 2 degrees of freedom; ELLIPSE_SEGMENTS = 24 segments, 2 cm wide, the track's colour at
     alpha 0.6), then one LINE_STRIP per other mode with a probability >= MODE_MIN_WEIGHT (0.01) through
@@ -88,6 +90,7 @@ MARKER_ID_MOD = 2 ** 31  # visualization_msgs/Marker.id is int32
 ELLIPSE_LEVEL = 0.9  # the ellipse markers enclose this probability of each step's Gaussian
 ELLIPSE_RADIUS = math.sqrt(-2.0 * math.log(1.0 - ELLIPSE_LEVEL))  # Mahalanobis radius: sqrt(chi2_2(0.9)) = 2.1460
 ELLIPSE_SEGMENTS = 24  # an ellipse marker is a closed LINE_STRIP of this many segments (ELLIPSE_SEGMENTS + 1 points)
+ELLIPSE_EVERY = 3  # an ellipse at every this-many-th predicted step, counted back from the last one
 ELLIPSE_WIDTH_M = 0.02
 ELLIPSE_ALPHA = 0.6
 MODE_WIDTH_M = 0.015  # the other modes' lines
@@ -398,6 +401,11 @@ def _line(header, mid, width, colour, xy):
             "scale": {"x": width, "y": 0.0, "z": 0.0}, "color": colour, "points": _points(xy)}
 
 
+def ellipse_steps(n_steps):
+    """Indices of the predicted steps that get an ellipse marker: every ELLIPSE_EVERY-th, the last one included."""
+    return np.arange(n_steps - 1, -1, -ELLIPSE_EVERY)[::-1]
+
+
 def predictions_to_marker_array(preds, frame_id, stamp):
     """Predictions -> visualization_msgs/MarkerArray dict: DELETEALL, then a LINE_STRIP per track; for a mixture
     model's prediction also its ellipses and other modes (layout: module docstring)."""
@@ -412,7 +420,8 @@ def predictions_to_marker_array(preds, frame_id, stamp):
         if covs is not None:
             covs = np.asarray(covs, np.float64).reshape(-1, 2, 2)
             faint = dict(colour, a=colour["a"] * ELLIPSE_ALPHA)
-            for pts in ellipse_points(xy, covs):  # (T, S + 1, 2): one per predicted step
+            steps = ellipse_steps(covs.shape[0])
+            for pts in ellipse_points(xy[steps], covs[steps]):  # (len(steps), S + 1, 2)
                 extra.append((ELLIPSE_WIDTH_M, faint, pts))
         mix = mixture_of(p)
         if mix is not None:
