@@ -132,11 +132,12 @@ def evaluate_scene(scene, models: dict | None = None, examples: list | None = No
     return rows
 
 
-def markdown(df: pd.DataFrame, seconds: float, split: str = "test") -> str:
+def markdown(df: pd.DataFrame, seconds: float, split: str = "test", label_rule: str = "thesis") -> str:
     cols = ["dataset", "scene", "method", "context", "windows", "ADE", "FDE", "minADE", "minFDE", "NLL", "cover@0.5", "cover@0.9",
             "cover@0.95", "area@0.9"]
     lines = [f"Calibration on the clean {split} windows (all horizon steps pooled; coverage = fraction of true positions "
-             f"inside the predicted region; area in m^2; NLL in nats per step). {seconds:.0f} s.", "",
+             f"inside the predicted region; area in m^2; NLL in nats per step; context classes of the "
+             f"{label_rule!r} label rule). {seconds:.0f} s.", "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for _, r in df.iterrows():
         cells = [str(r[c]) if c in ("dataset", "scene", "method", "context", "windows") else f"{r[c]:.3f}" for c in cols]
@@ -223,6 +224,9 @@ def main(argv=None) -> int:
                         help="mixture models to score on a dataset (repeatable; their dataset is scored too)")
     parser.add_argument("--split", default="test", choices=("test", "val"),
                         help="score the test windows (default) or the validation windows (to choose on)")
+    parser.add_argument("--label-rule", default="thesis", choices=("thesis", "robust"),
+                        help="the context label the per-class rows split the windows by (data.label_rule; the "
+                             "models' own, for a per-class comparison)")
     parser.add_argument("--out", default="runs/calibration", help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
@@ -249,14 +253,14 @@ def main(argv=None) -> int:
     t0 = time.time()
     rows, examples = [], []
     try:
-        scenes = [s for d in datasets for s in load_scenes(d, root, args.split)]
+        scenes = [s for d in datasets for s in load_scenes(d, root, args.split, args.label_rule)]
         for scene in tqdm(scenes, desc="calibration", unit="scene", disable=args.no_progress):
             rows += evaluate_scene(scene, {n: p for d, n, p in specs if d == scene.dataset}, examples)
     except (TrackFileError, TensorFileError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     df = pd.DataFrame(rows)
-    md = markdown(df, time.time() - t0, args.split)
+    md = markdown(df, time.time() - t0, args.split, args.label_rule)
     figures = {"reliability.png": lambda path: plot(df, path)}
     if examples:
         figures["modes.png"] = lambda path: modes_plot(examples, path)

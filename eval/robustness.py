@@ -79,7 +79,7 @@ class Scene:
         self.dataset, self.name, self.test_fn, self.train, self.rate_hz = dataset, name, test_fn, train, rate_hz
 
 
-def _ethucy_scenes(root: Path, split: str = "test"):
+def _ethucy_scenes(root: Path, split: str = "test", label_rule: str = "thesis"):
     from configs.schema import DataConfig
     from data_prep import prepare as prep
     from data_prep.formats import eth_ucy
@@ -89,7 +89,8 @@ def _ethucy_scenes(root: Path, split: str = "test"):
 
     out = []
     for fold in FOLDS:
-        cfg = DataConfig(source="eth_ucy", path=str(root / "eth_ucy"), options={"fold": fold}, test_windows="standard")
+        cfg = DataConfig(source="eth_ucy", path=str(root / "eth_ucy"), options={"fold": fold}, test_windows="standard",
+                         label_rule=label_rule)
         src = str((root / "eth_ucy").resolve())
         train_tracks = resample(read_raw(cfg, "train"), cfg.rate_hz, cfg.max_gap_s, src)
         train = prep.prepare_presplit({"train": train_tracks}, cfg, src)["train"][0]
@@ -126,16 +127,17 @@ def _split_scene(dataset, name, cfg, split: str = "test"):
     return Scene(dataset, name, test_fn, train, cfg.rate_hz)
 
 
-def load_scenes(dataset: str, root: Path, split: str = "test"):
-    """The scored scenes of one dataset, on its test (or val) windows."""
+def load_scenes(dataset: str, root: Path, split: str = "test", label_rule: str = "thesis"):
+    """The scored scenes of one dataset, on its test (or val) windows, labelled by data.label_rule label_rule."""
     from configs.schema import DataConfig
 
     if dataset == "ethucy":
-        return _ethucy_scenes(root, split)
+        return _ethucy_scenes(root, split, label_rule)
     if dataset == "magni":
-        cfg = DataConfig(source="magni", path=str(root / "thor_magni_sc5" / "Scenario_5.csv"), options={"ids": "agent"})
+        cfg = DataConfig(source="magni", path=str(root / "thor_magni_sc5" / "Scenario_5.csv"), options={"ids": "agent"},
+                         label_rule=label_rule)
         return [_split_scene("magni", "magni", cfg, split)]
-    cfg = DataConfig(source="thor", path=str(root / "thor_cliff"))
+    cfg = DataConfig(source="thor", path=str(root / "thor_cliff"), label_rule=label_rule)
     return [_split_scene("thor", "thor", cfg, split)]
 
 

@@ -32,7 +32,7 @@ class _Scene:
 
 def test_command_table_equals_the_metrics(tmp_path, monkeypatch, capsys):
     scene = _Scene()
-    monkeypatch.setattr("eval.robustness.load_scenes", lambda d, root, split="test": [scene])
+    monkeypatch.setattr("eval.robustness.load_scenes", lambda d, root, split="test", rule="thesis": [scene])
     out = tmp_path / "cal"
     assert calibration.main(["--data", str(tmp_path), "--out", str(out), "--no-progress"]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["calibration.csv", "calibration.md", "reliability.png"]
@@ -55,10 +55,12 @@ def test_command_table_equals_the_metrics(tmp_path, monkeypatch, capsys):
     assert f"| ethucy | eth | {calibration.CV_GAUSSIAN} | all | 120 |" in md and "nan" not in md
     assert "wrote" in capsys.readouterr().out
     seen = []
-    monkeypatch.setattr("eval.robustness.load_scenes", lambda d, root, split="test": seen.append(split) or [scene])
-    assert calibration.main(["--data", str(tmp_path), "--split", "val", "--out", str(tmp_path / "v"),
+    monkeypatch.setattr("eval.robustness.load_scenes",
+                        lambda d, root, split="test", rule="thesis": seen.append((split, rule)) or [scene])
+    assert calibration.main(["--data", str(tmp_path), "--split", "val", "--label-rule", "robust", "--out",
+                             str(tmp_path / "v"),
                              "--no-progress"]) == 0
-    assert seen == ["val"] and "on the clean val windows" in (tmp_path / "v" / "calibration.md").read_text()
+    assert seen == [("val", "robust")] and "on the clean val windows" in (tmp_path / "v" / "calibration.md").read_text()
 
 
 def test_command_errors_are_one_line_and_write_nothing(tmp_path, monkeypatch, capsys):
@@ -66,7 +68,7 @@ def test_command_errors_are_one_line_and_write_nothing(tmp_path, monkeypatch, ca
     assert capsys.readouterr().err.strip() == "error: --datasets: unknown ['atc'] (one of ethucy, magni, thor)"
     assert calibration.main(["--data", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
     assert capsys.readouterr().err.strip() == f"error: {tmp_path / 'none'}: data folder not found"
-    monkeypatch.setattr("eval.robustness.load_scenes", lambda d, root, split="test": [_Scene()])
+    monkeypatch.setattr("eval.robustness.load_scenes", lambda d, root, split="test", rule="thesis": [_Scene()])
     (tmp_path / "file").write_text("mine")
     assert calibration.main(["--data", str(tmp_path), "--out", str(tmp_path / "file"), "--no-progress"]) == 2
     assert capsys.readouterr().err.strip() == f"error: {tmp_path / 'file'}: cannot write (it is a file, not a folder)"
@@ -97,7 +99,7 @@ def test_mixture_model_scored_like_the_metrics(tmp_path, monkeypatch, capsys, sm
     path = export_model(tmp_path / "m" / "context.npz", cfg, params, norm, meta)
     scene = _Scene()
     scene.train, scene.test = train, test
-    monkeypatch.setattr("eval.robustness.load_scenes", lambda d, root, split="test": [scene])
+    monkeypatch.setattr("eval.robustness.load_scenes", lambda d, root, split="test", rule="thesis": [scene])
     out = tmp_path / "cal"
     assert calibration.main(["--data", str(tmp_path), "--model", f"ethucy:K2={tmp_path / 'm'}", "--out", str(out),
                              "--no-progress"]) == 0
