@@ -39,9 +39,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from configs.schema import CHOICES
 from export.robot import clustering
 
-RULES = ("thesis", "robust")  # configs.schema.CHOICES["data.label_rule"]
+RULES = CHOICES["data.label_rule"]  # ("thesis", "robust"): the config's choices, one definition
 CHAOTIC_BELOW = -0.4  # "robust": a score below this is chaotic (fewer than 30 % of people-frames move with someone)
 STRUCTURED_ABOVE = 0.5  # "robust": a score above this is structured (more than 75 %); in between (both ends) mixed
 EPS_M = 1.5  # "robust": DBSCAN radius in [p, W v] space [m]

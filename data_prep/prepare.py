@@ -241,7 +241,8 @@ def _clustering(cfg: DataConfig) -> dict:
 
 
 def _label_rule(cfg: DataConfig) -> str:
-    return label_rule.check_rule(getattr(cfg, "label_rule", "thesis"))
+    """The config's label rule (data.label_rule), refused when unknown (a DataConfig built without validation)."""
+    return label_rule.check_rule(cfg.label_rule)
 
 
 def _cut_windows(xy, oxy, mask, feats, ids, times, cfg, starts, score_diff, n_people):

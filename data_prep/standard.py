@@ -162,7 +162,7 @@ def _grid_context(tracks, times, ids, obs, fut, agents, rate_hz, cfg, source, pe
     ctx = feats[g[obs], agents[:, None]].astype(np.float32)
     # label: structure score of everyone present over the future frames (the grid frames of the
     # window's 12 future annotated frames; the same as scene_windows' block when they are consecutive)
-    if label_rule.check_rule(getattr(cfg, "label_rule", "thesis")) == "robust":
+    if prep._label_rule(cfg) == "robust":
         fut_u, back = np.unique(g[fut], axis=0, return_inverse=True)  # one label per window, not per agent
         score_u, label_u = label_rule.window_labels(clean_xy, gmask, fut_u, dt)
         score, label = score_u[back.reshape(-1)], label_u[back.reshape(-1)]

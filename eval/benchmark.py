@@ -35,7 +35,7 @@ import numpy as np
 import pandas as pd
 
 from data_prep.formats.eth_ucy import FOLDS
-from eval.names import CV_MEAN, LS
+from eval.names import BEST_OF, CV_MEAN, LS
 
 CITED_BEST_OF_20 = {  # AVG best-of-20 ADE/FDE on the same protocol (issue 14; shown when a model has modes)
     "Social-GAN, best of 20 samples": (0.58, 1.18),
@@ -58,7 +58,7 @@ def best_of_k_rows(exports: dict, test: dict) -> dict:
     runs; models with one trajectory give no row."""
     from eval.names import KIND_NAMES
     from eval.rollout import predict_mixture
-    from eval.uncertainty import best_of_k
+    from eval.uncertainty import best_of_k_ade_fde
     from export.robot.runtime import Model
 
     rows = {}
@@ -67,9 +67,8 @@ def best_of_k_rows(exports: dict, test: dict) -> dict:
         if not model.model_cfg["modes"]:
             continue
         _, means, _ = predict_mixture(model, test)
-        s = best_of_k(means, test["fut_xy"], test["fut_mask"])
-        rows[f"{KIND_NAMES[kind]}, best of {model.model_cfg['modes']}"] = tuple(
-            s[m][0] / max(s[m][1], 1) for m in ("ADE", "FDE"))
+        rows[f"{KIND_NAMES[kind]}{BEST_OF}{model.model_cfg['modes']}"] = best_of_k_ade_fde(means, test["fut_xy"],
+                                                                                          test["fut_mask"])
     return rows
 
 
@@ -230,7 +229,7 @@ def table(per_fold: dict, counts: dict) -> pd.DataFrame:
                       if len(per_fold) == len(FOLDS) else "")
         out.append(row)
     cited = dict(CITED)
-    if any(", best of " in name for name in models):
+    if any(BEST_OF in name for name in models):
         cited.update(CITED_BEST_OF_20)
     for name, (a, f) in cited.items():
         out.append({"model": f"{name} (cited)", **{k: "" for k in per_fold}, "AVG": f"{a:.2f}/{f:.2f}"})

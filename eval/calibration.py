@@ -167,9 +167,11 @@ def plot(df: pd.DataFrame, path: Path) -> None:
 
 
 def ellipse(mean, cov, radius: float, n: int = 48) -> np.ndarray:
-    """(n + 1, 2) closed outline of {x: (x - mean)^T cov^-1 (x - mean) = radius^2}."""
-    t = np.linspace(0.0, 2.0 * np.pi, n + 1)
-    return mean + radius * np.stack([np.cos(t), np.sin(t)], -1) @ np.linalg.cholesky(cov).T
+    """(n + 1, 2) closed outline of {x: (x - mean)^T cov^-1 (x - mean) = radius^2}: the RViz markers' ellipse
+    (export.robot.ros_messages.ellipse_points), n segments."""
+    from export.robot.ros_messages import ellipse_points
+
+    return ellipse_points(mean, cov, radius, n)
 
 
 def modes_plot(examples: list, path: Path) -> None:
@@ -224,7 +226,9 @@ def main(argv=None) -> int:
                         help="mixture models to score on a dataset (repeatable; their dataset is scored too)")
     parser.add_argument("--split", default="test", choices=("test", "val"),
                         help="score the test windows (default) or the validation windows (to choose on)")
-    parser.add_argument("--label-rule", default="thesis", choices=("thesis", "robust"),
+    from data_prep.label_rule import RULES
+
+    parser.add_argument("--label-rule", default="thesis", choices=RULES,
                         help="the context label the per-class rows split the windows by (data.label_rule; the "
                              "models' own, for a per-class comparison)")
     parser.add_argument("--out", default="runs/calibration", help="output folder")

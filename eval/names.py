@@ -13,6 +13,7 @@ LS = "least-squares line"
 KALMAN = "Kalman filter"
 FREE = "context-free"
 CTX = "context-based"
+BEST_OF = ", best of "  # a mixture model's best-of-K row: "<model>, best of K" (benchmark, robustness)
 
 NETWORKS = (CTX, FREE)  # the trained models, in the ablation's row order
 KIND_NAMES = {"context": CTX, "free": FREE}  # model kind (config models, export/<kind>.npz) -> name

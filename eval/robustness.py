@@ -47,7 +47,7 @@ from tqdm.auto import tqdm
 from data_prep import noise
 from data_prep.formats.eth_ucy import FOLDS
 from eval import workdir as layout
-from eval.names import CV_LAST, CV_MEAN, KALMAN, KIND_NAMES
+from eval.names import BEST_OF, CV_LAST, CV_MEAN, KALMAN, KIND_NAMES
 
 LEVELS = (
     ("clean", noise.Level()),
@@ -66,7 +66,6 @@ BASELINES = (CV_LAST, CV_MEAN, KALMAN)
 ADAPTIVE = "adaptive Kalman filter (robot model's base)"
 DATASETS = ("ethucy", "magni", "thor")
 KF_SEED = 1000  # noise stream of the perturbed training split the Kalman baseline is fitted on
-BEST_OF = ", best of "  # a mixture model's best-of-K row: "<model>, best of K"
 
 
 # ----------------------------------------------------------------------------------------- data
@@ -161,14 +160,6 @@ def _score(pred, w):
     return m["ADE"], m["FDE"]
 
 
-def _best_of_k(means, w):
-    """(ADE, FDE) of each window's closest mode (eval.uncertainty.best_of_k) of means (N, K, P, 2)."""
-    from eval.uncertainty import best_of_k
-
-    s = best_of_k(means, w["fut_xy"], w["fut_mask"])
-    return tuple(s[m][0] / max(s[m][1], 1) for m in ("ADE", "FDE"))
-
-
 def _checked(pred, where):
     if not np.all(np.isfinite(pred)):
         raise FloatingPointError(f"{where}: non-finite predictions")
@@ -179,7 +170,7 @@ def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
     """Rows {dataset, scene, level, method, ADE, FDE, windows, kf_q, kf_r} of one scene, every level."""
     from eval import baselines
     from eval.rollout import predict, predict_mixture
-    from eval.uncertainty import most_likely
+    from eval.uncertainty import best_of_k_ade_fde, most_likely
     from export.robot import runtime
 
     loaded = {}
@@ -209,7 +200,8 @@ def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
                 if model.model_cfg["modes"]:  # a mixture: its most likely mode, and the best of its K modes
                     weights, means, _ = predict_mixture(model, w)
                     preds[name] = _checked(most_likely(weights, means), where)
-                    best_of[f"{name}{BEST_OF}{model.model_cfg['modes']}"] = _best_of_k(_checked(means, where), w)
+                    best = best_of_k_ade_fde(_checked(means, where), w["fut_xy"], w["fut_mask"])
+                    best_of[f"{name}{BEST_OF}{model.model_cfg['modes']}"] = best
                 else:
                     preds[name] = _checked(predict(model, w)[0], where)
             for name, p in preds.items():
@@ -311,7 +303,7 @@ def plot(df: pd.DataFrame, path: Path) -> None:
             ax = axes[i, j]
             for method in sub["method"].unique():
                 m = sub[sub["method"] == method].set_index("level").reindex(levels)
-                style = "--" if method in BASELINES else (":" if method in (ADAPTIVE,) or BEST_OF in method else "-")
+                style = "--" if method in BASELINES else (":" if method == ADAPTIVE or BEST_OF in method else "-")
                 ax.plot(range(len(levels)), m[metric].to_numpy(), style, marker="o", label=method)
             ax.set_xticks(range(len(levels)))
             ax.set_xticklabels(levels, rotation=30, ha="right", fontsize=8)

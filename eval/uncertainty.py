@@ -94,6 +94,12 @@ def best_of_k(means, fut, mask) -> dict:
             "FDE": (float(np.where(final, e[:, :, -1].min(axis=1), 0.0).sum()), int(final.sum()))}
 
 
+def best_of_k_ade_fde(means, fut, mask) -> tuple:
+    """(ADE, FDE) of each agent's closest mode (best_of_k's sums divided)."""
+    s = best_of_k(means, fut, mask)
+    return tuple(s[m][0] / max(s[m][1], 1) for m in ("ADE", "FDE"))
+
+
 def most_likely(weights, means) -> np.ndarray:
     """(N, P, 2): each agent's mode of largest weight (the first of equal ones)."""
     k = np.argmax(np.asarray(weights), axis=1)

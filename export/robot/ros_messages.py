@@ -259,22 +259,7 @@ def _xy(pred):
 
 def headings_along_path(xy):
     """Yaw (T,) facing the direction of motion along predicted positions xy (T, 2) (rules: module docstring)."""
-    xy = np.asarray(xy, np.float64).reshape(-1, 2)
-    n = xy.shape[0]
-    out = np.zeros(n)
-    if n < 2:
-        return out
-    d = np.diff(xy, axis=0)  # (T-1, 2): step k+1 from point k to k+1
-    moving = np.hypot(d[:, 0], d[:, 1]) >= STILL_M
-    if not moving.any():
-        return out
-    seg = np.arctan2(d[:, 1], d[:, 0])
-    idx = np.where(moving, np.arange(n - 1), -1)
-    idx = np.maximum.accumulate(idx)  # the last moving step at or before each step
-    idx[idx < 0] = int(np.argmax(moving))  # leading still steps: the first moving step
-    out[1:] = seg[idx]
-    out[0] = out[1]
-    return out
+    return headings_along_paths(np.asarray(xy, np.float64).reshape(1, -1, 2))[0]
 
 
 def headings_along_paths(xy):
@@ -284,9 +269,10 @@ def headings_along_paths(xy):
     out = np.zeros((n, t))
     if t < 2 or n == 0:
         return out
-    d = np.diff(xy, axis=1)  # (N, T-1, 2)
+    d = np.diff(xy, axis=1)  # (N, T-1, 2): step k+1 from point k to k+1
     moving = np.hypot(d[..., 0], d[..., 1]) >= STILL_M
     seg = np.arctan2(d[..., 1], d[..., 0])
+    # the last moving step at or before each step; leading still steps take the first moving step
     idx = np.maximum.accumulate(np.where(moving, np.arange(t - 1)[None, :], -1), axis=1)
     idx = np.where(idx < 0, np.argmax(moving, axis=1)[:, None], idx)
     out[:, 1:] = np.where(moving.any(axis=1)[:, None], np.take_along_axis(seg, idx, axis=1), 0.0)
