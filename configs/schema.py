@@ -120,6 +120,9 @@ class TrainConfig:
     # trajectory RMSE in "standardised" per-step target units (near and far horizon weigh alike), or in "metres"
     loss_space: str = "standardised"
     augment: str = "none"  # "rotate": random rotation + reflection of every training window (ctxjax/augment.py)
+    # f > 1: every training window also scaled about its present position by a log-uniform factor in [1/f, f], the
+    # same walk faster or slower (ctxjax/augment.speed_scale: no speed prior taken from the training sites); 1: off
+    speed_scale: float = 1.0
     loss: str = "rmse"  # "rmse": root of the mean squared error over valid steps; "ade": mean Euclidean error
     loss_horizon: str = "full"  # "full": every future step; "final": the last step only
     loss_final_weight: float = 0.0  # "full" only: add this times the last step's error to the loss (0: off)
@@ -398,6 +401,7 @@ def _train_rules(r: _Rules, t: TrainConfig) -> None:
     r.non_negative("nll_weight")
     r.non_negative("winner_final_weight")
     r.non_negative("top_mode_weight")
+    r.in_range("speed_scale", 1.0, 4.0)
     r.at_least("checkpoint_every", 1)
     r.at_least("seed", 0)
     r.at_least("num_processes", 0)

@@ -1,10 +1,20 @@
-"""Training-time augmentation: a random rotation (and reflection) of every window, seeded by the step key.
+"""Training-time augmentation: a random rotation (and reflection) of every window, seeded by the step key;
+optionally a random scale of every window (speed_scale).
 
 Everything the model sees is moved consistently: observed and future positions, the displacement
 (dx, dy) and heading (cos, sin) features, and the neighbours' relative positions and velocities.
 Speed and the clustering indices are invariant under
 rotations and reflections (distances in the clustering space do not change), so they stay as they
 are. Padded entries are zero and stay zero.
+
+speed_scale (train.speed_scale f > 1): every window's geometry scaled about its present position by a factor s,
+log-uniform in [1/f, f]: at the fixed 2.5 Hz grid that is the same walk at s times the speed, with its
+neighbours s times as far and as fast. Pedestrian speed is a property of the site, the crowd and the tracker's
+time stamps (the ETH scene's people walk at 2.3 m/s on the grid, the other four scenes' at 0.6-1.1 m/s), so a
+network trained on some sites must not take its speed prior from them. The speed and the (dx, dy) features scale
+with s; the clustering indices are left as they are, which is what clustering the scaled scene with DBSCAN's
+radius scaled alike gives (the silhouette, Davies-Bouldin, Calinski-Harabasz and Dunn indices and the number of
+clusters are invariant under a scaling of the whole clustering space).
 """
 from __future__ import annotations
 
@@ -12,6 +22,9 @@ import jax
 import jax.numpy as jnp
 
 from export.robot.geometry import VECTOR_COLUMNS  # context feature columns that are 2-D vectors (the robot's definition)
+
+# context feature columns that are lengths per step and scale with the window (dx, dy, speed): FEATURE_NAMES' first 3
+LENGTH_COLUMNS = (0, 1, 2)
 
 
 def _apply(m_Bx2x2, v_Bx_x2):
@@ -35,4 +48,28 @@ def rotate_reflect(batch: dict, key, reflect: bool = True) -> dict:
     if "nbr" in batch:  # (B, K, 4): relative position and relative velocity, both vectors
         nbr = jnp.asarray(batch["nbr"])
         out["nbr"] = jnp.concatenate([_apply(m, nbr[..., 0:2]), _apply(m, nbr[..., 2:4])], axis=-1)
+    return out
+
+
+def speed_scale(batch: dict, key, max_scale: float) -> dict:
+    """batch with every window scaled about its present position by s = exp(U(-log f, log f)), f = max_scale:
+    observed and future positions, the neighbours' relative positions and velocities and the length features (see
+    the module docstring). Padded entries stay zero (obs_mask, fut_mask)."""
+    b = batch["obs_xy"].shape[0]
+    log_f = jnp.log(max_scale)
+    s = jnp.exp(jax.random.uniform(key, (b,), minval=-log_f, maxval=log_f))
+    obs_xy, fut_xy = jnp.asarray(batch["obs_xy"]), jnp.asarray(batch["fut_xy"])
+    present = obs_xy[:, -1:, :]  # (B, 1, 2): the present step is always observed
+
+    def about_present(xy, mask):
+        return jnp.where(jnp.asarray(mask)[..., None], present + s[:, None, None] * (xy - present), 0.0).astype(xy.dtype)
+
+    ctx = jnp.asarray(batch["ctx"])
+    cols = jnp.asarray(LENGTH_COLUMNS)
+    ctx = ctx.at[..., cols].set(ctx[..., cols] * s[:, None, None].astype(ctx.dtype))
+    out = dict(batch, obs_xy=about_present(obs_xy, batch["obs_mask"]), fut_xy=about_present(fut_xy, batch["fut_mask"]),
+               ctx=ctx)
+    if "nbr" in batch:  # (B, K, 4): relative position and velocity, both lengths (absent slots are 0 and stay 0)
+        nbr = jnp.asarray(batch["nbr"])
+        out["nbr"] = nbr * s[:, None, None].astype(nbr.dtype)
     return out

@@ -15,7 +15,7 @@ from tqdm.auto import tqdm
 
 from ctxjax import checkpoints, parallel
 from ctxjax import loss as loss_lib
-from ctxjax.augment import rotate_reflect
+from ctxjax.augment import rotate_reflect, speed_scale
 from configs.schema import Config, TrainConfig, validate
 from ctxjax.model import init_params, make_model, member_keys
 from ctxjax.model import predict as model_predict
@@ -134,11 +134,15 @@ def _compiled(key: tuple):
     mode_terms = dict(winner_final_weight=train_cfg.winner_final_weight, top_mode_weight=train_cfg.top_mode_weight)
     ema_decay = train_cfg.ema_decay
     augment = train_cfg.augment
+    max_scale = train_cfg.speed_scale
 
     def loss_fn(params, norm, batch, key):
         if augment == "rotate":
             key, k_aug = jax.random.split(key)
             batch = rotate_reflect(batch, k_aug)
+        if max_scale > 1.0:
+            key, k_scale = jax.random.split(key)
+            batch = speed_scale(batch, k_scale, max_scale)
         out = model.apply(
             {"params": params}, norm, batch["obs_xy"], batch["obs_mask"], batch["ctx"], batch.get("nbr"),
             batch.get("nbr_mask"), train=True, rngs={"dropout": key}, with_mixture=True,

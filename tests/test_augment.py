@@ -49,3 +49,38 @@ def test_rotation_depends_only_on_the_key():
     c = rotate_reflect(batch, jax.random.PRNGKey(2))
     np.testing.assert_array_equal(a["obs_xy"], b["obs_xy"])
     assert not np.allclose(a["obs_xy"], c["obs_xy"])
+
+
+def test_speed_scale_equals_the_features_of_the_scaled_scene():
+    """Each window scaled about its present position: positions, (dx, dy, speed) equal those computed from the scene
+    scaled by the same factor, the clustering indices those of the scaled scene clustered at a scaled radius."""
+    from ctxjax.augment import speed_scale
+
+    xy, mask = _grid()
+    clus = dict(eps=1.0, min_samples=2, vel_weight_s=1.0)
+    feats = features.grid_features(xy, mask, 0.4, **clus)
+    obs_mask = mask[:4].T
+    fut_mask = np.ones((5, 2), bool)
+    fut_mask[1, 1] = False  # an unknown future step stays zero
+    batch = {
+        "obs_xy": np.where(obs_mask[..., None], xy[:4].transpose(1, 0, 2), 0).astype(np.float32),
+        "obs_mask": obs_mask,
+        "fut_xy": np.where(fut_mask[..., None], xy[4:].transpose(1, 0, 2), 0).astype(np.float32),
+        "fut_mask": fut_mask,
+        "ctx": feats[:4].transpose(1, 0, 2),
+        "nbr": np.arange(5 * 3 * 4, dtype=np.float32).reshape(5, 3, 4),
+    }
+    out = jax.tree.map(np.asarray, speed_scale(batch, jax.random.PRNGKey(4), 2.0))
+    present = batch["obs_xy"][:, -1]
+    # the factor of each window, from one valid offset; all within [1/2, 2] and not all 1
+    s = (out["obs_xy"][:, 0, 0] - present[:, 0]) / (batch["obs_xy"][:, 0, 0] - present[:, 0])
+    s[4] = (out["obs_xy"][4, 2, 0] - present[4, 0]) / (batch["obs_xy"][4, 2, 0] - present[4, 0])
+    assert np.all((s >= 0.5 - 1e-6) & (s <= 2.0 + 1e-6)) and np.ptp(s) > 0.1
+    for a in range(5):
+        scaled = present[a] + s[a] * (xy - present[a])  # the whole scene scaled about this window's present
+        f_t = features.grid_features(scaled, mask, 0.4, eps=s[a] * 1.0, min_samples=2, vel_weight_s=1.0)
+        np.testing.assert_allclose(out["ctx"][a], f_t[:4, a], rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(out["obs_xy"][a][obs_mask[a]], scaled[:4][obs_mask[a], a], atol=1e-4)
+        np.testing.assert_allclose(out["fut_xy"][a][fut_mask[a]], scaled[4:][fut_mask[a], a], atol=1e-4)
+        np.testing.assert_allclose(out["nbr"][a], s[a] * batch["nbr"][a], rtol=1e-5)
+    assert np.all(out["obs_xy"][4, :2] == 0) and np.all(out["ctx"][4, :2] == 0) and np.all(out["fut_xy"][1, 1] == 0)

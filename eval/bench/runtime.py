@@ -183,6 +183,9 @@ def build_model(path, model_cfg: ModelConfig | None = None, t_obs: int | None = 
     cfg = dataclasses.replace(cfg, data=data, model=model_cfg or cfg.model)
     norm = synthetic_norm(data.t_obs, data.t_pred, data.rate_hz, data.dbscan_eps, data.dbscan_min_samples,
                           data.cluster_vel_weight_s)
+    if cfg.model.nbr_interaction:  # 3 more inputs per neighbour: distance, time and distance of closest approach
+        norm["nbr_mean"] = np.zeros(7, np.float32)
+        norm["nbr_std"] = np.array([3.0, 3.0, 0.3, 0.3, 3.0, 2.0, 3.0], np.float32)
     model = make_model(cfg.model, data.t_pred)
     params = init_params(model, jax.random.PRNGKey(seed), jax.tree.map(jnp.asarray, norm), data.t_obs,
                          len(features.FEATURE_NAMES))
