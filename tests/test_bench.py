@@ -125,3 +125,23 @@ def test_untrained_model_with_interaction_neighbours(tmp_path):
     results, _ = _run(path, use_torch=False)
     d, tol = results[2]["checks"]["JAX vs numpy"]
     assert d <= tol and bench.checks_ok(results)
+
+
+def test_cli_times_the_model_of_a_config(tmp_path, capsys):
+    """--config (and --set) time an untrained model of that config's model section and horizons; a bad config or
+    --set without --config is one line and exit 2, before anything runs."""
+    cfg_file = tmp_path / "tiny.py"
+    cfg_file.write_text(
+        "import dataclasses\nfrom configs.schema import Config, ModelConfig\n"
+        "def get_config():\n    c = Config()\n"
+        "    return dataclasses.replace(c, data=dataclasses.replace(c.data, t_obs=4, t_pred=3),\n"
+        "                               model=ModelConfig(lstm_hidden=8, lstm_layers=2, ctx_hidden=4, dense_hidden=(16, 8)))\n")
+    assert bench.main(["--config", str(cfg_file), "--set", "model.modes=2", "--people", "2", "--ticks", "2",
+                       "--no-torch", "--no-pin"]) == 0
+    out = capsys.readouterr().out
+    assert f"untrained, the model of {cfg_file} with --set model.modes=2" in out
+    assert "2 LSTM layers x 8" in out and "T_obs 4, T_pred 3" in out and "2 modes (mixture)" in out
+    assert bench.main(["--config", str(tmp_path / "missing.py")]) == 2
+    assert "missing.py" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        bench.main(["--set", "model.modes=2"])

@@ -5,7 +5,8 @@ Run:  python -m eval.bench.runtime [--model PATH] [--people 1,10,20,50] [--ticks
 One tick = what the robot does every 0.4 s: the context features of the (T_obs + 1)-frame grid of the
 N tracked people (`export.robot.features`, DBSCAN + validity indices per frame) and the network forward pass
 for those N people. Without --model, an untrained plain network (configs.schema's ModelConfig defaults:
-3 LSTM layers of 64, no model options) is built and exported to a temp dir (weight values do not matter for timing). Columns, each median / p95
+3 LSTM layers of 64, no model options) is built and exported to a temp dir (weight values do not matter for timing);
+with --config FILE [--set ...], an untrained model of that config's model section and horizons. Columns, each median / p95
 over --ticks ticks of synthetic walking people (groups of 1-3, full histories, on the model grid):
 
   numpy runtime     export.robot.runtime.Model.predict_tracks, the whole tick as it runs on the robot
@@ -98,6 +99,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from configs import schema  # noqa: E402
 from configs.schema import ModelConfig  # noqa: E402
 from ctxjax.model import init_params, make_model  # noqa: E402
 from ctxjax.model import predict as model_predict  # noqa: E402
@@ -584,7 +586,12 @@ def profile_numpy(model: runtime.Model, n_people: int, n_ticks: int = 50, top: i
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m eval.bench.runtime", description=__doc__.split("\n")[0])
-    ap.add_argument("--model", help="exported model file (.npz); default: an untrained default-size context model")
+    src = ap.add_mutually_exclusive_group()
+    src.add_argument("--model", help="exported model file (.npz); default: an untrained default-size context model")
+    src.add_argument("--config", help="time an untrained model of this config's model section and horizons instead "
+                                      "(weights drawn; the tick's time does not depend on their values), e.g. "
+                                      "configs/ethucy_modes.py --set model.modes=6")
+    schema.add_set_argument(ap)
     ap.add_argument("--people", default="1,10,20,50", help="comma-separated numbers of tracked people")
     ap.add_argument("--ticks", type=int, default=200, help="timed ticks per N")
     ap.add_argument("--no-torch", action="store_true", help="skip the torch columns")
@@ -598,6 +605,15 @@ def main(argv=None) -> int:
         ap.error(f"--people must be comma-separated whole numbers, got {args.people!r}")
     if not people or min(people) < 1 or args.ticks < 1:
         ap.error("--people needs numbers >= 1 and --ticks a number >= 1")
+    if args.set and not args.config:
+        ap.error("--set needs --config")
+    cfg = None
+    if args.config:  # a config the schema refuses: its one line, before anything runs
+        try:
+            cfg = schema.load(args.config, args.set)
+        except (ValueError, TypeError, OSError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     if args.model:  # a file the runtime refuses: its one line, before anything runs
         try:
             runtime.Model.load(args.model)
@@ -608,11 +624,18 @@ def main(argv=None) -> int:
     for line in environment_report():
         print(line)
     with tempfile.TemporaryDirectory() as tmp:
-        path = args.model or build_model(Path(tmp) / "context.npz")
+        if args.model:
+            path = args.model
+        elif cfg is not None:
+            path = build_model(Path(tmp) / "context.npz", cfg.model, cfg.data.t_obs, cfg.data.t_pred)
+        else:
+            path = build_model(Path(tmp) / "context.npz")
         model = runtime.Model.load(path)
         m = model.header["model"]
         print("model: {} ({}), {} LSTM layers x {}, ctx {}, dense {}, T_obs {}, T_pred {}, {} Hz, {}".format(
-            path if args.model else "untrained default-size, built in a temp dir", model.kind, m["lstm_layers"],
+            path if args.model else (f"untrained, the model of {args.config}" + (f" with --set {' '.join(args.set)}"
+                                                                                 if args.set else "")
+                                     if args.config else "untrained default-size, built in a temp dir"), model.kind, m["lstm_layers"],
             m["lstm_hidden"], m["ctx_hidden"], m["dense_hidden"], model.t_obs, model.t_pred, model.rate_hz,
             "{} modes (mixture)".format(model.model_cfg["modes"]) if model.model_cfg["modes"] else "one trajectory"))
         results = run(path, people, args.ticks, use_torch=not args.no_torch)
