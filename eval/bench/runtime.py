@@ -188,6 +188,10 @@ def build_model(path, model_cfg: ModelConfig | None = None, t_obs: int | None = 
     if cfg.model.nbr_interaction:  # 3 more inputs per neighbour: distance, time and distance of closest approach
         norm["nbr_mean"] = np.zeros(7, np.float32)
         norm["nbr_std"] = np.array([3.0, 3.0, 0.3, 0.3, 3.0, 2.0, 3.0], np.float32)
+    if cfg.model.cv_base != "last":  # the Kalman base's noise parameters, typical of the fitted ones
+        norm["kf_q"] = np.array([1e-3], np.float32)
+        norm["kf_r"] = (np.asarray(runtime.KF_BANK_R, np.float32) if cfg.model.cv_base == "adaptive"
+                        else np.array([0.01], np.float32))
     model = make_model(cfg.model, data.t_pred)
     params = init_params(model, jax.random.PRNGKey(seed), jax.tree.map(jnp.asarray, norm), data.t_obs,
                          len(features.FEATURE_NAMES))
