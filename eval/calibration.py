@@ -231,6 +231,8 @@ def main(argv=None) -> int:
     parser.add_argument("--label-rule", default="thesis", choices=RULES,
                         help="the context label the per-class rows split the windows by (data.label_rule; the "
                              "models' own, for a per-class comparison)")
+    parser.add_argument("--scenes", default="", help="comma-separated scenes to score (e.g. eth,hotel; default all); "
+                                                     "a benchmark work dir then needs only those folds")
     parser.add_argument("--out", default="runs/calibration", help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
@@ -251,13 +253,14 @@ def main(argv=None) -> int:
         return 2
     from data_prep.tensors import TensorFileError
     from data_prep.tracks import TrackFileError
-    from eval.robustness import load_scenes
+    from eval.robustness import load_scenes, select_scenes
     from eval.tables import publish
 
     t0 = time.time()
     rows, examples = [], []
     try:
-        scenes = [s for d in datasets for s in load_scenes(d, root, args.split, args.label_rule)]
+        scenes = select_scenes([s for d in datasets for s in load_scenes(d, root, args.split, args.label_rule)],
+                               args.scenes)
         for scene in tqdm(scenes, desc="calibration", unit="scene", disable=args.no_progress):
             rows += evaluate_scene(scene, {n: p for d, n, p in specs if d == scene.dataset}, examples)
     except (TrackFileError, TensorFileError, FileNotFoundError, ValueError) as e:

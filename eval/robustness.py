@@ -126,6 +126,19 @@ def _split_scene(dataset, name, cfg, split: str = "test"):
     return Scene(dataset, name, test_fn, train, cfg.rate_hz)
 
 
+def select_scenes(scenes: list, names: str) -> list:
+    """The scenes named in the comma-separated `names` ("" or None: all), in their order; an unknown name is a
+    ValueError naming the scenes there are."""
+    want = [n.strip() for n in (names or "").split(",") if n.strip()]
+    if not want:
+        return scenes
+    have = [s.name for s in scenes]
+    unknown = [n for n in want if n not in have]
+    if unknown:
+        raise ValueError(f"--scenes: unknown {', '.join(unknown)} (scored here: {', '.join(have)})")
+    return [s for s in scenes if s.name in want]
+
+
 def load_scenes(dataset: str, root: Path, split: str = "test", label_rule: str = "thesis"):
     """The scored scenes of one dataset, on its test (or val) windows, labelled by data.label_rule label_rule."""
     from configs.schema import DataConfig
@@ -255,7 +268,8 @@ def markdown(df: pd.DataFrame, seconds: float, seeds: int) -> str:
 
     avg = averaged(df)
     lines = [f"Robustness to perception noise (data_prep/noise.py), ADE/FDE [m] against the clean futures; "
-             f"noisy levels averaged over {seeds} noise seeds; ETH/UCY = mean of the 5 leave-one-out scenes. "
+             f"noisy levels averaged over {seeds} noise seeds; ETH/UCY = mean of the "
+             f"{df.loc[df['dataset'] == 'ethucy', 'scene'].nunique()} leave-one-out scenes scored. "
              f"Wall time {seconds:.0f} s.", ""]
     levels = [name for name, _ in LEVELS]
     for dataset in avg["dataset"].unique():
@@ -333,6 +347,8 @@ def main(argv=None) -> int:
     parser.add_argument("--model", action="append", default=[], metavar="DATASET:NAME=PATH",
                         help="models to score on a dataset (repeatable); a dataset is scored only when named")
     parser.add_argument("--datasets", default="", help="comma-separated datasets to score with baselines only too")
+    parser.add_argument("--scenes", default="", help="comma-separated scenes to score (e.g. eth,hotel; default all); "
+                                                     "a benchmark work dir then needs only those folds")
     parser.add_argument("--seeds", type=int, default=3, help="noise seeds per noisy level (default 3)")
     parser.add_argument("--split", choices=("test", "val"), default="test",
                         help="score the test windows (default) or, to choose a recipe, the val windows (ETH/UCY: the "
@@ -368,7 +384,7 @@ def main(argv=None) -> int:
 
     rows = []
     try:
-        scenes = [s for d in datasets for s in load_scenes(d, root, args.split)]
+        scenes = select_scenes([s for d in datasets for s in load_scenes(d, root, args.split)], args.scenes)
         total = len(scenes) * (1 + (len(LEVELS) - 1) * args.seeds)
         with tqdm(total=total, desc="robustness", unit="level-seed", disable=args.no_progress) as bar:
             for scene in scenes:

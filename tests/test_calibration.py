@@ -140,3 +140,24 @@ def test_example_windows_and_ellipses_by_hand():
     assert r == pytest.approx(np.sqrt(-2 * np.log(0.1)))
     e = calibration.ellipse(mean, cov, r) - mean
     np.testing.assert_allclose(np.einsum("ni,ij,nj->n", e, np.linalg.inv(cov), e), r * r, rtol=1e-9)
+
+
+def test_scenes_option_scores_only_the_named_scenes(tmp_path, monkeypatch, capsys):
+    """--scenes keeps the named scenes in their order; an unknown name is one line naming the scenes there are."""
+    from eval.robustness import select_scenes
+
+    eth, hotel = _Scene(), _Scene()
+    hotel.name = "hotel"
+    assert select_scenes([eth, hotel], "") == [eth, hotel]
+    assert select_scenes([eth, hotel], " hotel ") == [hotel]
+    assert select_scenes([eth, hotel], "hotel,eth") == [eth, hotel]
+    with pytest.raises(ValueError, match="unknown zara9 \\(scored here: eth, hotel\\)"):
+        select_scenes([eth, hotel], "eth,zara9")
+    monkeypatch.setattr("eval.robustness.load_scenes", lambda d, root, split="test", rule="thesis": [eth, hotel])
+    out = tmp_path / "cal"
+    assert calibration.main(["--data", str(tmp_path), "--scenes", "hotel", "--out", str(out), "--no-progress"]) == 0
+    assert set(pd.read_csv(out / "calibration.csv")["scene"]) == {"hotel"}
+    assert calibration.main(["--data", str(tmp_path), "--scenes", "univ", "--out", str(tmp_path / "o"),
+                             "--no-progress"]) == 2
+    assert "--scenes: unknown univ (scored here: eth, hotel)" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
