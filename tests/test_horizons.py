@@ -112,7 +112,8 @@ def test_second_stage_equals_the_runtime_on_raw_tracks(models, exact_tracks, lon
     second, _ = model.predict_windows(w)
     by_id = {a: i for i, a in enumerate(w["ids"].tolist())}
     want = second[[by_id[a] for a in arrays["agent_id"][rows].tolist()]]
-    np.testing.assert_array_equal(pred[rows, p:], want)
+    # to 1 um, not bit for bit: the float32 network's BLAS rounding depends on the batch's row count on some CPUs
+    np.testing.assert_allclose(pred[rows, p:], want, rtol=0, atol=1e-6)
 
 
 def test_score_counts_only_windows_known_up_to_the_horizon():

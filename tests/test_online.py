@@ -15,7 +15,10 @@ from export.robot import online, runtime
 from export.writer import export_model
 
 ROOT = Path(__file__).resolve().parents[1]
-TOL = 1e-9
+# 1 um: the network runs in float32, and OpenBLAS's sgemm rounds a row differently for another number of rows on some
+# CPUs (an AMD EPYC here: A[:m] @ W differs from (A @ W)[:m] by ~1e-5 relative), so the online predictor's batch
+# and predict_tracks' agree to ~1e-8 m, not bit for bit; a wrong window or feature is off by mm or more
+TOL = 1e-6
 
 
 @pytest.fixture(params=["context", "free"])

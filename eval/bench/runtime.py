@@ -33,7 +33,7 @@ machine hits all columns alike; the numpy columns each use their own Model insta
 that keeps state between ticks sees each tick once, in order, as on the robot. Before timing, per N,
 the outputs are compared with the numpy runtime on the benchmark windows (full histories): JAX <= 1e-5,
 torch <= 1e-4 (torch's LSTM cannot hold its carry at masked steps, so torch is only checked and timed
-on full histories); the robot tick's model predictions against predict_tracks <= 1e-9 (its stream is
+on full histories); the robot tick's model predictions against predict_tracks <= 1e-6 m (its stream is
 the same frames, one message per grid frame). A failed check makes the exit status 1.
 
 Single core: the script re-executes itself with OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=MKL_NUM_THREADS=1
@@ -386,7 +386,8 @@ def time_interleaved(calls: dict, n: int) -> dict:
     return out
 
 
-ONLINE_TOL = 1e-9  # the online predictor against predict_tracks on grid updates (tests/test_online.py's)
+ONLINE_TOL = 1e-6  # the online predictor against predict_tracks on grid updates (tests/test_online.py's TOL: float32
+# network, BLAS rounding that depends on the batch's row count on some CPUs)
 
 
 def tracked_persons(xy_frame: np.ndarray, t: float, frame_id: str = "odom") -> dict:
