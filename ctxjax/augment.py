@@ -21,10 +21,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from export.robot.features import FEATURE_NAMES
 from export.robot.geometry import VECTOR_COLUMNS  # context feature columns that are 2-D vectors (the robot's definition)
 
-# context feature columns that are lengths per step and scale with the window (dx, dy, speed): FEATURE_NAMES' first 3
-LENGTH_COLUMNS = (0, 1, 2)
+# context feature columns that are lengths per step and scale with the window
+LENGTH_COLUMNS = tuple(FEATURE_NAMES.index(n) for n in ("dx", "dy", "speed"))
 
 
 def _apply(m_Bx2x2, v_Bx_x2):

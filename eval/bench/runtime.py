@@ -187,7 +187,7 @@ def build_model(path, model_cfg: ModelConfig | None = None, t_obs: int | None = 
                           data.cluster_vel_weight_s)
     if cfg.model.nbr_interaction:  # 3 more inputs per neighbour: distance, time and distance of closest approach
         norm["nbr_mean"] = np.zeros(7, np.float32)
-        norm["nbr_std"] = np.array([3.0, 3.0, 0.3, 0.3, 3.0, 2.0, 3.0], np.float32)
+        norm["nbr_std"] = np.concatenate([norm["nbr_std"], np.array([3.0, 2.0, 3.0], np.float32)])
     if cfg.model.cv_base != "last":  # the Kalman base's noise parameters, typical of the fitted ones
         norm["kf_q"] = np.array([1e-3], np.float32)
         norm["kf_r"] = (np.asarray(runtime.KF_BANK_R, np.float32) if cfg.model.cv_base == "adaptive"
@@ -630,17 +630,16 @@ def main(argv=None) -> int:
         print(line)
     with tempfile.TemporaryDirectory() as tmp:
         if args.model:
-            path = args.model
+            path, what = args.model, args.model
         elif cfg is not None:
             path = build_model(Path(tmp) / "context.npz", cfg.model, cfg.data.t_obs, cfg.data.t_pred)
+            what = f"untrained, the model of {args.config}" + (f" with --set {' '.join(args.set)}" if args.set else "")
         else:
-            path = build_model(Path(tmp) / "context.npz")
+            path, what = build_model(Path(tmp) / "context.npz"), "untrained default-size, built in a temp dir"
         model = runtime.Model.load(path)
         m = model.header["model"]
         print("model: {} ({}), {} LSTM layers x {}, ctx {}, dense {}, T_obs {}, T_pred {}, {} Hz, {}".format(
-            path if args.model else (f"untrained, the model of {args.config}" + (f" with --set {' '.join(args.set)}"
-                                                                                 if args.set else "")
-                                     if args.config else "untrained default-size, built in a temp dir"), model.kind, m["lstm_layers"],
+            what, model.kind, m["lstm_layers"],
             m["lstm_hidden"], m["ctx_hidden"], m["dense_hidden"], model.t_obs, model.t_pred, model.rate_hz,
             "{} modes (mixture)".format(model.model_cfg["modes"]) if model.model_cfg["modes"] else "one trajectory"))
         results = run(path, people, args.ticks, use_torch=not args.no_torch)
