@@ -3,6 +3,7 @@ pipeline's predictions on the same windows, and the node publishes exactly what 
 from __future__ import annotations
 
 import dataclasses
+import gc
 import importlib.util
 import io
 import math
@@ -501,7 +502,10 @@ def test_node_publishes_what_the_replay_writes(model_path, tmp_path, monkeypatch
     rospy = fake_ros(monkeypatch, params, inbox)
     node = load_node(tmp_path, monkeypatch)
     assert node.import_runtime()[0].runtime.__name__ == "runtime"  # the copied lone files, not the project's
-    node.main()
+    try:
+        node.main()
+    finally:
+        gc.unfreeze()  # the node froze the heap it was set up in (ros_messages.settle_heap): this test process's
     topics = {"predicted_trajectories": replay.TOPICS["predicted_trajectories"],
               "external_agent_paths": replay.TOPICS["agent_paths"], "markers": replay.TOPICS["markers"]}
     by_topic = {}

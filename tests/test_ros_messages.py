@@ -540,7 +540,7 @@ def _import_roots(path):
 
 
 def test_robot_files_import_what_the_robot_has():
-    assert _import_roots(ROOT / "export" / "robot" / "ros_messages.py") <= {"__future__", "collections", "math", "time", "numpy"}
+    assert _import_roots(ROOT / "export" / "robot" / "ros_messages.py") <= {"__future__", "collections", "gc", "math", "time", "numpy"}
     allowed = {"__future__", "os", "sys", "time", "rospy", "rospkg", "online", "ros_messages", "ctxjax_ros",
                "cohan_msgs", "geometry_msgs", "spencer_tracking_msgs", "visualization_msgs"}
     assert _import_roots(NODE) <= allowed, _import_roots(NODE) - allowed
@@ -789,3 +789,23 @@ def test_node_publishes_the_modes(monkeypatch):
     assert [m.id for m in markers.markers] == [0, 4, -1, -2]  # the line, the last step's ellipse, the other mode
     for msg in (trajs, paths, markers):
         msg.serialize(io.BytesIO())
+
+
+def test_settle_heap_takes_what_is_alive_out_of_full_collections():
+    """settle_heap collects, then freezes: objects alive before it are no longer in the oldest generation that a
+    full collection walks; objects made after it are."""
+    import gc
+
+    keep = [[i] for i in range(1000)]  # lists: always tracked by the collector (a dict of atoms is not)
+    assert all(gc.is_tracked(x) for x in keep)
+    try:
+        n = rm.settle_heap()
+        assert n >= 1000
+        later = ["made after"]
+        oldest = {id(o) for o in gc.get_objects(generation=2)}
+        assert not any(id(d) in oldest for d in keep)
+        gc.collect()  # survivors of a full collection go to the oldest generation, the frozen ones stay out
+        oldest = {id(o) for o in gc.get_objects(generation=2)}
+        assert id(later) in oldest and id(keep[0]) not in oldest
+    finally:
+        gc.unfreeze()

@@ -410,8 +410,9 @@ def robot_tick_messages(xy: np.ndarray, rate_hz: float, n_frames: int, n_ticks: 
 
 def robot_tick(model: runtime.Model, history: list):
     """fn(msg) -> ros_messages.Tick: process_tracked_persons on an online.Predictor of its own (fresh Model),
-    first fed the history messages (untimed), then every output filled into its ROS 1 (genpy) message and
-    serialised, as the node publishes them."""
+    first fed the history messages (untimed), the heap then settled (ros_messages.settle_heap) as the node does
+    once it is set up, then every output filled into its ROS 1 (genpy) message and serialised, as the node
+    publishes them."""
     from eval import replay  # its ROS 1 message classes (mcap_ros1's genpy), generated once per process
 
     classes = {}
@@ -420,6 +421,7 @@ def robot_tick(model: runtime.Model, history: list):
     predictor = online.Predictor(runtime.Model(model.header, model.params, model.norm, model.source))
     for msg in history:
         ros_messages.process_tracked_persons(predictor, msg)
+    ros_messages.settle_heap()  # as the node does once it is set up
 
     def fn(msg):
         tick = ros_messages.process_tracked_persons(predictor, msg)

@@ -49,12 +49,19 @@ def outputs(head_BxPxKx5, mode_logits_BxK, base_BxPx2, cos, sin, tgt_mean, tgt_s
     offset = h[..., 0:2] * tgt_std + tgt_mean  # model frame [m]
     means = base_BxPx2[:, None] + to_world(offset, cos, sin, xp)
     a, b, c = factors(h[..., 2:5], tgt_std, xp)
-    zero = xp.zeros_like(a)
-    col0 = to_world(xp.stack([a, b], axis=-1), cos, sin, xp)  # the columns of R L
-    col1 = to_world(xp.stack([zero, c], axis=-1), cos, sin, xp)
-    rl = xp.stack([col0, col1], axis=-1)  # (B, K, P, 2, 2): rl[..., i, j] = (R L)_ij
-    covs = xp.einsum("...ij,...kj->...ik", rl, rl)
-    return log_softmax(mode_logits_BxK, xp), means, (a, b, c), covs
+    return log_softmax(mode_logits_BxK, xp), means, (a, b, c), world_covariance(a, b, c, cos, sin, xp)
+
+
+def world_covariance(a, b, c, cos, sin, xp=np):
+    """R L L^T R^T (B, K, P, 2, 2) [m^2] of the factors (a, b, c) (B, K, P) and the frames' rotation
+    R = [[cos, -sin], [sin, cos]] (B,), written out: the columns of R L are u = R (a, b) and v = R (0, c), and
+    the covariance is u u^T + v v^T (an einsum over 2x2 blocks costs ~10x more in numpy at the robot's sizes)."""
+    cs, sn = cos[:, None, None], sin[:, None, None]
+    u0, u1 = cs * a - sn * b, sn * a + cs * b
+    v0, v1 = -sn * c, cs * c
+    c01 = u0 * u1 + v0 * v1
+    return xp.stack([xp.stack([u0 * u0 + v0 * v0, c01], axis=-1), xp.stack([c01, u1 * u1 + v1 * v1], axis=-1)],
+                    axis=-2)
 
 
 def local_nll(err_local, a, b, c, xp=np):

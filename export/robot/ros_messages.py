@@ -78,6 +78,7 @@ predict -> the three output dicts, with the tick's latency.
 from __future__ import print_function
 
 import collections
+import gc
 import math
 import time
 from collections.abc import Mapping
@@ -557,6 +558,21 @@ def process_tracked_persons(predictor, msg, jump_back_s=1.0, skip_occluded=False
     preds = {} if ignored else predictor.predict()
     outputs = {} if ignored else {name: CONVERTERS[name](preds, frame_id, stamp_obj) for name in OUTPUTS}
     return Tick(stamp, frame_id, len(rows), preds, outputs, reset, ignored, clock() - t0)
+
+
+def settle_heap():
+    """Collect, then move every object alive now out of the cyclic garbage collector's sight (gc.freeze, Python
+    >= 3.7; a collect only before). Call once when the node is set up: a mixture model's tick makes thousands of
+    short-lived dicts and message objects, and every few ticks their allocations trigger a full collection that
+    walks the whole heap (the model, numpy, rospy, the message classes) -- in the bench it took a 20-person K = 6
+    tick from ~40 ms to ~110-150 ms at the 95th percentile. The tick's own objects are freed by reference counting
+    (no cycles), so nothing is kept that would not be. Returns the number of objects frozen (0 without freeze)."""
+    gc.collect()
+    freeze = getattr(gc, "freeze", None)
+    if freeze is None:  # pragma: no cover - Python < 3.7
+        return 0
+    freeze()
+    return gc.get_freeze_count()
 
 
 def latency_summary(latencies_s):
