@@ -64,7 +64,7 @@ def test_bench_runs_and_jax_matches_numpy(tiny_model):
 
 
 def test_robot_tick_of_a_mixture_model(tmp_path):
-    """The robot tick column: the node's whole tick (online predictor + the three messages, filled and serialised)
+    """The robot tick column: the node's whole tick (online predictor + the three messages as ROS 1 bytes)
     of a mixture model, its model predictions those of predict_tracks; the table says what it holds."""
     path = bench.build_model(tmp_path / "mix.npz", dataclasses.replace(TINY, modes=2), t_obs=4, t_pred=3)
     model = runtime.Model.load(path)
@@ -81,7 +81,9 @@ def test_robot_tick_of_a_mixture_model(tmp_path):
     history, msgs = bench.robot_tick_messages(xy, model.rate_hz, model.t_obs + 1, 1)
     tick = bench.robot_tick(model, history)(msgs[0])
     assert all(p.modes.shape == (2, 3, 2) for p in tick.predictions.values())
-    assert all(len(p["modes"]) == 2 for p in tick.outputs["predicted_trajectories"]["pred_trajs"])
+    from eval import replay
+    trajs = replay.ros1_classes(replay.TYPES["predicted_trajectories"])["ctxjax_ros/PredictedTrajectories"]()
+    assert all(len(p.modes) == 2 for p in trajs.deserialize(tick.outputs["predicted_trajectories"]).pred_trajs)
     assert "single-trajectory" in bench.table_note(runtime.Model.load(bench.build_model(tmp_path / "one.npz", TINY,
                                                                                         t_obs=4, t_pred=3)))
 

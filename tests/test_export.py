@@ -145,7 +145,7 @@ def test_runtime_imports_only_numpy_and_stdlib():
     robot = sorted((ROOT / "export" / "robot").glob("*.py"))
     assert {f.name for f in robot} >= {"runtime.py", "features.py", "clustering.py", "geometry.py", "online.py"}
     siblings = {f.stem for f in robot}
-    allowed = {"numpy", "json", "zipfile", "math", "collections", "gc", "threading", "time", "__future__", "export", *siblings}
+    allowed = {"numpy", "json", "zipfile", "math", "collections", "gc", "struct", "threading", "time", "__future__", "export", *siblings}
     for f in robot:
         roots = import_roots(f)
         assert roots <= allowed, (f.name, roots - allowed)

@@ -433,11 +433,16 @@ def fake_ros(monkeypatch, params, inbox):
 
     class Publisher:
         def __init__(self, topic, cls, queue_size):
-            self.topic, self.cls = topic, cls
+            self.topic, self.cls, self.seq = topic, cls, 0
 
-        def publish(self, msg):
-            assert isinstance(msg, self.cls)
-            rospy.published.append((self.topic, msg))
+        def publish(self, msg):  # as rospy: a message is the class's if its md5 is (args_kwds_to_message); a
+            assert msg._md5sum == self.cls._md5sum  # top-level header gets the topic's count as seq (serialize_message)
+            self.seq += 1
+            if getattr(type(msg), "_has_header", False):
+                msg.header.seq = self.seq
+            buf = io.BytesIO()
+            msg.serialize(buf)
+            rospy.published.append((self.topic, buf.getvalue(), self.seq))
 
     class Subscriber:
         def __init__(self, topic, cls, cb, queue_size, buff_size):
@@ -509,10 +514,11 @@ def test_node_publishes_what_the_replay_writes(model_path, tmp_path, monkeypatch
     topics = {"predicted_trajectories": replay.TOPICS["predicted_trajectories"],
               "external_agent_paths": replay.TOPICS["agent_paths"], "markers": replay.TOPICS["markers"]}
     by_topic = {}
-    for topic, msg in rospy.published:
-        buf = io.BytesIO()
-        msg.serialize(buf)
-        by_topic.setdefault(topics[topic], []).append(buf.getvalue())
+    for topic, data, seq in rospy.published:
+        if topic == "external_agent_paths":  # AgentPathArray's header: rospy's seq, where the replay leaves 0
+            assert data[:4] == seq.to_bytes(4, "little")
+            data = bytes(4) + data[4:]
+        by_topic.setdefault(topics[topic], []).append(data)
     for topic, items in written.items():
         assert by_topic[topic] == [data for *_, data in items]  # byte for byte
     levels = [lv for lv, _ in rospy.log]

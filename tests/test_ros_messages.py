@@ -20,6 +20,7 @@ from mcap_ros1._vendor.genpy import dynamic as genpy_dynamic
 from test_formats_robot import ros1_schema
 
 from eval import replay
+from export.robot import ros1_wire
 from export.robot import ros_messages as rm
 from export.robot.online import TrackPrediction
 
@@ -541,7 +542,9 @@ def _import_roots(path):
 
 def test_robot_files_import_what_the_robot_has():
     assert _import_roots(ROOT / "export" / "robot" / "ros_messages.py") <= {"__future__", "collections", "gc", "math", "time", "numpy"}
-    allowed = {"__future__", "os", "sys", "time", "rospy", "rospkg", "online", "ros_messages", "ctxjax_ros",
+    assert _import_roots(ROOT / "export" / "robot" / "ros1_wire.py") <= {"__future__", "math", "struct", "numpy", "export",
+                                                                         "ros_messages"}
+    allowed = {"__future__", "os", "sys", "time", "rospy", "rospkg", "online", "ros_messages", "ros1_wire", "ctxjax_ros",
                "cohan_msgs", "geometry_msgs", "spencer_tracking_msgs", "visualization_msgs"}
     assert _import_roots(NODE) <= allowed, _import_roots(NODE) - allowed
 
@@ -694,13 +697,15 @@ def node_with_fakes(monkeypatch, params, cohan_agents=True):
     rospy = types.ModuleType("rospy")
     rospy.published = []
 
-    class Publisher:
+    class Publisher:  # as rospy: the class's message by its md5, serialised; here decoded as a subscriber would
         def __init__(self, topic, cls, queue_size):
             self.topic, self.cls = topic, cls
 
         def publish(self, msg):
-            assert isinstance(msg, self.cls)
-            rospy.published.append((self.topic, msg))
+            assert msg._md5sum == self.cls._md5sum
+            buf = io.BytesIO()
+            msg.serialize(buf)
+            rospy.published.append((self.topic, self.cls().deserialize(buf.getvalue())))
 
     rospy.Publisher = Publisher
     rospy.Subscriber = lambda *a, **kw: None
@@ -737,7 +742,7 @@ def test_node_publishes_tracked_agents_with_the_paths_ids(monkeypatch, skip_occl
     params = {"~model": "m.npz", "~publish_tracked_agents": True, "~skip_occluded": skip_occluded,
               "~report_every_s": 1e9}
     node, rospy, classes = node_with_fakes(monkeypatch, params)
-    pn = node.PredictorNode(fake_online(FakePredictor()), rm)
+    pn = node.PredictorNode(fake_online(FakePredictor()), rm, ros1_wire)
     pn.on_tracks(genpy_tracks(classes, 100, 500000000, [(4, False, 1.0, 2.0, 0.5), (2**40 + 3, True, -1.0, 0.0, 0.0)]))
     topics = [t for t, _ in rospy.published]
     assert topics == ["tracked_agents", "predicted_trajectories", "external_agent_paths", "markers"]  # agents first
@@ -757,7 +762,7 @@ def test_node_publishes_tracked_agents_with_the_paths_ids(monkeypatch, skip_occl
 def test_node_bridge_is_off_by_default(monkeypatch):
     # cohan_msgs without TrackedAgents: the node does not need it unless asked for the bridge
     node, rospy, classes = node_with_fakes(monkeypatch, {"~model": "m.npz", "~report_every_s": 1e9}, cohan_agents=False)
-    pn = node.PredictorNode(fake_online(FakePredictor()), rm)
+    pn = node.PredictorNode(fake_online(FakePredictor()), rm, ros1_wire)
     pn.on_tracks(genpy_tracks(classes, 100, 0, [(4, False, 1.0, 2.0, 0.5)]))
     assert [t for t, _ in rospy.published] == ["predicted_trajectories", "external_agent_paths", "markers"]
 
@@ -779,7 +784,7 @@ def test_node_publishes_the_modes(monkeypatch):
     """The node's classes fill the nested PredictedMode[] and the ellipse markers (to_ros_message, as on the robot)."""
     node, rospy, classes = node_with_fakes(monkeypatch, {"~model": "m.npz", "~report_every_s": 1e9}, cohan_agents=False)
     assert "ctxjax_ros/PredictedMode" in node.CLASSES
-    pn = node.PredictorNode(fake_online(FakeMixturePredictor()), rm)
+    pn = node.PredictorNode(fake_online(FakeMixturePredictor()), rm, ros1_wire)
     pn.on_tracks(genpy_tracks(classes, 100, 0, [(4, False, 1.0, 2.0, 0.5)]))
     trajs, paths, markers = (m for _, m in rospy.published)
     t = trajs.pred_trajs[0]

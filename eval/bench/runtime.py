@@ -20,10 +20,10 @@ over --ticks ticks of synthetic walking people (groups of 1-3, full histories, o
                     (gates fused, (D, 4H) and (H, 4H)), then the dense layers and heads; a bare loop
   robot tick        what the ROS 1 node does per tracker message, short of the transport:
                     export.robot.ros_messages.process_tracked_persons on a TrackedPersons dict (online.Predictor
-                    update + predict: the grid resampling, the features, the network; then the three output
-                    dicts PredictedTrajectories, AgentPathArray, MarkerArray), each dict filled into its genpy
-                    message (to_ros_message, eval.replay's ROS 1 classes) and serialised, as the node and
-                    rospy's publish do. For a mixture model (modes K > 0) the predictor takes every mode
+                    update + predict: the grid resampling, the features, the network; then the three outputs
+                    PredictedTrajectories, AgentPathArray, MarkerArray written as ROS 1 bytes by
+                    export.robot.ros1_wire), each wrapped by ros1_wire.wire and serialised, as the node and
+                    rospy's publish do (the heap settled first, ros_messages.settle_heap). For a mixture model (modes K > 0) the predictor takes every mode
                     (Model.predict_mixture) and the messages carry the modes, probabilities, covariances and
                     the 90 % ellipse markers. The other numpy columns compute a mixture model's modes too but
                     return only the most likely mean (and build no messages).
@@ -105,7 +105,7 @@ from ctxjax.model import init_params, make_model  # noqa: E402
 from ctxjax.model import predict as model_predict  # noqa: E402
 from data_prep.normalize import STD_FLOOR, trajectory_inputs  # noqa: E402
 from export.robot import clustering  # noqa: E402
-from export.robot import features, online, ros_messages, runtime  # noqa: E402
+from export.robot import features, online, ros1_wire, ros_messages, runtime  # noqa: E402
 
 JAX_TOL = 1e-5  # the project's runtime-vs-JAX tolerance
 TORCH_TOL = 1e-4
@@ -411,8 +411,8 @@ def robot_tick_messages(xy: np.ndarray, rate_hz: float, n_frames: int, n_ticks: 
 def robot_tick(model: runtime.Model, history: list):
     """fn(msg) -> ros_messages.Tick: process_tracked_persons on an online.Predictor of its own (fresh Model),
     first fed the history messages (untimed), the heap then settled (ros_messages.settle_heap) as the node does
-    once it is set up, then every output filled into its ROS 1 (genpy) message and serialised, as the node
-    publishes them."""
+    once it is set up, then every output written as ROS 1 bytes (ros1_wire.WRITERS) and serialised through
+    ros1_wire.wire, as the node publishes them."""
     from eval import replay  # its ROS 1 message classes (mcap_ros1's genpy), generated once per process
 
     classes = {}
@@ -423,10 +423,12 @@ def robot_tick(model: runtime.Model, history: list):
         ros_messages.process_tracked_persons(predictor, msg)
     ros_messages.settle_heap()  # as the node does once it is set up
 
+    data_classes = {name: classes[replay.TYPES[name]] for name in ros_messages.OUTPUTS}
+
     def fn(msg):
-        tick = ros_messages.process_tracked_persons(predictor, msg)
+        tick = ros_messages.process_tracked_persons(predictor, msg, writers=ros1_wire.WRITERS)
         for name in ros_messages.OUTPUTS:
-            ros_messages.to_ros_message(tick.outputs[name], replay.TYPES[name], classes).serialize(io.BytesIO())
+            ros1_wire.wire(data_classes[name], tick.outputs[name]).serialize(io.BytesIO())
         return tick
 
     return fn
@@ -510,8 +512,8 @@ def table_note(model: runtime.Model) -> str:
     else:
         head = ("single-trajectory model: numpy runtime = Model.predict_tracks (features + network); robot tick = "
                 "online.Predictor update + predict + the three messages")
-    return head + (" (ros_messages.process_tracked_persons, then each dict filled into its ROS 1 message and "
-                   "serialised: the node's whole tick short of the transport).")
+    return head + (" (ros_messages.process_tracked_persons writing ROS 1 bytes, export/robot/ros1_wire.py, then "
+                   "serialised as rospy publishes them: the node's whole tick short of the transport).")
 
 
 def checks_ok(results: dict) -> bool:

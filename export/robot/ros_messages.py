@@ -393,16 +393,15 @@ def ellipse_steps(n_steps):
     return np.arange(n_steps - 1, -1, -ELLIPSE_EVERY)[::-1]
 
 
-def predictions_to_marker_array(preds, frame_id, stamp):
-    """Predictions -> visualization_msgs/MarkerArray dict: DELETEALL, then a LINE_STRIP per track; for a mixture
-    model's prediction also its ellipses and other modes (layout: module docstring)."""
-    sec, nsec = stamp_to_sec_nanosec(stamp)
-    markers = [{"header": _header(frame_id, sec, nsec), "ns": NS, "id": 0, "action": DELETEALL}]
+def marker_lines(preds):
+    """The LINE_STRIPs of predictions_to_marker_array after its DELETEALL, in order: [(marker id, width [m], colour
+    {"r", "g", "b", "a"}, points (n, 2) [m])] (one list for the dicts here and the ROS 1 wire writer, ros1_wire.py)."""
+    lines = []
     extra = []  # ellipses and other modes, after every track's line: ids -1, -2, ... in this order
     for tid, p in _items(preds):
         colour = marker_colour(field(p, "context"))
         xy = _xy(p)
-        markers.append(_line(_header(frame_id, sec, nsec), int(tid) % MARKER_ID_MOD, LINE_WIDTH_M, colour, xy))
+        lines.append((int(tid) % MARKER_ID_MOD, LINE_WIDTH_M, colour, xy))
         covs = optional_field(p, "covs")
         if covs is not None:
             covs = np.asarray(covs, np.float64).reshape(-1, 2, 2)
@@ -417,8 +416,16 @@ def predictions_to_marker_array(preds, frame_id, stamp):
                 if k != best and weights[k] >= MODE_MIN_WEIGHT:
                     alpha = colour["a"] * min(1.0, float(weights[k] / weights[best]))
                     extra.append((MODE_WIDTH_M, dict(colour, a=alpha), means[k]))
-    for i, (width, colour, xy) in enumerate(extra):
-        markers.append(_line(_header(frame_id, sec, nsec), -1 - i, width, colour, xy))
+    return lines + [(-1 - i, width, colour, xy) for i, (width, colour, xy) in enumerate(extra)]
+
+
+def predictions_to_marker_array(preds, frame_id, stamp):
+    """Predictions -> visualization_msgs/MarkerArray dict: DELETEALL, then a LINE_STRIP per track; for a mixture
+    model's prediction also its ellipses and other modes (layout: module docstring; the lines: marker_lines)."""
+    sec, nsec = stamp_to_sec_nanosec(stamp)
+    markers = [{"header": _header(frame_id, sec, nsec), "ns": NS, "id": 0, "action": DELETEALL}]
+    for mid, width, colour, xy in marker_lines(preds):
+        markers.append(_line(_header(frame_id, sec, nsec), mid, width, colour, xy))
     return {"markers": markers}
 
 
@@ -536,12 +543,15 @@ reset (the predictor was reset first: the clock jumped back), ignored (an out-of
 predictor ignored: nothing to publish), latency_s (update + predict + conversion)."""
 
 
-def process_tracked_persons(predictor, msg, jump_back_s=1.0, skip_occluded=False, clock=time.perf_counter):
+def process_tracked_persons(predictor, msg, jump_back_s=1.0, skip_occluded=False, clock=time.perf_counter,
+                            writers=None):
     """One tick: TrackedPersons -> predictor.update + predict -> the three output dicts.
 
     A stamp more than jump_back_s older than the predictor's latest (a bag replayed again, a
     simulator restart) resets the predictor first; a slightly older one (out of order) is ignored by
     the predictor, and the tick has no outputs. The outputs carry the input's header stamp and frame.
+    writers: {name in OUTPUTS: fn(predictions, frame_id, stamp)} instead of CONVERTERS, e.g. ros1_wire.WRITERS
+    (the outputs then are the ROS 1 bytes of the same messages).
     """
     t0 = clock()
     header = field(msg, "header")
@@ -556,7 +566,8 @@ def process_tracked_persons(predictor, msg, jump_back_s=1.0, skip_occluded=False
     predictor.update(stamp, rows)
     ignored = predictor.n_ignored != n_ignored
     preds = {} if ignored else predictor.predict()
-    outputs = {} if ignored else {name: CONVERTERS[name](preds, frame_id, stamp_obj) for name in OUTPUTS}
+    writers = CONVERTERS if writers is None else writers
+    outputs = {} if ignored else {name: writers[name](preds, frame_id, stamp_obj) for name in OUTPUTS}
     return Tick(stamp, frame_id, len(rows), preds, outputs, reset, ignored, clock() - t0)
 
 

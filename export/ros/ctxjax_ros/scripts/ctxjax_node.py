@@ -54,9 +54,10 @@ OUTPUT_TOPICS = {"predicted_trajectories": "predicted_trajectories", "agent_path
 
 
 def import_runtime():
-    """(online, ros_messages) from PYTHONPATH, else from the package's src/ folder."""
+    """(online, ros_messages, ros1_wire) from PYTHONPATH, else from the package's src/ folder."""
     try:
         import online
+        import ros1_wire
         import ros_messages
     except ImportError:
         try:
@@ -67,16 +68,18 @@ def import_runtime():
         sys.path.insert(0, src)
         try:
             import online
+            import ros1_wire
             import ros_messages
         except ImportError as e:
             raise ImportError("{} (copy the files of export/robot/ into {}; "
                               "see the package README.md)".format(e, src)) from None
-    return online, ros_messages
+    return online, ros_messages, ros1_wire
 
 
 class PredictorNode(object):
-    def __init__(self, online, ros_messages):
+    def __init__(self, online, ros_messages, ros1_wire):
         self.rm = ros_messages
+        self.wire = ros1_wire  # the three outputs written as ROS 1 bytes, published as they are (ros1_wire.wire)
         model = rospy.get_param("~model")
         self.jump_back_s = float(rospy.get_param("~jump_back_s", 1.0))
         self.skip_occluded = bool(rospy.get_param("~skip_occluded", False))
@@ -109,7 +112,8 @@ class PredictorNode(object):
                                     buff_size=2 ** 24)
 
     def on_tracks(self, msg):
-        tick = self.rm.process_tracked_persons(self.predictor, msg, self.jump_back_s, self.skip_occluded)
+        tick = self.rm.process_tracked_persons(self.predictor, msg, self.jump_back_s, self.skip_occluded,
+                                               writers=self.wire.WRITERS)
         if tick.reset:
             rospy.logwarn("ctxjax: stamp %.3f jumped back by more than %g s: predictor reset", tick.stamp,
                           self.jump_back_s)
@@ -122,7 +126,7 @@ class PredictorNode(object):
             agents = self.rm.tracked_persons_to_tracked_agents(msg, self.skip_occluded)
             self.agents_pub.publish(self.rm.to_ros_message(agents, "cohan_msgs/TrackedAgents", self.agents_classes))
         for name in self.rm.OUTPUTS:
-            self.pubs[name].publish(self.rm.to_ros_message(tick.outputs[name], OUTPUT_CLASSES[name], CLASSES))
+            self.pubs[name].publish(self.wire.wire(OUTPUT_CLASSES[name], tick.outputs[name]))
         latency = tick.latency_s + time.perf_counter() - t0
         self.latencies.append(latency)
         n_cv = sum(1 for p in tick.predictions.values() if p.source != "model")
@@ -141,8 +145,7 @@ class PredictorNode(object):
 def main():
     rospy.init_node("ctxjax_predictor")
     try:
-        online, ros_messages = import_runtime()
-        PredictorNode(online, ros_messages)
+        PredictorNode(*import_runtime())
     except (ImportError, KeyError, ValueError, IOError) as e:  # no runtime, no ~model, a bad model file
         rospy.logfatal("ctxjax: %s", e)
         sys.exit(1)
