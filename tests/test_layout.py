@@ -117,4 +117,4 @@ def test_the_robot_folder_imports_only_itself():
                 pytest.fail(f"{f.name}:{line} imports {module}")
             else:
                 assert top in siblings or top in {"numpy", "json", "zipfile", "math", "collections", "threading",
-                                                  "time", "__future__"}, f"{f.name}:{line} imports {module}"
+                                                  "time", "gc", "struct", "__future__"}, f"{f.name}:{line} imports {module}"

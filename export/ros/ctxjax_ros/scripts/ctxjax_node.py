@@ -14,7 +14,10 @@ agent_path_predict node's private topic, /agent_path_predict/external_agent_path
 its agents on /tracked_agents). Every message is one tick: the tracker's tracks go to
 online.Predictor.update, then predict, and the outputs carry the input's header stamp and frame_id.
 The conversions are export/robot/ros_messages.py (tested in the project, with the MCAP replay
-eval/replay.py running the same code on recordings).
+eval/replay.py running the same code on recordings); the node writes the three outputs as ROS 1 bytes
+straight from the predictions (export/robot/ros1_wire.py, byte for byte what genpy makes of the
+ros_messages dicts, ~3x faster a tick with a mixture model) and publishes them as they are. Once set up
+it freezes its heap out of the garbage collector's full passes (ros_messages.settle_heap).
 
 CoHAN uses a path only if its id is the track_id of an agent on /tracked_agents. Nothing else turns
 SPENCER tracks into CoHAN agents, so ~publish_tracked_agents (false) publishes the tracker's people,
