@@ -23,8 +23,8 @@ over --ticks ticks of synthetic walking people (groups of 1-3, full histories, o
                     update + predict: the grid resampling, the features, the network; then the three outputs
                     PredictedTrajectories, AgentPathArray, MarkerArray written as ROS 1 bytes by
                     export.robot.ros1_wire), each wrapped by ros1_wire.wire and serialised, as the node and
-                    rospy's publish do (the heap settled first, ros_messages.settle_heap). For a mixture model (modes K > 0) the predictor takes every mode
-                    (Model.predict_mixture) and the messages carry the modes, probabilities, covariances and
+                    rospy's publish do (the heap settled first, ros_messages.settle_heap). For a mixture model
+                    (modes K > 0) the predictor takes every mode (Model.predict_mixture) and the messages carry the modes, probabilities, covariances and
                     the 90 % ellipse markers. The other numpy columns compute a mixture model's modes too but
                     return only the most likely mean (and build no messages).
 

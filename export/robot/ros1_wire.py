@@ -4,9 +4,9 @@ ros_messages.py turns predictions into dicts, and the node fills each dict into 
 rospy serialises it. With a mixture model that is thousands of dicts and message objects per tick: at 20 people
 and 6 modes, building the dicts, filling the messages and serialising them took ~85 % of the node's tick. Here the
 same bytes are written from the predictions' arrays (numpy's tobytes for the poses, covariances and points,
-struct for the rest), from the same values: the headings (ros_messages.headings_along_paths), the quaternions
-(math.sin / math.cos of half the yaw, as ros_messages._poses), the prediction stamps (ros_messages._offset_stamp)
-and the marker lines (ros_messages.marker_lines). tests/test_ros1_wire.py checks every byte against genpy's
+struct for the rest), from the same values: the headings (ros_messages.headings_along_paths), the poses
+(ros_messages.pose_rows, as the dicts' _poses), the prediction stamps (ros_messages._offset_stamp) and the marker
+lines (ros_messages.marker_lines). tests/test_ros1_wire.py checks every byte against genpy's
 serialisation of to_ros_message(the dict).
 
 ROS 1 serialisation (the ROS wiki's "msg" serialisation rules): little-endian; an integer or float field as
@@ -19,7 +19,6 @@ Imports numpy and the standard library only; Python 3.8 syntax (the robot's file
 """
 from __future__ import print_function
 
-import math
 import struct
 
 import numpy as np
@@ -38,7 +37,7 @@ _SCALE = struct.Struct("<3d")
 _COLOUR = struct.Struct("<4f")
 _LIFETIME_LOCKED = struct.Struct("<2iB")  # duration lifetime (secs, nsecs), bool frame_locked
 _ZERO_POSE = bytes(7 * 8)  # a Pose left to its defaults: position and quaternion all 0
-_IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, math.sin(0.0), math.cos(0.0)]).tobytes()  # _pose(0, 0, 0)
+_IDENTITY_POSE = rm.pose_rows(np.zeros((1, 2)), [0.0]).tobytes()  # _pose(0, 0, 0)
 
 
 def _string(s):
@@ -49,18 +48,6 @@ def _string(s):
 def _header(sec, nsec, frame):
     """A Header's bytes: seq 0, the stamp, frame (its _string bytes)."""
     return _HEADER.pack(0, sec, nsec) + frame
-
-
-def pose_rows(xy, yaw):
-    """(T, 7) float64 rows x, y, z = 0, qx = 0, qy = 0, qz = sin(yaw / 2), qw = cos(yaw / 2): the poses of
-    ros_messages._poses, in their wire order (geometry_msgs/Pose: Point position, Quaternion orientation)."""
-    xy = np.asarray(xy, np.float64).reshape(-1, 2)
-    rows = np.zeros((xy.shape[0], 7), np.float64)
-    rows[:, 0:2] = xy
-    yaw = np.asarray(yaw, np.float64).reshape(-1).tolist()
-    rows[:, 5] = [math.sin(0.5 * h) for h in yaw]  # math, not numpy: the same bits as the dicts' values
-    rows[:, 6] = [math.cos(0.5 * h) for h in yaw]
-    return rows
 
 
 def _pose_array(head, rows):
@@ -82,7 +69,7 @@ def predicted_trajectories(preds, frame_id, stamp):
     for tid, p in items:
         context = rm.field(p, "context")
         xy = rm._xy(p)
-        out += [_U64.pack(int(tid)), _pose_array(head, pose_rows(xy, rm.headings_along_path(xy))),
+        out += [_U64.pack(int(tid)), _pose_array(head, rm.pose_rows(xy, rm.headings_along_path(xy))),
                 _string("" if context is None else str(context))]
         mix = rm.mixture_of(p)
         if mix is None:  # probability 0, covariance [], modes []
@@ -92,7 +79,7 @@ def predicted_trajectories(preds, frame_id, stamp):
         out += [_F64.pack(float(weights[best])), _float64_array(covs[best]), _U32.pack(weights.shape[0])]
         yaw = rm.headings_along_paths(means)
         for k in range(weights.shape[0]):
-            out += [_pose_array(head, pose_rows(means[k], yaw[k])), _F64.pack(float(weights[k])),
+            out += [_pose_array(head, rm.pose_rows(means[k], yaw[k])), _F64.pack(float(weights[k])),
                     _float64_array(covs[k])]
     return b"".join(out)
 
@@ -108,7 +95,7 @@ def agent_path_array(preds, frame_id, stamp):
     for tid, p in items:
         t = np.asarray(rm.field(p, "t"), np.float64).reshape(-1).tolist()
         xy = rm._xy(p)
-        rows = pose_rows(xy, rm.headings_along_path(xy))
+        rows = rm.pose_rows(xy, rm.headings_along_path(xy))
         n = min(len(t), rows.shape[0])  # as the dicts' zip
         out += [head, _U64.pack(int(tid)), head, _U32.pack(n)]  # AgentPath: header, id, nav_msgs/Path: header, poses
         for k in range(n):  # PoseStamped: header at the step's prediction time, pose
@@ -141,11 +128,6 @@ def marker_array(preds, frame_id, stamp):
 
 WRITERS = {"predicted_trajectories": predicted_trajectories, "agent_paths": agent_path_array,
            "markers": marker_array}  # keyed as ros_messages.OUTPUTS
-
-
-def outputs(preds, frame_id, stamp):
-    """{name in ros_messages.OUTPUTS: the ROS 1 bytes of that output} of one tick's predictions."""
-    return {name: WRITERS[name](preds, frame_id, stamp) for name in rm.OUTPUTS}
 
 
 class _Header(object):

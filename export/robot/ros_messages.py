@@ -285,13 +285,24 @@ def _pose(x, y, yaw):
     return {"position": {"x": float(x), "y": float(y), "z": 0.0}, "orientation": quaternion_from_yaw(float(yaw))}
 
 
+def pose_rows(xy, yaw):
+    """(T, 7) float64 rows x, y, z = 0, qx = 0, qy = 0, qz = sin(yaw / 2), qw = cos(yaw / 2) of the poses along xy
+    (T, 2) facing yaw (T,), in geometry_msgs/Pose's field order: _poses' values and ros1_wire's bytes."""
+    xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    rows = np.zeros((xy.shape[0], 7), np.float64)
+    rows[:, 0:2] = xy
+    yaw = np.asarray(yaw, np.float64).reshape(-1).tolist()
+    rows[:, 5] = [math.sin(0.5 * h) for h in yaw]  # math, as quaternion_from_yaw
+    rows[:, 6] = [math.cos(0.5 * h) for h in yaw]
+    return rows
+
+
 def _poses(xy, yaw=None):
     """Pose dicts along xy (T, 2), facing yaw (T,) (default headings_along_path(xy)); the values of _pose, built
-    inline (a mixture's modes make thousands per tick)."""
+    inline from pose_rows (a mixture's modes make thousands per tick)."""
     yaw = headings_along_path(xy) if yaw is None else yaw
-    sin, cos = math.sin, math.cos
-    return [{"position": {"x": x, "y": y, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": sin(0.5 * h), "w": cos(0.5 * h)}}
-            for (x, y), h in zip(np.asarray(xy, np.float64).tolist(), np.asarray(yaw, np.float64).tolist())]
+    return [{"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}
+            for x, y, z, qx, qy, qz, qw in pose_rows(xy, yaw).tolist()]
 
 
 def optional_field(obj, name):

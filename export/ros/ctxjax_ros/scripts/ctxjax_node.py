@@ -105,12 +105,12 @@ class PredictorNode(object):
                      for name in ros_messages.OUTPUTS}
         self.latencies = []
         self.last_report = time.time()
-        # queue_size 1: when a tick is slower than the tracker, the oldest message is dropped (the
-        # predictor takes any rate); the large buffer keeps rospy from truncating big TrackedPersons
         # the model, rospy and the classes out of the garbage collector's full passes (ros_messages.settle_heap),
         # before the first tick
         frozen = ros_messages.settle_heap()
         rospy.loginfo("ctxjax: %d objects of the set-up heap frozen out of full garbage collections", frozen)
+        # queue_size 1: when a tick is slower than the tracker, the oldest message is dropped (the
+        # predictor takes any rate); the large buffer keeps rospy from truncating big TrackedPersons
         self.sub = rospy.Subscriber("tracked_persons", TrackedPersons, self.on_tracks, queue_size=1,
                                     buff_size=2 ** 24)
 
