@@ -85,6 +85,10 @@ class ModelConfig:
     # of the raw positions and displacements, and the heading frame follows the filtered velocity, so tracker
     # jitter is not differentiated into the inputs; context features and neighbours stay raw
     smooth_inputs: bool = False
+    # with cv_base "adaptive": the filter bank also holds standing hypotheses (a constant-position filter per noise
+    # level, export.robot.runtime.still_kalman), so that the wander of tracker noise around a standing or seated
+    # person is not extrapolated as velocity; their weight joins the posterior the network reads
+    still_filter: bool = False
     frame: str = "world"  # "world", or "heading": inputs and outputs rotated to the present heading
     neighbours: int = 0  # k nearest other people at the present step fed to the model (0: none; <= data.k_neighbours)
     nbr_hidden: int = 32  # units of the two dense layers of the neighbour encoder
@@ -380,6 +384,7 @@ def _model_rules(r: _Rules, m: ModelConfig) -> None:
            m.lstm_layers > MAX_LAYERS else "dense_hidden", f"at most {MAX_LAYERS} layers (what the runtime loads)")
     r.in_range("neighbours", 0, MAX_NEIGHBOURS)
     r.need(not m.smooth_inputs or m.cv_base == "adaptive", "smooth_inputs", "False unless model.cv_base is 'adaptive'")
+    r.need(not m.still_filter or m.cv_base == "adaptive", "still_filter", "False unless model.cv_base is 'adaptive'")
     r.in_range("modes", 0, MAX_MODES)
     # the mean of two mixtures (scene and mirror) or of M members is a mixture of 2K or M*K modes: not built yet
     r.need(not m.modes or not m.mirror_average, "mirror_average", "False when model.modes > 0")

@@ -37,8 +37,8 @@ def base_prediction(obs_xy: np.ndarray, ctx: np.ndarray, t_pred: int, residual_c
 KF_FIT_ROWS = 8000  # windows (evenly spaced) the Kalman parameters are fitted on
 
 
-def _base_ade(obs_xy, obs_mask, fut_xy, fut_mask, cv_base, q, r):
-    pred = runtime.base_prediction(obs_xy, obs_mask, None, fut_xy.shape[1], True, cv_base, q, r)
+def _base_ade(obs_xy, obs_mask, fut_xy, fut_mask, cv_base, q, r, still_q=None):
+    pred = runtime.base_prediction(obs_xy, obs_mask, None, fut_xy.shape[1], True, cv_base, q, r, still_q=still_q)
     err = np.sqrt(np.sum((pred - fut_xy) ** 2, axis=-1))
     return float(np.sum(err * fut_mask) / max(fut_mask.sum(), 1))
 
@@ -69,21 +69,22 @@ def fit_kalman(obs_xy, obs_mask, fut_xy, fut_mask, max_rows: int = KF_FIT_ROWS) 
     return float(10 ** best[0]), float(10 ** best[1])
 
 
-def fit_kalman_bank(obs_xy, obs_mask, fut_xy, fut_mask, rs=runtime.KF_BANK_R, max_rows: int = KF_FIT_ROWS) -> float:
-    """q [m^2/step^4] of export.robot.runtime.kalman_bank (the r hypotheses rs fixed) with the lowest ADE of its
-    constant-velocity extrapolation on these windows: a log grid 1e-6..1, then a finer one around the best.
-    Deterministic; at most max_rows evenly spaced windows are used."""
+def fit_kalman_bank(obs_xy, obs_mask, fut_xy, fut_mask, rs=runtime.KF_BANK_R, max_rows: int = KF_FIT_ROWS,
+                    still_q=None) -> float:
+    """q [m^2/step^4] of export.robot.runtime.kalman_bank (the r hypotheses rs fixed; still_q: with its standing
+    hypotheses) with the lowest ADE of its constant-velocity extrapolation on these windows: a log grid 1e-6..1,
+    then a finer one around the best. Deterministic; at most max_rows evenly spaced windows are used."""
     rows = _fit_rows(obs_xy, obs_mask, fut_xy, fut_mask, max_rows)
     lq = np.linspace(-6, 0, 13)
     for _ in range(2):
-        scores = [_base_ade(*rows, "adaptive", 10 ** a, rs) for a in lq]
+        scores = [_base_ade(*rows, "adaptive", 10 ** a, rs, still_q) for a in lq]
         best, dq = lq[int(np.argmin(scores))], lq[1] - lq[0]
         lq = np.linspace(max(best - dq, -6.0), min(best + dq, 0.0), 5)
     return float(10 ** best)
 
 
 def _stat_inputs(train: dict, residual_cv: bool, frame: str, neighbours: int, nbr_interaction: bool, cv_base: str,
-                 kf, smooth_inputs: bool) -> dict:
+                 kf, smooth_inputs: bool, still_q=None) -> dict:
     """{statistic: (values, weights, axis)} of rows of the training split: what fit() and fit_streaming()
     standardise (one definition of the model's inputs for both)."""
     obs_mask, fut_mask = train["obs_mask"], train["fut_mask"]
@@ -98,7 +99,7 @@ def _stat_inputs(train: dict, residual_cv: bool, frame: str, neighbours: int, nb
     if cv_base == "adaptive":  # run once: the base's state and (smooth_inputs) the input track; with the
         # stored float32 kf_q, kf_r that the runtime and the model use
         bank = runtime.kalman_bank(obs_xy, obs_mask, np.float32(kf[0]), np.asarray(kf[1], np.float32),
-                                   sequence=smooth_inputs)
+                                   sequence=smooth_inputs, still_q=None if still_q is None else np.float32(still_q))
         track = bank[3:] if smooth_inputs else None
     rel, lctx, lnbr, cos, sin = geometry.local_inputs(obs_xy, ctx, nbr, frame, track)
     disp = lctx[..., 0:2] if track is None else geometry.to_local(track[1], cos, sin)
@@ -116,9 +117,10 @@ def _stat_inputs(train: dict, residual_cv: bool, frame: str, neighbours: int, nb
     return out
 
 
-def _fit_kf(train: dict, cv_base: str, smooth_inputs: bool):
+def _fit_kf(train: dict, cv_base: str, smooth_inputs: bool, still_q=None):
     """The base's filter parameters fitted on the training split: (kf_q, kf_r) for "kalman"/"mix" (fit_kalman),
-    (kf_q, the bank's r) for "adaptive" (fit_kalman_bank), None for "last"."""
+    (kf_q, the bank's r) for "adaptive" (fit_kalman_bank; still_q: q fitted with the standing hypotheses), None
+    for "last"."""
     if smooth_inputs and cv_base != "adaptive":
         raise ValueError(f"model smooth_inputs needs cv_base 'adaptive', got {cv_base!r}")
     if cv_base not in ("kalman", "mix", "adaptive"):
@@ -126,31 +128,38 @@ def _fit_kf(train: dict, cv_base: str, smooth_inputs: bool):
     obs_mask = train["obs_mask"]
     obs_xy = np.where(obs_mask[..., None], train["obs_xy"], 0.0).astype(np.float64)
     if cv_base == "adaptive":  # q fitted, the bank of r hypotheses fixed (export.robot.runtime.KF_BANK_R)
-        return fit_kalman_bank(obs_xy, obs_mask, train["fut_xy"], train["fut_mask"]), np.asarray(runtime.KF_BANK_R)
+        return (fit_kalman_bank(obs_xy, obs_mask, train["fut_xy"], train["fut_mask"], still_q=still_q),
+                np.asarray(runtime.KF_BANK_R))
     return fit_kalman(obs_xy, obs_mask, train["fut_xy"], train["fut_mask"])  # "mix": statistics of the Kalman base
 
 
 def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 0, nbr_interaction: bool = False,
-        cv_base: str = "last", smooth_inputs: bool = False) -> dict:
+        cv_base: str = "last", smooth_inputs: bool = False, still_filter: bool = False) -> dict:
     """Statistics of the training split: trajectory inputs, context features and targets (future - base),
     all in the model's frame (export.robot.geometry.local_inputs); with neighbours > 0 also the neighbour inputs;
     with cv_base "kalman" first the filter's noise parameters kf_q, kf_r (fit_kalman), shape (1,); with
     "adaptive" kf_q (1,) (fit_kalman_bank) and kf_r (J,) the bank of runtime.KF_BANK_R; smooth_inputs:
-    the trajectory inputs of the filter bank's track (export.robot.runtime.Model._members_mean)."""
-    kf = _fit_kf(train, cv_base, smooth_inputs)
-    stats = _stat_inputs(train, residual_cv, frame, neighbours, nbr_interaction, cv_base, kf, smooth_inputs)
+    the trajectory inputs of the filter bank's track (export.robot.runtime.Model._members_mean); still_filter:
+    the bank's standing hypotheses, kf_still_q (1,) = runtime.KF_STILL_Q."""
+    if still_filter and cv_base != "adaptive":
+        raise ValueError(f"model still_filter needs cv_base 'adaptive', got {cv_base!r}")
+    still_q = np.float32(runtime.KF_STILL_Q) if still_filter else None
+    kf = _fit_kf(train, cv_base, smooth_inputs, still_q)
+    stats = _stat_inputs(train, residual_cv, frame, neighbours, nbr_interaction, cv_base, kf, smooth_inputs, still_q)
     out = {}
     for key, (x, w, axis) in stats.items():
         out[f"{key}_mean"], out[f"{key}_std"] = _mean_std(x, w, axis)
     if kf is not None:
         out["kf_q"], out["kf_r"] = np.array([kf[0]], np.float32), np.array(kf[1], np.float32).reshape(-1)
+    if still_q is not None:
+        out["kf_still_q"] = np.array([still_q], np.float32)
     return out
 
 
 def fit_for(train: dict, model_cfg) -> dict:
     """fit() with the frame, residual and neighbours of a configs.schema.ModelConfig."""
     return fit(train, model_cfg.residual_cv, model_cfg.frame, model_cfg.neighbours, model_cfg.nbr_interaction,
-               model_cfg.cv_base, model_cfg.smooth_inputs)
+               model_cfg.cv_base, model_cfg.smooth_inputs, model_cfg.still_filter)
 
 
 # ----------------------------------------------------------------------------- streaming (sharded splits)
@@ -192,7 +201,7 @@ def fit_streaming(arrays, model_cfg, chunk_rows: int = CHUNK_ROWS) -> dict:
     _mean_std, so the numbers equal fit_for's up to the order of float64 summation. The Kalman bases fit
     their parameters on the whole split and are refused here.
     """
-    if model_cfg.cv_base != "last" or model_cfg.smooth_inputs:
+    if model_cfg.cv_base != "last" or model_cfg.smooth_inputs or model_cfg.still_filter:
         raise ValueError(f"model.cv_base={model_cfg.cv_base!r} is not supported with sharded data (its Kalman "
                          f"parameters are fitted in memory); use data.source='prepared'")
     n = arrays["label"].shape[0]

@@ -104,20 +104,22 @@ def fit_kalman(train: dict):
     return fit(train["obs_xy"], train["obs_mask"], train["fut_xy"], train["fut_mask"])
 
 
-def adaptive_kalman_cv(obs_xy, obs_mask, t_pred: int, q: float, rs=None):
+def adaptive_kalman_cv(obs_xy, obs_mask, t_pred: int, q: float, rs=None, still_q=None):
     """Constant velocity from the adaptive filter bank (export.robot.runtime.kalman_bank, the model's cv_base
     "adaptive" front end): one q, the measurement-noise level weighted per window by its likelihood;
-    rs: the r hypotheses (default runtime.KF_BANK_R). (N, T_pred, 2) float64."""
+    rs: the r hypotheses (default runtime.KF_BANK_R); still_q: with the bank's standing hypotheses
+    (model.still_filter, runtime.KF_STILL_Q). (N, T_pred, 2) float64."""
     from export.robot import runtime
 
     m = np.asarray(obs_mask, bool)
     obs = np.where(m[..., None], np.asarray(obs_xy, np.float64), 0.0)
     return runtime.base_prediction(obs, m, None, t_pred, True, "adaptive", q,
-                                   runtime.KF_BANK_R if rs is None else rs)
+                                   runtime.KF_BANK_R if rs is None else rs, still_q=still_q)
 
 
-def fit_kalman_bank(train: dict) -> float:
-    """q of adaptive_kalman_cv with the lowest ADE on a training split's windows (data_prep.normalize.fit_kalman_bank)."""
+def fit_kalman_bank(train: dict, still_q=None) -> float:
+    """q of adaptive_kalman_cv (still_q: with standing hypotheses) with the lowest ADE on a training split's windows
+    (data_prep.normalize.fit_kalman_bank)."""
     from data_prep.normalize import fit_kalman_bank as fit
 
-    return fit(train["obs_xy"], train["obs_mask"], train["fut_xy"], train["fut_mask"])
+    return fit(train["obs_xy"], train["obs_mask"], train["fut_xy"], train["fut_mask"], still_q=still_q)

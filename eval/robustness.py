@@ -22,6 +22,8 @@ Methods, all on the same windows in the same run:
   adaptive Kalman filter              shown beside the baselines, not one of them: export.robot.runtime.kalman_bank
                                       (cv_base "adaptive"), q fitted once on the clean training split, the
                                       noise level weighted per window by its likelihood (never told the level)
+  ... with standing hypotheses        the same bank with a constant-position filter per noise level beside
+                                      (model.still_filter; q fitted with them), also shown, not a baseline
   each --model's context-based and context-free network (the exported files, numpy runtime); a mixture model
                                       (model.modes K > 0) scores its most likely mode, plus a row "<model>, best
                                       of K": each window's closest mode, not compared with the baselines
@@ -29,8 +31,10 @@ Methods, all on the same windows in the same run:
 --model DATASET:NAME=PATH: PATH is an export folder with context.npz / free.npz (one model for every
 scene), or for ethucy a benchmark work dir with <fold>/export/*.npz (one model per fold).
 
-Writes OUT/robustness.{md,csv} (md: AVG ADE/FDE per method and level, then the models against the best
-baseline per level and the per-scene worst case; csv: every dataset, scene, level, method) and
+Writes OUT/robustness.{md,csv} (md: AVG ADE/FDE per method and level, the same for the standing people alone
+(whose true future moves less than 0.2 m/s: robots see people stand and sit, and tracker noise around them looks
+like motion), then the models against the best baseline per level and the per-scene worst case; csv: every
+dataset, scene, level, method, with the standing windows' scores in "ADE standing", "FDE standing") and
 OUT/robustness.png (ADE and FDE against level, one panel pair per dataset).
 """
 from __future__ import annotations
@@ -64,6 +68,8 @@ BASELINES = (CV_LAST, CV_MEAN, KALMAN)
 # not a baseline of the comparison (it is the robot model's own front end, cv_base "adaptive"), shown beside
 # them: the filter bank over noise levels with one q fitted on the clean training split, never told the level
 ADAPTIVE = "adaptive Kalman filter (robot model's base)"
+ADAPTIVE_STILL = "adaptive Kalman filter with standing hypotheses (model.still_filter)"
+SHOWN = (ADAPTIVE, ADAPTIVE_STILL)  # shown beside the baselines, not counted among them
 DATASETS = ("ethucy", "magni", "thor")
 KF_SEED = 1000  # noise stream of the perturbed training split the Kalman baseline is fitted on
 
@@ -166,10 +172,28 @@ def model_files(path: Path, scene: Scene):
     return files
 
 
-def _score(pred, w):
+STANDING_MPS = 0.2  # [m/s] "standing": the true future's net speed (first to last valid step) below this
+
+
+def standing(w: dict, rate_hz: float) -> np.ndarray:
+    """(N,) bool: windows whose person stays put over the predicted horizon (net speed < STANDING_MPS), from the
+    clean futures (the same windows at every level): the people a robot sees standing or seated, whose tracker
+    noise a constant-velocity extrapolation turns into motion."""
+    fut, m = np.asarray(w["fut_xy"], np.float64), np.asarray(w["fut_mask"], bool)
+    n = np.arange(fut.shape[0])
+    first, last = np.argmax(m, axis=1), m.shape[1] - 1 - np.argmax(m[:, ::-1], axis=1)
+    steps = np.maximum(last - first, 1)
+    speed = np.linalg.norm(fut[n, last] - fut[n, first], axis=-1) / steps * rate_hz
+    return speed < STANDING_MPS
+
+
+def _score(pred, w, select=None):
     from eval import metrics
 
-    m = metrics.finalize(metrics.trajectory_sums(np.asarray(pred, np.float64), w["fut_xy"], w["fut_mask"], 2.0, 0.5))
+    pred, fut, fm = np.asarray(pred, np.float64), w["fut_xy"], w["fut_mask"]
+    if select is not None:
+        pred, fut, fm = pred[select], fut[select], fm[select]
+    m = metrics.finalize(metrics.trajectory_sums(pred, fut, fm, 2.0, 0.5))
     return m["ADE"], m["FDE"]
 
 
@@ -193,6 +217,8 @@ def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
     rows = []
     t_pred = scene.train["fut_xy"].shape[1]
     q_bank = baselines.fit_kalman_bank(scene.train)
+    still_q = runtime.KF_STILL_Q
+    q_still = baselines.fit_kalman_bank(scene.train, still_q)
     for li, (lname, level) in enumerate(LEVELS):
         kf_train = scene.train if level.is_clean() else noise.perturb_own(
             scene.train, level, scene.rate_hz, np.random.default_rng([KF_SEED, li]))
@@ -206,6 +232,8 @@ def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
                 BASELINES[1]: baselines.cv_mean_masked(w["obs_xy"], w["obs_mask"], t_pred),
                 BASELINES[2]: baselines.kalman_cv(w["obs_xy"], w["obs_mask"], t_pred, q, r),
                 ADAPTIVE: baselines.adaptive_kalman_cv(w["obs_xy"], w["obs_mask"], t_pred, q_bank),
+                ADAPTIVE_STILL: baselines.adaptive_kalman_cv(w["obs_xy"], w["obs_mask"], t_pred, q_still,
+                                                             still_q=still_q),
             }
             best_of = {}
             for name, model in loaded.items():
@@ -217,17 +245,19 @@ def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
                     best_of[f"{name}{BEST_OF}{model.model_cfg['modes']}"] = best
                 else:
                     preds[name] = _checked(predict(model, w)[0], where)
+            still = standing(w, scene.rate_hz)
             for name, p in preds.items():
-                acc.setdefault(name, []).append(_score(p, w))
+                acc.setdefault(name, []).append(_score(p, w) + (_score(p, w, still) if still.any() else (np.nan,) * 2))
             for name, score in best_of.items():
-                acc.setdefault(name, []).append(score)
+                acc.setdefault(name, []).append(tuple(score) + (np.nan, np.nan))
             if progress is not None:
                 progress.update(1)
         for name, vals in acc.items():
-            ade, fde = np.mean(vals, axis=0)
+            ade, fde, ade_still, fde_still = np.mean(vals, axis=0)
             rows.append({"dataset": scene.dataset, "scene": scene.name, "level": lname, "method": name,
                          "ADE": float(ade), "FDE": float(fde), "windows": int(w["label"].shape[0]), "seeds": n_seeds,
-                         "kf_q": q, "kf_r": r})
+                         "kf_q": q, "kf_r": r, "ADE standing": float(ade_still), "FDE standing": float(fde_still),
+                         "windows standing": int(still.sum())})
     return rows
 
 
@@ -284,6 +314,7 @@ def markdown(df: pd.DataFrame, seconds: float, seeds: int) -> str:
                 row[lv] = "{:.3f}/{:.3f}".format(m["ADE"].iloc[0], m["FDE"].iloc[0]) if len(m) else ""
             table.append(row)
         lines += [md_table(pd.DataFrame(table)), ""]
+        lines += _standing_table(df[df["dataset"] == dataset], levels, md_table)
     vs = versus_baselines(df)
     if len(vs):
         lines += ["### models against the best baseline of each level (gain = 1 - model / best baseline; "
@@ -299,6 +330,27 @@ def markdown(df: pd.DataFrame, seconds: float, seeds: int) -> str:
             table.append(row)
         lines += [md_table(pd.DataFrame(table)), ""]
     return "\n".join(lines)
+
+
+def _standing_table(df: pd.DataFrame, levels: list, md_table) -> list:
+    """md lines: ADE/FDE of the standing people alone (standing()), the mean over the scenes that have any."""
+    if "ADE standing" not in df or not df["windows standing"].gt(0).any():
+        return []
+    sub = df[df["windows standing"] > 0]
+    g = sub.groupby(["level", "method"], sort=False)[["ADE standing", "FDE standing"]].mean()
+    n = sub[sub["level"] == "clean"].groupby("scene")["windows standing"].first()
+    table = []
+    for method in sub["method"].unique():
+        if BEST_OF in method:
+            continue
+        row = {"method": method}
+        for lv in levels:
+            if (lv, method) in g.index:
+                a, f = g.loc[(lv, method)]
+                row[lv] = "{:.3f}/{:.3f}".format(a, f)
+        table.append(row)
+    return [f"standing people only (net speed over the predicted horizon < {STANDING_MPS:g} m/s; {int(n.sum())} "
+            f"windows, mean of the {len(n)} scenes that have any):", "", md_table(pd.DataFrame(table)), ""]
 
 
 def plot(df: pd.DataFrame, path: Path) -> None:
@@ -317,7 +369,7 @@ def plot(df: pd.DataFrame, path: Path) -> None:
             ax = axes[i, j]
             for method in sub["method"].unique():
                 m = sub[sub["method"] == method].set_index("level").reindex(levels)
-                style = "--" if method in BASELINES else (":" if method == ADAPTIVE or BEST_OF in method else "-")
+                style = "--" if method in BASELINES else (":" if method in SHOWN or BEST_OF in method else "-")
                 ax.plot(range(len(levels)), m[metric].to_numpy(), style, marker="o", label=method)
             ax.set_xticks(range(len(levels)))
             ax.set_xticklabels(levels, rotation=30, ha="right", fontsize=8)

@@ -40,6 +40,8 @@ def export_model(path: str | Path, cfg, params, norm, meta: dict, training_data:
     model = {k: v for k, v in dataclasses.asdict(cfg.model).items() if k != "dropout"}
     if not model.get("modes"):  # one trajectory: the header older runtimes (format 3) read, which do not know "modes"
         model.pop("modes", None)
+    if not model.get("still_filter"):  # the header older runtimes (format 4) read, which do not know "still_filter"
+        model.pop("still_filter", None)
     header = {
         "magic": runtime.MAGIC,
         "format_version": runtime.format_version_for(model),

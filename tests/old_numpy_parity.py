@@ -38,7 +38,8 @@ CHILD_TIMEOUT_S = 120
 MODELS = {"context": {"kind": "context"}, "free": {"kind": "free"},  # the smoke models, and one with every option
           "options": {"kind": "context", "frame": "heading", "neighbours": 3, "decoder": "lstm", "decoder_hidden": 8,
                       "nbr_hidden": 8, "layer_norm": True, "residual_gate": True, "mirror_average": True,
-                      "ensemble": 2, "nbr_interaction": True, "cv_base": "adaptive", "smooth_inputs": True},
+                      "ensemble": 2, "nbr_interaction": True, "cv_base": "adaptive", "smooth_inputs": True,
+                      "still_filter": True},
           "modes": {"kind": "context", "frame": "heading", "neighbours": 3, "decoder": "lstm", "decoder_hidden": 8,
                     "nbr_hidden": 8, "modes": 4}}  # a mixture head: its most likely mode
 

@@ -172,6 +172,8 @@ OPTION_CASES = [
     ("v1-frame", _model_v("frame", "heading", 1), r"header model\.frame='heading' needs format version 2, the file says 1"),
     ("v1-ensemble", _model_v("ensemble", 2, 1), r"header model\.ensemble=2 needs format version 2"),
     ("v2-cv_base", _model_v("cv_base", "kalman", 2), r"header model\.cv_base='kalman' needs format version 3, the file says 2"),
+    ("v4-still", _model_v("still_filter", True, 4), r"header model\.still_filter=True needs format version 5, the file says 4"),
+    ("still-int", _model_v("still_filter", 1, 5), r"header model\.still_filter must be true or false"),
     # options and weights that disagree (a hand-edited header)
     ("gate-without-weights", _model_v("residual_gate", True, 2), r"tensors missing: \['params/gate/bias'"),
     ("layer-norm-without-weights", _model_v("layer_norm", True, 2), r"tensors missing: \['params/layer_norm/bias'"),

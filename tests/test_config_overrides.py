@@ -120,6 +120,9 @@ def test_load_validates_after_overrides(tmp_path):
                                           r"'adaptive', got True \(after --set model.smooth_inputs=true\)$"):
         config_lib.load(path, ["model.smooth_inputs=true"])
     assert config_lib.load(path, ["model.cv_base=adaptive", "model.smooth_inputs=true"]).model.smooth_inputs
+    with pytest.raises(ConfigError, match=r"^config model.still_filter must be False unless model.cv_base is "):
+        config_lib.load(path, ["model.still_filter=true"])
+    assert config_lib.load(path, ["model.cv_base=adaptive", "model.still_filter=true"]).model.still_filter
 
 
 # ----------------------------------------------------------------------------- rules that moved into configs.schema

@@ -256,4 +256,10 @@ def test_robustness_scores_a_mixture_by_its_most_likely_mode_and_best_of_k(tmp_p
     assert clean.loc["K3: context-free, best of 3", "ADE"] == pytest.approx(best["ADE"][0] / best["ADE"][1], rel=1e-9)
     assert clean.loc["K3: context-free, best of 3", "FDE"] <= clean.loc["K3: context-free", "FDE"]
     vs = R.versus_baselines(df)
-    assert set(vs["method"]) == {"K3: context-free", R.ADAPTIVE}  # the oracle row is not held against a baseline
+    assert set(vs["method"]) == {"K3: context-free", *R.SHOWN}  # the oracle row is not held against a baseline
+    still = R.standing(test, meta["rate_hz"])  # the standing people's columns: the same score on their windows
+    if still.any():
+        sel = m[still]
+        assert clean.loc["K3: context-free", "ADE standing"] == pytest.approx(e[still][sel].mean(), rel=1e-9)
+        assert clean.loc["K3: context-free", "windows standing"] == still.sum()
+    assert np.isnan(clean.loc["K3: context-free, best of 3", "ADE standing"])

@@ -55,9 +55,11 @@ def _perturbed(cfg, arrays, meta, seed=0):
                                                             neighbours=2)),
                                            ("context", dict(cv_base="adaptive", smooth_inputs=True, frame="heading",
                                                             mirror_average=True, neighbours=2)),
-                                           ("free", dict(cv_base="adaptive", smooth_inputs=True))],
+                                           ("free", dict(cv_base="adaptive", smooth_inputs=True)),
+                                           ("context", dict(cv_base="adaptive", smooth_inputs=True, still_filter=True,
+                                                            frame="heading", mirror_average=True, neighbours=2))],
                          ids=["context-all", "free-all", "heading", "neighbours", "lstm-decoder", "kalman", "mix",
-                              "adaptive", "smooth-heading", "smooth-world"])
+                              "adaptive", "smooth-heading", "smooth-world", "still"])
 def test_runtime_matches_jax_with_model_options(tmp_path, smoke_cfg, smoke_splits, kind, options):
     arrays, meta = smoke_splits["train"]
     cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind, **options))
@@ -65,7 +67,8 @@ def test_runtime_matches_jax_with_model_options(tmp_path, smoke_cfg, smoke_split
     path = export_model(tmp_path / "m.npz", cfg, state["params"], state["norm"], meta)
     pred_j, logits_j = trainer.predict(state["params"], state["norm"], arrays)
     model = runtime.Model.load(path)
-    assert model.header["format_version"] == (3 if options.get("cv_base", "last") != "last" else 2)  # older runtimes refuse it
+    want = 5 if options.get("still_filter") else 3 if options.get("cv_base", "last") != "last" else 2
+    assert model.header["format_version"] == want  # older runtimes refuse it
     pred_n, logits_n = model.predict_windows(arrays)
     assert (~arrays["obs_mask"]).any() and (~arrays["nbr_mask"]).any(), "parity must cover padding"
     assert np.max(np.abs(pred_n - pred_j)) <= TOL
@@ -255,3 +258,26 @@ def test_unknown_options_are_refused(smoke_cfg):
                                   train=dataclasses.replace(smoke_cfg.train, **train_kw))
         with pytest.raises(ValueError, match=match):
             Trainer(cfg, 8, 12, 10)
+
+
+def test_still_filter_file_needs_its_position_noise(tmp_path, smoke_cfg, smoke_splits):
+    arrays, meta = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, cv_base="adaptive",
+                                                                   still_filter=True))
+    trainer, state = _perturbed(cfg, arrays, meta)
+    np.testing.assert_allclose(np.asarray(state["norm"]["kf_still_q"]), [runtime.KF_STILL_Q], rtol=1e-6)
+    path = export_model(tmp_path / "m.npz", cfg, state["params"], state["norm"], meta)
+    model = runtime.Model.load(path)
+    assert model.header["model"]["still_filter"] is True and model.header["format_version"] == 5
+    bank = len(runtime.KF_BANK_R)  # the summary holds the posterior over 2J hypotheses
+    plain = runtime.model_tensors(dict(model.header, model=dict(model.header["model"], still_filter=False)))
+    want = runtime.model_tensors(model.header)
+    assert want["params/dense_0/kernel"][0] == plain["params/dense_0/kernel"][0] + bank
+    for bad in (0.0, -1e-3, [1e-3, 1e-3]):
+        norm = dict(model.norm, kf_still_q=np.atleast_1d(np.asarray(bad, np.float64)))
+        header = dict(model.header, tensors=dict(model.header["tensors"], **{"norm/kf_still_q": list(norm["kf_still_q"].shape)}))
+        with pytest.raises(runtime.ModelFileError, match=r"kf_still_q"):
+            runtime.Model(header, model.params, norm, source="m.npz")
+    norm = {k: v for k, v in model.norm.items() if k != "kf_still_q"}
+    with pytest.raises(runtime.ModelFileError, match=r"tensors missing: \['norm/kf_still_q'\]"):
+        runtime.Model(model.header, model.params, norm, source="m.npz")

@@ -146,6 +146,77 @@ def test_adaptive_bank_fitted_tracks_clean_and_jittery_walkers():
             assert ade(pred, w) < 0.5 * cv  # jitter: smoothed
 
 
+def test_still_filter_hand_computed_and_the_mean_of_its_steps():
+    # z = 0, 1, 3 (x), q = 0, r = 1: p = 0 (var 1); then a = 1, s = 2, k = 1/2 -> p = 1/2 (var 1/2);
+    # then a = 1/2, s = 3/2, k = 1/3, innovation 5/2 -> p = 1/2 + 5/6 = 4/3, the mean; ll of that third step only
+    xy = np.array([[[0.0, 0.0], [1.0, 0.0], [3.0, 0.0]]])
+    pos, ll = runtime.still_kalman(xy, np.ones((1, 3), bool), 0.0, 1.0)
+    np.testing.assert_allclose(pos, [[4 / 3, 0.0]], rtol=1e-12)
+    np.testing.assert_allclose(ll, [-0.5 * ((5 / 2) ** 2 / 1.5 + 2 * np.log(1.5))], rtol=1e-12)
+    rng = np.random.default_rng(4)
+    xy = rng.normal(0, 1, (20, 8, 2))
+    mask = rng.random((20, 8)) > 0.3
+    mask[:, -1] = True
+    xy = np.where(mask[..., None], xy, 0.0)
+    pos, _, seq = runtime.still_kalman(xy, mask, 0.0, 0.3, sequence=True)  # q = 0: the mean of the valid steps
+    np.testing.assert_allclose(pos, (xy * mask[..., None]).sum(1) / mask.sum(1)[:, None], atol=1e-12)
+    np.testing.assert_allclose(seq[:, -1], pos, atol=0)
+    p32, ll32 = runtime.still_kalman(jnp.asarray(xy, jnp.float32), jnp.asarray(mask), jnp.float32(1e-3),
+                                     jnp.float32(0.1), jnp)
+    p64, ll64 = runtime.still_kalman(xy, mask, 1e-3, 0.1)
+    assert np.max(np.abs(np.asarray(p32) - p64)) < 1e-5
+    assert np.max(np.abs(np.asarray(ll32) - ll64) / np.maximum(1.0, np.abs(ll64))) < 1e-5
+
+
+def test_still_bank_holds_a_standing_person_and_lets_walkers_walk():
+    rs, sq = runtime.KF_BANK_R, runtime.KF_STILL_Q
+    rng = np.random.default_rng(6)
+    j = len(rs)
+    standing = {"obs_xy": rng.uniform(0, 10, (400, 1, 2)) + rng.normal(0, 0.1, (400, 8, 2)),
+                "obs_mask": np.ones((400, 8), bool)}
+    pos, vel, post = runtime.kalman_bank(standing["obs_xy"], standing["obs_mask"], 1e-3, rs, still_q=sq)
+    assert post.shape == (400, 2 * j)
+    np.testing.assert_allclose(post.sum(1), 1.0, rtol=1e-12)
+    assert post[:, j:].sum(1).mean() > 0.8  # 0.1 m jitter around one place: standing
+    _, plain_vel, _ = runtime.kalman_bank(standing["obs_xy"], standing["obs_mask"], 1e-3, rs)
+    speed = np.linalg.norm(vel, axis=-1).mean()
+    assert speed < 0.5 * np.linalg.norm(plain_vel, axis=-1).mean()  # the jitter is not extrapolated
+    walkers = _noisy_walkers(400, sigma=0.02, seed=7)
+    moving = np.linalg.norm(walkers["obs_xy"][:, -1] - walkers["obs_xy"][:, 0], axis=-1) > 1.0
+    pos, vel, post = runtime.kalman_bank(walkers["obs_xy"], walkers["obs_mask"], 1e-3, rs, still_q=sq)
+    assert post[moving, j:].sum(1).max() < 1e-3  # walking over a metre in 3 s: not standing
+    _, walk_vel, _ = runtime.kalman_bank(walkers["obs_xy"], walkers["obs_mask"], 1e-3, rs)
+    assert np.abs(vel[moving] - walk_vel[moving]).max() < 1e-3  # the plain bank's state
+    short = np.zeros((3, 8), bool)
+    short[:, -2:] = True  # two valid steps: the standing hypotheses weigh 0, the plain bank's two-point state
+    xy = np.where(short[..., None], walkers["obs_xy"][:3], 0.0)
+    p, v, w = runtime.kalman_bank(xy, short, 1e-3, rs, still_q=sq)
+    p0, v0, w0 = runtime.kalman_bank(xy, short, 1e-3, rs)
+    np.testing.assert_allclose(w[:, j:], 0.0, atol=0)
+    np.testing.assert_allclose(w[:, :j], w0, atol=1e-12)
+    np.testing.assert_allclose(p, p0, atol=1e-12)
+    np.testing.assert_allclose(v, v0, atol=1e-12)
+
+
+def test_still_bank_jax_equals_numpy_with_holes_and_its_track():
+    rng = np.random.default_rng(8)
+    t = np.arange(8)
+    walking = rng.random((300, 1, 1)) < 0.5
+    xy = rng.uniform(0, 15, (300, 1, 2)) + walking * rng.normal(0, 0.5, (300, 1, 2)) * t[None, :, None]
+    xy += rng.normal(0, 0.1, xy.shape) * rng.uniform(0, 2, (300, 1, 1))
+    mask = rng.random((300, 8)) > 0.3
+    mask[:, -1] = True
+    xy = np.where(mask[..., None], xy, 0.0)
+    out64 = runtime.kalman_bank(xy, mask, 1e-3, runtime.KF_BANK_R, sequence=True, still_q=runtime.KF_STILL_Q)
+    out32 = runtime.kalman_bank(jnp.asarray(xy, jnp.float32), jnp.asarray(mask), jnp.float32(1e-3),
+                                jnp.asarray(runtime.KF_BANK_R, jnp.float32), jnp, sequence=True,
+                                still_q=jnp.float32(runtime.KF_STILL_Q))
+    for k, (a64, a32) in enumerate(zip(out64, out32)):
+        assert np.max(np.abs(np.asarray(a32) - a64)) < (1e-4 if k == 2 else 1e-5), k  # the posterior: see above
+    np.testing.assert_allclose(out64[3][:, -1], out64[0], atol=1e-12)  # the track ends in the present state
+    np.testing.assert_allclose(out64[4][:, -1], out64[1], atol=1e-12)
+
+
 def _noisy_walkers(n=3000, sigma=0.1, seed=0):
     rng = np.random.default_rng(seed)
     t = np.arange(20)
@@ -337,7 +408,7 @@ def test_robustness_baselines_on_thor(tmp_path):
     assert R.main(["--data", str(SHARED), "--datasets", "thor", "--seeds", "1", "--out", str(tmp_path),
                    "--no-progress"]) == 0
     df = pd.read_csv(tmp_path / "robustness.csv")
-    assert len(df) == len(R.LEVELS) * (len(R.BASELINES) + 1) and (tmp_path / "robustness.png").stat().st_size > 10000
+    assert len(df) == len(R.LEVELS) * (len(R.BASELINES) + len(R.SHOWN)) and (tmp_path / "robustness.png").stat().st_size > 10000
     cv = df[df["method"] == R.BASELINES[0]].set_index("level")["ADE"]
     assert cv["white 0.20 m"] > 2 * cv["clean"]  # the last-step extrapolation amplifies jitter
     assert np.isclose(cv["history 2"], cv["clean"])  # two steps are all it uses
@@ -350,6 +421,12 @@ def test_robustness_baselines_on_thor(tmp_path):
     assert (ad[["white 0.05 m", "white 0.10 m", "white 0.20 m"]] < 1.1 * kf[["white 0.05 m", "white 0.10 m",
                                                                              "white 0.20 m"]]).all()
     assert ad["clean"] < 1.1 * cv["clean"]
+    # the standing hypotheses: far better on the standing people under jitter, within 5 % on everyone
+    still = df[df["method"] == R.ADAPTIVE_STILL].set_index("level")
+    ad_all = df[df["method"] == R.ADAPTIVE].set_index("level")
+    assert (still["ADE"] < 1.05 * ad_all["ADE"]).all()
+    assert (still["ADE standing"] <= ad_all["ADE standing"] + 1e-9).all()
+    assert still.loc["white 0.10 m", "ADE standing"] < 0.7 * ad_all.loc["white 0.10 m", "ADE standing"]
 
 
 def test_multi_source_and_eth_ucy_all():
@@ -388,6 +465,22 @@ def test_multi_source_concatenates_the_sources_splits():
         prepare_raw(DataConfig(source="multi", options={"sources": [{"path": "x"}]}), **quiet)
 
 
+def test_standing_windows_hand_computed():
+    from eval import robustness as R
+
+    t = np.arange(12.0)[None, :, None]
+    fut = np.concatenate([np.zeros((1, 12, 2)), 0.1 * t * [1.0, 0.0], 0.04 * t * [0.0, 1.0], 0.04 * t * [1.0, 0.0]])
+    mask = np.ones((4, 12), bool)
+    mask[3, 6:] = False  # 0.04 m/step for 5 steps then missing: 0.1 m/s at 2.5 Hz, standing
+    # net speeds at 2.5 Hz: 0, 0.25, 0.10, 0.10 m/s
+    np.testing.assert_array_equal(R.standing({"fut_xy": fut, "fut_mask": mask}, 2.5), [True, False, True, True])
+    np.testing.assert_array_equal(R.standing({"fut_xy": fut, "fut_mask": mask}, 10.0), [True, False, False, False])
+    # a walker who comes back to the start stands by this rule (net, not path, speed): the rule scores the
+    # future that a standing person's noise would be extrapolated against
+    back = np.concatenate([0.1 * t[:, :6], 0.1 * (11 - t[:, 6:])], axis=1) * [1.0, 0.0]
+    assert R.standing({"fut_xy": back, "fut_mask": np.ones((1, 12), bool)}, 2.5)[0]
+
+
 def test_robot_ablation_configs_change_what_they_say():
     from configs import schema as config_lib
 
@@ -398,7 +491,8 @@ def test_robot_ablation_configs_change_what_they_say():
                 "kalman_p_off": {("model", "cv_base"), ("model", "smooth_inputs"), ("noise", "clean_short_history")},
                 "mix": {("model", "cv_base"), ("model", "smooth_inputs"), ("noise", "clean_short_history")},
                 "adaptive": {("model", "smooth_inputs"), ("noise", "clean_short_history")},
-                "adaptive_smooth": {("noise", "clean_short_history")}}
+                "adaptive_smooth": {("noise", "clean_short_history")},
+                "still": {("model", "still_filter")}}
     assert sorted(p.stem for p in (root / "robot_ablation").glob("*.py")) == sorted(expected)
     for name, fields in expected.items():
         cfg = config_lib.to_dict(config_lib.load(root / "robot_ablation" / f"{name}.py"))

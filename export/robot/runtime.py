@@ -15,14 +15,15 @@ One `.npz` (a zip of `.npy` arrays, read with allow_pickle=False) holding:
                                         nbr_mean, nbr_std (4,), (7,) with nbr_interaction (models with neighbours)
 header keys: magic ("CTXJAX-MODEL"), format_version (1: the plain network, every model option below
   at its MODEL_DEFAULTS value; 2: any option set; 3: cv_base "kalman" or "mix" (norm/kf_q, norm/kf_r (1,) hold
-  the filter's fitted noise parameters) or "adaptive" (norm/kf_q (1,), norm/kf_r (J,) the bank); the writer
+  the filter's fitted noise parameters) or "adaptive" (norm/kf_q (1,), norm/kf_r (J,) the bank); 4: modes;
+  5: still_filter (norm/kf_still_q (1,)); the writer
   writes the lowest that describes the file, so that an older runtime refuses a file with options it does
   not know instead of silently ignoring them; this runtime refuses a file whose options its version does not allow),
   model_kind ("context" | "free"),
   rate_hz, t_obs, t_pred, feature_names, context_classes, clustering {eps, min_samples, vel_weight_s},
   model (configs.schema.ModelConfig without dropout: lstm_hidden, lstm_layers, ctx_hidden, ctx_clip,
   dense_hidden, residual_cv, frame, neighbours, nbr_hidden, nbr_interaction, decoder, layer_norm, residual_gate, mirror_average,
-  ensemble, cv_base; a key absent from an older file takes the value that reproduces the older network), config (the full training
+  ensemble, cv_base, smooth_inputs, modes, still_filter; a key absent from an older file takes the value that reproduces the older network), config (the full training
   config), normalisation (the norm/ names), tensors {name: shape}, training_data, git_revision.
 
 The forward pass (Model.predict; the same as ctxjax/model.py, tested to 1e-5)
@@ -45,6 +46,8 @@ decoder "lstm": an LSTM run over the T_pred future steps with the summary as inp
   from their mix by sigmoid(Dense(1)) "base_gate" of the summary after the dense layers ("mix"), or
   from kalman_bank's adaptive state ("adaptive"; its posterior (B, J) over the noise hypotheses is
   concatenated to the summary after the neighbours, before the layer norm and the dense layers).
+  still_filter (with cv_base "adaptive"): the bank also holds J standing hypotheses (still_kalman,
+  norm/kf_still_q (1,) their position noise), its posterior (B, 2J) joins the summary instead.
   smooth_inputs (with cv_base "adaptive"): the LSTM's inputs are the filter bank's track instead of the
   raw one (filtered positions relative to the present filtered one, filtered velocities instead of
   the raw displacements), and the heading frame is that of the filtered present velocity; the
@@ -97,7 +100,7 @@ except ImportError:  # pragma: no cover - exercised on the robot only
     from geometry import local_inputs, mirror_inputs, mirror_xy, to_local, to_world  # type: ignore
 
 MAGIC = "CTXJAX-MODEL"
-FORMAT_VERSION = 4  # the newest format this runtime reads (it reads every version from 1)
+FORMAT_VERSION = 5  # the newest format this runtime reads (it reads every version from 1)
 GRID_TOLERANCE = 1e-3  # largest allowed |t * rate - round(t * rate)| [steps]
 
 
@@ -105,18 +108,23 @@ LAYER_NORM_EPS = 1e-6  # flax.linen.LayerNorm's default epsilon
 MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "nbr_interaction": False,
                   "decoder": "dense", "decoder_hidden": 64, "layer_norm": False, "ctx_clip": None,
                   "residual_gate": False, "mirror_average": False, "ensemble": 1,
-                  "cv_base": "last", "smooth_inputs": False, "modes": 0}  # header["model"] keys absent from older files
+                  "cv_base": "last", "smooth_inputs": False, "modes": 0,
+                  "still_filter": False}  # header["model"] keys absent from older files
 
 
 VERSION_3_OPTIONS = ("cv_base", "smooth_inputs")  # options that runtimes reading up to version 2 do not know
 VERSION_4_OPTIONS = ("modes",)  # options that runtimes reading up to version 3 do not know
+VERSION_5_OPTIONS = ("still_filter",)  # options that runtimes reading up to version 4 do not know
 
 
 def format_version_for(model):
     """The lowest format version that describes a file with header["model"] `model`: 1 when every
     option has its MODEL_DEFAULTS value (the network the first runtimes compute), 3 when an option of
     VERSION_3_OPTIONS is set (cv_base "kalman": a version-2 runtime would silently use the last step),
-    else 2; 4 when an option of VERSION_4_OPTIONS is set (modes: a mixture head)."""
+    else 2; 4 when an option of VERSION_4_OPTIONS is set (modes: a mixture head); 5 with VERSION_5_OPTIONS
+    (still_filter: the filter bank's standing hypotheses)."""
+    if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_5_OPTIONS):
+        return 5
     if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_4_OPTIONS):
         return 4
     if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_3_OPTIONS):
@@ -130,12 +138,13 @@ class ModelFileError(ValueError):
 
 def fuse_lstm(p, dtype=np.float64):
     """One flax LSTMCell's weights with the gates stacked in the order i, f, o, g, transposed for
-    lstm_layer_fused: (W^T (4H, D), U^T (4H, H), b (4H, 1)), the sigmoid gates' rows pre-scaled by 0.5 (exact) for
-    sigmoid(x) = 0.5 * (tanh(x / 2) + 1)."""
+    lstm_layer_fused: (W^T (4H, D), U^T (4H, H), b (4H, 1)), the sigmoid gates' rows scaled by -1 and the
+    cell gate's by -2 (exact), so that one exp gives all four: sigmoid(x) = 1 / (1 + exp(-x)) and
+    tanh(x) = 2 / (1 + exp(-2x)) - 1."""
     order = "ifog"
     hidden = p["hi/kernel"].shape[0]
-    scale = np.full(4 * hidden, 0.5)
-    scale[3 * hidden:] = 1.0
+    scale = np.full(4 * hidden, -1.0)
+    scale[3 * hidden:] = -2.0
     w = np.concatenate([p["i" + g + "/kernel"] for g in order], axis=1) * scale
     u = np.concatenate([p["h" + g + "/kernel"] for g in order], axis=1) * scale
     b = np.concatenate([p["h" + g + "/bias"] for g in order]) * scale
@@ -144,12 +153,14 @@ def fuse_lstm(p, dtype=np.float64):
 
 
 def lstm_layer_fused(fused, x_BxTxD, mask_BxT):
-    """lstm_layer with fuse_lstm's weights: per step one matmul and one tanh for the four gates. An input of
+    """lstm_layer with fuse_lstm's weights: per step one matmul and one exp for the four gates. An input of
     one step (B, 1, D) with a mask of T steps is the same input at every step (the decoder's), projected once.
 
     Units along rows, people along columns (z = U^T h, (4H, B)): every gate's block is then a contiguous run of
     rows and the cell updates work in place (~12 % faster per layer than people along rows at the robot's 20
-    people and 64 units)."""
+    people and 64 units). The gates come from one exp and two divisions instead of a tanh (numpy's float32 exp
+    is vectorised, its tanh is not: 6-10 % less per layer at 20-40 people); exp overflows to inf for a
+    saturated gate, which gives its limit (0, or -1 for the cell gate) exactly."""
     wt, ut, bt = fused
     bsz, t_in, d = x_BxTxD.shape
     t = mask_BxT.shape[1]
@@ -166,31 +177,34 @@ def lstm_layer_fused(fused, x_BxTxD, mask_BxT):
     out = np.empty((t, hidden, bsz), dtype)
     z = np.empty((4 * hidden, bsz), dtype)
     ig = np.empty((hidden, bsz), dtype)
+    sig = z[:3 * hidden]
     i_gate, f_gate, o_gate, g_gate = (z[k * hidden:(k + 1) * hidden] for k in range(4))
     mask_BxT = np.asarray(mask_BxT, bool)
     full = mask_BxT.all(axis=0)
-    for s in range(t):
-        np.matmul(ut, h, out=z)
-        z += xw[s]
-        np.tanh(z, out=z)  # i, f, o: tanh(x / 2); g: tanh(x)
-        sig = z[:3 * hidden]
-        sig *= 0.5
-        sig += 0.5  # i, f, o: sigmoid(x)
-        np.multiply(i_gate, g_gate, out=ig)
-        if full[s]:
-            c *= f_gate
-            c += ig
-            h = np.tanh(c, out=out[s])
-            h *= o_gate
-        else:  # the carry is held at masked steps
-            new_c = f_gate * c
-            new_c += ig
-            new_h = np.tanh(new_c)
-            new_h *= o_gate
-            m = mask_BxT[:, s]
-            c = np.where(m, new_c, c)
-            h = np.where(m, new_h, h)
-            out[s] = h
+    with np.errstate(over="ignore"):
+        for s in range(t):
+            np.matmul(ut, h, out=z)
+            z += xw[s]  # -x (i, f, o), -2x (g)
+            np.exp(z, out=z)
+            z += 1.0
+            np.divide(1.0, sig, out=sig)  # i, f, o: sigmoid(x)
+            np.divide(2.0, g_gate, out=g_gate)
+            g_gate -= 1.0  # g: tanh(x)
+            np.multiply(i_gate, g_gate, out=ig)
+            if full[s]:
+                c *= f_gate
+                c += ig
+                h = np.tanh(c, out=out[s])
+                h *= o_gate
+            else:  # the carry is held at masked steps
+                new_c = f_gate * c
+                new_c += ig
+                new_h = np.tanh(new_c)
+                new_h *= o_gate
+                m = mask_BxT[:, s]
+                c = np.where(m, new_c, c)
+                h = np.where(m, new_h, h)
+                out[s] = h
     return out.transpose(2, 0, 1)
 
 
@@ -366,9 +380,49 @@ def _kalman_outputs(pos, vel, ll, seq_pos, seq_vel, loglik, sequence, xp):
 # [m] the measurement-noise hypotheses of the adaptive filter (cv_base "adaptive"): from an annotated track
 # (a few mm) to a jittery lidar/camera tracker (0.4 m); the exporter stores them as norm/kf_r
 KF_BANK_R = (0.005, 0.02, 0.05, 0.1, 0.2, 0.4)
+# [m^2/step] the position random walk of the bank's standing hypotheses (model.still_filter): a person who stands
+# or sits and shifts about 3 cm per 0.4 s step; the exporter stores it as norm/kf_still_q
+KF_STILL_Q = 1e-3
 
 
-def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False):
+def still_kalman(obs_xy, obs_mask, q, r, xp=np, sequence=False):
+    """A constant-position Kalman filter over each window's valid observed steps (someone standing or
+    seated): (position (B, 2), log-likelihood (B,)) [+ (positions (B, T, 2),) with sequence].
+
+    Per axis p' = p + w, w ~ N(0, q) [m^2/step]; z = p + e, e ~ N(0, r^2). Starts at the first valid
+    step (p = z, variance r^2); a masked step is predicted only. The log-likelihood sums the innovations
+    from the third valid step on, as cv_kalman's does after its two-point start, so the two filters'
+    likelihoods score the same measurements and can be compared (kalman_bank); with q = 0 the position is
+    the mean of the valid steps (tested). q, r: scalars, (1,) or (B,). Same arithmetic for numpy and
+    jax.numpy (xp), like cv_kalman."""
+    q = xp.asarray(q, obs_xy.dtype).reshape(-1)
+    r2 = xp.asarray(r, obs_xy.dtype).reshape(-1) ** 2
+    b = obs_xy.shape[0]
+    zero = xp.zeros((b,), obs_xy.dtype)
+    pos = obs_xy[:, 0, :] * 0.0
+    p = r2 + zero
+    ll = zero
+    count = zero  # valid steps seen so far (0, 1, 2 = two or more)
+    seq_pos = []
+    for t in range(obs_xy.shape[1]):
+        z = obs_xy[:, t, :]
+        valid = obs_mask[:, t]
+        a = p + q
+        s = a + r2
+        k = a / s
+        innov = z - pos
+        init = valid & (count == 0)
+        upd = valid & (count >= 1)
+        ll = ll + xp.where(valid & (count >= 2), -0.5 * (xp.sum(innov * innov, axis=-1) / s + 2.0 * xp.log(s)), 0.0)
+        pos = xp.where(init[:, None], z, xp.where(upd[:, None], pos + k[:, None] * innov, pos))
+        p = xp.where(init, r2 + zero, xp.where(upd, a - k * a, a))
+        count = xp.minimum(count + xp.where(valid, 1.0, 0.0), 2.0)
+        if sequence:
+            seq_pos.append(pos)
+    return (pos, ll) + ((xp.stack(seq_pos, axis=1),) if sequence else ())
+
+
+def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False, still_q=None):
     """An adaptive constant-velocity Kalman filter: cv_kalman run once per measurement-noise hypothesis
     r_j of rs (J,) with the same q, each window's states mixed by the posterior of the hypotheses under
     their innovations' likelihood (equal priors; multiple-model adaptive estimation). A clean track
@@ -376,24 +430,44 @@ def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False):
     without being told the noise level. Returns (position (B, 2), velocity (B, 2) [m/step],
     posterior (B, J)); with fewer than three valid steps there is no innovation and the posterior is
     uniform (every hypothesis then gives the same two-point state). sequence: also the filtered
-    positions and velocities after every step (B, T, 2), mixed by the same (final) posterior."""
+    positions and velocities after every step (B, T, 2), mixed by the same (final) posterior.
+
+    still_q (model.still_filter; None: off): J more hypotheses, a person standing still, still_kalman with
+    position noise still_q and the same r_j (velocity 0), all 2J with equal priors; the posterior is then
+    (B, 2J), the moving ones first. A constant-velocity filter reads the wander of tracker noise around a
+    standing or seated person as velocity and extrapolates it; the standing hypotheses explain it as noise.
+    With fewer than three valid steps they get weight 0 (nothing tells standing from walking yet), so
+    short histories keep the two-point state."""
     rs = xp.asarray(rs, obs_xy.dtype).reshape(-1)
     j, b = rs.shape[0], obs_xy.shape[0]
     origin = obs_xy[:, -1:, :]  # the present position (always valid): the filter runs on small relative
     obs_xy = obs_xy - origin  # coordinates, so float32 keeps mm precision however large the map frame is
     tiled_xy = xp.concatenate([obs_xy] * j, axis=0)  # (J*B, T, 2), hypothesis-major
     tiled_mask = xp.concatenate([obs_mask] * j, axis=0)
-    run = cv_kalman(tiled_xy, tiled_mask, q, xp.repeat(rs, b), xp, loglik=True, sequence=sequence)
+    tiled_r = xp.repeat(rs, b)
+    run = cv_kalman(tiled_xy, tiled_mask, q, tiled_r, xp, loglik=True, sequence=sequence)
     ll = run[2].reshape(j, b)
+    t = obs_xy.shape[1]
+    poss, vels = [run[0].reshape(j, b, 2)], [run[1].reshape(j, b, 2)]
+    seqs = [(run[3].reshape(j, b, t, 2), run[4].reshape(j, b, t, 2))] if sequence else []
+    if still_q is not None:
+        still = still_kalman(tiled_xy, tiled_mask, still_q, tiled_r, xp, sequence=sequence)
+        enough = xp.sum(xp.where(obs_mask, 1.0, 0.0), axis=1) >= 3.0  # (B,): an innovation to weigh them by
+        ll = xp.concatenate([ll, xp.where(enough[None, :], still[1].reshape(j, b), -1e30)], axis=0)
+        poss.append(still[0].reshape(j, b, 2))
+        vels.append(0.0 * poss[-1])
+        if sequence:
+            sp = still[2].reshape(j, b, t, 2)
+            seqs.append((sp, 0.0 * sp))
     w = xp.exp(ll - xp.max(ll, axis=0, keepdims=True))
-    w = w / xp.sum(w, axis=0, keepdims=True)  # (J, B)
-    pos = xp.sum(w[..., None] * run[0].reshape(j, b, 2), axis=0) + origin[:, 0, :]
-    vel = xp.sum(w[..., None] * run[1].reshape(j, b, 2), axis=0)
+    w = w / xp.sum(w, axis=0, keepdims=True)  # (J or 2J, B)
+    cat = (lambda parts: parts[0]) if len(poss) == 1 else (lambda parts: xp.concatenate(parts, axis=0))
+    pos = xp.sum(w[..., None] * cat(poss), axis=0) + origin[:, 0, :]
+    vel = xp.sum(w[..., None] * cat(vels), axis=0)
     if not sequence:
         return pos, vel, xp.transpose(w)
-    t = obs_xy.shape[1]
-    seq_pos = xp.sum(w[..., None, None] * run[3].reshape(j, b, t, 2), axis=0) + origin
-    seq_vel = xp.sum(w[..., None, None] * run[4].reshape(j, b, t, 2), axis=0)
+    seq_pos = xp.sum(w[..., None, None] * cat([s_[0] for s_ in seqs]), axis=0) + origin
+    seq_vel = xp.sum(w[..., None, None] * cat([s_[1] for s_ in seqs]), axis=0)
     return pos, vel, xp.transpose(w), seq_pos, seq_vel
 
 
@@ -401,7 +475,7 @@ CV_BASES = ("last", "kalman", "mix", "adaptive")
 
 
 def base_prediction(obs_xy, obs_mask, ctx, t_pred, residual_cv, cv_base="last", kf_q=None, kf_r=None, xp=np,
-                    gate=None, state=None):
+                    gate=None, state=None, still_q=None):
     """(B, T_pred, 2): what the network predicts an offset from (masked entries of obs_xy / ctx already 0).
 
     residual_cv False: the present position at every step. cv_base "last": the present position plus
@@ -410,7 +484,8 @@ def base_prediction(obs_xy, obs_mask, ctx, t_pred, residual_cv, cv_base="last", 
     "mix": gate * "last" + (1 - gate) * "kalman" (position and velocity), gate (B, 1) in (0, 1) learned
     per window (the network's sigmoid(Dense(1)) "base_gate"; None: 0, the Kalman base, as in the
     training statistics). "adaptive": kalman_bank's mixed state (kf_q: the fitted q, kf_r: the bank of r,
-    (J,)); state: that (position, velocity) when the caller already has it. xp: the array module (numpy
+    (J,), still_q: its standing hypotheses' position noise, None: none); state: that (position, velocity)
+    when the caller already has it. xp: the array module (numpy
     here and in training statistics; jax.numpy in ctxjax/model.py).
     """
     if cv_base not in CV_BASES:
@@ -418,7 +493,7 @@ def base_prediction(obs_xy, obs_mask, ctx, t_pred, residual_cv, cv_base="last", 
     if cv_base == "last":
         pos, vel = obs_xy[:, -1, :], ctx[:, -1, 0:2]
     elif cv_base == "adaptive":
-        pos, vel = state if state is not None else kalman_bank(obs_xy, obs_mask, kf_q, kf_r, xp)[:2]
+        pos, vel = state if state is not None else kalman_bank(obs_xy, obs_mask, kf_q, kf_r, xp, still_q=still_q)[:2]
     else:
         pos, vel = cv_kalman(obs_xy, obs_mask, kf_q, kf_r, xp)
         if cv_base == "mix" and gate is not None:
@@ -682,7 +757,8 @@ def check_model_options(model, kind, version, path):
             raise ModelFileError("{}: header model.{} must be {}, got {}".format(path, key, want, _short(model[key])))
     need = format_version_for(model)
     if need > version:
-        limited = {1: MODEL_DEFAULTS, 2: VERSION_3_OPTIONS + VERSION_4_OPTIONS}.get(version, VERSION_4_OPTIONS)
+        limited = {1: MODEL_DEFAULTS, 2: VERSION_3_OPTIONS + VERSION_4_OPTIONS + VERSION_5_OPTIONS,
+                   3: VERSION_4_OPTIONS + VERSION_5_OPTIONS}.get(version, VERSION_5_OPTIONS)
         key = next(k for k in sorted(limited) if model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k])
         raise ModelFileError("{}: header model.{}={} needs format version {}, the file says {} (a runtime of "
                              "version {} would silently compute another network)".format(
@@ -728,7 +804,9 @@ def model_tensors(header, bank=None):
         if m["cv_base"] == "adaptive":
             bank = len(KF_BANK_R) if bank is None else bank
             norm["kf_r"] = [bank]
-            width += bank
+            width += 2 * bank if m["still_filter"] else bank  # the posterior (standing hypotheses: twice as many)
+            if m["still_filter"]:
+                norm["kf_still_q"] = [1]
     if m["layer_norm"]:
         params["layer_norm/scale"], params["layer_norm/bias"] = [width], [width]
     for i, w in enumerate(m["dense_hidden"]):
@@ -890,9 +968,15 @@ class Model(object):
             if name.endswith("_std") and not np.all(norm[name] > 0):
                 raise ModelFileError("{}: norm/{} must be > 0 everywhere (a standard deviation), its minimum is {}".format(
                     source, name, float(np.min(norm[name]))))
-        if self.model_cfg["smooth_inputs"] and self.model_cfg["cv_base"] != "adaptive":
-            raise ModelFileError("{}: smooth_inputs needs cv_base 'adaptive', got {!r}".format(
-                source, self.model_cfg["cv_base"]))
+        for option in ("smooth_inputs", "still_filter"):
+            if self.model_cfg[option] and self.model_cfg["cv_base"] != "adaptive":
+                raise ModelFileError("{}: {} needs cv_base 'adaptive', got {!r}".format(
+                    source, option, self.model_cfg["cv_base"]))
+        if self.model_cfg["still_filter"]:  # check_tensors: present
+            sq = np.asarray(norm["kf_still_q"])
+            if sq.size != 1 or not (np.all(np.isfinite(sq)) and np.all(sq > 0)):
+                raise ModelFileError("{}: norm/kf_still_q must be one finite value > 0, got {}".format(
+                    source, sq.tolist()))
         if self.model_cfg["cv_base"] != "last":  # check_tensors: both present
             kq, kr = np.asarray(norm["kf_q"]), np.asarray(norm["kf_r"])
             if kq.size != 1 or not kr.size or not (np.all(np.isfinite(kq)) and np.all(np.isfinite(kr))
@@ -988,8 +1072,9 @@ class Model(object):
             # of up to ~1e3, so float64 here against float32 there would differ by ~1e-5 m (runs on relative
             # coordinates, see kalman_bank); the outputs go on in float64
             f32 = np.float32
+            still_q = self.norm["kf_still_q"].astype(f32) if mcfg["still_filter"] else None
             bank = kalman_bank(obs_xy.astype(f32), obs_mask, self.norm["kf_q"].astype(f32),
-                               self.norm["kf_r"].astype(f32), sequence=mcfg["smooth_inputs"])
+                               self.norm["kf_r"].astype(f32), sequence=mcfg["smooth_inputs"], still_q=still_q)
             bank = tuple(np.asarray(a, self.dtype) for a in bank)
         track = bank[3:] if mcfg["smooth_inputs"] else None
         rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, ctx, nbr, mcfg["frame"], track)
