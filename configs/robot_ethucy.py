@@ -12,6 +12,9 @@ mean-Euclidean loss, rotation augmentation, mirror averaging):
                             its innovations, so a clean track keeps its last step and a jittery one is smoothed
                             without being told the noise level; q fitted on the training split; the posterior
                             over the levels is an input of the dense layers
+  model.still_filter        the bank also holds a standing hypothesis per noise level (a constant-position filter,
+                            export.robot.runtime.still_kalman), so tracker noise around a standing or seated
+                            person is not extrapolated as velocity; their weight is part of the posterior
   model.smooth_inputs       the LSTM reads the filter's track (filtered positions and velocities) instead of the
                             raw positions and displacements, and the heading frame follows the filtered velocity
   noise.copies=2            train and val hold the clean windows plus 2 perturbed replicas (data_prep/noise.py),
@@ -26,8 +29,8 @@ mean-Euclidean loss, rotation augmentation, mirror averaging):
 Chosen on val (python -m eval.robustness --split val --seeds 1, the ETH/UCY folds' val/ windows, the mean over
 the 9 levels of the context-based ADE) step by step, each step a config of configs/robot_ablation/: the Kalman
 base alone (kalman.py), single-noise replicas (kalman_p_off.py), the learned mix of last step and filter (mix.py),
-the adaptive filter (adaptive.py), plus smoothed inputs (adaptive_smooth.py), plus clean short histories (this
-recipe). The same recipe trains the deployed model on every dataset (configs/robot.py). The val ADE of every step
+the adaptive filter (adaptive.py), plus smoothed inputs (adaptive_smooth.py), plus clean short histories
+(adaptive_smooth_short.py), plus the standing hypotheses (this recipe). The same recipe trains the deployed model on every dataset (configs/robot.py). The val ADE of every step
 and the measured numbers: README "On a robot's own tracks".
 """
 from configs.schema import Config, DataConfig, ModelConfig, NoiseConfig, TrainConfig
@@ -35,7 +38,7 @@ from configs.schema import Config, DataConfig, ModelConfig, NoiseConfig, TrainCo
 NOISE = NoiseConfig(copies=2, white_sigma_m=0.25, ar_sigma_m=0.15, ar_tau_s=1.0, p_missing=0.5, short_history=0.35,
                     p_off=0.5, clean_short_history=0.35)
 MODEL = ModelConfig(frame="heading", neighbours=8, nbr_interaction=True, nbr_hidden=64, decoder="lstm",
-                    mirror_average=True, cv_base="adaptive", smooth_inputs=True)
+                    mirror_average=True, cv_base="adaptive", smooth_inputs=True, still_filter=True)
 TRAIN = TrainConfig(augment="rotate", loss="ade", epochs=3)
 
 

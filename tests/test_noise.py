@@ -486,13 +486,14 @@ def test_robot_ablation_configs_change_what_they_say():
 
     root = ROOT / "configs"
     best = config_lib.to_dict(config_lib.load(root / "robot_ethucy.py"))
+    still = ("model", "still_filter")
     expected = {"kalman": {("model", "cv_base"), ("model", "smooth_inputs"), ("noise", "p_off"), ("noise", "short_history"),
-                           ("noise", "clean_short_history")},
-                "kalman_p_off": {("model", "cv_base"), ("model", "smooth_inputs"), ("noise", "clean_short_history")},
-                "mix": {("model", "cv_base"), ("model", "smooth_inputs"), ("noise", "clean_short_history")},
-                "adaptive": {("model", "smooth_inputs"), ("noise", "clean_short_history")},
-                "adaptive_smooth": {("noise", "clean_short_history")},
-                "still": {("model", "still_filter")}}
+                           ("noise", "clean_short_history"), still},
+                "kalman_p_off": {("model", "cv_base"), ("model", "smooth_inputs"), ("noise", "clean_short_history"), still},
+                "mix": {("model", "cv_base"), ("model", "smooth_inputs"), ("noise", "clean_short_history"), still},
+                "adaptive": {("model", "smooth_inputs"), ("noise", "clean_short_history"), still},
+                "adaptive_smooth": {("noise", "clean_short_history"), still},
+                "adaptive_smooth_short": {still}}
     assert sorted(p.stem for p in (root / "robot_ablation").glob("*.py")) == sorted(expected)
     for name, fields in expected.items():
         cfg = config_lib.to_dict(config_lib.load(root / "robot_ablation" / f"{name}.py"))

@@ -6,4 +6,5 @@ from configs.robot_ethucy import get_config as base
 
 def get_config():
     cfg = base()
-    return dataclasses.replace(cfg, noise=dataclasses.replace(cfg.noise, clean_short_history=0.0))
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, still_filter=False),
+                               noise=dataclasses.replace(cfg.noise, clean_short_history=0.0))
