@@ -515,3 +515,12 @@ def test_kalman_fast_path_is_bitwise_the_general_one():
     for scalar in ((1e-3, 0.1), (0.0, 1.0)):
         np.testing.assert_array_equal(np.asarray(runtime.cv_kalman(xy, w["obs_mask"], *scalar)),
                                       np.asarray(runtime.cv_kalman(xy, w["obs_mask"], *scalar, fast=False)))
+
+
+def test_still_fast_path_is_bitwise_the_general_one():
+    w = _noisy_walkers(200, sigma=0.1, seed=9)
+    r = np.repeat(np.asarray(runtime.KF_BANK_R[:4]), 50)
+    fast = runtime.still_kalman(w["obs_xy"], w["obs_mask"], 1e-3, r, sequence=True)
+    general = runtime.still_kalman(w["obs_xy"], w["obs_mask"], 1e-3, r, sequence=True, fast=False)
+    for a, b in zip(fast, general):
+        np.testing.assert_array_equal(a, b)

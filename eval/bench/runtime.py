@@ -192,6 +192,8 @@ def build_model(path, model_cfg: ModelConfig | None = None, t_obs: int | None = 
         norm["kf_q"] = np.array([1e-3], np.float32)
         norm["kf_r"] = (np.asarray(runtime.KF_BANK_R, np.float32) if cfg.model.cv_base == "adaptive"
                         else np.array([0.01], np.float32))
+    if cfg.model.still_filter:  # the bank's standing hypotheses (data_prep.normalize.fit stores the same)
+        norm["kf_still_q"] = np.array([runtime.KF_STILL_Q], np.float32)
     model = make_model(cfg.model, data.t_pred)
     params = init_params(model, jax.random.PRNGKey(seed), jax.tree.map(jnp.asarray, norm), data.t_obs,
                          len(features.FEATURE_NAMES))

@@ -377,6 +377,24 @@ def _kalman_outputs(pos, vel, ll, seq_pos, seq_vel, loglik, sequence, xp):
     return out
 
 
+def _still_kalman_full(obs_xy, q, r2, sequence):
+    """still_kalman's arithmetic when every step of every window is valid (r2: (B,))."""
+    pos, p = obs_xy[:, 0, :], r2
+    ll = np.zeros_like(r2)
+    seq_pos = [pos]
+    for t in range(1, obs_xy.shape[1]):
+        a = p + q
+        s = a + r2
+        k = a / s
+        innov = obs_xy[:, t, :] - pos
+        if t >= 2:
+            ll = ll + -0.5 * (np.sum(innov * innov, axis=-1) / s + 2.0 * np.log(s))
+        pos = pos + k[:, None] * innov
+        p = a - k * a
+        seq_pos.append(pos)
+    return (pos, ll) + ((np.stack(seq_pos, axis=1),) if sequence else ())
+
+
 # [m] the measurement-noise hypotheses of the adaptive filter (cv_base "adaptive"): from an annotated track
 # (a few mm) to a jittery lidar/camera tracker (0.4 m); the exporter stores them as norm/kf_r
 KF_BANK_R = (0.005, 0.02, 0.05, 0.1, 0.2, 0.4)
@@ -385,7 +403,7 @@ KF_BANK_R = (0.005, 0.02, 0.05, 0.1, 0.2, 0.4)
 KF_STILL_Q = 1e-3
 
 
-def still_kalman(obs_xy, obs_mask, q, r, xp=np, sequence=False):
+def still_kalman(obs_xy, obs_mask, q, r, xp=np, sequence=False, fast=True):
     """A constant-position Kalman filter over each window's valid observed steps (someone standing or
     seated): (position (B, 2), log-likelihood (B,)) [+ (positions (B, T, 2),) with sequence].
 
@@ -394,11 +412,14 @@ def still_kalman(obs_xy, obs_mask, q, r, xp=np, sequence=False):
     from the third valid step on, as cv_kalman's does after its two-point start, so the two filters'
     likelihoods score the same measurements and can be compared (kalman_bank); with q = 0 the position is
     the mean of the valid steps (tested). q, r: scalars, (1,) or (B,). Same arithmetic for numpy and
-    jax.numpy (xp), like cv_kalman."""
+    jax.numpy (xp), like cv_kalman; fast: with numpy and every step valid, the same arithmetic without the
+    per-row branches (_still_kalman_full; bitwise equal, tested)."""
     q = xp.asarray(q, obs_xy.dtype).reshape(-1)
     r2 = xp.asarray(r, obs_xy.dtype).reshape(-1) ** 2
     b = obs_xy.shape[0]
     zero = xp.zeros((b,), obs_xy.dtype)
+    if fast and xp is np and obs_xy.shape[1] >= 2 and bool(np.all(obs_mask)):
+        return _still_kalman_full(obs_xy, q, r2 + zero, sequence)
     pos = obs_xy[:, 0, :] * 0.0
     p = r2 + zero
     ll = zero
@@ -455,19 +476,18 @@ def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False, still_q=None):
         enough = xp.sum(xp.where(obs_mask, 1.0, 0.0), axis=1) >= 3.0  # (B,): an innovation to weigh them by
         ll = xp.concatenate([ll, xp.where(enough[None, :], still[1].reshape(j, b), -1e30)], axis=0)
         poss.append(still[0].reshape(j, b, 2))
-        vels.append(0.0 * poss[-1])
         if sequence:
-            sp = still[2].reshape(j, b, t, 2)
-            seqs.append((sp, 0.0 * sp))
+            seqs.append((still[2].reshape(j, b, t, 2), None))
     w = xp.exp(ll - xp.max(ll, axis=0, keepdims=True))
     w = w / xp.sum(w, axis=0, keepdims=True)  # (J or 2J, B)
     cat = (lambda parts: parts[0]) if len(poss) == 1 else (lambda parts: xp.concatenate(parts, axis=0))
+    w_moving = w[:j]  # the standing hypotheses' velocity is 0: only the moving ones enter the velocity sums
     pos = xp.sum(w[..., None] * cat(poss), axis=0) + origin[:, 0, :]
-    vel = xp.sum(w[..., None] * cat(vels), axis=0)
+    vel = xp.sum(w_moving[..., None] * vels[0], axis=0)
     if not sequence:
         return pos, vel, xp.transpose(w)
     seq_pos = xp.sum(w[..., None, None] * cat([s_[0] for s_ in seqs]), axis=0) + origin
-    seq_vel = xp.sum(w[..., None, None] * cat([s_[1] for s_ in seqs]), axis=0)
+    seq_vel = xp.sum(w_moving[..., None, None] * seqs[0][1], axis=0)
     return pos, vel, xp.transpose(w), seq_pos, seq_vel
 
 
