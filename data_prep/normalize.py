@@ -201,7 +201,7 @@ def fit_streaming(arrays, model_cfg, chunk_rows: int = CHUNK_ROWS) -> dict:
     _mean_std, so the numbers equal fit_for's up to the order of float64 summation. The Kalman bases fit
     their parameters on the whole split and are refused here.
     """
-    if model_cfg.cv_base != "last" or model_cfg.smooth_inputs or model_cfg.still_filter:
+    if model_cfg.cv_base != "last" or model_cfg.smooth_inputs:  # (still_filter needs cv_base "adaptive")
         raise ValueError(f"model.cv_base={model_cfg.cv_base!r} is not supported with sharded data (its Kalman "
                          f"parameters are fitted in memory); use data.source='prepared'")
     n = arrays["label"].shape[0]

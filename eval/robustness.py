@@ -306,14 +306,7 @@ def markdown(df: pd.DataFrame, seconds: float, seeds: int) -> str:
         sub = avg[avg["dataset"] == dataset]
         n = df[(df["dataset"] == dataset) & (df["level"] == "clean")].groupby("scene")["windows"].first().sum()
         lines += [f"### {dataset} ({n} test windows)", ""]
-        table = []
-        for method in sub["method"].unique():
-            row = {"method": method}
-            for lv in levels:
-                m = sub[(sub["method"] == method) & (sub["level"] == lv)]
-                row[lv] = "{:.3f}/{:.3f}".format(m["ADE"].iloc[0], m["FDE"].iloc[0]) if len(m) else ""
-            table.append(row)
-        lines += [md_table(pd.DataFrame(table)), ""]
+        lines += [md_table(_level_rows(sub, levels)), ""]
         lines += _standing_table(df[df["dataset"] == dataset], levels, md_table)
     vs = versus_baselines(df)
     if len(vs):
@@ -332,25 +325,28 @@ def markdown(df: pd.DataFrame, seconds: float, seeds: int) -> str:
     return "\n".join(lines)
 
 
+def _level_rows(avg: pd.DataFrame, levels: list, ade: str = "ADE", fde: str = "FDE") -> pd.DataFrame:
+    """One row per method of avg (columns method, level, ade, fde): "ADE/FDE" at every level."""
+    table = []
+    for method in avg["method"].unique():
+        row = {"method": method}
+        for lv in levels:
+            m = avg[(avg["method"] == method) & (avg["level"] == lv)]
+            row[lv] = "{:.3f}/{:.3f}".format(m[ade].iloc[0], m[fde].iloc[0]) if len(m) else ""
+        table.append(row)
+    return pd.DataFrame(table)
+
+
 def _standing_table(df: pd.DataFrame, levels: list, md_table) -> list:
     """md lines: ADE/FDE of the standing people alone (standing()), the mean over the scenes that have any."""
     if "ADE standing" not in df or not df["windows standing"].gt(0).any():
         return []
-    sub = df[df["windows standing"] > 0]
-    g = sub.groupby(["level", "method"], sort=False)[["ADE standing", "FDE standing"]].mean()
+    sub = df[(df["windows standing"] > 0) & ~df["method"].str.contains(BEST_OF, regex=False)]
+    avg = sub.groupby(["level", "method"], sort=False)[["ADE standing", "FDE standing"]].mean().reset_index()
     n = sub[sub["level"] == "clean"].groupby("scene")["windows standing"].first()
-    table = []
-    for method in sub["method"].unique():
-        if BEST_OF in method:
-            continue
-        row = {"method": method}
-        for lv in levels:
-            if (lv, method) in g.index:
-                a, f = g.loc[(lv, method)]
-                row[lv] = "{:.3f}/{:.3f}".format(a, f)
-        table.append(row)
     return [f"standing people only (net speed over the predicted horizon < {STANDING_MPS:g} m/s; {int(n.sum())} "
-            f"windows, mean of the {len(n)} scenes that have any):", "", md_table(pd.DataFrame(table)), ""]
+            f"windows, mean of the {len(n)} scenes that have any):", "",
+            md_table(_level_rows(avg, levels, "ADE standing", "FDE standing")), ""]
 
 
 def plot(df: pd.DataFrame, path: Path) -> None:

@@ -469,26 +469,26 @@ def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False, still_q=None):
     run = cv_kalman(tiled_xy, tiled_mask, q, tiled_r, xp, loglik=True, sequence=sequence)
     ll = run[2].reshape(j, b)
     t = obs_xy.shape[1]
-    poss, vels = [run[0].reshape(j, b, 2)], [run[1].reshape(j, b, 2)]
-    seqs = [(run[3].reshape(j, b, t, 2), run[4].reshape(j, b, t, 2))] if sequence else []
+    still = None
     if still_q is not None:
         still = still_kalman(tiled_xy, tiled_mask, still_q, tiled_r, xp, sequence=sequence)
         enough = xp.sum(xp.where(obs_mask, 1.0, 0.0), axis=1) >= 3.0  # (B,): an innovation to weigh them by
         ll = xp.concatenate([ll, xp.where(enough[None, :], still[1].reshape(j, b), -1e30)], axis=0)
-        poss.append(still[0].reshape(j, b, 2))
-        if sequence:
-            seqs.append((still[2].reshape(j, b, t, 2), None))
     w = xp.exp(ll - xp.max(ll, axis=0, keepdims=True))
     w = w / xp.sum(w, axis=0, keepdims=True)  # (J or 2J, B)
-    cat = (lambda parts: parts[0]) if len(poss) == 1 else (lambda parts: xp.concatenate(parts, axis=0))
-    w_moving = w[:j]  # the standing hypotheses' velocity is 0: only the moving ones enter the velocity sums
-    pos = xp.sum(w[..., None] * cat(poss), axis=0) + origin[:, 0, :]
-    vel = xp.sum(w_moving[..., None] * vels[0], axis=0)
+    moving, standing = w[:j], w[j:]  # the standing hypotheses' velocity is 0: only their positions enter
+    pos = xp.sum(moving[..., None] * run[0].reshape(j, b, 2), axis=0)
+    vel = xp.sum(moving[..., None] * run[1].reshape(j, b, 2), axis=0)
+    if still is not None:
+        pos = pos + xp.sum(standing[..., None] * still[0].reshape(j, b, 2), axis=0)
+    pos = pos + origin[:, 0, :]
     if not sequence:
         return pos, vel, xp.transpose(w)
-    seq_pos = xp.sum(w[..., None, None] * cat([s_[0] for s_ in seqs]), axis=0) + origin
-    seq_vel = xp.sum(w_moving[..., None, None] * seqs[0][1], axis=0)
-    return pos, vel, xp.transpose(w), seq_pos, seq_vel
+    seq_pos = xp.sum(moving[..., None, None] * run[3].reshape(j, b, t, 2), axis=0)
+    seq_vel = xp.sum(moving[..., None, None] * run[4].reshape(j, b, t, 2), axis=0)
+    if still is not None:
+        seq_pos = seq_pos + xp.sum(standing[..., None, None] * still[2].reshape(j, b, t, 2), axis=0)
+    return pos, vel, xp.transpose(w), seq_pos + origin, seq_vel
 
 
 CV_BASES = ("last", "kalman", "mix", "adaptive")
