@@ -15,6 +15,9 @@ mean-Euclidean loss, rotation augmentation, mirror averaging):
   model.still_filter        the bank also holds a standing hypothesis per noise level (a constant-position filter,
                             export.robot.runtime.still_kalman), so tracker noise around a standing or seated
                             person is not extrapolated as velocity; their weight is part of the posterior
+  model.ar_filter           and correlated-noise hypotheses, moving and standing (export.robot.runtime.ar_kalman:
+                            the tracker's error drifts as an AR(1) process), so a drifting error is not read as
+                            slow walking; 18 hypotheses in all
   model.smooth_inputs       the LSTM reads the filter's track (filtered positions and velocities) instead of the
                             raw positions and displacements, and the heading frame follows the filtered velocity
   noise.copies=2            train and val hold the clean windows plus 2 perturbed replicas (data_prep/noise.py),
@@ -30,7 +33,8 @@ Chosen on val (python -m eval.robustness --split val --seeds 1, the ETH/UCY fold
 the 9 levels of the context-based ADE) step by step, each step a config of configs/robot_ablation/: the Kalman
 base alone (kalman.py), single-noise replicas (kalman_p_off.py), the learned mix of last step and filter (mix.py),
 the adaptive filter (adaptive.py), plus smoothed inputs (adaptive_smooth.py), plus clean short histories
-(adaptive_smooth_short.py), plus the standing hypotheses (this recipe). The same recipe trains the deployed model on every dataset (configs/robot.py). The val ADE of every step
+(adaptive_smooth_short.py), plus the standing hypotheses (adaptive_still.py), plus the correlated-noise
+hypotheses (this recipe). The same recipe trains the deployed model on every dataset (configs/robot.py). The val ADE of every step
 and the measured numbers: README "On a robot's own tracks".
 """
 from configs.schema import Config, DataConfig, ModelConfig, NoiseConfig, TrainConfig
@@ -38,7 +42,8 @@ from configs.schema import Config, DataConfig, ModelConfig, NoiseConfig, TrainCo
 NOISE = NoiseConfig(copies=2, white_sigma_m=0.25, ar_sigma_m=0.15, ar_tau_s=1.0, p_missing=0.5, short_history=0.35,
                     p_off=0.5, clean_short_history=0.35)
 MODEL = ModelConfig(frame="heading", neighbours=8, nbr_interaction=True, nbr_hidden=64, decoder="lstm",
-                    mirror_average=True, cv_base="adaptive", smooth_inputs=True, still_filter=True)
+                    mirror_average=True, cv_base="adaptive", smooth_inputs=True, still_filter=True,
+                    ar_filter=True)
 TRAIN = TrainConfig(augment="rotate", loss="ade", epochs=3)
 
 

@@ -89,6 +89,12 @@ class ModelConfig:
     # level, export.robot.runtime.still_kalman), so that the wander of tracker noise around a standing or seated
     # person is not extrapolated as velocity; their weight joins the posterior the network reads
     still_filter: bool = False
+    # with still_filter: the bank also holds correlated-noise hypotheses (AR(1) drift of the tracker's error,
+    # moving and standing, export.robot.runtime.ar_kalman), so that drift is not read as slow walking
+    ar_filter: bool = False
+    # with ar_filter: the bank's moving hypotheses also run at a tenth of the fitted process noise
+    # (export.robot.runtime.KF_Q_FACTORS), for people who keep a straighter course than the fitted q assumes
+    slow_filter: bool = False
     frame: str = "world"  # "world", or "heading": inputs and outputs rotated to the present heading
     neighbours: int = 0  # k nearest other people at the present step fed to the model (0: none; <= data.k_neighbours)
     nbr_hidden: int = 32  # units of the two dense layers of the neighbour encoder
@@ -385,6 +391,8 @@ def _model_rules(r: _Rules, m: ModelConfig) -> None:
     r.in_range("neighbours", 0, MAX_NEIGHBOURS)
     r.need(not m.smooth_inputs or m.cv_base == "adaptive", "smooth_inputs", "False unless model.cv_base is 'adaptive'")
     r.need(not m.still_filter or m.cv_base == "adaptive", "still_filter", "False unless model.cv_base is 'adaptive'")
+    r.need(not m.ar_filter or m.still_filter, "ar_filter", "False unless model.still_filter is True")
+    r.need(not m.slow_filter or m.ar_filter, "slow_filter", "False unless model.ar_filter is True")
     r.in_range("modes", 0, MAX_MODES)
     # the mean of two mixtures (scene and mirror) or of M members is a mixture of 2K or M*K modes: not built yet
     r.need(not m.modes or not m.mirror_average, "mirror_average", "False when model.modes > 0")

@@ -107,7 +107,8 @@ class Predictor(nn.Module):
         bank = None  # the adaptive filter (cv_base "adaptive"): state, posterior [, filtered track]
         if cfg.cv_base == "adaptive":
             bank = kalman_bank(obs_xy, obs_mask, norm["kf_q"], norm["kf_r"], jnp, sequence=cfg.smooth_inputs,
-                               still_q=norm["kf_still_q"] if cfg.still_filter else None)
+                               still_q=norm["kf_still_q"] if cfg.still_filter else None,
+                               ar=norm["kf_ar"] if cfg.ar_filter else None)
         track = bank[3:] if cfg.smooth_inputs else None
         rel, lctx, lnbr, cos, sin = geometry.local_inputs(obs_xy, ctx, nbr if k else None, cfg.frame, track, jnp)
         disp = lctx[..., 0:2] if track is None else geometry.to_local(track[1], cos, sin, jnp)  # filtered velocity (smooth_inputs)

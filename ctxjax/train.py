@@ -334,7 +334,7 @@ def train(cfg: Config, train_arrays: dict, val_arrays: dict, workdir: str | Path
         mesh = trainer.mesh
         rows = parallel.process_rows(bs, mesh)  # this process's part of every global batch
         norm = (normalize.fit_streaming(train_arrays, cfg.model) if isinstance(train_arrays, shards.ShardedSplit)
-                else normalize.fit_for(train_arrays, cfg.model))  # a sharded split: in chunks, never whole
+                else normalize.fit_for(train_arrays, cfg.model, cfg.data.rate_hz))  # a sharded split: in chunks, never whole
         state = parallel.replicate(trainer.init_state(norm), mesh)
 
         ckpts = checkpoints.Checkpoints(workdir, primary=primary, log=log)

@@ -37,8 +37,9 @@ def base_prediction(obs_xy: np.ndarray, ctx: np.ndarray, t_pred: int, residual_c
 KF_FIT_ROWS = 8000  # windows (evenly spaced) the Kalman parameters are fitted on
 
 
-def _base_ade(obs_xy, obs_mask, fut_xy, fut_mask, cv_base, q, r, still_q=None):
-    pred = runtime.base_prediction(obs_xy, obs_mask, None, fut_xy.shape[1], True, cv_base, q, r, still_q=still_q)
+def _base_ade(obs_xy, obs_mask, fut_xy, fut_mask, cv_base, q, r, still_q=None, ar=None, q_factors=None):
+    q = q if q_factors is None else q * np.asarray(q_factors)
+    pred = runtime.base_prediction(obs_xy, obs_mask, None, fut_xy.shape[1], True, cv_base, q, r, still_q=still_q, ar=ar)
     err = np.sqrt(np.sum((pred - fut_xy) ** 2, axis=-1))
     return float(np.sum(err * fut_mask) / max(fut_mask.sum(), 1))
 
@@ -70,21 +71,22 @@ def fit_kalman(obs_xy, obs_mask, fut_xy, fut_mask, max_rows: int = KF_FIT_ROWS) 
 
 
 def fit_kalman_bank(obs_xy, obs_mask, fut_xy, fut_mask, rs=runtime.KF_BANK_R, max_rows: int = KF_FIT_ROWS,
-                    still_q=None) -> float:
+                    still_q=None, ar=None, q_factors=None) -> float:
     """q [m^2/step^4] of export.robot.runtime.kalman_bank (the r hypotheses rs fixed; still_q: with its standing
-    hypotheses) with the lowest ADE of its constant-velocity extrapolation on these windows: a log grid 1e-6..1,
+    hypotheses; ar: with its correlated-noise hypotheses (A, 3); q_factors: its moving hypotheses at q times each)
+    with the lowest ADE of its constant-velocity extrapolation on these windows: a log grid 1e-6..1,
     then a finer one around the best. Deterministic; at most max_rows evenly spaced windows are used."""
     rows = _fit_rows(obs_xy, obs_mask, fut_xy, fut_mask, max_rows)
     lq = np.linspace(-6, 0, 13)
     for _ in range(2):
-        scores = [_base_ade(*rows, "adaptive", 10 ** a, rs, still_q) for a in lq]
+        scores = [_base_ade(*rows, "adaptive", 10 ** a, rs, still_q, ar, q_factors) for a in lq]
         best, dq = lq[int(np.argmin(scores))], lq[1] - lq[0]
         lq = np.linspace(max(best - dq, -6.0), min(best + dq, 0.0), 5)
     return float(10 ** best)
 
 
 def _stat_inputs(train: dict, residual_cv: bool, frame: str, neighbours: int, nbr_interaction: bool, cv_base: str,
-                 kf, smooth_inputs: bool, still_q=None) -> dict:
+                 kf, smooth_inputs: bool, still_q=None, ar=None) -> dict:
     """{statistic: (values, weights, axis)} of rows of the training split: what fit() and fit_streaming()
     standardise (one definition of the model's inputs for both)."""
     obs_mask, fut_mask = train["obs_mask"], train["fut_mask"]
@@ -98,8 +100,9 @@ def _stat_inputs(train: dict, residual_cv: bool, frame: str, neighbours: int, nb
     bank = track = None
     if cv_base == "adaptive":  # run once: the base's state and (smooth_inputs) the input track; with the
         # stored float32 kf_q, kf_r that the runtime and the model use
-        bank = runtime.kalman_bank(obs_xy, obs_mask, np.float32(kf[0]), np.asarray(kf[1], np.float32),
-                                   sequence=smooth_inputs, still_q=None if still_q is None else np.float32(still_q))
+        bank = runtime.kalman_bank(obs_xy, obs_mask, np.asarray(kf[0], np.float32), np.asarray(kf[1], np.float32),
+                                   sequence=smooth_inputs, still_q=None if still_q is None else np.float32(still_q),
+                                   ar=None if ar is None else np.asarray(ar, np.float32))
         track = bank[3:] if smooth_inputs else None
     rel, lctx, lnbr, cos, sin = geometry.local_inputs(obs_xy, ctx, nbr, frame, track)
     disp = lctx[..., 0:2] if track is None else geometry.to_local(track[1], cos, sin)
@@ -117,9 +120,10 @@ def _stat_inputs(train: dict, residual_cv: bool, frame: str, neighbours: int, nb
     return out
 
 
-def _fit_kf(train: dict, cv_base: str, smooth_inputs: bool, still_q=None):
+def _fit_kf(train: dict, cv_base: str, smooth_inputs: bool, still_q=None, ar=None, q_factors=None):
     """The base's filter parameters fitted on the training split: (kf_q, kf_r) for "kalman"/"mix" (fit_kalman),
-    (kf_q, the bank's r) for "adaptive" (fit_kalman_bank; still_q: q fitted with the standing hypotheses), None
+    (kf_q, the bank's r) for "adaptive" (fit_kalman_bank; still_q, ar: q fitted with the standing and
+    correlated-noise hypotheses; q_factors: kf_q is q times each), None
     for "last"."""
     if smooth_inputs and cv_base != "adaptive":
         raise ValueError(f"model smooth_inputs needs cv_base 'adaptive', got {cv_base!r}")
@@ -128,38 +132,54 @@ def _fit_kf(train: dict, cv_base: str, smooth_inputs: bool, still_q=None):
     obs_mask = train["obs_mask"]
     obs_xy = np.where(obs_mask[..., None], train["obs_xy"], 0.0).astype(np.float64)
     if cv_base == "adaptive":  # q fitted, the bank of r hypotheses fixed (export.robot.runtime.KF_BANK_R)
-        return (fit_kalman_bank(obs_xy, obs_mask, train["fut_xy"], train["fut_mask"], still_q=still_q),
+        q = fit_kalman_bank(obs_xy, obs_mask, train["fut_xy"], train["fut_mask"], still_q=still_q, ar=ar,
+                            q_factors=q_factors)
+        return (q if q_factors is None else q * np.asarray(q_factors),
                 np.asarray(runtime.KF_BANK_R))
     return fit_kalman(obs_xy, obs_mask, train["fut_xy"], train["fut_mask"])  # "mix": statistics of the Kalman base
 
 
 def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 0, nbr_interaction: bool = False,
-        cv_base: str = "last", smooth_inputs: bool = False, still_filter: bool = False) -> dict:
+        cv_base: str = "last", smooth_inputs: bool = False, still_filter: bool = False, ar_filter: bool = False,
+        rate_hz: float | None = None, slow_filter: bool = False) -> dict:
     """Statistics of the training split: trajectory inputs, context features and targets (future - base),
     all in the model's frame (export.robot.geometry.local_inputs); with neighbours > 0 also the neighbour inputs;
     with cv_base "kalman" first the filter's noise parameters kf_q, kf_r (fit_kalman), shape (1,); with
     "adaptive" kf_q (1,) (fit_kalman_bank) and kf_r (J,) the bank of runtime.KF_BANK_R; smooth_inputs:
     the trajectory inputs of the filter bank's track (export.robot.runtime.Model._members_mean); still_filter:
-    the bank's standing hypotheses, kf_still_q (1,) = runtime.KF_STILL_Q."""
+    the bank's standing hypotheses, kf_still_q (1,) = runtime.KF_STILL_Q; ar_filter: its correlated-noise
+    hypotheses, kf_ar (A, 3) = runtime.ar_hypotheses(rate_hz) (the AR(1) coefficient per step needs the rate);
+    slow_filter: kf_q (Q,) = the fitted q times runtime.KF_Q_FACTORS."""
     if still_filter and cv_base != "adaptive":
         raise ValueError(f"model still_filter needs cv_base 'adaptive', got {cv_base!r}")
+    if ar_filter and not still_filter:
+        raise ValueError("model ar_filter needs still_filter")
+    if slow_filter and not ar_filter:
+        raise ValueError("model slow_filter needs ar_filter")
+    if ar_filter and rate_hz is None:
+        raise ValueError("model ar_filter needs the data's rate_hz")
     still_q = np.float32(runtime.KF_STILL_Q) if still_filter else None
-    kf = _fit_kf(train, cv_base, smooth_inputs, still_q)
-    stats = _stat_inputs(train, residual_cv, frame, neighbours, nbr_interaction, cv_base, kf, smooth_inputs, still_q)
+    ar = runtime.ar_hypotheses(rate_hz) if ar_filter else None
+    kf = _fit_kf(train, cv_base, smooth_inputs, still_q, ar, runtime.KF_Q_FACTORS if slow_filter else None)
+    stats = _stat_inputs(train, residual_cv, frame, neighbours, nbr_interaction, cv_base, kf, smooth_inputs, still_q,
+                         ar)
     out = {}
     for key, (x, w, axis) in stats.items():
         out[f"{key}_mean"], out[f"{key}_std"] = _mean_std(x, w, axis)
     if kf is not None:
-        out["kf_q"], out["kf_r"] = np.array([kf[0]], np.float32), np.array(kf[1], np.float32).reshape(-1)
+        out["kf_q"], out["kf_r"] = np.array(kf[0], np.float32).reshape(-1), np.array(kf[1], np.float32).reshape(-1)
     if still_q is not None:
         out["kf_still_q"] = np.array([still_q], np.float32)
+    if ar is not None:
+        out["kf_ar"] = ar
     return out
 
 
-def fit_for(train: dict, model_cfg) -> dict:
-    """fit() with the frame, residual and neighbours of a configs.schema.ModelConfig."""
+def fit_for(train: dict, model_cfg, rate_hz: float | None = None) -> dict:
+    """fit() with the options of a configs.schema.ModelConfig (rate_hz: the data's, needed by ar_filter)."""
     return fit(train, model_cfg.residual_cv, model_cfg.frame, model_cfg.neighbours, model_cfg.nbr_interaction,
-               model_cfg.cv_base, model_cfg.smooth_inputs, model_cfg.still_filter)
+               model_cfg.cv_base, model_cfg.smooth_inputs, model_cfg.still_filter, model_cfg.ar_filter, rate_hz,
+               model_cfg.slow_filter)
 
 
 # ----------------------------------------------------------------------------- streaming (sharded splits)

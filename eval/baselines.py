@@ -104,22 +104,25 @@ def fit_kalman(train: dict):
     return fit(train["obs_xy"], train["obs_mask"], train["fut_xy"], train["fut_mask"])
 
 
-def adaptive_kalman_cv(obs_xy, obs_mask, t_pred: int, q: float, rs=None, still_q=None):
+def adaptive_kalman_cv(obs_xy, obs_mask, t_pred: int, q: float, rs=None, still_q=None, ar=None):
     """Constant velocity from the adaptive filter bank (export.robot.runtime.kalman_bank, the model's cv_base
     "adaptive" front end): one q, the measurement-noise level weighted per window by its likelihood;
     rs: the r hypotheses (default runtime.KF_BANK_R); still_q: with the bank's standing hypotheses
-    (model.still_filter, runtime.KF_STILL_Q). (N, T_pred, 2) float64."""
+    (model.still_filter, runtime.KF_STILL_Q); ar: with its correlated-noise hypotheses (model.ar_filter,
+    runtime.ar_hypotheses(rate_hz); q then may hold several levels, model.slow_filter). (N, T_pred, 2) float64."""
     from export.robot import runtime
 
     m = np.asarray(obs_mask, bool)
     obs = np.where(m[..., None], np.asarray(obs_xy, np.float64), 0.0)
     return runtime.base_prediction(obs, m, None, t_pred, True, "adaptive", q,
-                                   runtime.KF_BANK_R if rs is None else rs, still_q=still_q)
+                                   runtime.KF_BANK_R if rs is None else rs, still_q=still_q, ar=ar)
 
 
-def fit_kalman_bank(train: dict, still_q=None) -> float:
-    """q of adaptive_kalman_cv (still_q: with standing hypotheses) with the lowest ADE on a training split's windows
+def fit_kalman_bank(train: dict, still_q=None, ar=None, q_factors=None) -> float:
+    """q of adaptive_kalman_cv (still_q, ar: with standing and correlated-noise hypotheses; q_factors: its moving
+    hypotheses at q times each, model.slow_filter) with the lowest ADE on a training split's windows
     (data_prep.normalize.fit_kalman_bank)."""
     from data_prep.normalize import fit_kalman_bank as fit
 
-    return fit(train["obs_xy"], train["obs_mask"], train["fut_xy"], train["fut_mask"], still_q=still_q)
+    return fit(train["obs_xy"], train["obs_mask"], train["fut_xy"], train["fut_mask"], still_q=still_q, ar=ar,
+               q_factors=q_factors)

@@ -69,7 +69,9 @@ BASELINES = (CV_LAST, CV_MEAN, KALMAN)
 # them: the filter bank over noise levels with one q fitted on the clean training split, never told the level
 ADAPTIVE = "adaptive Kalman filter (robot model's base)"
 ADAPTIVE_STILL = "adaptive Kalman filter with standing hypotheses (model.still_filter)"
-SHOWN = (ADAPTIVE, ADAPTIVE_STILL)  # shown beside the baselines, not counted among them
+ADAPTIVE_AR = "adaptive Kalman filter with standing and correlated-noise hypotheses (model.ar_filter)"
+ADAPTIVE_SLOW = "adaptive Kalman filter with standing, correlated-noise and low process-noise hypotheses (model.slow_filter)"
+SHOWN = (ADAPTIVE, ADAPTIVE_STILL, ADAPTIVE_AR, ADAPTIVE_SLOW)  # shown beside the baselines, not counted among them
 DATASETS = ("ethucy", "magni", "thor")
 KF_SEED = 1000  # noise stream of the perturbed training split the Kalman baseline is fitted on
 
@@ -219,6 +221,9 @@ def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
     q_bank = baselines.fit_kalman_bank(scene.train)
     still_q = runtime.KF_STILL_Q
     q_still = baselines.fit_kalman_bank(scene.train, still_q)
+    ar = runtime.ar_hypotheses(scene.rate_hz)
+    q_ar = baselines.fit_kalman_bank(scene.train, still_q, ar)
+    q_slow = baselines.fit_kalman_bank(scene.train, still_q, ar, runtime.KF_Q_FACTORS) * np.asarray(runtime.KF_Q_FACTORS)
     for li, (lname, level) in enumerate(LEVELS):
         kf_train = scene.train if level.is_clean() else noise.perturb_own(
             scene.train, level, scene.rate_hz, np.random.default_rng([KF_SEED, li]))
@@ -234,6 +239,10 @@ def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
                 ADAPTIVE: baselines.adaptive_kalman_cv(w["obs_xy"], w["obs_mask"], t_pred, q_bank),
                 ADAPTIVE_STILL: baselines.adaptive_kalman_cv(w["obs_xy"], w["obs_mask"], t_pred, q_still,
                                                              still_q=still_q),
+                ADAPTIVE_AR: baselines.adaptive_kalman_cv(w["obs_xy"], w["obs_mask"], t_pred, q_ar, still_q=still_q,
+                                                          ar=ar),
+                ADAPTIVE_SLOW: baselines.adaptive_kalman_cv(w["obs_xy"], w["obs_mask"], t_pred, q_slow,
+                                                            still_q=still_q, ar=ar),
             }
             best_of = {}
             for name, model in loaded.items():

@@ -42,6 +42,9 @@ def export_model(path: str | Path, cfg, params, norm, meta: dict, training_data:
         model.pop("modes", None)
     if not model.get("still_filter"):  # the header older runtimes (format 4) read, which do not know "still_filter"
         model.pop("still_filter", None)
+    for key in ("ar_filter", "slow_filter"):  # the header older runtimes (format 5) read, which do not know them
+        if not model.get(key):
+            model.pop(key, None)
     header = {
         "magic": runtime.MAGIC,
         "format_version": runtime.format_version_for(model),

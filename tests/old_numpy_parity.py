@@ -39,7 +39,7 @@ MODELS = {"context": {"kind": "context"}, "free": {"kind": "free"},  # the smoke
           "options": {"kind": "context", "frame": "heading", "neighbours": 3, "decoder": "lstm", "decoder_hidden": 8,
                       "nbr_hidden": 8, "layer_norm": True, "residual_gate": True, "mirror_average": True,
                       "ensemble": 2, "nbr_interaction": True, "cv_base": "adaptive", "smooth_inputs": True,
-                      "still_filter": True},
+                      "still_filter": True, "ar_filter": True, "slow_filter": True},
           "modes": {"kind": "context", "frame": "heading", "neighbours": 3, "decoder": "lstm", "decoder_hidden": 8,
                     "nbr_hidden": 8, "modes": 4}}  # a mixture head: its most likely mode
 

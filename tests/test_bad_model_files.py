@@ -174,6 +174,10 @@ OPTION_CASES = [
     ("v2-cv_base", _model_v("cv_base", "kalman", 2), r"header model\.cv_base='kalman' needs format version 3, the file says 2"),
     ("v4-still", _model_v("still_filter", True, 4), r"header model\.still_filter=True needs format version 5, the file says 4"),
     ("still-int", _model_v("still_filter", 1, 5), r"header model\.still_filter must be true or false"),
+    ("v5-ar", _model_v("ar_filter", True, 5), r"header model\.ar_filter=True needs format version 6, the file says 5"),
+    ("ar-int", _model_v("ar_filter", 1, 6), r"header model\.ar_filter must be true or false"),
+    ("v5-slow", _model_v("slow_filter", True, 5), r"header model\.slow_filter=True needs format version 6, the file says 5"),
+    ("slow-int", _model_v("slow_filter", 1, 6), r"header model\.slow_filter must be true or false"),
     # options and weights that disagree (a hand-edited header)
     ("gate-without-weights", _model_v("residual_gate", True, 2), r"tensors missing: \['params/gate/bias'"),
     ("layer-norm-without-weights", _model_v("layer_norm", True, 2), r"tensors missing: \['params/layer_norm/bias'"),

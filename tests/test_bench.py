@@ -120,14 +120,18 @@ def test_torch_check_catches_a_wrong_gate_order(tiny_model):
 
 def test_untrained_model_with_interaction_neighbours_and_adaptive_base(tmp_path):
     """build_model gives the 7-column neighbour statistics nbr_interaction needs and the adaptive Kalman base's
-    kf_q, kf_r (the bank's levels) and, with its standing hypotheses, kf_still_q; JAX and numpy agree on it."""
+    kf_q, kf_r (the bank's levels) and, with its standing hypotheses, kf_still_q, its correlated-noise kf_ar and
+    (slow_filter) two process-noise levels; JAX and numpy agree on it."""
     cfg = dataclasses.replace(TINY, neighbours=2, nbr_interaction=True, nbr_hidden=4, frame="heading",
-                              cv_base="adaptive", smooth_inputs=True, still_filter=True)
+                              cv_base="adaptive", smooth_inputs=True, still_filter=True, ar_filter=True,
+                              slow_filter=True)
     path = bench.build_model(tmp_path / "nbr.npz", cfg, t_obs=4, t_pred=3)
     model = runtime.Model.load(path)
     assert model.norm["nbr_mean"].shape == model.norm["nbr_std"].shape == (7,)
     np.testing.assert_allclose(model.norm["kf_r"], runtime.KF_BANK_R, rtol=1e-6)
     np.testing.assert_allclose(model.norm["kf_still_q"], [runtime.KF_STILL_Q], rtol=1e-6)
+    np.testing.assert_allclose(model.norm["kf_ar"], runtime.ar_hypotheses(model.rate_hz), rtol=1e-6)
+    np.testing.assert_allclose(model.norm["kf_q"], 1e-3 * np.asarray(runtime.KF_Q_FACTORS), rtol=1e-6)
     results, _ = _run(path, use_torch=False)
     d, tol = results[2]["checks"]["JAX vs numpy"]
     assert d <= tol and bench.checks_ok(results)

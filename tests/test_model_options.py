@@ -42,7 +42,7 @@ def _perturbed(cfg, arrays, meta, seed=0):
     """A model of cfg with seeded random weights (_util.drawn_weights: no init or train step compiled per option
     set)."""
     trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
-    norm = jax.tree.map(jnp.asarray, normalize.fit_for(arrays, cfg.model))
+    norm = jax.tree.map(jnp.asarray, normalize.fit_for(arrays, cfg.model, meta["rate_hz"]))
     params = drawn_weights(trainer, norm, meta["t_obs"], len(meta["feature_names"]), seed=seed)
     return trainer, {"params": params, "norm": norm}
 
@@ -57,9 +57,14 @@ def _perturbed(cfg, arrays, meta, seed=0):
                                                             mirror_average=True, neighbours=2)),
                                            ("free", dict(cv_base="adaptive", smooth_inputs=True)),
                                            ("context", dict(cv_base="adaptive", smooth_inputs=True, still_filter=True,
-                                                            frame="heading", mirror_average=True, neighbours=2))],
+                                                            frame="heading", mirror_average=True, neighbours=2)),
+                                           ("context", dict(cv_base="adaptive", smooth_inputs=True, still_filter=True,
+                                                            ar_filter=True, frame="heading", mirror_average=True,
+                                                            neighbours=2)),
+                                           ("free", dict(cv_base="adaptive", smooth_inputs=True, still_filter=True,
+                                                         ar_filter=True, slow_filter=True))],
                          ids=["context-all", "free-all", "heading", "neighbours", "lstm-decoder", "kalman", "mix",
-                              "adaptive", "smooth-heading", "smooth-world", "still"])
+                              "adaptive", "smooth-heading", "smooth-world", "still", "ar", "slow"])
 def test_runtime_matches_jax_with_model_options(tmp_path, smoke_cfg, smoke_splits, kind, options):
     arrays, meta = smoke_splits["train"]
     cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind, **options))
@@ -67,7 +72,8 @@ def test_runtime_matches_jax_with_model_options(tmp_path, smoke_cfg, smoke_split
     path = export_model(tmp_path / "m.npz", cfg, state["params"], state["norm"], meta)
     pred_j, logits_j = trainer.predict(state["params"], state["norm"], arrays)
     model = runtime.Model.load(path)
-    want = 5 if options.get("still_filter") else 3 if options.get("cv_base", "last") != "last" else 2
+    want = (6 if options.get("ar_filter") else 5 if options.get("still_filter")
+            else 3 if options.get("cv_base", "last") != "last" else 2)
     assert model.header["format_version"] == want  # older runtimes refuse it
     pred_n, logits_n = model.predict_windows(arrays)
     assert (~arrays["obs_mask"]).any() and (~arrays["nbr_mask"]).any(), "parity must cover padding"
@@ -281,3 +287,66 @@ def test_still_filter_file_needs_its_position_noise(tmp_path, smoke_cfg, smoke_s
     norm = {k: v for k, v in model.norm.items() if k != "kf_still_q"}
     with pytest.raises(runtime.ModelFileError, match=r"tensors missing: \['norm/kf_still_q'\]"):
         runtime.Model(model.header, model.params, norm, source="m.npz")
+
+
+def test_ar_filter_file_needs_its_hypotheses(tmp_path, smoke_cfg, smoke_splits):
+    arrays, meta = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, cv_base="adaptive",
+                                                                   still_filter=True, ar_filter=True))
+    with pytest.raises(ValueError, match="rate_hz"):
+        normalize.fit_for(arrays, cfg.model)  # the AR(1) coefficient per step needs the rate
+    trainer, state = _perturbed(cfg, arrays, meta)
+    np.testing.assert_allclose(np.asarray(state["norm"]["kf_ar"]), runtime.ar_hypotheses(meta["rate_hz"]), rtol=1e-6)
+    path = export_model(tmp_path / "m.npz", cfg, state["params"], state["norm"], meta)
+    model = runtime.Model.load(path)
+    assert model.header["model"]["ar_filter"] is True and model.header["format_version"] == 6
+    n_ar = len(runtime.KF_AR_SIGMA)  # the summary holds the posterior over 2J + 2A hypotheses
+    still = runtime.model_tensors(dict(model.header, model=dict(model.header["model"], ar_filter=False)))
+    want = runtime.model_tensors(model.header)
+    assert want["params/dense_0/kernel"][0] == still["params/dense_0/kernel"][0] + 2 * n_ar
+    good = np.asarray(model.norm["kf_ar"])
+    for bad in (good * [0, 1, 1], good * [1, 0, 1] + [0, 1, 0], good * [1, 1, -1], good[:, :2]):
+        norm = dict(model.norm, kf_ar=np.asarray(bad, np.float64))
+        header = dict(model.header, tensors=dict(model.header["tensors"], **{"norm/kf_ar": list(norm["kf_ar"].shape)}))
+        with pytest.raises(runtime.ModelFileError, match=r"kf_ar"):
+            runtime.Model(header, model.params, norm, source="m.npz")
+    norm = {k: v for k, v in model.norm.items() if k != "kf_ar"}
+    with pytest.raises(runtime.ModelFileError, match=r"tensors missing: \['norm/kf_ar'\]"):
+        runtime.Model(model.header, model.params, norm, source="m.npz")
+    # a hand-edited file whose weights fit the options (the summary without the J standing weights) but which has
+    # correlated-noise hypotheses without the standing ones: refused by the rule, not left to fail in predict
+    kernel = model.params["dense_0/kernel"]
+    params = dict(model.params, **{"dense_0/kernel": np.concatenate([kernel[:-2 * n_ar - len(runtime.KF_BANK_R)],
+                                                                    kernel[-2 * n_ar:]])})
+    header = dict(model.header, model=dict(model.header["model"], still_filter=False),
+                  tensors=dict(model.header["tensors"], **{"params/dense_0/kernel": list(params["dense_0/kernel"].shape)}))
+    with pytest.raises(runtime.ModelFileError, match=r"ar_filter needs still_filter"):
+        runtime.Model(header, params, model.norm, source="m.npz")
+
+
+def test_slow_filter_file_holds_its_process_noise_levels(tmp_path, smoke_cfg, smoke_splits):
+    arrays, meta = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, cv_base="adaptive",
+                                                                   still_filter=True, ar_filter=True, slow_filter=True))
+    trainer, state = _perturbed(cfg, arrays, meta)
+    kq = np.asarray(state["norm"]["kf_q"])
+    np.testing.assert_allclose(kq / kq[0], runtime.KF_Q_FACTORS, rtol=1e-6)  # the fitted q times each factor
+    path = export_model(tmp_path / "m.npz", cfg, state["params"], state["norm"], meta)
+    model = runtime.Model.load(path)
+    assert model.header["model"]["slow_filter"] is True and model.header["format_version"] == 6
+    n_more = (len(runtime.KF_Q_FACTORS) - 1) * (len(runtime.KF_BANK_R) + len(runtime.KF_AR_SIGMA))
+    ar = runtime.model_tensors(dict(model.header, model=dict(model.header["model"], slow_filter=False)))
+    want = runtime.model_tensors(model.header)
+    assert want["params/dense_0/kernel"][0] == ar["params/dense_0/kernel"][0] + n_more
+    assert want["norm/kf_q"] == [len(runtime.KF_Q_FACTORS)] and ar["norm/kf_q"] == [1]
+    norm = dict(model.norm, kf_q=model.norm["kf_q"][:1])
+    header = dict(model.header, tensors=dict(model.header["tensors"], **{"norm/kf_q": [1]}))
+    with pytest.raises(runtime.ModelFileError, match=r"kf_q"):
+        runtime.Model(header, model.params, norm, source="m.npz")
+    # weights cut to fit the options (a hand-edited file): slow_filter without ar_filter is refused by its rule
+    header = dict(model.header, model=dict(model.header["model"], ar_filter=False))
+    rows = runtime.model_tensors(header)["params/dense_0/kernel"][0]
+    params = dict(model.params, **{"dense_0/kernel": model.params["dense_0/kernel"][:rows]})
+    header["tensors"] = dict(header["tensors"], **{"params/dense_0/kernel": list(params["dense_0/kernel"].shape)})
+    with pytest.raises(runtime.ModelFileError, match=r"slow_filter needs ar_filter"):
+        runtime.Model(header, params, model.norm, source="m.npz")

@@ -217,6 +217,156 @@ def test_still_bank_jax_equals_numpy_with_holes_and_its_track():
     np.testing.assert_allclose(out64[4][:, -1], out64[1], atol=1e-12)
 
 
+def _gls(z, mask, s, phi, r0, moving):
+    """Batch least squares of one window under ar_kalman's model with q = 0: p_t = p_T + (t - T) v (moving) or
+    p_t = p_T, z_t = p_t + n_t + e_t, Cov(n_i, n_j) = s^2 phi^|i - j|, e white r0^2. (p_T (2,), v (2,))."""
+    t = np.flatnonzero(mask)
+    design = np.stack([np.ones(len(t)), t - (len(mask) - 1.0)], 1) if moving else np.ones((len(t), 1))
+    cov = s * s * phi ** np.abs(t[:, None] - t[None, :]) + r0 * r0 * np.eye(len(t))
+    info = design.T @ np.linalg.solve(cov, design)
+    est = np.linalg.solve(info, design.T @ np.linalg.solve(cov, z[t]))
+    return est[0], (est[1] if moving else np.zeros(2))
+
+
+@pytest.mark.parametrize("moving", [True, False], ids=["moving", "standing"])
+def test_ar_filter_is_batch_least_squares_without_process_noise(moving):
+    # with q = 0 the two-point (or one-point) start and the updates are the exact posterior of a flat prior on
+    # the motion, so the filter must give the generalised least-squares fit of the whole window
+    rng = np.random.default_rng(11)
+    n, s, phi, r0 = 12, 0.15, 0.8, 0.03
+    xy = rng.normal(0, 1, (n, 8, 2)) + np.arange(8)[None, :, None] * rng.normal(0, 0.5, (n, 1, 2))
+    mask = rng.random((n, 8)) > 0.3
+    mask[:, -1] = True
+    mask[0] = True  # one full row; with holes elsewhere the masked path runs
+    mask[1, :6] = False  # two valid steps: the two-point state
+    for rows in (mask, np.ones_like(mask)):  # the masked path, then the all-valid fast path
+        xz = np.where(rows[..., None], xy, 0.0)
+        pos, vel, _ = runtime.ar_kalman(xz, rows, 0.0, np.tile([s, phi, r0], (n, 1)), moving)
+        for i in range(n):
+            if rows[i].sum() < (2 if moving else 1):
+                continue
+            p_want, v_want = _gls(xz[i], rows[i], s, phi, r0, moving)
+            np.testing.assert_allclose(pos[i], p_want, atol=1e-9)
+            np.testing.assert_allclose(vel[i], v_want, atol=1e-9)
+
+
+def test_ar_filter_without_drift_is_the_white_filter_and_its_fast_path_is_bitwise():
+    rng = np.random.default_rng(12)
+    xy = rng.normal(0, 1, (30, 8, 2)) + np.arange(8)[None, :, None] * rng.normal(0, 0.5, (30, 1, 2))
+    mask = rng.random((30, 8)) > 0.3
+    mask[:, -1] = True
+    xy = np.where(mask[..., None], xy, 0.0)
+    white = np.tile([0.0, 0.0, 0.1], (30, 1))
+    pos, vel, ll = runtime.ar_kalman(xy, mask, 1e-2, white, True)
+    p0, v0, ll0 = runtime.cv_kalman(xy, mask, 1e-2, 0.1, loglik=True)
+    np.testing.assert_allclose(pos, p0, atol=1e-12)
+    np.testing.assert_allclose(vel, v0, atol=1e-12)
+    np.testing.assert_allclose(ll, ll0, atol=1e-9)
+    pos, vel, ll = runtime.ar_kalman(xy, mask, 1e-3, white, False)
+    p0, ll0 = runtime.still_kalman(xy, mask, 1e-3, 0.1)
+    np.testing.assert_allclose(pos, p0, atol=1e-12)
+    np.testing.assert_allclose(ll, ll0, atol=1e-9)
+    assert np.all(vel == 0.0)  # standing: the velocity stays exactly 0
+    full = np.ones_like(mask)
+    rows = np.tile([[0.1, 0.8, 0.01], [0.0, 0.0, 0.05]], (15, 1))
+    moving = np.arange(30) % 3 > 0
+    fast = runtime.ar_kalman(xy.astype(np.float32), full, np.float32(1e-2), rows.astype(np.float32), moving,
+                             sequence=True)
+    slow = runtime.ar_kalman(xy.astype(np.float32), full, np.float32(1e-2), rows.astype(np.float32), moving,
+                             sequence=True, fast=False)
+    for a, b in zip(fast, slow):
+        assert a.dtype == np.float32 and np.array_equal(a, b)
+
+
+def _drifting(n, sigma, tau_steps, rng, speed=0.0):
+    """n people at random places, standing (speed 0) or walking, seen through AR(1) noise (data_prep/noise.py)."""
+    phi = np.exp(-1.0 / tau_steps)
+    e = rng.normal(0, sigma, (n, 2))
+    drift = [e]
+    for _ in range(7):
+        e = phi * e + np.sqrt(1 - phi * phi) * sigma * rng.normal(0, 1, (n, 2))
+        drift.append(e)
+    heading = rng.uniform(0, 2 * np.pi, (n, 1))
+    v = speed * np.concatenate([np.cos(heading), np.sin(heading)], 1)
+    clean = rng.uniform(0, 10, (n, 1, 2)) + v[:, None, :] * np.arange(8)[None, :, None]
+    return clean, clean + np.stack(drift, 1)
+
+
+def test_ar_bank_holds_a_drifting_standing_person_and_lets_walkers_walk():
+    rs, sq, ar = runtime.KF_BANK_R, runtime.KF_STILL_Q, runtime.ar_hypotheses(2.5)
+    j, a = len(rs), len(ar)
+    rng = np.random.default_rng(13)
+    full = np.ones((600, 8), bool)
+    clean, obs = _drifting(600, 0.15, 2.5, rng)  # 0.15 m drift over 1 s, standing
+    pos, vel, post = runtime.kalman_bank(obs, full, 1e-3, rs, still_q=sq, ar=ar)
+    assert post.shape == (600, 2 * j + 2 * a)
+    np.testing.assert_allclose(post.sum(1), 1.0, rtol=1e-12)
+    assert post[:, 2 * j + a:].sum(1).mean() > 0.5  # explained as standing with drift
+    _, still_vel, _ = runtime.kalman_bank(obs, full, 1e-3, rs, still_q=sq)
+    speed, still_speed = np.linalg.norm(vel, axis=-1).mean(), np.linalg.norm(still_vel, axis=-1).mean()
+    assert speed < 0.7 * still_speed  # the drift is not extrapolated as slow walking
+    clean, obs = _drifting(600, 0.02, 2.5, rng, speed=0.5)  # walking 0.5 m/step, small drift
+    pos, vel, post = runtime.kalman_bank(obs, full, 1e-3, rs, still_q=sq, ar=ar)
+    standing = post[:, j:2 * j].sum(1) + post[:, 2 * j + a:].sum(1)
+    assert standing.max() < 1e-3
+    walk = np.linalg.norm(vel, axis=-1)
+    assert abs(walk.mean() - 0.5) < 0.01 and np.abs(walk - 0.5).max() < 0.1  # their speed, unbiased
+    short = np.zeros((3, 8), bool)
+    short[:, -2:] = True  # two valid steps: the standing hypotheses weigh 0, the two-point state
+    xy = np.where(short[..., None], obs[:3], 0.0)
+    p, v, w = runtime.kalman_bank(xy, short, 1e-3, rs, still_q=sq, ar=ar)
+    p0, v0, _ = runtime.kalman_bank(xy, short, 1e-3, rs)
+    np.testing.assert_allclose(w[:, j:2 * j], 0.0, atol=0)
+    np.testing.assert_allclose(w[:, 2 * j + a:], 0.0, atol=0)
+    np.testing.assert_allclose(p, p0, atol=1e-12)
+    np.testing.assert_allclose(v, v0, atol=1e-12)
+
+
+def test_ar_bank_jax_equals_numpy_with_holes_and_its_track():
+    rng = np.random.default_rng(14)
+    clean, xy = _drifting(300, 0.1, 2.5, rng, speed=0.3)
+    xy[::2] = clean[::2, -1:, :] + (xy[::2] - clean[::2])  # half of them standing
+    mask = rng.random((300, 8)) > 0.3
+    mask[:, -1] = True
+    xy = np.where(mask[..., None], xy, 0.0)
+    ar = runtime.ar_hypotheses(2.5)
+    out64 = runtime.kalman_bank(xy, mask, 1e-3, runtime.KF_BANK_R, sequence=True, still_q=runtime.KF_STILL_Q, ar=ar)
+    out32 = runtime.kalman_bank(jnp.asarray(xy, jnp.float32), jnp.asarray(mask), jnp.float32(1e-3),
+                                jnp.asarray(runtime.KF_BANK_R, jnp.float32), jnp, sequence=True,
+                                still_q=jnp.float32(runtime.KF_STILL_Q), ar=jnp.asarray(ar))
+    for k, (a64, a32) in enumerate(zip(out64, out32)):
+        assert np.max(np.abs(np.asarray(a32) - a64)) < (1e-4 if k == 2 else 1e-5), k  # the posterior: see above
+    np.testing.assert_allclose(out64[3][:, -1], out64[0], atol=1e-12)  # the track ends in the present state
+    np.testing.assert_allclose(out64[4][:, -1], out64[1], atol=1e-12)
+    np.testing.assert_allclose(runtime.ar_hypotheses(2.5)[:, 1], np.exp(-1.0 / (2.5 * runtime.KF_AR_TAU_S)), rtol=1e-6)
+
+
+def test_slow_bank_gives_straight_walkers_the_low_process_noise():
+    # 0.2 m white noise on people who walk dead straight: the low-q hypotheses explain the innovations better,
+    # so they take the weight, and the velocity is closer to the true one than with the fitted q alone
+    rs, sq, ar = runtime.KF_BANK_R, runtime.KF_STILL_Q, runtime.ar_hypotheses(2.5)
+    j, a = len(rs), len(ar)
+    rng = np.random.default_rng(15)
+    clean, _ = _drifting(800, 0.0, 2.5, rng, speed=0.5)
+    obs = clean + rng.normal(0, 0.2, clean.shape)
+    full = np.ones((800, 8), bool)
+    q = 3e-3
+    qs = q * np.asarray(runtime.KF_Q_FACTORS)
+    _, vel, post = runtime.kalman_bank(obs, full, qs, rs, still_q=sq, ar=ar)
+    assert post.shape == (800, (len(qs) + 1) * (j + a))
+    np.testing.assert_allclose(post.sum(1), 1.0, rtol=1e-12)
+    low = post[:, j:2 * j].sum(1) + post[:, 3 * j + a:3 * j + 2 * a].sum(1)  # moving at q / 10, white and correlated
+    high = post[:, :j].sum(1) + post[:, 3 * j:3 * j + a].sum(1)
+    assert low.mean() > high.mean() and low.mean() > 0.5
+    true_vel = clean[:, -1] - clean[:, -2]
+    _, vel1, _ = runtime.kalman_bank(obs, full, q, rs, still_q=sq, ar=ar)
+    err = np.linalg.norm(vel - true_vel, axis=-1).mean()
+    assert err < 0.9 * np.linalg.norm(vel1 - true_vel, axis=-1).mean()
+    one = runtime.kalman_bank(obs, full, np.array([q]), rs, still_q=sq, ar=ar)
+    for x, y in zip(one, runtime.kalman_bank(obs, full, q, rs, still_q=sq, ar=ar)):  # a (1,) q is the one q
+        assert np.array_equal(x, y)
+
+
 def _noisy_walkers(n=3000, sigma=0.1, seed=0):
     rng = np.random.default_rng(seed)
     t = np.arange(20)
@@ -486,14 +636,16 @@ def test_robot_ablation_configs_change_what_they_say():
 
     root = ROOT / "configs"
     best = config_lib.to_dict(config_lib.load(root / "robot_ethucy.py"))
-    still = ("model", "still_filter")
+    ar = ("model", "ar_filter")
+    still = {("model", "still_filter"), ar}  # the correlated-noise hypotheses need the standing ones
     expected = {"kalman": {("model", "cv_base"), ("model", "smooth_inputs"), ("noise", "p_off"), ("noise", "short_history"),
-                           ("noise", "clean_short_history"), still},
-                "kalman_p_off": {("model", "cv_base"), ("model", "smooth_inputs"), ("noise", "clean_short_history"), still},
-                "mix": {("model", "cv_base"), ("model", "smooth_inputs"), ("noise", "clean_short_history"), still},
-                "adaptive": {("model", "smooth_inputs"), ("noise", "clean_short_history"), still},
-                "adaptive_smooth": {("noise", "clean_short_history"), still},
-                "adaptive_smooth_short": {still}}
+                           ("noise", "clean_short_history")} | still,
+                "kalman_p_off": {("model", "cv_base"), ("model", "smooth_inputs"), ("noise", "clean_short_history")} | still,
+                "mix": {("model", "cv_base"), ("model", "smooth_inputs"), ("noise", "clean_short_history")} | still,
+                "adaptive": {("model", "smooth_inputs"), ("noise", "clean_short_history")} | still,
+                "adaptive_smooth": {("noise", "clean_short_history")} | still,
+                "adaptive_smooth_short": still,
+                "adaptive_still": {ar}}
     assert sorted(p.stem for p in (root / "robot_ablation").glob("*.py")) == sorted(expected)
     for name, fields in expected.items():
         cfg = config_lib.to_dict(config_lib.load(root / "robot_ablation" / f"{name}.py"))

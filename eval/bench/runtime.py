@@ -194,6 +194,10 @@ def build_model(path, model_cfg: ModelConfig | None = None, t_obs: int | None = 
                         else np.array([0.01], np.float32))
     if cfg.model.still_filter:  # the bank's standing hypotheses (data_prep.normalize.fit stores the same)
         norm["kf_still_q"] = np.array([runtime.KF_STILL_Q], np.float32)
+    if cfg.model.ar_filter:  # its correlated-noise hypotheses
+        norm["kf_ar"] = runtime.ar_hypotheses(data.rate_hz)
+    if cfg.model.slow_filter:  # its moving hypotheses at several process-noise levels
+        norm["kf_q"] = np.asarray(runtime.KF_Q_FACTORS, np.float32) * norm["kf_q"]
     model = make_model(cfg.model, data.t_pred)
     params = init_params(model, jax.random.PRNGKey(seed), jax.tree.map(jnp.asarray, norm), data.t_obs,
                          len(features.FEATURE_NAMES))

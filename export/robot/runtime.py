@@ -16,14 +16,15 @@ One `.npz` (a zip of `.npy` arrays, read with allow_pickle=False) holding:
 header keys: magic ("CTXJAX-MODEL"), format_version (1: the plain network, every model option below
   at its MODEL_DEFAULTS value; 2: any option set; 3: cv_base "kalman" or "mix" (norm/kf_q, norm/kf_r (1,) hold
   the filter's fitted noise parameters) or "adaptive" (norm/kf_q (1,), norm/kf_r (J,) the bank); 4: modes;
-  5: still_filter (norm/kf_still_q (1,)); the writer
-  writes the lowest that describes the file, so that an older runtime refuses a file with options it does
+  5: still_filter (norm/kf_still_q (1,)); 6: ar_filter (norm/kf_ar (A, 3)) and slow_filter (norm/kf_q (Q,));
+  the writer writes the lowest that describes the file, so that an older runtime refuses a file with options it does
   not know instead of silently ignoring them; this runtime refuses a file whose options its version does not allow),
   model_kind ("context" | "free"),
   rate_hz, t_obs, t_pred, feature_names, context_classes, clustering {eps, min_samples, vel_weight_s},
   model (configs.schema.ModelConfig without dropout: lstm_hidden, lstm_layers, ctx_hidden, ctx_clip,
   dense_hidden, residual_cv, frame, neighbours, nbr_hidden, nbr_interaction, decoder, layer_norm, residual_gate, mirror_average,
-  ensemble, cv_base, smooth_inputs, modes, still_filter; a key absent from an older file takes the value that reproduces the older network), config (the full training
+  ensemble, cv_base, smooth_inputs, modes, still_filter, ar_filter, slow_filter; a key absent from an older file
+  takes the value that reproduces the older network), config (the full training
   config), normalisation (the norm/ names), tensors {name: shape}, training_data, git_revision.
 
 The forward pass (Model.predict; the same as ctxjax/model.py, tested to 1e-5)
@@ -48,6 +49,10 @@ decoder "lstm": an LSTM run over the T_pred future steps with the summary as inp
   concatenated to the summary after the neighbours, before the layer norm and the dense layers).
   still_filter (with cv_base "adaptive"): the bank also holds J standing hypotheses (still_kalman,
   norm/kf_still_q (1,) their position noise), its posterior (B, 2J) joins the summary instead.
+  ar_filter (with still_filter): the bank also holds A correlated-noise hypotheses, moving and standing
+  (ar_kalman, norm/kf_ar (A, 3)); its posterior (B, 2J + 2A) joins the summary. slow_filter (with ar_filter):
+  every moving hypothesis also at the further process-noise levels of norm/kf_q (Q,) (KF_Q_FACTORS times the
+  fitted q); the posterior is (B, (Q + 1)(J + A)).
   smooth_inputs (with cv_base "adaptive"): the LSTM's inputs are the filter bank's track instead of the
   raw one (filtered positions relative to the present filtered one, filtered velocities instead of
   the raw displacements), and the heading frame is that of the filtered present velocity; the
@@ -80,7 +85,9 @@ no file that would compute another network than the one trained.
   The tensors: not those the options need (model_tensors: one missing, a weight the options do not use,
   or another shape; numpy would broadcast some silently; an unused statistic is allowed); non-finite
   weights or statistics; a standard deviation <= 0; filter parameters kf_q not one value >= 0, kf_r
-  not > 0, or a bank of fewer than two.
+  not > 0, or a bank of fewer than two;
+  kf_still_q not one value > 0; kf_ar not rows (std > 0, phi in [0, 1), white std > 0); ar_filter without
+  still_filter.
 """
 from __future__ import print_function
 
@@ -100,7 +107,7 @@ except ImportError:  # pragma: no cover - exercised on the robot only
     from geometry import local_inputs, mirror_inputs, mirror_xy, to_local, to_world  # type: ignore
 
 MAGIC = "CTXJAX-MODEL"
-FORMAT_VERSION = 5  # the newest format this runtime reads (it reads every version from 1)
+FORMAT_VERSION = 6  # the newest format this runtime reads (it reads every version from 1)
 GRID_TOLERANCE = 1e-3  # largest allowed |t * rate - round(t * rate)| [steps]
 
 
@@ -109,12 +116,13 @@ MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "nbr_inte
                   "decoder": "dense", "decoder_hidden": 64, "layer_norm": False, "ctx_clip": None,
                   "residual_gate": False, "mirror_average": False, "ensemble": 1,
                   "cv_base": "last", "smooth_inputs": False, "modes": 0,
-                  "still_filter": False}  # header["model"] keys absent from older files
+                  "still_filter": False, "ar_filter": False, "slow_filter": False}  # header["model"] keys absent from older files
 
 
 VERSION_3_OPTIONS = ("cv_base", "smooth_inputs")  # options that runtimes reading up to version 2 do not know
 VERSION_4_OPTIONS = ("modes",)  # options that runtimes reading up to version 3 do not know
 VERSION_5_OPTIONS = ("still_filter",)  # options that runtimes reading up to version 4 do not know
+VERSION_6_OPTIONS = ("ar_filter", "slow_filter")  # options that runtimes reading up to version 5 do not know
 
 
 def format_version_for(model):
@@ -122,7 +130,10 @@ def format_version_for(model):
     option has its MODEL_DEFAULTS value (the network the first runtimes compute), 3 when an option of
     VERSION_3_OPTIONS is set (cv_base "kalman": a version-2 runtime would silently use the last step),
     else 2; 4 when an option of VERSION_4_OPTIONS is set (modes: a mixture head); 5 with VERSION_5_OPTIONS
-    (still_filter: the filter bank's standing hypotheses)."""
+    (still_filter: the filter bank's standing hypotheses), 6 with VERSION_6_OPTIONS (ar_filter: its
+    correlated-noise hypotheses)."""
+    if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_6_OPTIONS):
+        return 6
     if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_5_OPTIONS):
         return 5
     if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_4_OPTIONS):
@@ -443,7 +454,148 @@ def still_kalman(obs_xy, obs_mask, q, r, xp=np, sequence=False, fast=True):
     return (pos, ll) + ((xp.stack(seq_pos, axis=1),) if sequence else ())
 
 
-def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False, still_q=None):
+# the bank's correlated-noise hypotheses (model.ar_filter): a people tracker's position error is not white; its own
+# smoothing, body sway and partial occlusions keep it on one side of the person for a second or more (AR(1),
+# data_prep/noise.py). Stationary std [m] of each hypothesis, one correlation time [s] (2 s: on the ETH/UCY val
+# windows it explained 1 s correlated noise as well as a 1 s hypothesis did, so it is not tuned to the test level)
+# and the white part beside it [m]; the exporter stores them per hypothesis as norm/kf_ar (A, 3) = (std, phi per
+# step, white std), phi = exp(-1 / (rate_hz * tau))
+KF_AR_SIGMA = (0.05, 0.1, 0.2)
+KF_AR_TAU_S = 2.0
+KF_AR_WHITE_M = 0.005
+
+
+# the process-noise levels of the bank's moving hypotheses with model.slow_filter, as factors of the fitted q: the
+# fitted q is one compromise over all walkers; people who keep a straighter course than it assumes are better
+# extrapolated at q/10, and under tracker noise the likelihood picks that level for them (ETH/UCY val, the front end
+# alone: 0.692 -> 0.676 m under 0.10 m white noise, better at every level). The exporter stores q * these as norm/kf_q
+KF_Q_FACTORS = (1.0, 0.1)
+
+
+def ar_hypotheses(rate_hz, sigmas=KF_AR_SIGMA, tau_s=KF_AR_TAU_S, white_m=KF_AR_WHITE_M):
+    """norm/kf_ar (A, 3) float32 of a model at rate_hz: per hypothesis (stationary std [m], AR(1) coefficient per
+    step, white std [m])."""
+    phi = float(np.exp(-1.0 / (float(rate_hz) * float(tau_s))))
+    return np.array([[s, phi, white_m] for s in sigmas], np.float32)
+
+
+def ar_kalman(obs_xy, obs_mask, q, ar, moving, xp=np, sequence=False, fast=True):
+    """A Kalman filter whose measurement noise is correlated in time (someone seen by a tracker whose error
+    drifts): z = p + n + e, n an AR(1) process n' = phi n + u (stationary std s), e ~ N(0, r0^2) white.
+    moving (B,) bool (or one bool for all rows): p follows cv_kalman's constant-velocity model (state p, v, n
+    per axis; process noise q as there), else still_kalman's standing one (p, n; position random walk q; its
+    velocity entries stay exactly 0). q (B,) or one value, ar (B, 3): per window (s, phi, r0). Returns
+    (position (B, 2), velocity (B, 2), log-likelihood (B,)) [+ (positions, velocities) (B, T, 2) after every step
+    with sequence]; the position is the person's, the drift n removed.
+
+    Starts as its white twins do, so the likelihoods of all the bank's filters score the same measurements
+    (from the third valid step): standing, at the first valid step p = z - n with n at its stationary prior;
+    moving, a two-point start at the second valid step, g steps after the first: p = z - n,
+    v = (z - z_first - (n - n_first)) / g, whose covariance follows from the AR(1) correlation phi^g of the two
+    drifts. With s = 0 it is cv_kalman (moving) or still_kalman (standing) (tested), so one call can run every
+    hypothesis of the bank (kalman_bank with ar). Tested against batch least squares with q = 0. The
+    covariance is shared by x and y. Same arithmetic for numpy and jax.numpy (xp); fast: with numpy and every
+    step valid, the same arithmetic without the per-row branches (_ar_kalman_full; bitwise equal, tested).
+    Written here for the reason cv_kalman is: batched, masked and identical in JAX and bare numpy."""
+    dt = obs_xy.dtype
+    b = obs_xy.shape[0]
+    zero = xp.zeros((b,), dt)
+    mv = xp.asarray(moving, bool) | xp.zeros((b,), bool)
+    q = xp.asarray(q, dt).reshape(-1) + zero
+    ar = xp.asarray(ar, dt)
+    s2, phi, r2 = ar[:, 0] ** 2, ar[:, 1], ar[:, 2] ** 2
+    # the process noise of (p, v) per row: cv_kalman's q [[1/4, 1/2], [1/2, 1]], or still_kalman's q on p alone
+    qpp, qpv, qvv = xp.where(mv, 0.25 * q, q), xp.where(mv, 0.5 * q, 0.0), xp.where(mv, q, 0.0)
+    drive = (1.0 - phi * phi) * s2  # the AR(1) innovation variance
+    if fast and xp is np and obs_xy.shape[1] >= 2 and bool(np.all(obs_mask)):
+        return _ar_kalman_full(obs_xy, (qpp, qpv, qvv), s2, phi, r2, drive, mv, sequence)
+    pos = obs_xy[:, 0, :] * 0.0
+    vel, drift, first_z = pos, pos, pos
+    first_t, count, ll = zero, zero, zero
+    # covariance of (p, v, n): [[a, bb, c], [bb, d, e], [c, e, f]] (standing: bb, d, e stay 0)
+    a, bb, c, d, e, f = s2 + r2, zero, -s2, zero, zero, s2
+    seq_pos, seq_vel = [], []
+    for t in range(obs_xy.shape[1]):
+        z = obs_xy[:, t, :]
+        valid = obs_mask[:, t]
+        pp, pn = pos + vel, phi[:, None] * drift  # predict
+        pa, pb, pc, pd, pe = a + 2.0 * bb + d + qpp, bb + d + qpv, phi * (c + e), d + qvv, phi * e
+        pf = phi * phi * f + drive
+        h0, h1, h2 = pa + pc, pb + pe, pc + pf  # P H' with H = (1, 0, 1)
+        s_ = pa + 2.0 * pc + pf + r2
+        innov = z - pp - pn
+        g = float(t) - first_t
+        g_safe = xp.where(g > 0, g, 1.0)
+        init1 = valid & (count == 0)
+        init2 = valid & (count == 1) & mv  # the moving filters' two-point start
+        upd = valid & ~init1 & ~init2
+        ll = ll + xp.where(valid & (count >= 2), -0.5 * (xp.sum(innov * innov, axis=-1) / s_ + 2.0 * xp.log(s_)), 0.0)
+        k0, k1, k2 = h0 / s_, h1 / s_, h2 / s_
+        ag = 1.0 - xp.power(phi, g_safe)  # 1 - the correlation of the drifts g steps apart
+        c1, c2, cu = init1[:, None], init2[:, None], upd[:, None]
+        pos = xp.where(c1 | c2, z, xp.where(cu, pp + k0[:, None] * innov, pp))
+        vel = xp.where(c1, 0.0 * z, xp.where(c2, (z - first_z) / g_safe[:, None], xp.where(cu, vel + k1[:, None] * innov,
+                                                                                         vel)))
+        drift = xp.where(c1 | c2, 0.0 * z, xp.where(cu, pn + k2[:, None] * innov, pn))
+        fresh = init1 | init2
+        a = xp.where(fresh, s2 + r2, xp.where(upd, pa - k0 * h0, pa))
+        bb = xp.where(init1, zero, xp.where(init2, (ag * s2 + r2) / g_safe, xp.where(upd, pb - k0 * h1, pb)))
+        c = xp.where(fresh, -s2, xp.where(upd, pc - k0 * h2, pc))
+        d = xp.where(init1, zero, xp.where(init2, 2.0 * (ag * s2 + r2) / (g_safe * g_safe), xp.where(upd, pd - k1 * h1,
+                                                                                                      pd)))
+        e = xp.where(init1, zero, xp.where(init2, -ag * s2 / g_safe, xp.where(upd, pe - k1 * h2, pe)))
+        f = xp.where(fresh, s2, xp.where(upd, pf - k2 * h2, pf))
+        first_z = xp.where(c1, z, first_z)
+        first_t = xp.where(init1, float(t) + zero, first_t)
+        count = xp.minimum(count + xp.where(valid, 1.0, 0.0), 2.0)
+        if sequence:
+            seq_pos.append(pos)
+            seq_vel.append(vel)
+    return _kalman_outputs(pos, vel, ll, seq_pos, seq_vel, True, sequence, xp)
+
+
+def _ar_kalman_full(obs_xy, qs, s2, phi, r2, drive, mv, sequence):
+    """ar_kalman's arithmetic when every step of every window is valid: the first step initialises, the second is
+    the moving filters' two-point start (g = 1) and the standing ones' first update, every later one predicts and
+    updates."""
+    qpp, qpv, qvv = qs
+    b = obs_xy.shape[0]
+    zero = np.zeros((b,), obs_xy.dtype)
+    pos = obs_xy[:, 0, :]
+    vel = drift = 0.0 * pos
+    a, bb, c, d, e, f = s2 + r2, zero, -s2, zero, zero, s2
+    ll = zero
+    phi2 = phi * phi
+    seq_pos, seq_vel = [pos], [vel]
+    for t in range(1, obs_xy.shape[1]):
+        z = obs_xy[:, t, :]
+        pp, pn = pos + vel, phi[:, None] * drift
+        pa, pb, pc, pd, pe = a + 2.0 * bb + d + qpp, bb + d + qpv, phi * (c + e), d + qvv, phi * e
+        pf = phi2 * f + drive
+        h0, h1, h2 = pa + pc, pb + pe, pc + pf
+        s_ = pa + 2.0 * pc + pf + r2
+        innov = z - pp - pn
+        if t >= 2:
+            ll = ll + -0.5 * (np.sum(innov * innov, axis=-1) / s_ + 2.0 * np.log(s_))
+        k0, k1, k2 = h0 / s_, h1 / s_, h2 / s_
+        pos, vel, drift = pp + k0[:, None] * innov, vel + k1[:, None] * innov, pn + k2[:, None] * innov
+        a, bb, c = pa - k0 * h0, pb - k0 * h1, pc - k0 * h2
+        d, e, f = pd - k1 * h1, pe - k1 * h2, pf - k2 * h2
+        if t == 1:  # the moving rows' two-point start (g = 1) instead of the update
+            ag = 1.0 - phi
+            m2 = mv[:, None]
+            pos = np.where(m2, z, pos)
+            vel = np.where(m2, (z - obs_xy[:, 0, :]) / 1.0, vel)
+            drift = np.where(m2, 0.0 * z, drift)
+            a, bb, c = np.where(mv, s2 + r2, a), np.where(mv, (ag * s2 + r2) / 1.0, bb), np.where(mv, -s2, c)
+            d = np.where(mv, 2.0 * (ag * s2 + r2) / (1.0 * 1.0), d)
+            e, f = np.where(mv, -ag * s2 / 1.0, e), np.where(mv, s2, f)
+        seq_pos.append(pos)
+        seq_vel.append(vel)
+    return _kalman_outputs(pos, vel, ll, seq_pos, seq_vel, True, sequence, np)
+
+
+def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False, still_q=None, ar=None):
     """An adaptive constant-velocity Kalman filter: cv_kalman run once per measurement-noise hypothesis
     r_j of rs (J,) with the same q, each window's states mixed by the posterior of the hypotheses under
     their innovations' likelihood (equal priors; multiple-model adaptive estimation). A clean track
@@ -458,11 +610,21 @@ def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False, still_q=None):
     (B, 2J), the moving ones first. A constant-velocity filter reads the wander of tracker noise around a
     standing or seated person as velocity and extrapolates it; the standing hypotheses explain it as noise.
     With fewer than three valid steps they get weight 0 (nothing tells standing from walking yet), so
-    short histories keep the two-point state."""
+    short histories keep the two-point state.
+
+    ar (model.ar_filter, with still_q; None: off): (A, 3) correlated-noise hypotheses (ar_kalman; rows
+    (s, phi, r0), ar_hypotheses()), each once moving (q) and once standing (still_q): the posterior is
+    (B, 2J + 2A), ordered moving, standing, moving correlated, standing correlated. Correlated tracker noise
+    around a standing person looks like slow walking to the white-noise filters; these explain it as drift.
+    The standing ones weigh 0 with fewer than three valid steps, as above. With ar, q may hold several
+    process-noise levels (Q,) (model.slow_filter): every moving hypothesis runs at each, and the posterior is
+    (B, (Q + 1)(J + A)) (_ar_bank's order)."""
     rs = xp.asarray(rs, obs_xy.dtype).reshape(-1)
     j, b = rs.shape[0], obs_xy.shape[0]
     origin = obs_xy[:, -1:, :]  # the present position (always valid): the filter runs on small relative
     obs_xy = obs_xy - origin  # coordinates, so float32 keeps mm precision however large the map frame is
+    if ar is not None:  # every hypothesis in one ar_kalman run (the white ones are its s = 0 case)
+        return _ar_bank(obs_xy, obs_mask, origin, q, rs, still_q, ar, xp, sequence)
     tiled_xy = xp.concatenate([obs_xy] * j, axis=0)  # (J*B, T, 2), hypothesis-major
     tiled_mask = xp.concatenate([obs_mask] * j, axis=0)
     tiled_r = xp.repeat(rs, b)
@@ -491,11 +653,41 @@ def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False, still_q=None):
     return pos, vel, xp.transpose(w), seq_pos + origin, seq_vel
 
 
+def _ar_bank(obs_xy, obs_mask, origin, q, rs, still_q, ar, xp, sequence):
+    """kalman_bank with correlated-noise hypotheses: the white and the correlated ones as rows of one ar_kalman
+    run, hypothesis-major: moving white (J per q of q (Q,), q-major), standing white (J), moving correlated (A per
+    q), standing correlated (A); H = (Q + 1) (J + A)."""
+    dt = obs_xy.dtype
+    j, b, t = rs.shape[0], obs_xy.shape[0], obs_xy.shape[1]
+    ar = xp.asarray(ar, dt).reshape(-1, 3)
+    n_ar = ar.shape[0]
+    qv = xp.asarray(q, dt).reshape(-1)  # (Q,) the moving hypotheses' process-noise levels
+    n_q = qv.shape[0]
+    sq = xp.asarray(still_q, dt).reshape(-1)[0]
+    white = xp.stack([rs * 0.0, rs * 0.0, rs], axis=1)  # (J, 3): s = 0, phi = 0, r0 = r_j
+    rows = xp.concatenate([xp.tile(white, (n_q, 1)), white, xp.tile(ar, (n_q, 1)), ar], axis=0)  # (H, 3)
+    h = rows.shape[0]
+    moving = np.concatenate([np.ones(j * n_q, bool), np.zeros(j, bool), np.ones(n_ar * n_q, bool), np.zeros(n_ar, bool)])
+    enough = xp.sum(xp.where(obs_mask, 1.0, 0.0), axis=1) >= 3.0  # (B,): an innovation to weigh standing by
+    qs = xp.concatenate([xp.repeat(qv, j), sq + xp.zeros((j,), dt), xp.repeat(qv, n_ar), sq + xp.zeros((n_ar,), dt)])
+    run = ar_kalman(xp.concatenate([obs_xy] * h, axis=0), xp.concatenate([obs_mask] * h, axis=0), xp.repeat(qs, b),
+                    xp.repeat(rows, b, axis=0), np.repeat(moving, b), xp, sequence)
+    ll = xp.where(xp.asarray(moving)[:, None] | enough[None, :], run[2].reshape(h, b), -1e30)
+    w = xp.exp(ll - xp.max(ll, axis=0, keepdims=True))
+    w = w / xp.sum(w, axis=0, keepdims=True)  # (H, B)
+    pos = xp.sum(w[..., None] * run[0].reshape(h, b, 2), axis=0) + origin[:, 0, :]
+    vel = xp.sum(w[..., None] * run[1].reshape(h, b, 2), axis=0)  # the standing rows' velocities are exactly 0
+    if not sequence:
+        return pos, vel, xp.transpose(w)
+    return (pos, vel, xp.transpose(w), xp.sum(w[..., None, None] * run[3].reshape(h, b, t, 2), axis=0) + origin,
+            xp.sum(w[..., None, None] * run[4].reshape(h, b, t, 2), axis=0))
+
+
 CV_BASES = ("last", "kalman", "mix", "adaptive")
 
 
 def base_prediction(obs_xy, obs_mask, ctx, t_pred, residual_cv, cv_base="last", kf_q=None, kf_r=None, xp=np,
-                    gate=None, state=None, still_q=None):
+                    gate=None, state=None, still_q=None, ar=None):
     """(B, T_pred, 2): what the network predicts an offset from (masked entries of obs_xy / ctx already 0).
 
     residual_cv False: the present position at every step. cv_base "last": the present position plus
@@ -504,7 +696,8 @@ def base_prediction(obs_xy, obs_mask, ctx, t_pred, residual_cv, cv_base="last", 
     "mix": gate * "last" + (1 - gate) * "kalman" (position and velocity), gate (B, 1) in (0, 1) learned
     per window (the network's sigmoid(Dense(1)) "base_gate"; None: 0, the Kalman base, as in the
     training statistics). "adaptive": kalman_bank's mixed state (kf_q: the fitted q, kf_r: the bank of r,
-    (J,), still_q: its standing hypotheses' position noise, None: none); state: that (position, velocity)
+    (J,), still_q: its standing hypotheses' position noise, None: none; ar: its correlated-noise hypotheses
+    (A, 3), None: none); state: that (position, velocity)
     when the caller already has it. xp: the array module (numpy
     here and in training statistics; jax.numpy in ctxjax/model.py).
     """
@@ -513,7 +706,8 @@ def base_prediction(obs_xy, obs_mask, ctx, t_pred, residual_cv, cv_base="last", 
     if cv_base == "last":
         pos, vel = obs_xy[:, -1, :], ctx[:, -1, 0:2]
     elif cv_base == "adaptive":
-        pos, vel = state if state is not None else kalman_bank(obs_xy, obs_mask, kf_q, kf_r, xp, still_q=still_q)[:2]
+        pos, vel = state if state is not None else kalman_bank(obs_xy, obs_mask, kf_q, kf_r, xp, still_q=still_q,
+                                                                     ar=ar)[:2]
     else:
         pos, vel = cv_kalman(obs_xy, obs_mask, kf_q, kf_r, xp)
         if cv_base == "mix" and gate is not None:
@@ -777,19 +971,20 @@ def check_model_options(model, kind, version, path):
             raise ModelFileError("{}: header model.{} must be {}, got {}".format(path, key, want, _short(model[key])))
     need = format_version_for(model)
     if need > version:
-        limited = {1: MODEL_DEFAULTS, 2: VERSION_3_OPTIONS + VERSION_4_OPTIONS + VERSION_5_OPTIONS,
-                   3: VERSION_4_OPTIONS + VERSION_5_OPTIONS}.get(version, VERSION_5_OPTIONS)
+        newer = {2: VERSION_3_OPTIONS, 3: VERSION_4_OPTIONS, 4: VERSION_5_OPTIONS, 5: VERSION_6_OPTIONS}
+        limited = MODEL_DEFAULTS if version == 1 else sum((newer[v] for v in range(version, FORMAT_VERSION)), ())
         key = next(k for k in sorted(limited) if model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k])
         raise ModelFileError("{}: header model.{}={} needs format version {}, the file says {} (a runtime of "
                              "version {} would silently compute another network)".format(
                                  path, key, _short(model[key]), need, version, version))
 
 
-def model_tensors(header, bank=None):
+def model_tensors(header, bank=None, ar=None):
     """{name: shape} of every tensor the forward pass of a checked header reads, no more and no less:
     the weights follow from the model options (ctxjax/model.py's layers), the statistics from t_pred,
     feature_names and the options. bank: the size J of the filter bank, the length of the file's norm/kf_r
-    (cv_base "adaptive": the summary then holds its posterior (J,); None: KF_BANK_R's). A model option
+    (cv_base "adaptive": the summary then holds its posterior (J,); None: KF_BANK_R's); ar: the number A of
+    its correlated-noise hypotheses, the rows of norm/kf_ar (ar_filter; None: KF_AR_SIGMA's). A model option
     that adds or reshapes weights must be added here."""
     m = dict(MODEL_DEFAULTS, **header["model"])
     t_obs, t_pred, n_feat = header["t_obs"], header["t_pred"], len(header["feature_names"])
@@ -827,6 +1022,14 @@ def model_tensors(header, bank=None):
             width += 2 * bank if m["still_filter"] else bank  # the posterior (standing hypotheses: twice as many)
             if m["still_filter"]:
                 norm["kf_still_q"] = [1]
+            n_ar = 0
+            if m["ar_filter"]:  # moving and standing, A each
+                n_ar = len(KF_AR_SIGMA) if ar is None else ar
+                norm["kf_ar"] = [n_ar, 3]
+                width += 2 * n_ar
+            if m["slow_filter"]:  # the moving hypotheses once more at each further q
+                norm["kf_q"] = [len(KF_Q_FACTORS)]
+                width += (len(KF_Q_FACTORS) - 1) * (bank + n_ar)
     if m["layer_norm"]:
         params["layer_norm/scale"], params["layer_norm/bias"] = [width], [width]
     for i, w in enumerate(m["dense_hidden"]):
@@ -862,7 +1065,9 @@ def check_tensors(header, shapes, path):
         if len(bank) != 1 or bank[0] < 2:
             raise ModelFileError("{}: tensor norm/kf_r has shape {}; cv_base 'adaptive' needs the filter bank's "
                                  "noise levels, (J,) with J >= 2".format(path, list(bank)))
-    want = model_tensors(header, bank[0] if bank is not None and len(bank) == 1 else None)
+    ar = shapes.get("norm/kf_ar")
+    want = model_tensors(header, bank[0] if bank is not None and len(bank) == 1 else None,
+                         ar[0] if ar is not None and len(ar) == 2 else None)
     missing = sorted(n for n in want if n not in shapes)
     if missing:
         raise ModelFileError("{}: tensors missing: {}".format(path, missing[:5]))
@@ -988,7 +1193,7 @@ class Model(object):
             if name.endswith("_std") and not np.all(norm[name] > 0):
                 raise ModelFileError("{}: norm/{} must be > 0 everywhere (a standard deviation), its minimum is {}".format(
                     source, name, float(np.min(norm[name]))))
-        for option in ("smooth_inputs", "still_filter"):
+        for option in ("smooth_inputs", "still_filter", "ar_filter", "slow_filter"):
             if self.model_cfg[option] and self.model_cfg["cv_base"] != "adaptive":
                 raise ModelFileError("{}: {} needs cv_base 'adaptive', got {!r}".format(
                     source, option, self.model_cfg["cv_base"]))
@@ -997,12 +1202,24 @@ class Model(object):
             if sq.size != 1 or not (np.all(np.isfinite(sq)) and np.all(sq > 0)):
                 raise ModelFileError("{}: norm/kf_still_q must be one finite value > 0, got {}".format(
                     source, sq.tolist()))
+        if self.model_cfg["slow_filter"] and not self.model_cfg["ar_filter"]:
+            raise ModelFileError("{}: slow_filter needs ar_filter".format(source))
+        if self.model_cfg["ar_filter"]:
+            if not self.model_cfg["still_filter"]:
+                raise ModelFileError("{}: ar_filter needs still_filter".format(source))
+            ka = np.asarray(norm["kf_ar"])  # check_tensors: (A, 3)
+            if not (ka.shape[0] >= 1 and np.all(ka[:, 0] > 0) and np.all((ka[:, 1] >= 0) & (ka[:, 1] < 1))
+                    and np.all(ka[:, 2] > 0)):
+                raise ModelFileError("{}: norm/kf_ar must hold rows (std > 0, phi in [0, 1), white std > 0), got {}".format(
+                    source, ka.tolist()))
         if self.model_cfg["cv_base"] != "last":  # check_tensors: both present
             kq, kr = np.asarray(norm["kf_q"]), np.asarray(norm["kf_r"])
-            if kq.size != 1 or not kr.size or not (np.all(np.isfinite(kq)) and np.all(np.isfinite(kr))
+            n_q = len(KF_Q_FACTORS) if self.model_cfg["slow_filter"] else 1
+            if kq.size != n_q or not kr.size or not (np.all(np.isfinite(kq)) and np.all(np.isfinite(kr))
                                                      and np.all(kq >= 0) and np.all(kr > 0)):
-                raise ModelFileError("{}: norm/kf_q must be one finite value >= 0 and norm/kf_r finite values > 0, "
-                                     "got {} and {}".format(source, kq.tolist(), kr.tolist()))
+                raise ModelFileError("{}: norm/kf_q must be {} finite value(s) >= 0 (slow_filter: one per KF_Q_FACTORS) "
+                                     "and norm/kf_r finite values > 0, got {} and {}".format(
+                                         source, n_q, kq.tolist(), kr.tolist()))
             if (self.model_cfg["cv_base"] == "adaptive") != (kr.size > 1):
                 raise ModelFileError("{}: cv_base {!r} with {} values in norm/kf_r".format(
                     source, self.model_cfg["cv_base"], kr.size))
@@ -1093,8 +1310,9 @@ class Model(object):
             # coordinates, see kalman_bank); the outputs go on in float64
             f32 = np.float32
             still_q = self.norm["kf_still_q"].astype(f32) if mcfg["still_filter"] else None
+            ar = self.norm["kf_ar"].astype(f32) if mcfg["ar_filter"] else None
             bank = kalman_bank(obs_xy.astype(f32), obs_mask, self.norm["kf_q"].astype(f32),
-                               self.norm["kf_r"].astype(f32), sequence=mcfg["smooth_inputs"], still_q=still_q)
+                               self.norm["kf_r"].astype(f32), sequence=mcfg["smooth_inputs"], still_q=still_q, ar=ar)
             bank = tuple(np.asarray(a, self.dtype) for a in bank)
         track = bank[3:] if mcfg["smooth_inputs"] else None
         rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, ctx, nbr, mcfg["frame"], track)

@@ -1,0 +1,11 @@
+"""configs/robot_ethucy.py without the filter bank's correlated-noise hypotheses (model.ar_filter=False): adaptive
+base with standing hypotheses, smoothed inputs, clean short histories (the recipe before the correlated-noise
+hypotheses)."""
+import dataclasses
+
+from configs.robot_ethucy import get_config as base
+
+
+def get_config():
+    cfg = base()
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, ar_filter=False))
