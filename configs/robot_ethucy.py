@@ -36,7 +36,8 @@ the 9 levels of the context-based ADE) step by step, each step a config of confi
 base alone (kalman.py), single-noise replicas (kalman_p_off.py), the learned mix of last step and filter (mix.py),
 the adaptive filter (adaptive.py), plus smoothed inputs (adaptive_smooth.py), plus clean short histories
 (adaptive_smooth_short.py), plus the standing hypotheses (adaptive_still.py), plus the correlated-noise
-hypotheses (adaptive_still_ar.py), plus the second process-noise level (this recipe). The same recipe trains the deployed model on every dataset (configs/robot.py). The val ADE of every step
+hypotheses (adaptive_still_ar.py), plus the second process-noise level (this recipe). The same recipe trains the
+deployed model on every dataset (configs/robot.py). The val ADE of every step
 and the measured numbers: README "On a robot's own tracks".
 """
 from configs.schema import Config, DataConfig, ModelConfig, NoiseConfig, TrainConfig

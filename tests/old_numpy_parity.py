@@ -112,7 +112,7 @@ def build(data_dir: Path) -> dict:
     for kind, options in MODELS.items():
         cfg = dataclasses.replace(cfg0, model=dataclasses.replace(cfg0.model, **options))
         trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
-        state = trainer.init_state(normalize.fit_for(arrays, cfg.model))
+        state = trainer.init_state(normalize.fit_for(arrays, cfg.model, meta["rate_hz"]))
         for i in range(5):  # weights away from their init
             state, _ = trainer.train_step(state, batch_slice(arrays, np.arange(i * 16, (i + 1) * 16), 16),
                                           jax.random.PRNGKey(i))

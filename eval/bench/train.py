@@ -114,7 +114,7 @@ def worker(batch_size: int, steps: int, warmup: int, repeats: int, config: str =
     mesh = parallel.make_mesh()
     parallel.check_batch_size(batch_size, mesh)
     trainer = Trainer(cfg, t_obs, t_pred, len(FEATURE_NAMES), total_steps=warmup + steps * repeats, mesh=mesh)
-    state = parallel.replicate(trainer.init_state(normalize.fit_for(arrays, cfg.model)), mesh)
+    state = parallel.replicate(trainer.init_state(normalize.fit_for(arrays, cfg.model, cfg.data.rate_hz)), mesh)
     key = jax.random.PRNGKey(0)
 
     def one_step(step: int, lo: int) -> float:
@@ -143,7 +143,8 @@ def torch_worker(batch_size: int, steps: int, warmup: int, repeats: int, config:
     arrays = bench_arrays(cfg, batch_size)
     total = warmup + steps * repeats
     jax_trainer = Trainer(cfg, cfg.data.t_obs, cfg.data.t_pred, len(FEATURE_NAMES), total_steps=total)
-    state = jax_trainer.init_state(normalize.fit_for(arrays, cfg.model))  # the JAX model's initial weights, copied
+    # the JAX model's initial weights, copied
+    state = jax_trainer.init_state(normalize.fit_for(arrays, cfg.model, cfg.data.rate_hz))
     trainer = TorchTrainer(cfg, jax.tree.map(np.asarray, state["params"]), jax.tree.map(np.asarray, state["norm"]),
                            cfg.data.t_pred, total, seed=cfg.train.seed)
 
@@ -178,7 +179,7 @@ def agreement(config: str, batch_size: int) -> dict:
     arrays["obs_mask"][:, :-1] &= rng.random(arrays["obs_mask"][:, :-1].shape) < 0.8
     arrays["fut_mask"] &= rng.random(arrays["fut_mask"].shape) < 0.9
     jt = Trainer(cfg, cfg.data.t_obs, cfg.data.t_pred, len(FEATURE_NAMES), total_steps=10)
-    state = jt.init_state(normalize.fit_for(arrays, cfg.model))
+    state = jt.init_state(normalize.fit_for(arrays, cfg.model, cfg.data.rate_hz))
     tt = TorchTrainer(cfg, jax.tree.map(np.asarray, state["params"]), jax.tree.map(np.asarray, state["norm"]),
                       cfg.data.t_pred, 10)
     host = batch_slice(arrays, np.arange(batch_size - 7), batch_size)  # 7 padded rows

@@ -17,8 +17,8 @@ header keys: magic ("CTXJAX-MODEL"), format_version (1: the plain network, every
   at its MODEL_DEFAULTS value; 2: any option set; 3: cv_base "kalman" or "mix" (norm/kf_q, norm/kf_r (1,) hold
   the filter's fitted noise parameters) or "adaptive" (norm/kf_q (1,), norm/kf_r (J,) the bank); 4: modes;
   5: still_filter (norm/kf_still_q (1,)); 6: ar_filter (norm/kf_ar (A, 3)) and slow_filter (norm/kf_q (Q,));
-  the writer writes the lowest that describes the file, so that an older runtime refuses a file with options it does
-  not know instead of silently ignoring them; this runtime refuses a file whose options its version does not allow),
+  the writer writes the lowest that describes the file, so that an older runtime refuses a file with options it
+  does not know instead of silently ignoring them; this runtime refuses a file whose options its version does not allow),
   model_kind ("context" | "free"),
   rate_hz, t_obs, t_pred, feature_names, context_classes, clustering {eps, min_samples, vel_weight_s},
   model (configs.schema.ModelConfig without dropout: lstm_hidden, lstm_layers, ctx_hidden, ctx_clip,
@@ -116,7 +116,8 @@ MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "nbr_inte
                   "decoder": "dense", "decoder_hidden": 64, "layer_norm": False, "ctx_clip": None,
                   "residual_gate": False, "mirror_average": False, "ensemble": 1,
                   "cv_base": "last", "smooth_inputs": False, "modes": 0,
-                  "still_filter": False, "ar_filter": False, "slow_filter": False}  # header["model"] keys absent from older files
+                  "still_filter": False, "ar_filter": False,
+                  "slow_filter": False}  # header["model"] keys absent from older files
 
 
 VERSION_3_OPTIONS = ("cv_base", "smooth_inputs")  # options that runtimes reading up to version 2 do not know
@@ -131,7 +132,7 @@ def format_version_for(model):
     VERSION_3_OPTIONS is set (cv_base "kalman": a version-2 runtime would silently use the last step),
     else 2; 4 when an option of VERSION_4_OPTIONS is set (modes: a mixture head); 5 with VERSION_5_OPTIONS
     (still_filter: the filter bank's standing hypotheses), 6 with VERSION_6_OPTIONS (ar_filter: its
-    correlated-noise hypotheses)."""
+    correlated-noise hypotheses; slow_filter: its second process-noise level)."""
     if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_6_OPTIONS):
         return 6
     if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_5_OPTIONS):
@@ -467,8 +468,8 @@ KF_AR_WHITE_M = 0.005
 
 # the process-noise levels of the bank's moving hypotheses with model.slow_filter, as factors of the fitted q: the
 # fitted q is one compromise over all walkers; people who keep a straighter course than it assumes are better
-# extrapolated at q/10, and under tracker noise the likelihood picks that level for them (ETH/UCY val, the front end
-# alone: 0.692 -> 0.676 m under 0.10 m white noise, better at every level). The exporter stores q * these as norm/kf_q
+# extrapolated at q/10, and under tracker noise the likelihood picks that level for them (README "On a robot's own
+# tracks": the measurements). q is fitted with both levels; the exporter stores q * these as norm/kf_q
 KF_Q_FACTORS = (1.0, 0.1)
 
 
