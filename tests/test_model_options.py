@@ -266,6 +266,19 @@ def test_unknown_options_are_refused(smoke_cfg):
             Trainer(cfg, 8, 12, 10)
 
 
+def _refuses_statistic(model, name, bad, missing=True):
+    """Model() refuses the file with norm/<name> replaced by `bad` (its listed shape updated), naming it; missing:
+    and refuses it without norm/<name>."""
+    norm = dict(model.norm, **{name: np.asarray(bad, np.float64)})
+    header = dict(model.header, tensors=dict(model.header["tensors"], **{"norm/" + name: list(norm[name].shape)}))
+    with pytest.raises(runtime.ModelFileError, match=name):
+        runtime.Model(header, model.params, norm, source="m.npz")
+    if missing:
+        norm = {k: v for k, v in model.norm.items() if k != name}
+        with pytest.raises(runtime.ModelFileError, match=r"tensors missing: \['norm/{}'\]".format(name)):
+            runtime.Model(model.header, model.params, norm, source="m.npz")
+
+
 def test_still_filter_file_needs_its_position_noise(tmp_path, smoke_cfg, smoke_splits):
     arrays, meta = smoke_splits["train"]
     cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, cv_base="adaptive",
@@ -280,13 +293,7 @@ def test_still_filter_file_needs_its_position_noise(tmp_path, smoke_cfg, smoke_s
     want = runtime.model_tensors(model.header)
     assert want["params/dense_0/kernel"][0] == plain["params/dense_0/kernel"][0] + bank
     for bad in (0.0, -1e-3, [1e-3, 1e-3]):
-        norm = dict(model.norm, kf_still_q=np.atleast_1d(np.asarray(bad, np.float64)))
-        header = dict(model.header, tensors=dict(model.header["tensors"], **{"norm/kf_still_q": list(norm["kf_still_q"].shape)}))
-        with pytest.raises(runtime.ModelFileError, match=r"kf_still_q"):
-            runtime.Model(header, model.params, norm, source="m.npz")
-    norm = {k: v for k, v in model.norm.items() if k != "kf_still_q"}
-    with pytest.raises(runtime.ModelFileError, match=r"tensors missing: \['norm/kf_still_q'\]"):
-        runtime.Model(model.header, model.params, norm, source="m.npz")
+        _refuses_statistic(model, "kf_still_q", np.atleast_1d(bad))
 
 
 def test_ar_filter_file_needs_its_hypotheses(tmp_path, smoke_cfg, smoke_splits):
@@ -306,13 +313,7 @@ def test_ar_filter_file_needs_its_hypotheses(tmp_path, smoke_cfg, smoke_splits):
     assert want["params/dense_0/kernel"][0] == still["params/dense_0/kernel"][0] + 2 * n_ar
     good = np.asarray(model.norm["kf_ar"])
     for bad in (good * [0, 1, 1], good * [1, 0, 1] + [0, 1, 0], good * [1, 1, -1], good[:, :2]):
-        norm = dict(model.norm, kf_ar=np.asarray(bad, np.float64))
-        header = dict(model.header, tensors=dict(model.header["tensors"], **{"norm/kf_ar": list(norm["kf_ar"].shape)}))
-        with pytest.raises(runtime.ModelFileError, match=r"kf_ar"):
-            runtime.Model(header, model.params, norm, source="m.npz")
-    norm = {k: v for k, v in model.norm.items() if k != "kf_ar"}
-    with pytest.raises(runtime.ModelFileError, match=r"tensors missing: \['norm/kf_ar'\]"):
-        runtime.Model(model.header, model.params, norm, source="m.npz")
+        _refuses_statistic(model, "kf_ar", bad)
     # a hand-edited file whose weights fit the options (the summary without the J standing weights) but which has
     # correlated-noise hypotheses without the standing ones: refused by the rule, not left to fail in predict
     kernel = model.params["dense_0/kernel"]
@@ -339,10 +340,7 @@ def test_slow_filter_file_holds_its_process_noise_levels(tmp_path, smoke_cfg, sm
     want = runtime.model_tensors(model.header)
     assert want["params/dense_0/kernel"][0] == ar["params/dense_0/kernel"][0] + n_more
     assert want["norm/kf_q"] == [len(runtime.KF_Q_FACTORS)] and ar["norm/kf_q"] == [1]
-    norm = dict(model.norm, kf_q=model.norm["kf_q"][:1])
-    header = dict(model.header, tensors=dict(model.header["tensors"], **{"norm/kf_q": [1]}))
-    with pytest.raises(runtime.ModelFileError, match=r"kf_q"):
-        runtime.Model(header, model.params, norm, source="m.npz")
+    _refuses_statistic(model, "kf_q", model.norm["kf_q"][:1], missing=False)
     # weights cut to fit the options (a hand-edited file): slow_filter without ar_filter is refused by its rule
     header = dict(model.header, model=dict(model.header["model"], ar_filter=False))
     rows = runtime.model_tensors(header)["params/dense_0/kernel"][0]
