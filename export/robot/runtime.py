@@ -340,13 +340,18 @@ def cv_kalman(obs_xy, obs_mask, q, r, xp=np, loglik=False, sequence=False, fast=
         # before a row's first valid step pos and vel stay 0 (pp = 0); its covariance drifts there but is
         # overwritten at the first and the second valid step, so no separate "not started" branch is needed
         pos, vel, p00, p01, p11 = new_pos, new_vel, n00, n01, n11
-        first_z = xp.where(c1, z, first_z)
-        first_t = xp.where(init1, float(t) + zero, first_t)
-        count = xp.minimum(count + xp.where(valid, 1.0, 0.0), 2.0)
+        first_z, first_t, count = _advance_start(z, t, valid, init1, first_z, first_t, count, xp)
         if sequence:
             seq_pos.append(pos)
             seq_vel.append(vel)
     return _kalman_outputs(pos, vel, ll, seq_pos, seq_vel, loglik, sequence, xp)
+
+
+def _advance_start(z, t, valid, init1, first_z, first_t, count, xp):
+    """The two-point start's bookkeeping after step t (cv_kalman, ar_kalman): the first valid step's position and
+    time, and the valid steps seen so far (0, 1, 2 = two or more)."""
+    return (xp.where(init1[:, None], z, first_z), xp.where(init1, float(t) + first_t * 0.0, first_t),
+            xp.minimum(count + xp.where(valid, 1.0, 0.0), 2.0))
 
 
 def _cv_kalman_full(obs_xy, q, r2, loglik, sequence):
@@ -546,9 +551,7 @@ def ar_kalman(obs_xy, obs_mask, q, ar, moving, xp=np, sequence=False, fast=True)
                                                                                                       pd)))
         e = xp.where(init1, zero, xp.where(init2, -ag * s2 / g_safe, xp.where(upd, pe - k1 * h2, pe)))
         f = xp.where(fresh, s2, xp.where(upd, pf - k2 * h2, pf))
-        first_z = xp.where(c1, z, first_z)
-        first_t = xp.where(init1, float(t) + zero, first_t)
-        count = xp.minimum(count + xp.where(valid, 1.0, 0.0), 2.0)
+        first_z, first_t, count = _advance_start(z, t, valid, init1, first_z, first_t, count, xp)
         if sequence:
             seq_pos.append(pos)
             seq_vel.append(vel)
