@@ -348,3 +348,28 @@ def test_slow_filter_file_holds_its_process_noise_levels(tmp_path, smoke_cfg, sm
     header["tensors"] = dict(header["tensors"], **{"params/dense_0/kernel": list(params["dense_0/kernel"].shape)})
     with pytest.raises(runtime.ModelFileError, match=r"slow_filter needs ar_filter"):
         runtime.Model(header, params, model.norm, source="m.npz")
+
+
+def test_mirror_average_reuses_the_filter_bank_bitwise(tmp_path, smoke_cfg, smoke_splits):
+    # Model._predict runs the bank once and mirrors it for the mirrored scene; that must be exactly what running
+    # the bank on the mirrored inputs gives (isotropic linear filters, exact sign flips), holes included
+    arrays, meta = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(
+        smoke_cfg.model, cv_base="adaptive", smooth_inputs=True, still_filter=True, ar_filter=True, slow_filter=True,
+        frame="heading", mirror_average=True, neighbours=2))
+    trainer, state = _perturbed(cfg, arrays, meta)
+    model = runtime.Model.load(export_model(tmp_path / "m.npz", cfg, state["params"], state["norm"], meta))
+    assert (~arrays["obs_mask"]).any()
+    m = arrays["obs_mask"].astype(bool)
+    xy = np.where(m[..., None], arrays["obs_xy"], 0.0).astype(np.float64)
+    ctx = np.where(m[..., None], arrays["ctx"], 0.0).astype(np.float64)
+    nm = arrays["nbr_mask"][:, :2].astype(bool)
+    nbr = np.where(nm[..., None], arrays["nbr"][:, :2], 0.0).astype(np.float64)
+    m_xy, m_ctx, m_nbr = geometry.mirror_inputs(xy, ctx, nbr)
+    full, full_logits, _ = model._members_mean(np.concatenate([xy, m_xy]), np.concatenate([m, m]),
+                                               np.concatenate([ctx, m_ctx]), np.concatenate([nbr, m_nbr]),
+                                               np.concatenate([nm, nm]))  # the bank run on all 2B rows
+    b = xy.shape[0]
+    pred, logits = model.predict(xy, m, ctx, nbr, nm)
+    assert np.array_equal(pred, 0.5 * (full[:b] + geometry.mirror_xy(full[b:])))
+    assert np.array_equal(logits, 0.5 * (full_logits[:b] + full_logits[b:]))

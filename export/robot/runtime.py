@@ -1301,23 +1301,36 @@ class Model(object):
             return self._members_mean(obs_xy, obs_mask, ctx, nbr, nbr_mask)
         b = obs_xy.shape[0]  # the scene and its mirror image in one batch of 2B; the mirror's prediction mirrored back
         m_xy, m_ctx, m_nbr = mirror_inputs(obs_xy, ctx, nbr)
+        bank = self._bank(obs_xy, obs_mask)
+        if bank is not None:  # the mirrored scene's filter bank is the mirror image of the scene's: the filters are
+            # isotropic and linear, and a sign flip is exact in floating point, so this is bitwise what running the
+            # bank on the mirrored inputs gives (tested), at half the cost; the posterior is the same
+            bank = tuple(_stack(a, a if i == 2 else mirror_xy(a)) for i, a in enumerate(bank))
         pred, logits, _ = self._members_mean(_stack(obs_xy, m_xy), _stack(obs_mask, obs_mask), _stack(ctx, m_ctx),
-                                          _stack(nbr, m_nbr), _stack(nbr_mask, nbr_mask))
+                                          _stack(nbr, m_nbr), _stack(nbr_mask, nbr_mask), bank)
         return 0.5 * (pred[:b] + mirror_xy(pred[b:])), 0.5 * (logits[:b] + logits[b:]), None  # no modes (refused)
 
-    def _members_mean(self, obs_xy, obs_mask, ctx, nbr, nbr_mask):
-        """The network's (pred, logits, mixture or None), or the mean over an ensemble's members."""
+    def _bank(self, obs_xy, obs_mask):
+        """kalman_bank()'s outputs for cv_base "adaptive" (state, posterior [, filtered track]) in float64, else None."""
         mcfg = self.model_cfg
-        bank = None  # the adaptive filter (cv_base "adaptive"): state, posterior [, filtered track]
-        if mcfg["cv_base"] == "adaptive":  # in float32 as in JAX: the posterior is exp of likelihood differences
-            # of up to ~1e3, so float64 here against float32 there would differ by ~1e-5 m (runs on relative
-            # coordinates, see kalman_bank); the outputs go on in float64
-            f32 = np.float32
-            still_q = self.norm["kf_still_q"].astype(f32) if mcfg["still_filter"] else None
-            ar = self.norm["kf_ar"].astype(f32) if mcfg["ar_filter"] else None
-            bank = kalman_bank(obs_xy.astype(f32), obs_mask, self.norm["kf_q"].astype(f32),
-                               self.norm["kf_r"].astype(f32), sequence=mcfg["smooth_inputs"], still_q=still_q, ar=ar)
-            bank = tuple(np.asarray(a, self.dtype) for a in bank)
+        if mcfg["cv_base"] != "adaptive":
+            return None
+        # in float32 as in JAX: the posterior is exp of likelihood differences of up to ~1e3, so float64 here against
+        # float32 there would differ by ~1e-5 m (runs on relative coordinates, see kalman_bank); the outputs go on in
+        # float64
+        f32 = np.float32
+        still_q = self.norm["kf_still_q"].astype(f32) if mcfg["still_filter"] else None
+        ar = self.norm["kf_ar"].astype(f32) if mcfg["ar_filter"] else None
+        bank = kalman_bank(obs_xy.astype(f32), obs_mask, self.norm["kf_q"].astype(f32),
+                           self.norm["kf_r"].astype(f32), sequence=mcfg["smooth_inputs"], still_q=still_q, ar=ar)
+        return tuple(np.asarray(a, self.dtype) for a in bank)
+
+    def _members_mean(self, obs_xy, obs_mask, ctx, nbr, nbr_mask, bank=None):
+        """The network's (pred, logits, mixture or None), or the mean over an ensemble's members; bank: _bank() of
+        these inputs when the caller has it."""
+        mcfg = self.model_cfg
+        if bank is None:
+            bank = self._bank(obs_xy, obs_mask)
         track = bank[3:] if mcfg["smooth_inputs"] else None
         rel, lctx, lnbr, cos, sin = local_inputs(obs_xy, ctx, nbr, mcfg["frame"], track)
         if lnbr is not None:  # the encoder's inputs, (B, K, 4 or 7)
