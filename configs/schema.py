@@ -95,6 +95,10 @@ class ModelConfig:
     # with ar_filter: the bank's moving hypotheses also run at a tenth of the fitted process noise
     # (export.robot.runtime.KF_Q_FACTORS), for people who keep a straighter course than the fitted q assumes
     slow_filter: bool = False
+    # the dense layers also read how jittery the other tracks in the scene are (export.robot.features.scene_noise,
+    # data array scene_noise: one tracker sees them all), so that a fresh track of two or three steps in a clean
+    # scene is told from one in a noisy scene, where its own history cannot tell
+    scene_noise: bool = False
     frame: str = "world"  # "world", or "heading": inputs and outputs rotated to the present heading
     neighbours: int = 0  # k nearest other people at the present step fed to the model (0: none; <= data.k_neighbours)
     nbr_hidden: int = 32  # units of the two dense layers of the neighbour encoder

@@ -17,6 +17,7 @@ Forward pass for a batch of B agent-windows (T = T_obs, P = T_pred, F features, 
              learned per-window gate sigmoid(Dense(1)) of the summary after the dense layers, or "adaptive":
              export.robot.runtime.kalman_bank's state, a filter over several noise levels weighted by their
              likelihood, whose posterior over the levels joins the summary before the dense layers) or the present position; gate = sigmoid(Dense(1)) of the summary
+             (scene_noise: the standardised scene jitter (B,2) of export.robot.features.scene_noise also joins it)
              after the dense layers (residual_gate), else 1.
   mirror_average (inference only): the mean of that prediction and the mirrored prediction for the
              mirrored scene (y -> -y; the network runs once on a batch of 2B); logits averaged alike.
@@ -75,10 +76,10 @@ class Predictor(nn.Module):
     t_pred: int
 
     def __call__(self, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None, train: bool = False,
-                 with_mixture: bool = False):
+                 with_mixture: bool = False, scene=None):
         """(pred (B,P,2), logits (B,3)); with_mixture (model.modes > 0): (pred, logits, mixture) with mixture
         {"log_w" (B,K), "means" (B,K,P,2), "abc" (B,K,P,3) the factor L in the model frame, "covs" (B,K,P,2,2),
-        "cos", "sin" (B,) the frame}."""
+        "cos", "sin" (B,) the frame}. scene (B, 2): the windows' scene_noise (model.scene_noise)."""
         cfg = self.cfg
         # zero every padded entry first, so nothing there (even NaN) reaches the network or its gradients
         obs_xy = jnp.where(obs_mask[..., None], obs_xy, 0.0)
@@ -88,18 +89,19 @@ class Predictor(nn.Module):
             nbr_mask = nbr_mask[:, :k]
             nbr = jnp.where(nbr_mask[..., None], nbr[:, :k], 0.0)
         if train or not cfg.mirror_average:  # mirror averaging is for inference only (never with modes: schema)
-            out = self._forward(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train)
+            out = self._forward(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train, scene)
             return out if with_mixture else out[:2]
         # the scene and its mirror image in one batch of 2B; the mirror's prediction is mirrored back
         b = obs_xy.shape[0]
         m_xy, m_ctx, m_nbr = geometry.mirror_inputs(obs_xy, ctx, nbr if k else None, jnp)
         pred, logits, _ = self._forward(
             norm, _stack(obs_xy, m_xy), _stack(obs_mask, obs_mask), _stack(ctx, m_ctx),
-            _stack(nbr, m_nbr) if k else None, _stack(nbr_mask, nbr_mask) if k else None, train)
+            _stack(nbr, m_nbr) if k else None, _stack(nbr_mask, nbr_mask) if k else None, train,
+            _stack(scene, scene) if cfg.scene_noise else None)  # the scene's jitter is mirror-invariant
         return 0.5 * (pred[:b] + geometry.mirror_xy(pred[b:], jnp)), 0.5 * (logits[:b] + logits[b:])
 
     @nn.compact
-    def _forward(self, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train):
+    def _forward(self, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train, scene=None):
         """(pred, logits, mixture or None) of the network on inputs whose padded entries are zero."""
         cfg = self.cfg
         m = obs_mask[..., None].astype(obs_xy.dtype)  # (B,T,1)
@@ -136,6 +138,8 @@ class Predictor(nn.Module):
         if bank is not None:  # the filter bank's state, and its posterior (B, J) as a noise estimate
             state = bank[:2]
             z = jnp.concatenate([z, bank[2].astype(z.dtype)], axis=-1)
+        if cfg.scene_noise:  # the scene's jitter (B, 2), standardised
+            z = jnp.concatenate([z, ((scene - norm["scene_mean"]) / norm["scene_std"]).astype(z.dtype)], axis=-1)
         if cfg.layer_norm:
             z = nn.LayerNorm(name="layer_norm")(z)
         for i, width in enumerate(cfg.dense_hidden):
@@ -183,9 +187,10 @@ def init_params(model: Predictor, key, norm, t_obs: int, n_features: int):
     ctx = jnp.zeros((1, t_obs, n_features))
     k = model.cfg.neighbours
     nbr, nbr_mask = jnp.zeros((1, k, 4)), jnp.ones((1, k), bool)
+    scene = jnp.zeros((1, 2)) if model.cfg.scene_noise else None
 
     def one(member_key):
-        return model.init({"params": member_key}, norm, obs_xy, mask, ctx, nbr, nbr_mask)["params"]
+        return model.init({"params": member_key}, norm, obs_xy, mask, ctx, nbr, nbr_mask, scene=scene)["params"]
 
     if model.cfg.ensemble == 1:
         return one(key)
@@ -197,10 +202,10 @@ def member_keys(key, members: int):
     return jax.random.split(key, members)
 
 
-def predict(model: Predictor, params, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None):
+def predict(model: Predictor, params, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None, scene=None):
     """Inference: the network's (pred, logits), or the mean of the members' for an ensemble."""
     def one(p):
-        return model.apply({"params": p}, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train=False)
+        return model.apply({"params": p}, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train=False, scene=scene)
 
     if model.cfg.ensemble == 1:
         return one(params)

@@ -23,7 +23,7 @@ from data_prep import normalize, shards
 from export.files import atomic_write, output_error
 
 BATCH_KEYS = ("obs_xy", "obs_mask", "ctx", "fut_xy", "fut_mask", "label")
-OPTIONAL_KEYS = ("nbr", "nbr_mask")  # neighbours (data_prep/tensors.py); batched when the arrays have them
+OPTIONAL_KEYS = ("nbr", "nbr_mask", "scene_noise")  # neighbours, scene jitter (data_prep/tensors.py); batched when present
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -145,7 +145,7 @@ def _compiled(key: tuple):
             batch = speed_scale(batch, k_scale, max_scale)
         out = model.apply(
             {"params": params}, norm, batch["obs_xy"], batch["obs_mask"], batch["ctx"], batch.get("nbr"),
-            batch.get("nbr_mask"), train=True, rngs={"dropout": key}, with_mixture=True,
+            batch.get("nbr_mask"), train=True, rngs={"dropout": key}, with_mixture=True, scene=batch.get("scene_noise"),
         )
         scale = norm["tgt_std"] if loss_space == "standardised" else None
         trajectory = dict(step_scale=scale, kind=loss_kind, horizon=loss_horizon, final_weight=final_weight)
@@ -183,8 +183,8 @@ def _compiled(key: tuple):
 @functools.lru_cache(maxsize=32)
 def _compiled_predict(model):
     """The jitted predictor of a model (shared by every Trainer of it, whatever its run length)."""
-    return jax.jit(lambda params, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None: model_predict(
-        model, params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask))
+    return jax.jit(lambda params, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None, scene=None: model_predict(
+        model, params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene))
 
 
 @functools.lru_cache(maxsize=32)
@@ -268,7 +268,8 @@ class Trainer:
         preds, logits = [], []
         for lo in range(0, n, batch_size):
             b = batch_slice(arrays, np.arange(lo, min(lo + batch_size, n)), batch_size)
-            p, lg = self.predict_fn(params, norm, b["obs_xy"], b["obs_mask"], b["ctx"], b.get("nbr"), b.get("nbr_mask"))
+            p, lg = self.predict_fn(params, norm, b["obs_xy"], b["obs_mask"], b["ctx"], b.get("nbr"), b.get("nbr_mask"),
+                                    b.get("scene_noise") if self.model.cfg.scene_noise else None)
             k = min(batch_size, n - lo)
             preds.append(np.asarray(p)[:k])
             logits.append(np.asarray(lg)[:k])

@@ -86,7 +86,7 @@ def fit_kalman_bank(obs_xy, obs_mask, fut_xy, fut_mask, rs=runtime.KF_BANK_R, ma
 
 
 def _stat_inputs(train: dict, residual_cv: bool, frame: str, neighbours: int, nbr_interaction: bool, cv_base: str,
-                 kf, smooth_inputs: bool, still_q=None, ar=None) -> dict:
+                 kf, smooth_inputs: bool, still_q=None, ar=None, scene_noise: bool = False) -> dict:
     """{statistic: (values, weights, axis)} of rows of the training split: what fit() and fit_streaming()
     standardise (one definition of the model's inputs for both)."""
     obs_mask, fut_mask = train["obs_mask"], train["fut_mask"]
@@ -117,6 +117,9 @@ def _stat_inputs(train: dict, residual_cv: bool, frame: str, neighbours: int, nb
     }
     if neighbours:  # (4,), or (7,) with interaction
         out["nbr"] = (runtime.neighbour_inputs(lnbr, fut_mask.shape[1], nbr_interaction), nbr_mask[..., None], (0, 1))
+    if scene_noise:  # (2,): the scene's jitter (export.robot.features.scene_noise), every window
+        x = np.asarray(train["scene_noise"], np.float64)
+        out["scene"] = (x, np.ones((x.shape[0], 1)), (0,))
     return out
 
 
@@ -141,7 +144,7 @@ def _fit_kf(train: dict, cv_base: str, smooth_inputs: bool, still_q=None, ar=Non
 
 def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 0, nbr_interaction: bool = False,
         cv_base: str = "last", smooth_inputs: bool = False, still_filter: bool = False, ar_filter: bool = False,
-        rate_hz: float | None = None, slow_filter: bool = False) -> dict:
+        rate_hz: float | None = None, slow_filter: bool = False, scene_noise: bool = False) -> dict:
     """Statistics of the training split: trajectory inputs, context features and targets (future - base),
     all in the model's frame (export.robot.geometry.local_inputs); with neighbours > 0 also the neighbour inputs;
     with cv_base "kalman" first the filter's noise parameters kf_q, kf_r (fit_kalman), shape (1,); with
@@ -149,7 +152,8 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
     the trajectory inputs of the filter bank's track (export.robot.runtime.Model._members_mean); still_filter:
     the bank's standing hypotheses, kf_still_q (1,) = runtime.KF_STILL_Q; ar_filter: its correlated-noise
     hypotheses, kf_ar (A, 3) = runtime.ar_hypotheses(rate_hz) (the AR(1) coefficient per step needs the rate);
-    slow_filter: kf_q (Q,) = the fitted q times runtime.KF_Q_FACTORS."""
+    slow_filter: kf_q (Q,) = the fitted q times runtime.KF_Q_FACTORS; scene_noise: scene_mean, scene_std (2,) of the
+    windows' scene_noise."""
     if still_filter and cv_base != "adaptive":
         raise ValueError(f"model still_filter needs cv_base 'adaptive', got {cv_base!r}")
     if ar_filter and not still_filter:
@@ -162,7 +166,7 @@ def fit(train: dict, residual_cv: bool, frame: str = "world", neighbours: int = 
     ar = runtime.ar_hypotheses(rate_hz) if ar_filter else None
     kf = _fit_kf(train, cv_base, smooth_inputs, still_q, ar, runtime.KF_Q_FACTORS if slow_filter else None)
     stats = _stat_inputs(train, residual_cv, frame, neighbours, nbr_interaction, cv_base, kf, smooth_inputs, still_q,
-                         ar)
+                         ar, scene_noise)
     out = {}
     for key, (x, w, axis) in stats.items():
         out[f"{key}_mean"], out[f"{key}_std"] = _mean_std(x, w, axis)
@@ -179,7 +183,7 @@ def fit_for(train: dict, model_cfg, rate_hz: float | None = None) -> dict:
     """fit() with the options of a configs.schema.ModelConfig (rate_hz: the data's, needed by ar_filter)."""
     return fit(train, model_cfg.residual_cv, model_cfg.frame, model_cfg.neighbours, model_cfg.nbr_interaction,
                model_cfg.cv_base, model_cfg.smooth_inputs, model_cfg.still_filter, model_cfg.ar_filter, rate_hz,
-               model_cfg.slow_filter)
+               model_cfg.slow_filter, model_cfg.scene_noise)
 
 
 # ----------------------------------------------------------------------------- streaming (sharded splits)
@@ -225,13 +229,14 @@ def fit_streaming(arrays, model_cfg, chunk_rows: int = CHUNK_ROWS) -> dict:
         raise ValueError(f"model.cv_base={model_cfg.cv_base!r} is not supported with sharded data (its Kalman "
                          f"parameters are fitted in memory); use data.source='prepared'")
     n = arrays["label"].shape[0]
-    names = ("obs_xy", "obs_mask", "ctx", "fut_xy", "fut_mask") + (("nbr", "nbr_mask") if model_cfg.neighbours else ())
+    names = ("obs_xy", "obs_mask", "ctx", "fut_xy", "fut_mask") + (("nbr", "nbr_mask") if model_cfg.neighbours else ()) + (
+        ("scene_noise",) if model_cfg.scene_noise else ())
     stats = {}
     for pass_ in (0, 1):
         for lo in range(0, n, chunk_rows):
             chunk = {k: np.asarray(arrays[k][lo:lo + chunk_rows]) for k in names}
             inputs = _stat_inputs(chunk, model_cfg.residual_cv, model_cfg.frame, model_cfg.neighbours,
-                                  model_cfg.nbr_interaction, "last", None, False)
+                                  model_cfg.nbr_interaction, "last", None, False, scene_noise=model_cfg.scene_noise)
             for key, (x, w, axis) in inputs.items():
                 stats.setdefault(key, StreamingMeanStd()).add(pass_, x, w, axis)
     out = {}

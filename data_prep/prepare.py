@@ -275,6 +275,8 @@ def _cut_windows(xy, oxy, mask, feats, ids, times, cfg, starts, score_diff, n_pe
     p = fut_f[s_idx]
     a = a_idx[:, None]
     nbr, nbr_mask = window_neighbours(oxy, mask, feats, o[:, -1], a_idx, cfg.k_neighbours)
+    present, back = np.unique(o[:, -1], return_inverse=True)  # the scene's jitter, once per present frame
+    scene_noise = features.scene_noise(oxy, mask, present, t_obs)[back.reshape(-1)]
     return {
         "obs_xy": np.nan_to_num(oxy[o, a]).astype(np.float32),
         "obs_mask": mask[o, a],
@@ -283,6 +285,7 @@ def _cut_windows(xy, oxy, mask, feats, ids, times, cfg, starts, score_diff, n_pe
         "fut_mask": mask[p, a],
         "nbr": nbr,
         "nbr_mask": nbr_mask,
+        "scene_noise": scene_noise,
         "label": label[s_idx].astype(np.int32),
         "label_score": score[s_idx].astype(np.float32),
         "agent_id": ids[a_idx].astype(np.int64),
@@ -441,6 +444,7 @@ def _empty_windows(t_obs, t_pred, n_feat, k=0):
         "fut_mask": np.zeros((0, t_pred), bool),
         "nbr": np.zeros((0, k, 4), np.float32),
         "nbr_mask": np.zeros((0, k), bool),
+        "scene_noise": np.zeros((0, 2), np.float32),
         "label": np.zeros((0,), np.int32),
         "label_score": np.zeros((0,), np.float32),
         "agent_id": np.zeros((0,), np.int64),

@@ -131,13 +131,14 @@ def standard_windows(tracks: pd.DataFrame, t_obs: int = 8, t_pred: int = 12, rat
             "fut_mask": np.ones((n, t_pred), bool),
             "nbr": np.zeros((n, cfg.k_neighbours, 4), np.float32),
             "nbr_mask": np.zeros((n, cfg.k_neighbours), bool),
+            "scene_noise": np.zeros((n, 2), np.float32),
             "label": np.full(n, -1, np.int32),
             "label_score": np.zeros(n, np.float32),
             "agent_id": ids[agents].astype(np.int64),
             "t_last": times[starts + t_obs - 1].astype(np.float64),
         }
         if features:
-            (out["ctx"], out["label"], out["label_score"], out["nbr"], out["nbr_mask"],
+            (out["ctx"], out["label"], out["label_score"], out["nbr"], out["nbr_mask"], out["scene_noise"],
              noisy_obs) = _grid_context(tracks, times, ids, obs, fut, agents, rate_hz, cfg, source, perturb)
             if perturb is not None:
                 out["obs_xy"] = noisy_obs
@@ -149,7 +150,8 @@ def standard_windows(tracks: pd.DataFrame, t_obs: int = 8, t_pred: int = 12, rat
 
 
 def _grid_context(tracks, times, ids, obs, fut, agents, rate_hz, cfg, source, perturb=None):
-    """ctx (N, T_obs, F), (label, label_score) (N,), (nbr, nbr_mask) and the observed positions (N, T_obs, 2)
+    """ctx (N, T_obs, F), (label, label_score) (N,), (nbr, nbr_mask), scene_noise (N, 2) and the observed positions
+    (N, T_obs, 2)
     from the scene's time grid (perturbed by perturb.positions when given; the label from the clean one),
     as prepare.scene_windows (neighbours: everyone on the grid at the present step)."""
     clean_xy, gmask, gids, gtimes = scene_grid(tracks, rate_hz, source)
@@ -173,8 +175,10 @@ def _grid_context(tracks, times, ids, obs, fut, agents, rate_hz, cfg, source, pe
         score = np.where(n_people > 0, total / np.maximum(n_people, 1), 0.0)
         label = np.where(n_people > 0, clustering.context_class(score), -1)
     nbr, nbr_mask = window_neighbours(gxy, gmask, feats, g[obs[:, -1]], agents, cfg.k_neighbours)
+    present, back = np.unique(g[obs[:, -1]], return_inverse=True)
+    scene_noise = feat.scene_noise(gxy, gmask, present, obs.shape[1])[back.reshape(-1)]
     obs_xy = gxy[g[obs], agents[:, None]].astype(np.float32)
-    return ctx, label.astype(np.int32), score.astype(np.float32), nbr, nbr_mask, obs_xy
+    return ctx, label.astype(np.int32), score.astype(np.float32), nbr, nbr_mask, scene_noise, obs_xy
 
 
 def standard_split(root, fold: str, split: str = "test", data_cfg: DataConfig | None = None, fps: float = 25.0,

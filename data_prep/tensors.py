@@ -11,6 +11,8 @@ steps, F context features); every padded entry is 0 and masked:
     nbr        float32 (N, K, 4)      the K nearest other people at the present step (export.robot.runtime.neighbours):
                                       position and displacement relative to the agent's [m, m/step], world frame
     nbr_mask   bool    (N, K)         True where that neighbour exists (nearest first)
+    scene_noise float32 (N, 2)        the jitter of everyone's observed tracks in the scene at the present step
+                                      (export.robot.features.scene_noise: log median second difference, log1p count)
     label      int32   (N,)           context class (meta["context_classes"]), -1 if undefined
     label_score float32 (N,)          the structure score the label thresholds
     kind       int32   (N,)           true scene kind (simulated data), -1 if unknown
@@ -19,7 +21,7 @@ steps, F context features); every padded entry is 0 and masked:
     t_last     float64 (N,)           time of the present step [s]
     meta       uint8   (bytes,)       UTF-8 JSON metadata (below)
 
-meta: format ("ctxjax-windows"), format_version (2; 1 had no neighbours), rate_hz, t_obs, t_pred, k_neighbours, feature_names,
+meta: format ("ctxjax-windows"), format_version (3; 2 had no scene_noise, 1 no neighbours), rate_hz, t_obs, t_pred, k_neighbours, feature_names,
 context_classes, kinds, scenes, source, split, n_windows, prep (the data config used); optional scene_origins
 ([[x, y], ...] [m], finite, one per entry of scenes): obs_xy and fut_xy of a window of scene s are relative to
 scene_origins[s] (absolute = stored + origin; data_prep/prepare.py: (0, 0) for scenes within 1 km of (0, 0),
@@ -38,7 +40,7 @@ import numpy as np
 from export.files import atomic_write
 
 FORMAT = "ctxjax-windows"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 
 # name -> (dtype, shape with symbols N, O = T_obs, P = T_pred, F = features, K = neighbours)
 ARRAYS = {
@@ -49,6 +51,7 @@ ARRAYS = {
     "fut_mask": (np.bool_, ("N", "P")),
     "nbr": (np.float32, ("N", "K", 4)),
     "nbr_mask": (np.bool_, ("N", "K")),
+    "scene_noise": (np.float32, ("N", 2)),
     "label": (np.int32, ("N",)),
     "label_score": (np.float32, ("N",)),
     "kind": (np.int32, ("N",)),
@@ -139,9 +142,9 @@ def check_arrays(arrays: dict, meta: dict, source: str) -> None:
         raise TensorFileError(f"{source}: obs_mask must be True at the present step (T_obs-1) of every window")
 
 
-# float arrays the model reads -> the mask of their valid entries, and what indexes their second axis
+# float arrays the model reads -> the mask of their valid entries (None: all valid), and what indexes their second axis
 VALUE_MASKS = {"obs_xy": ("obs_mask", "step"), "ctx": ("obs_mask", "step"), "fut_xy": ("fut_mask", "step"),
-               "nbr": ("nbr_mask", "neighbour")}
+               "nbr": ("nbr_mask", "neighbour"), "scene_noise": (None, "column")}
 CHECK_ROWS = 65536  # rows per chunk of check_values (a sharded split is checked without reading it whole)
 
 
@@ -161,6 +164,9 @@ def check_values(arrays, meta: dict, source: str, chunk_rows: int = CHECK_ROWS) 
             bad = ~np.isfinite(a).all(axis=-1)  # (rows, T or K)
             if not bad.any():
                 continue
+            if mask_name is None:  # no padding: every entry is data
+                w = int(np.argwhere(bad)[0][0])
+                raise TensorFileError(f"{source}: array '{name}' has non-finite values, first at window {lo + w}")
             valid = np.asarray(arrays[mask_name][lo:hi], bool)
             where = bad & valid
             kind = f"where {mask_name} is True"

@@ -10,7 +10,8 @@ Datasets (test windows, exactly those of the clean protocol; only their observed
   thor    THÖR (CLiFF-LHMP), both runs cut in time, the last 20 %
 
 Levels (data_prep/noise.py): clean; white noise sigma 0.05, 0.10, 0.20 m per axis; AR(1) noise 0.10 m
-over a 1 s correlation time; missed detections p = 0.2, 0.4; histories of 2 and 4 observed steps. Every
+over a 1 s correlation time; missed detections p = 0.2, 0.4; histories of 2 and 4 observed steps (--levels: a
+subset, or the extra level "white 0.10 m, history 2", a fresh track in a jittery scene). Every
 noisy level is averaged over --seeds noise seeds (default 3). Scores are against the clean futures.
 
 Methods, all on the same windows in the same run:
@@ -64,6 +65,12 @@ LEVELS = (
     ("history 2", noise.Level(history=2)),
     ("history 4", noise.Level(history=4)),
 )
+# levels beyond the grid, scored only when named (--levels): a tracker's fresh track in a jittery scene, where a
+# model that trusts every 2-step history would extrapolate the jitter
+EXTRA_LEVELS = (
+    ("white 0.10 m, history 2", noise.Level(white_sigma_m=0.10, history=2)),
+)
+ALL_LEVELS = LEVELS + EXTRA_LEVELS
 BASELINES = (CV_LAST, CV_MEAN, KALMAN)
 # not a baseline of the comparison (it is the robot model's own front end, cv_base "adaptive"), shown beside
 # them: the filter bank over noise levels with one q fitted on the clean training split, never told the level
@@ -205,8 +212,11 @@ def _checked(pred, where):
     return pred
 
 
-def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
-    """Rows {dataset, scene, level, method, ADE, FDE, windows, kf_q, kf_r} of one scene, every level."""
+def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None, levels=None):
+    """Rows {dataset, scene, level, method, ADE, FDE, windows, kf_q, kf_r} of one scene at every level of `levels`
+    (names of ALL_LEVELS; default LEVELS). A level's noise streams are keyed by its index in ALL_LEVELS, so a
+    subset draws the same noise as the whole grid."""
+    names = [n for n, _ in LEVELS] if levels is None else list(levels)
     from eval import baselines
     from eval.rollout import predict, predict_mixture
     from eval.uncertainty import best_of_k_ade_fde, most_likely
@@ -224,7 +234,9 @@ def evaluate_scene(scene: Scene, models: dict, seeds: int, progress=None):
     ar = runtime.ar_hypotheses(scene.rate_hz)
     q_ar = baselines.fit_kalman_bank(scene.train, still_q, ar)
     q_slow = baselines.fit_kalman_bank(scene.train, still_q, ar, runtime.KF_Q_FACTORS) * np.asarray(runtime.KF_Q_FACTORS)
-    for li, (lname, level) in enumerate(LEVELS):
+    for li, (lname, level) in enumerate(ALL_LEVELS):
+        if lname not in names:
+            continue
         kf_train = scene.train if level.is_clean() else noise.perturb_own(
             scene.train, level, scene.rate_hz, np.random.default_rng([KF_SEED, li]))
         q, r = baselines.fit_kalman(kf_train)
@@ -310,7 +322,7 @@ def markdown(df: pd.DataFrame, seconds: float, seeds: int) -> str:
              f"noisy levels averaged over {seeds} noise seeds; ETH/UCY = mean of the "
              f"{df.loc[df['dataset'] == 'ethucy', 'scene'].nunique()} leave-one-out scenes scored. "
              f"Wall time {seconds:.0f} s.", ""]
-    levels = [name for name, _ in LEVELS]
+    levels = _levels_of(df)
     for dataset in avg["dataset"].unique():
         sub = avg[avg["dataset"] == dataset]
         n = df[(df["dataset"] == dataset) & (df["level"] == "clean")].groupby("scene")["windows"].first().sum()
@@ -332,6 +344,12 @@ def markdown(df: pd.DataFrame, seconds: float, seeds: int) -> str:
             table.append(row)
         lines += [md_table(pd.DataFrame(table)), ""]
     return "\n".join(lines)
+
+
+def _levels_of(df: pd.DataFrame) -> list:
+    """The levels scored in df, in the order of ALL_LEVELS."""
+    scored = set(df["level"])
+    return [name for name, _ in ALL_LEVELS if name in scored]
 
 
 def _level_rows(avg: pd.DataFrame, levels: list, ade: str = "ADE", fde: str = "FDE") -> pd.DataFrame:
@@ -366,7 +384,7 @@ def plot(df: pd.DataFrame, path: Path) -> None:
 
     avg = averaged(df)
     datasets = list(avg["dataset"].unique())
-    levels = [name for name, _ in LEVELS]
+    levels = _levels_of(df)
     fig, axes = plt.subplots(len(datasets), 2, figsize=(13, 3.6 * len(datasets)), squeeze=False)
     for i, dataset in enumerate(datasets):
         sub = avg[avg["dataset"] == dataset]
@@ -410,6 +428,9 @@ def main(argv=None) -> int:
     parser.add_argument("--split", choices=("test", "val"), default="test",
                         help="score the test windows (default) or, to choose a recipe, the val windows (ETH/UCY: the "
                              "folds' val/ folders in the training rules, not the standard windows)")
+    parser.add_argument("--levels", default="", help="levels to score, separated by ';' (level names hold commas; "
+                                                     "default: the grid above); beyond the grid: "
+                                                     + "; ".join(n for n, _ in EXTRA_LEVELS))
     parser.add_argument("--out", default="runs/robustness", help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
@@ -421,6 +442,11 @@ def main(argv=None) -> int:
             raise ValueError(f"--datasets: unknown {bad} (one of {', '.join(DATASETS)})")
         if args.seeds < 1:
             raise ValueError("--seeds must be >= 1")
+        known = [n for n, _ in ALL_LEVELS]
+        levels = [lv.strip() for lv in args.levels.split(";") if lv.strip()] or [n for n, _ in LEVELS]
+        bad = [lv for lv in levels if lv not in known]
+        if bad:
+            raise ValueError(f"--levels: unknown {bad} (one of {'; '.join(known)})")
         root = Path(args.data)
         if not root.is_dir():
             raise ValueError(f"{root}: data folder not found")
@@ -442,11 +468,12 @@ def main(argv=None) -> int:
     rows = []
     try:
         scenes = select_scenes([s for d in datasets for s in load_scenes(d, root, args.split)], args.scenes)
-        total = len(scenes) * (1 + (len(LEVELS) - 1) * args.seeds)
+        n_clean = sum(1 for n, lv in ALL_LEVELS if n in levels and lv.is_clean())
+        total = len(scenes) * (n_clean + (len(levels) - n_clean) * args.seeds)
         with tqdm(total=total, desc="robustness", unit="level-seed", disable=args.no_progress) as bar:
             for scene in scenes:
                 bar.set_postfix_str(f"{scene.dataset}/{scene.name}")
-                rows += evaluate_scene(scene, models[scene.dataset], args.seeds, bar)
+                rows += evaluate_scene(scene, models[scene.dataset], args.seeds, bar, levels)
     except (TrackFileError, TensorFileError, ModelFileError, FileNotFoundError, FloatingPointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

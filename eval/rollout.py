@@ -29,7 +29,7 @@ import numpy as np
 from export.robot import features, runtime
 
 BATCH = 4096  # windows per runtime call
-WINDOW_KEYS = ("obs_xy", "obs_mask", "ctx", "nbr", "nbr_mask")  # the inputs of Model.predict_windows
+WINDOW_KEYS = ("obs_xy", "obs_mask", "ctx", "nbr", "nbr_mask", "scene_noise")  # the inputs of Model.predict_windows
 
 
 def group_slots(scene_N, t_last_N, agent_N, rate_hz: float):
@@ -82,11 +82,11 @@ def group_neighbours(xy_Nx2, disp_Nx2, group_N, slot_N, size_G, k: int):
 
 def predict(model, windows: dict, bar=None) -> tuple:
     """(pred (N, T_pred, 2), logits (N, 3)) of an exported model (export.robot.runtime.Model.predict_windows) on prepared
-    windows (WINDOW_KEYS; other keys are ignored), BATCH windows a call; bar (tqdm) advances by the windows done."""
+    windows (WINDOW_KEYS, those present; other keys are ignored), BATCH windows a call; bar (tqdm) advances by the windows done."""
     preds, logits = [], []
     n = windows["obs_xy"].shape[0]
     for lo in range(0, n, BATCH):
-        p, lg = model.predict_windows({k: windows[k][lo:lo + BATCH] for k in WINDOW_KEYS})
+        p, lg = model.predict_windows({k: windows[k][lo:lo + BATCH] for k in WINDOW_KEYS if k in windows})
         preds.append(p)
         logits.append(lg)
         if bar is not None:
@@ -99,7 +99,7 @@ def predict(model, windows: dict, bar=None) -> tuple:
 def predict_mixture(model, windows: dict) -> tuple:
     """(weights (N, K), means (N, K, T_pred, 2), covs (N, K, T_pred, 2, 2)) of an exported model with modes > 0
     (export.robot.runtime.Model.predict_mixture), BATCH windows a call."""
-    parts = [model.predict_mixture(*(windows[k][lo:lo + BATCH] for k in WINDOW_KEYS))
+    parts = [model.predict_mixture(*(windows[k][lo:lo + BATCH] if k in windows else None for k in WINDOW_KEYS))
              for lo in range(0, windows["obs_xy"].shape[0], BATCH)]
     return tuple(np.concatenate([p[k] for p in parts]) for k in ("weights", "means", "covs"))
 
@@ -143,5 +143,7 @@ def rollout(model, w: dict, n_steps: int, bar=None):
         win = slice(done, done + t_obs)  # the last T_obs steps; present = the last predicted one
         nbr, nbr_mask = group_neighbours(xy[:, done + t_obs - 1], ctx[:, done + t_obs - 1, 0:2], group_N, slot_N,
                                          size_G, k)
-        pred = predict(model, {"obs_xy": xy[:, win], "obs_mask": mask[:, win], "ctx": ctx[:, win], "nbr": nbr,
-                               "nbr_mask": nbr_mask}, bar)[0]
+        later = {"obs_xy": xy[:, win], "obs_mask": mask[:, win], "ctx": ctx[:, win], "nbr": nbr, "nbr_mask": nbr_mask}
+        if "scene_noise" in w:  # the tracker's jitter seen at the present step (the predicted steps have none)
+            later["scene_noise"] = w["scene_noise"]
+        pred = predict(model, later, bar)[0]

@@ -45,6 +45,8 @@ def export_model(path: str | Path, cfg, params, norm, meta: dict, training_data:
     for key in ("ar_filter", "slow_filter"):  # the header older runtimes (format 5) read, which do not know them
         if not model.get(key):
             model.pop(key, None)
+    if not model.get("scene_noise"):  # the header older runtimes (format 6) read, which do not know it
+        model.pop("scene_noise", None)
     header = {
         "magic": runtime.MAGIC,
         "format_version": runtime.format_version_for(model),

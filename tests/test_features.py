@@ -583,3 +583,35 @@ def test_module_imports_only_numpy_and_stdlib():
                                     "davies_bouldin", "log1p_calinski_harabasz",
                                     "dunn")
     assert len(ft.FEATURE_NAMES) == 10
+
+
+def test_scene_noise_hand_computed():
+    """features.scene_noise: the median of every |second difference| in the window's frames, pooled over agents."""
+    from export.robot.features import SCENE_JITTER_FLOOR_M, scene_noise
+
+    # agent 0 walks straight at 1 m/step with one 0.3 m sidestep in y at frame 3 (|d| = 0.3, 0.6, 0.3 at frames
+    # 3, 4, 5, else 0); agent 1 jumps +-0.1 m in y every frame (|d| = 0.4); agent 2 appears at frame 4, standing
+    xy = np.zeros((7, 3, 2))
+    xy[:, 0, 0] = np.arange(7.0)
+    xy[3, 0, 1] = 0.3
+    xy[:, 1, 1] = 0.1 * (-1.0) ** np.arange(7)
+    xy[:, 2, 0] = 5.0
+    mask = np.ones((7, 3), bool)
+    mask[:4, 2] = False
+    xy[~mask] = np.nan  # never read
+    got = scene_noise(xy, mask, [0, 1, 2, 4, 6], t_obs=3)
+    # frame 2 (t_obs 3: frames 0..2, one second difference per agent, g = 2): agent 0's 0, agent 1's 0.4
+    np.testing.assert_allclose(got[2], [np.log(0.2), np.log1p(2)], rtol=1e-6)
+    # frame 4 (g = 3, 4): agent 0: |d3| = 0.6, |d4| = 0.3; agent 1: 0.4, 0.4; agent 2 not there for 3 frames
+    np.testing.assert_allclose(got[3], [np.log(0.4), np.log1p(4)], rtol=1e-6)
+    # frame 6 (g = 5, 6): agent 0: 0.3, 0; agent 1: 0.4, 0.4; agent 2 (present 4..6): 0 at g = 6
+    np.testing.assert_allclose(got[4], [np.log(0.3), np.log1p(5)], rtol=1e-6)
+    # a scene that does not move at all: the floor
+    still = scene_noise(np.zeros((4, 2, 2)), np.ones((4, 2), bool), [3], t_obs=3)
+    np.testing.assert_allclose(still[0], [np.log(SCENE_JITTER_FLOOR_M), np.log1p(4)], rtol=1e-6)
+    np.testing.assert_array_equal(got[:2], 0.0)  # no three frames yet: (0, 0)
+    # white noise of std s: median |d| = sqrt(6) s sqrt(2 ln 2) = 2.88 s
+    rng = np.random.default_rng(0)
+    noisy = rng.normal(0.0, 0.1, (400, 50, 2))
+    est = np.exp(scene_noise(noisy, np.ones((400, 50), bool), [399], t_obs=399)[0, 0])
+    assert abs(est / 0.1 - np.sqrt(12 * np.log(2))) < 0.05

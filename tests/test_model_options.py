@@ -62,9 +62,14 @@ def _perturbed(cfg, arrays, meta, seed=0):
                                                             ar_filter=True, frame="heading", mirror_average=True,
                                                             neighbours=2)),
                                            ("free", dict(cv_base="adaptive", smooth_inputs=True, still_filter=True,
-                                                         ar_filter=True, slow_filter=True))],
+                                                         ar_filter=True, slow_filter=True)),
+                                           ("context", dict(cv_base="adaptive", smooth_inputs=True, still_filter=True,
+                                                            ar_filter=True, slow_filter=True, scene_noise=True,
+                                                            frame="heading", mirror_average=True, neighbours=2)),
+                                           ("free", dict(scene_noise=True))],
                          ids=["context-all", "free-all", "heading", "neighbours", "lstm-decoder", "kalman", "mix",
-                              "adaptive", "smooth-heading", "smooth-world", "still", "ar", "slow"])
+                              "adaptive", "smooth-heading", "smooth-world", "still", "ar", "slow", "scene",
+                              "scene-plain"])
 def test_runtime_matches_jax_with_model_options(tmp_path, smoke_cfg, smoke_splits, kind, options):
     arrays, meta = smoke_splits["train"]
     cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind, **options))
@@ -72,7 +77,7 @@ def test_runtime_matches_jax_with_model_options(tmp_path, smoke_cfg, smoke_split
     path = export_model(tmp_path / "m.npz", cfg, state["params"], state["norm"], meta)
     pred_j, logits_j = trainer.predict(state["params"], state["norm"], arrays)
     model = runtime.Model.load(path)
-    want = (6 if options.get("ar_filter") else 5 if options.get("still_filter")
+    want = (7 if options.get("scene_noise") else 6 if options.get("ar_filter") else 5 if options.get("still_filter")
             else 3 if options.get("cv_base", "last") != "last" else 2)
     assert model.header["format_version"] == want  # older runtimes refuse it
     pred_n, logits_n = model.predict_windows(arrays)
@@ -85,6 +90,15 @@ def test_runtime_matches_jax_with_model_options(tmp_path, smoke_cfg, smoke_split
         # the neighbours matter: moving them changes the prediction
         moved = dict(arrays, nbr=arrays["nbr"] + np.float32(0.5))
         assert np.max(np.abs(model.predict_windows(moved)[0] - pred_n)) > 1e-4
+    if options.get("scene_noise"):
+        assert np.ptp(arrays["scene_noise"][:, 0]) > 0.1, "the smoke scenes' jitter must vary"
+        with pytest.raises(ValueError, match="scene"):
+            model.predict(arrays["obs_xy"], arrays["obs_mask"], arrays["ctx"], arrays["nbr"], arrays["nbr_mask"])
+        noisier = dict(arrays, scene_noise=arrays["scene_noise"] + np.float32([1.0, 0.0]))  # e times the jitter
+        pred_m = model.predict_windows(noisier)[0]
+        assert np.max(np.abs(pred_m - pred_n)) > 1e-4
+        pred_mj = trainer.predict(state["params"], state["norm"], noisier)[0]
+        assert np.max(np.abs(pred_m - pred_mj)) <= TOL
 
 
 def test_neighbours_hand_computed():
@@ -121,7 +135,8 @@ def test_interaction_features_hand_computed():
 
 
 def test_prepared_neighbours_equal_the_runtime_from_raw_tracks(smoke_cfg, smoke_tracks, smoke_splits, tmp_path):
-    """The robot computes the neighbours itself from raw tracks; they equal the prepared arrays."""
+    """The robot computes the neighbours and the scene's jitter itself from raw tracks; they equal the prepared
+    arrays."""
     arrays, meta = smoke_splits["train"]
     cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, neighbours=meta["k_neighbours"]))
     trainer, state = _trained(cfg, arrays, meta, steps=1)
@@ -140,8 +155,9 @@ def test_prepared_neighbours_equal_the_runtime_from_raw_tracks(smoke_cfg, smoke_
             i = row[int(arrays["agent_id"][j])]
             np.testing.assert_array_equal(w["nbr_mask"][i], arrays["nbr_mask"][j])
             np.testing.assert_allclose(w["nbr"][i], arrays["nbr"][j], atol=1e-5)
+            np.testing.assert_allclose(w["scene_noise"][i], arrays["scene_noise"][j], atol=1e-5)  # the scene's jitter
             checked += 1
-    assert checked > 20 and arrays["nbr_mask"].any()
+    assert checked > 20 and arrays["nbr_mask"].any() and np.ptp(arrays["scene_noise"], axis=0).min() > 0
 
 
 def _rotate(v, theta):
@@ -373,3 +389,29 @@ def test_mirror_average_reuses_the_filter_bank_bitwise(tmp_path, smoke_cfg, smok
     pred, logits = model.predict(xy, m, ctx, nbr, nm)
     assert np.array_equal(pred, 0.5 * (full[:b] + geometry.mirror_xy(full[b:])))
     assert np.array_equal(logits, 0.5 * (full_logits[:b] + full_logits[b:]))
+
+
+def test_scene_noise_file_needs_its_statistics(tmp_path, smoke_cfg, smoke_splits):
+    arrays, meta = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, scene_noise=True))
+    trainer, state = _perturbed(cfg, arrays, meta)
+    x = arrays["scene_noise"].astype(np.float64)  # the statistics of the windows' scene jitter
+    np.testing.assert_allclose(np.asarray(state["norm"]["scene_mean"]), x.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(state["norm"]["scene_std"]), x.std(0), rtol=1e-5)
+    model = runtime.Model.load(export_model(tmp_path / "m.npz", cfg, state["params"], state["norm"], meta))
+    assert model.header["model"]["scene_noise"] is True and model.header["format_version"] == 7
+    plain = runtime.model_tensors(dict(model.header, model=dict(model.header["model"], scene_noise=False)))
+    want = runtime.model_tensors(model.header)
+    assert want["params/dense_0/kernel"][0] == plain["params/dense_0/kernel"][0] + 2
+    assert want["norm/scene_mean"] == want["norm/scene_std"] == [2]
+    _refuses_statistic(model, "scene_mean", [0.0])
+    _refuses_statistic(model, "scene_std", [1.0, 0.0], missing=False)  # a standard deviation must be > 0
+    w = {k: arrays[k][:4] for k in ("obs_xy", "obs_mask", "ctx", "nbr", "nbr_mask", "scene_noise")}
+    bad = dict(w, scene_noise=np.where(np.arange(8).reshape(4, 2) == 5, np.nan, w["scene_noise"]))
+    with pytest.raises(ValueError, match="scene holds non-finite values"):
+        model.predict_windows(bad)
+    with pytest.raises(ValueError, match=r"pass scene \(B, 2\).*got \(3, 2\)"):
+        model.predict_windows(dict(w, scene_noise=w["scene_noise"][:3]))
+    free = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, scene_noise=False))
+    assert "scene_noise" not in runtime.Model.load(export_model(tmp_path / "p.npz", free, *_perturbed(
+        free, arrays, meta)[1].values(), meta)).header["model"]  # the header older runtimes read

@@ -577,6 +577,25 @@ def test_robustness_baselines_on_thor(tmp_path):
     assert (still["ADE"] < 1.05 * ad_all["ADE"]).all()
     assert (still["ADE standing"] <= ad_all["ADE standing"] + 1e-9).all()
     assert still.loc["white 0.10 m", "ADE standing"] < 0.7 * ad_all.loc["white 0.10 m", "ADE standing"]
+    # --levels: a subset draws the noise of the whole grid (streams keyed by the level's place in ALL_LEVELS), and
+    # the extra level beyond the grid: a fresh track in a jittery scene, where two steps extrapolate the jitter
+    sub = tmp_path / "sub"
+    assert R.main(["--data", str(SHARED), "--datasets", "thor", "--seeds", "1", "--out", str(sub), "--no-progress",
+                   "--levels", "white 0.10 m; white 0.10 m, history 2"]) == 0
+    part = pd.read_csv(sub / "robustness.csv")
+    assert set(part["level"]) == {"white 0.10 m", "white 0.10 m, history 2"}
+    both = part[part["level"] == "white 0.10 m"].set_index("method")["ADE"]
+    whole = df[df["level"] == "white 0.10 m"].set_index("method")["ADE"]
+    np.testing.assert_array_equal(both.sort_index().to_numpy(), whole.sort_index().to_numpy())
+    fresh = part[part["level"] == "white 0.10 m, history 2"].set_index("method")["ADE"]
+    assert fresh[R.BASELINES[0]] > 1.5 * cv["history 2"]
+
+
+def test_robustness_refuses_unknown_levels(capsys):
+    from eval import robustness as R
+
+    assert R.main(["--datasets", "thor", "--levels", "clean; white 0.3 m", "--data", str(ROOT)]) == 2
+    assert "--levels: unknown ['white 0.3 m']" in capsys.readouterr().err
 
 
 def test_multi_source_and_eth_ucy_all():

@@ -603,3 +603,29 @@ def test_non_finite_mixture_output_falls_back_to_constant_velocity(mixture_model
     assert pred.fallbacks["non-finite model output"] == 1
     cv = next(p for p in got.values() if p.source == "constant_velocity")
     assert cv.covs is None and cv.modes is None
+
+
+def test_parity_with_a_model_that_reads_the_scene_jitter(tmp_path, smoke_cfg, smoke_splits, smoke_tracks):
+    """model.scene_noise: the online predictor hands the scene's jitter of its own grid to the network, as
+    predict_tracks does (a model that did not get it would refuse the windows); the jitter changes the output."""
+    import dataclasses
+
+    tr_arrays, meta = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, scene_noise=True))
+    trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
+    state = trainer.init_state(normalize.fit_for(tr_arrays, cfg.model, meta["rate_hz"]))
+    model = runtime.Model.load(export_model(tmp_path / "m.npz", cfg, state["params"], state["norm"], meta))
+    tracks, _ = smoke_tracks
+    df = tracks[tracks["scene"] == sorted(tracks["scene"].unique())[0]]
+    pred = online.Predictor(model)
+    n = 0
+    for t, rows in _frames(df):
+        pred.update(t, rows)
+        n += _check_parity(pred, model, df, t)[0]
+    assert n > 100
+    past = df[df["t"] <= float(df["t"].max()) + 1e-9]
+    w = model.windows_from_tracks(past["t"].to_numpy(), past["id"].to_numpy(), past["x"].to_numpy(),
+                                  past["y"].to_numpy())
+    assert w["scene_noise"].shape == (w["ids"].size, 2) and np.all(w["scene_noise"][:, 1] > 0)
+    moved = dict(w, scene_noise=w["scene_noise"] + np.float32([2.0, 0.0]))
+    assert np.max(np.abs(model.predict_windows(moved)[0] - model.predict_windows(w)[0])) > 1e-6

@@ -198,6 +198,9 @@ def build_model(path, model_cfg: ModelConfig | None = None, t_obs: int | None = 
         norm["kf_ar"] = runtime.ar_hypotheses(data.rate_hz)
     if cfg.model.slow_filter:  # its moving hypotheses at several process-noise levels
         norm["kf_q"] = np.asarray(runtime.KF_Q_FACTORS, np.float32) * norm["kf_q"]
+    if cfg.model.scene_noise:  # the scene's jitter: log of a few cm, log1p of some 50 second differences
+        norm["scene_mean"] = np.array([-3.0, 4.0], np.float32)
+        norm["scene_std"] = np.array([1.0, 1.0], np.float32)
     model = make_model(cfg.model, data.t_pred)
     params = init_params(model, jax.random.PRNGKey(seed), jax.tree.map(jnp.asarray, norm), data.t_obs,
                          len(features.FEATURE_NAMES))
@@ -232,19 +235,20 @@ def _unflatten(flat: dict) -> dict:
 
 
 def jax_network(model: runtime.Model):
-    """fn(obs_xy, obs_mask, ctx, nbr, nbr_mask) -> (pred, logits) numpy: the Flax model, jitted, on the model
-    file's weights."""
+    """fn(obs_xy, obs_mask, ctx, nbr, nbr_mask, scene=None) -> (pred, logits) numpy: the Flax model, jitted, on the
+    model file's weights."""
     flax_model = make_model(_model_config(model.header), model.t_pred)
     params = jax.device_put(_unflatten({k: np.asarray(v, np.float32) for k, v in model.params.items()}))
     norm = jax.device_put({k: np.asarray(v, np.float32) for k, v in model.norm.items()})
 
     @jax.jit
-    def apply(params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask):
-        return model_predict(flax_model, params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask)
+    def apply(params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene):
+        return model_predict(flax_model, params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene)
 
-    def fn(obs_xy, obs_mask, ctx, nbr, nbr_mask):
+    def fn(obs_xy, obs_mask, ctx, nbr, nbr_mask, scene=None):
+        scene = np.asarray(scene, np.float32) if model.model_cfg["scene_noise"] else None
         pred, logits = apply(params, norm, np.asarray(obs_xy, np.float32), obs_mask, np.asarray(ctx, np.float32),
-                             np.asarray(nbr, np.float32), nbr_mask)
+                             np.asarray(nbr, np.float32), nbr_mask, scene)
         return np.asarray(pred), np.asarray(logits)
 
     return fn
@@ -322,7 +326,7 @@ def torch_network(model: runtime.Model):
 
     net = TorchPredictor().eval()
 
-    def fn(obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None):
+    def fn(obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None, scene=None):  # the base network reads neither
         with torch.inference_mode():
             pred, logits = net(torch.from_numpy(np.asarray(obs_xy, np.float32)), torch.from_numpy(np.asarray(obs_mask)),
                                torch.from_numpy(np.asarray(ctx, np.float32)))
@@ -449,7 +453,7 @@ def bench_people(model: runtime.Model, n_people: int, n_ticks: int, jax_fn, torc
     xy = synthetic_walk(n_people, WARMUP + n_ticks + model.t_obs + 1, model.rate_hz, seed=seed + n_people)
     ticks = tick_inputs(xy, model.rate_hz, model.t_obs + 1, WARMUP + n_ticks)  # WARMUP ticks, then the timed ones
     windows = [model.windows_from_tracks(*tk) for tk in ticks]
-    wins = [(w["obs_xy"], w["obs_mask"], w["ctx"], w["nbr"], w["nbr_mask"]) for w in windows]
+    wins = [(w["obs_xy"], w["obs_mask"], w["ctx"], w["nbr"], w["nbr_mask"], w["scene_noise"]) for w in windows]
     if not all(w["ids"].size == n_people and w["obs_mask"].all() for w in windows):
         raise RuntimeError(f"{n_people} people: the synthetic windows must be {n_people} full histories")
 

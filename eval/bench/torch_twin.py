@@ -39,7 +39,7 @@ def check_supported(cfg: Config) -> None:
     unsupported = {
         "model.layer_norm": m.layer_norm, "model.residual_gate": m.residual_gate,
         "model.cv_base": m.cv_base != "last", "model.smooth_inputs": m.smooth_inputs,
-        "model.still_filter": m.still_filter, "model.ar_filter": m.ar_filter, "model.slow_filter": m.slow_filter,
+        "model.still_filter": m.still_filter, "model.ar_filter": m.ar_filter, "model.slow_filter": m.slow_filter, "model.scene_noise": m.scene_noise,
         "model.ensemble": m.ensemble != 1, "model.ctx_clip": m.ctx_clip is not None,
         "train.ema_decay": t.ema_decay != 0.0, "train.loss_horizon": t.loss_horizon != "full",
         "train.loss_final_weight": t.loss_final_weight != 0.0,

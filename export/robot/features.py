@@ -42,6 +42,19 @@ window_structure_score(xy, mask, dt, eps, min_samples, vel_weight_s)
     sum of score_sum / sum of n_people over the given frames (the
     velocities restart at the first frame of the block), in [-1, 1];
     0.0 if there are no people.
+
+scene_noise(xy, mask, frames, t_obs)
+    (len(frames), 2) float32 in SCENE_NOISE_NAMES order: how jittery the
+    tracks of the whole scene are over a window's span, per given frame f:
+    the second differences d = xy[g] - 2 xy[g-1] + xy[g-2] of every agent
+    present at g, g-1 and g-2, for g in f - t_obs + 2 .. f (the t_obs + 1
+    frames f - t_obs .. f, the frames a window at f reads), pooled over the
+    agents; log_jitter = log(max(median |d|, SCENE_JITTER_FLOOR_M)) [log m],
+    log1p_samples = log1p(number of d).  No d at all: (0, 0).  For white
+    position noise of std s per axis |d| has median 2.88 s; for people
+    walking at 2.5 Hz it is a few cm.  A fresh track says nothing about the
+    noise of its positions; the others in view, seen by the same tracker,
+    do (model option scene_noise).
 """
 
 import numpy as np
@@ -56,6 +69,10 @@ except ImportError:  # pragma: no cover - exercised on the robot only
 FEATURE_NAMES = ("dx", "dy", "speed", "cos_heading", "sin_heading",
                  "n_clusters", "silhouette", "davies_bouldin",
                  "log1p_calinski_harabasz", "dunn")
+SCENE_NOISE_NAMES = ("log_jitter", "log1p_samples")
+SCENE_JITTER_FLOOR_M = 1e-3  # [m] below annotation rounding: a perfectly smooth scene is "1 mm"
+
+
 def _backward_displacements(xy, mask):
     """(disp (F, A, 2) float64, mask (F, A) bool); disp is xy[f] - xy[f-1]
     where the agent is present at f and f-1, else 0.  Masked positions are
@@ -159,3 +176,27 @@ def window_structure_score(xy, mask, dt, eps, min_samples, vel_weight_s):
     if total == 0:
         return 0.0
     return float(np.sum(sums) / total)
+
+
+def scene_noise(xy, mask, frames, t_obs):
+    """(len(frames), 2) float32 scene jitter at the given frames (see the
+    module docstring)."""
+    mask = np.asarray(mask, dtype=bool)
+    frames = np.asarray(frames, dtype=np.int64).reshape(-1)
+    out = np.zeros((frames.shape[0], 2), np.float32)
+    F = mask.shape[0]
+    if F < 3 or frames.shape[0] == 0:
+        return out
+    safe = np.where(mask[..., None], np.asarray(xy, dtype=np.float64), 0.0)
+    ok = mask[2:] & mask[1:-1] & mask[:-2]  # (F - 2, A): g = 2 .. F-1
+    d = safe[2:] - 2.0 * safe[1:-1] + safe[:-2]
+    size = np.sqrt(np.sum(d * d, axis=-1))  # (F - 2, A): row g - 2 is the second difference at frame g
+    for i, f in enumerate(frames.tolist()):
+        lo = max(f - int(t_obs) + 2, 2)
+        if f >= F or f < lo:
+            continue
+        v = size[lo - 2:f - 1][ok[lo - 2:f - 1]]  # frames lo .. f, every agent present at g, g-1, g-2
+        if v.size:
+            out[i, 0] = np.log(max(float(np.median(v)), SCENE_JITTER_FLOOR_M))
+            out[i, 1] = np.log1p(v.size)
+    return out

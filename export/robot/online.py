@@ -513,7 +513,7 @@ class Predictor(object):
                 moved = bool(np.any(shift != 0.0))
                 if self.model.model_cfg["modes"]:  # a mixture: every mode (module docstring, "Mixture models")
                     mix = self.model.predict_mixture(w["obs_xy"], w["obs_mask"], w["ctx"], w.get("nbr"),
-                                                     w.get("nbr_mask"))
+                                                     w.get("nbr_mask"), w.get("scene_noise"))
                     logits, weights, means, covs = mix["logits"], mix["weights"], mix["means"], mix["covs"]
                     if moved:  # means move with the origin; covariances do not
                         means = means + shift

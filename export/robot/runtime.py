@@ -17,13 +17,14 @@ header keys: magic ("CTXJAX-MODEL"), format_version (1: the plain network, every
   at its MODEL_DEFAULTS value; 2: any option set; 3: cv_base "kalman" or "mix" (norm/kf_q, norm/kf_r (1,) hold
   the filter's fitted noise parameters) or "adaptive" (norm/kf_q (1,), norm/kf_r (J,) the bank); 4: modes;
   5: still_filter (norm/kf_still_q (1,)); 6: ar_filter (norm/kf_ar (A, 3)) and slow_filter (norm/kf_q (Q,));
+  7: scene_noise (norm/scene_mean, norm/scene_std (2,));
   the writer writes the lowest that describes the file, so that an older runtime refuses a file with options it
   does not know instead of silently ignoring them; this runtime refuses a file whose options its version does not allow),
   model_kind ("context" | "free"),
   rate_hz, t_obs, t_pred, feature_names, context_classes, clustering {eps, min_samples, vel_weight_s},
   model (configs.schema.ModelConfig without dropout: lstm_hidden, lstm_layers, ctx_hidden, ctx_clip,
   dense_hidden, residual_cv, frame, neighbours, nbr_hidden, nbr_interaction, decoder, layer_norm, residual_gate, mirror_average,
-  ensemble, cv_base, smooth_inputs, modes, still_filter, ar_filter, slow_filter; a key absent from an older file
+  ensemble, cv_base, smooth_inputs, modes, still_filter, ar_filter, slow_filter, scene_noise; a key absent from an older file
   takes the value that reproduces the older network), config (the full training
   config), normalisation (the norm/ names), tensors {name: shape}, training_data, git_revision.
 
@@ -53,6 +54,9 @@ decoder "lstm": an LSTM run over the T_pred future steps with the summary as inp
   (ar_kalman, norm/kf_ar (A, 3)); its posterior (B, 2J + 2A) joins the summary. slow_filter (with ar_filter):
   every moving hypothesis also at the further process-noise levels of norm/kf_q (Q,) (KF_Q_FACTORS times the
   fitted q); the posterior is (B, (Q + 1)(J + A)).
+  scene_noise: the windows' scene jitter (B, 2) (features.scene_noise over everyone in view; predict's
+  scene argument, windows_from_tracks computes it), standardised by norm/scene_mean, scene_std, is
+  concatenated to the summary after the bank's posterior.
   smooth_inputs (with cv_base "adaptive"): the LSTM's inputs are the filter bank's track instead of the
   raw one (filtered positions relative to the present filtered one, filtered velocities instead of
   the raw displacements), and the heading frame is that of the filtered present velocity; the
@@ -107,7 +111,7 @@ except ImportError:  # pragma: no cover - exercised on the robot only
     from geometry import local_inputs, mirror_inputs, mirror_xy, to_local, to_world  # type: ignore
 
 MAGIC = "CTXJAX-MODEL"
-FORMAT_VERSION = 6  # the newest format this runtime reads (it reads every version from 1)
+FORMAT_VERSION = 7  # the newest format this runtime reads (it reads every version from 1)
 GRID_TOLERANCE = 1e-3  # largest allowed |t * rate - round(t * rate)| [steps]
 
 
@@ -117,13 +121,14 @@ MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "nbr_inte
                   "residual_gate": False, "mirror_average": False, "ensemble": 1,
                   "cv_base": "last", "smooth_inputs": False, "modes": 0,
                   "still_filter": False, "ar_filter": False,
-                  "slow_filter": False}  # header["model"] keys absent from older files
+                  "slow_filter": False, "scene_noise": False}  # header["model"] keys absent from older files
 
 
 VERSION_3_OPTIONS = ("cv_base", "smooth_inputs")  # options that runtimes reading up to version 2 do not know
 VERSION_4_OPTIONS = ("modes",)  # options that runtimes reading up to version 3 do not know
 VERSION_5_OPTIONS = ("still_filter",)  # options that runtimes reading up to version 4 do not know
 VERSION_6_OPTIONS = ("ar_filter", "slow_filter")  # options that runtimes reading up to version 5 do not know
+VERSION_7_OPTIONS = ("scene_noise",)  # options that runtimes reading up to version 6 do not know
 
 
 def format_version_for(model):
@@ -132,7 +137,10 @@ def format_version_for(model):
     VERSION_3_OPTIONS is set (cv_base "kalman": a version-2 runtime would silently use the last step),
     else 2; 4 when an option of VERSION_4_OPTIONS is set (modes: a mixture head); 5 with VERSION_5_OPTIONS
     (still_filter: the filter bank's standing hypotheses), 6 with VERSION_6_OPTIONS (ar_filter: its
-    correlated-noise hypotheses; slow_filter: its second process-noise level)."""
+    correlated-noise hypotheses; slow_filter: its second process-noise level), 7 with VERSION_7_OPTIONS
+    (scene_noise: the scene's jitter as an input)."""
+    if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_7_OPTIONS):
+        return 7
     if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_6_OPTIONS):
         return 6
     if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_5_OPTIONS):
@@ -975,7 +983,8 @@ def check_model_options(model, kind, version, path):
             raise ModelFileError("{}: header model.{} must be {}, got {}".format(path, key, want, _short(model[key])))
     need = format_version_for(model)
     if need > version:
-        newer = {2: VERSION_3_OPTIONS, 3: VERSION_4_OPTIONS, 4: VERSION_5_OPTIONS, 5: VERSION_6_OPTIONS}
+        newer = {2: VERSION_3_OPTIONS, 3: VERSION_4_OPTIONS, 4: VERSION_5_OPTIONS, 5: VERSION_6_OPTIONS,
+                 6: VERSION_7_OPTIONS}
         limited = MODEL_DEFAULTS if version == 1 else sum((newer[v] for v in range(version, FORMAT_VERSION)), ())
         key = next(k for k in sorted(limited) if model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k])
         raise ModelFileError("{}: header model.{}={} needs format version {}, the file says {} (a runtime of "
@@ -1034,6 +1043,9 @@ def model_tensors(header, bank=None, ar=None):
             if m["slow_filter"]:  # the moving hypotheses once more at each further q
                 norm["kf_q"] = [len(KF_Q_FACTORS)]
                 width += (len(KF_Q_FACTORS) - 1) * (bank + n_ar)
+    if m["scene_noise"]:
+        norm["scene_mean"], norm["scene_std"] = [2], [2]
+        width += 2
     if m["layer_norm"]:
         params["layer_norm/scale"], params["layer_norm/bias"] = [width], [width]
     for i, w in enumerate(m["dense_hidden"]):
@@ -1266,24 +1278,25 @@ class Model(object):
         norm = {k[len("norm/"):]: v.astype(np.float64) for k, v in data.items() if k.startswith("norm/")}
         return cls(header, params, norm, source=path)
 
-    def predict(self, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None):
+    def predict(self, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None, scene=None):
         """Windows -> (pred (B, T_pred, 2) [m], logits (B, 3); zeros for a context-free model).
 
         obs_xy (B, T_obs, 2), obs_mask (B, T_obs) bool (True at the present step T_obs-1), ctx (B, T_obs, F);
         nbr (B, K, 4), nbr_mask (B, K) (neighbours(); needed when the model uses K >= model k neighbours).
+        scene (B, 2): the windows' scene jitter (features.scene_noise; needed by a model with scene_noise).
         A model with modes: pred is the most likely mode's mean (predict_mixture has them all).
         """
-        return self._predict(obs_xy, obs_mask, ctx, nbr, nbr_mask)[:2]
+        return self._predict(obs_xy, obs_mask, ctx, nbr, nbr_mask, scene)[:2]
 
-    def predict_mixture(self, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None):
+    def predict_mixture(self, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None, scene=None):
         """predict()'s windows -> {"pred", "logits" (as predict), "weights" (B, K) summing to 1, "means" (B, K,
         T_pred, 2) [m], "covs" (B, K, T_pred, 2, 2) [m^2]} of a model with modes > 0 (export/robot/mixture.py)."""
         if not self.model_cfg["modes"]:
             raise ValueError("{}: the model has one trajectory (modes 0), no mixture".format(self.source))
-        pred, logits, (weights, means, covs) = self._predict(obs_xy, obs_mask, ctx, nbr, nbr_mask)
+        pred, logits, (weights, means, covs) = self._predict(obs_xy, obs_mask, ctx, nbr, nbr_mask, scene)
         return {"pred": pred, "logits": logits, "weights": weights, "means": means, "covs": covs}
 
-    def _predict(self, obs_xy, obs_mask, ctx, nbr, nbr_mask):
+    def _predict(self, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene=None):
         obs_mask = np.asarray(obs_mask, bool)
         mk = obs_mask[..., None]
         obs_xy = np.where(mk, np.asarray(obs_xy, self.dtype), 0.0)
@@ -1297,8 +1310,18 @@ class Model(object):
             nbr = np.where(nbr_mask[..., None], np.asarray(nbr, self.dtype)[:, :k], 0.0)
         else:
             nbr = nbr_mask = None
+        if self.model_cfg["scene_noise"]:
+            if scene is None or np.shape(scene) != (obs_xy.shape[0], 2):
+                raise ValueError("{}: the model reads the scene's jitter; pass scene (B, 2) (features.scene_noise, as "
+                                 "windows_from_tracks gives), got {}".format(
+                                     self.source, None if scene is None else np.shape(scene)))
+            scene = np.asarray(scene, self.dtype)
+            if not np.all(np.isfinite(scene)):
+                raise ValueError("{}: scene holds non-finite values".format(self.source))
+        else:
+            scene = None
         if not self.model_cfg["mirror_average"]:
-            return self._members_mean(obs_xy, obs_mask, ctx, nbr, nbr_mask)
+            return self._members_mean(obs_xy, obs_mask, ctx, nbr, nbr_mask, scene=scene)
         b = obs_xy.shape[0]  # the scene and its mirror image in one batch of 2B; the mirror's prediction mirrored back
         m_xy, m_ctx, m_nbr = mirror_inputs(obs_xy, ctx, nbr)
         bank = self._bank(obs_xy, obs_mask)
@@ -1307,7 +1330,8 @@ class Model(object):
             # bank on the mirrored inputs gives (tested), at half the cost; the posterior is the same
             bank = tuple(_stack(a, a if i == 2 else mirror_xy(a)) for i, a in enumerate(bank))
         pred, logits, _ = self._members_mean(_stack(obs_xy, m_xy), _stack(obs_mask, obs_mask), _stack(ctx, m_ctx),
-                                          _stack(nbr, m_nbr), _stack(nbr_mask, nbr_mask), bank)
+                                          _stack(nbr, m_nbr), _stack(nbr_mask, nbr_mask), bank,
+                                          None if scene is None else _stack(scene, scene))  # mirror-invariant
         return 0.5 * (pred[:b] + mirror_xy(pred[b:])), 0.5 * (logits[:b] + logits[b:]), None  # no modes (refused)
 
     def _bank(self, obs_xy, obs_mask):
@@ -1325,7 +1349,7 @@ class Model(object):
                            self.norm["kf_r"].astype(f32), sequence=mcfg["smooth_inputs"], still_q=still_q, ar=ar)
         return tuple(np.asarray(a, self.dtype) for a in bank)
 
-    def _members_mean(self, obs_xy, obs_mask, ctx, nbr, nbr_mask, bank=None):
+    def _members_mean(self, obs_xy, obs_mask, ctx, nbr, nbr_mask, bank=None, scene=None):
         """The network's (pred, logits, mixture or None), or the mean over an ensemble's members; bank: _bank() of
         these inputs when the caller has it."""
         mcfg = self.model_cfg
@@ -1336,7 +1360,7 @@ class Model(object):
         if lnbr is not None:  # the encoder's inputs, (B, K, 4 or 7)
             lnbr = neighbour_inputs(lnbr, self.t_pred, mcfg["nbr_interaction"])
         disp = lctx[..., 0:2] if track is None else to_local(track[1], cos, sin)  # the LSTM's displacement input
-        local = rel, lctx, lnbr, cos, sin, disp, bank  # shared by the members
+        local = rel, lctx, lnbr, cos, sin, disp, bank, scene  # shared by the members
         outs = [self._forward(m, obs_xy, obs_mask, ctx, nbr_mask, local) for m in self._members]
         if len(outs) == 1:
             return outs[0]
@@ -1345,11 +1369,12 @@ class Model(object):
     def _forward(self, member, obs_xy, obs_mask, ctx, nbr_mask, local):
         """One network (`member`: _prepare's weights) on inputs whose padded entries are zero; `local`:
         (rel, ctx, nbr, cos, sin) of local_inputs() of them, the neighbours already as neighbour_inputs(), the
-        LSTM's displacement input (B, T, 2) and kalman_bank()'s outputs (None unless cv_base "adaptive")."""
+        LSTM's displacement input (B, T, 2), kalman_bank()'s outputs (None unless cv_base "adaptive") and the
+        scene's jitter (B, 2) (None unless scene_noise)."""
         p, nm, mcfg, nd = member["net"], self.norm, self.model_cfg, self.net_dtype
         mk = obs_mask[..., None]
         k = self.k_neighbours
-        rel, lctx, lnbr, cos, sin, disp, bank = local
+        rel, lctx, lnbr, cos, sin, disp, bank, scene = local
         traj = np.concatenate([rel * mk, disp * mk], axis=-1)  # (B, T, 4)
         h = ((traj - nm["traj_mean"]) / nm["traj_std"] * mk).astype(nd)
         for fused in member["lstm"]:
@@ -1371,6 +1396,8 @@ class Model(object):
         if bank is not None:  # the filter bank's state, and its posterior (B, J) as a noise estimate
             state = bank[:2]
             z = np.concatenate([z, bank[2].astype(nd)], axis=-1)
+        if scene is not None:  # the scene's jitter (B, 2), standardised
+            z = np.concatenate([z, ((scene - nm["scene_mean"]) / nm["scene_std"]).astype(nd)], axis=-1)
         if mcfg["layer_norm"]:
             z = _layer_norm(p, "layer_norm", z)
         for i in range(len(mcfg["dense_hidden"])):
@@ -1405,7 +1432,8 @@ class Model(object):
     def windows_from_tracks(self, t, ids, x, y, min_obs=None):
         """Windows ending at the latest time in the tracks, for every agent present then with >= min_obs steps.
 
-        Returns {"ids" (B,), "obs_xy", "obs_mask", "ctx", "nbr" (B, k, 4), "nbr_mask" (B, k), "t_last", "origin"}
+        Returns {"ids" (B,), "obs_xy", "obs_mask", "ctx", "nbr" (B, k, 4), "nbr_mask" (B, k), "scene_noise" (B, 2),
+        "t_last", "origin"}
         with k = the model's neighbours (the arguments of predict()). Uses T_obs + 1 frames of history: the
         extra frame gives the displacement at the first observed step, as in the offline preparation.
         Positions: obs_xy are relative to "origin" (2,) float64 [m] (absolute = obs_xy + origin; predictions of
@@ -1433,6 +1461,7 @@ class Model(object):
                                        from_frame=xy.shape[0] - self.t_obs)  # earlier frames are cut below
         for key in list(cache)[:-2 * (self.t_obs + 1)]:  # keep the most recent frames (list(): thread-safe)
             cache.pop(key, None)
+        scene = features.scene_noise(xy, mask, [xy.shape[0] - 1], self.t_obs)  # (1, 2): everyone in view
         xy, mask, feats = xy[-self.t_obs:], mask[-self.t_obs:], feats[-self.t_obs:]  # (T, A, ...)
         if xy.shape[0] < self.t_obs:  # shorter history than one window: pad at the front, masked
             pad = self.t_obs - xy.shape[0]
@@ -1444,12 +1473,13 @@ class Model(object):
         nbr, nbr_mask = neighbours(np.nan_to_num(xy[-1]), mask[-1], feats[-1, :, 0:2], np.flatnonzero(sel),
                                    self.k_neighbours)
         return {"ids": uid[sel], "obs_xy": obs_xy, "obs_mask": mask[:, sel].T,
-                "ctx": np.transpose(feats[:, sel], (1, 0, 2)), "nbr": nbr, "nbr_mask": nbr_mask, "t_last": t_last,
+                "ctx": np.transpose(feats[:, sel], (1, 0, 2)), "nbr": nbr, "nbr_mask": nbr_mask,
+                "scene_noise": np.repeat(scene, int(sel.sum()), axis=0), "t_last": t_last,
                 "origin": np.array(origin, np.float64)}
 
     def predict_windows(self, w):
         """predict() on the dict of windows_from_tracks (or of a prepared split)."""
-        return self.predict(w["obs_xy"], w["obs_mask"], w["ctx"], w.get("nbr"), w.get("nbr_mask"))
+        return self.predict(w["obs_xy"], w["obs_mask"], w["ctx"], w.get("nbr"), w.get("nbr_mask"), w.get("scene_noise"))
 
     def predict_tracks(self, t, ids, x, y, min_obs=None):
         """Raw tracks (on the model's rate grid) -> {id: {"t": (T_pred,), "xy": (T_pred, 2), "context": str}}.
