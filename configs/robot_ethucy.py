@@ -20,6 +20,9 @@ mean-Euclidean loss, rotation augmentation, mirror averaging):
                             slow walking
   model.slow_filter         and every walking hypothesis at the fitted process noise q and at q/10, for people who
                             keep a straighter course than q assumes; 27 hypotheses in all, one ar_kalman call
+  model.scene_noise         the dense layers also read the scene's jitter (export.robot.features.scene_noise: the
+                            median second difference of everyone's observed tracks in view), so that a fresh track
+                            of 2 steps in a clean scene keeps its velocity and one in a noisy scene is smoothed
   model.smooth_inputs       the LSTM reads the filter's track (filtered positions and velocities) instead of the
                             raw positions and displacements, and the heading frame follows the filtered velocity
   noise.copies=2            train and val hold the clean windows plus 2 perturbed replicas (data_prep/noise.py),
@@ -36,7 +39,8 @@ the 9 levels of the context-based ADE) step by step, each step a config of confi
 base alone (kalman.py), single-noise replicas (kalman_p_off.py), the learned mix of last step and filter (mix.py),
 the adaptive filter (adaptive.py), plus smoothed inputs (adaptive_smooth.py), plus clean short histories
 (adaptive_smooth_short.py), plus the standing hypotheses (adaptive_still.py), plus the correlated-noise
-hypotheses (adaptive_still_ar.py), plus the second process-noise level (this recipe). The same recipe trains the
+hypotheses (adaptive_still_ar.py), plus the second process-noise level (adaptive_still_ar_slow.py), plus the scene
+jitter input (this recipe). The same recipe trains the
 deployed model on every dataset (configs/robot.py). The val ADE of every step
 and the measured numbers: README "On a robot's own tracks".
 """
@@ -46,7 +50,7 @@ NOISE = NoiseConfig(copies=2, white_sigma_m=0.25, ar_sigma_m=0.15, ar_tau_s=1.0,
                     p_off=0.5, clean_short_history=0.35)
 MODEL = ModelConfig(frame="heading", neighbours=8, nbr_interaction=True, nbr_hidden=64, decoder="lstm",
                     mirror_average=True, cv_base="adaptive", smooth_inputs=True, still_filter=True,
-                    ar_filter=True, slow_filter=True)
+                    ar_filter=True, slow_filter=True, scene_noise=True)
 TRAIN = TrainConfig(augment="rotate", loss="ade", epochs=3)
 
 

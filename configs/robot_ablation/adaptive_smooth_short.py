@@ -7,4 +7,4 @@ from configs.robot_ethucy import get_config as base
 
 def get_config():
     cfg = base()
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, still_filter=False, ar_filter=False, slow_filter=False))
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, still_filter=False, ar_filter=False, slow_filter=False, scene_noise=False))

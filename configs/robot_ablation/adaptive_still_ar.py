@@ -1,5 +1,6 @@
-"""configs/robot_ethucy.py without the filter bank's second process-noise level (model.slow_filter=False): adaptive
-base with standing and correlated-noise hypotheses, smoothed inputs, clean short histories (the step before it)."""
+"""configs/robot_ethucy.py without the filter bank's second process-noise level and the scene jitter input
+(model.slow_filter=False, scene_noise=False): adaptive base with standing and correlated-noise hypotheses, smoothed
+inputs, clean short histories (the step before them)."""
 import dataclasses
 
 from configs.robot_ethucy import get_config as base
@@ -7,4 +8,4 @@ from configs.robot_ethucy import get_config as base
 
 def get_config():
     cfg = base()
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, slow_filter=False))
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, slow_filter=False, scene_noise=False))

@@ -8,6 +8,6 @@ from configs.robot_ethucy import get_config as base
 def get_config():
     cfg = base()
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, cv_base="kalman", smooth_inputs=False,
-                                                          still_filter=False, ar_filter=False, slow_filter=False),
+                                                          still_filter=False, ar_filter=False, slow_filter=False, scene_noise=False),
                                noise=dataclasses.replace(cfg.noise, p_off=0.0, short_history=0.25,
                                                          clean_short_history=0.0))

@@ -8,5 +8,5 @@ from configs.robot_ethucy import get_config as base
 def get_config():
     cfg = base()
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, cv_base="mix", smooth_inputs=False,
-                                                          still_filter=False, ar_filter=False, slow_filter=False),
+                                                          still_filter=False, ar_filter=False, slow_filter=False, scene_noise=False),
                                noise=dataclasses.replace(cfg.noise, clean_short_history=0.0))
