@@ -179,12 +179,15 @@ def test_variant_config_is_its_base_plus_the_change():
     assert hidden == config_lib.load(ROOT / "configs" / "ethucy.py", [
         "model.lstm_hidden=32", "model.dense_hidden=64,64,32", "model.decoder_hidden=32", "models=context"])
     robot = config_lib.load(ROOT / "configs" / "robot_ethucy.py")
-    ar = dataclasses.replace(robot, model=dataclasses.replace(robot.model, slow_filter=False))
+    slow = dataclasses.replace(robot, model=dataclasses.replace(robot.model, scene_noise=False))
+    assert config_lib.load(ROOT / "configs" / "robot_ablation" / "adaptive_still_ar_slow.py") == slow
+    ar = dataclasses.replace(robot, model=dataclasses.replace(robot.model, slow_filter=False, scene_noise=False))
     assert config_lib.load(ROOT / "configs" / "robot_ablation" / "adaptive_still_ar.py") == ar
-    still = dataclasses.replace(robot, model=dataclasses.replace(robot.model, ar_filter=False, slow_filter=False))
+    still = dataclasses.replace(robot, model=dataclasses.replace(robot.model, ar_filter=False, slow_filter=False,
+                                                                 scene_noise=False))
     assert config_lib.load(ROOT / "configs" / "robot_ablation" / "adaptive_still.py") == still
     previous = dataclasses.replace(robot, model=dataclasses.replace(robot.model, still_filter=False, ar_filter=False,
-                                                                    slow_filter=False))
+                                                                    slow_filter=False, scene_noise=False))
     assert config_lib.load(ROOT / "configs" / "robot_ablation" / "adaptive_smooth_short.py") == previous
     assert config_lib.load(ROOT / "configs" / "robot_ablation" / "adaptive_smooth.py") == dataclasses.replace(
         previous, noise=dataclasses.replace(robot.noise, clean_short_history=0.0))
