@@ -39,7 +39,7 @@ MODELS = {"context": {"kind": "context"}, "free": {"kind": "free"},  # the smoke
           "options": {"kind": "context", "frame": "heading", "neighbours": 3, "decoder": "lstm", "decoder_hidden": 8,
                       "nbr_hidden": 8, "layer_norm": True, "residual_gate": True, "mirror_average": True,
                       "ensemble": 2, "nbr_interaction": True, "cv_base": "adaptive", "smooth_inputs": True,
-                      "still_filter": True, "ar_filter": True, "slow_filter": True},
+                      "still_filter": True, "ar_filter": True, "slow_filter": True, "scene_noise": True},
           "modes": {"kind": "context", "frame": "heading", "neighbours": 3, "decoder": "lstm", "decoder_hidden": 8,
                     "nbr_hidden": 8, "modes": 4}}  # a mixture head: its most likely mode
 
@@ -58,7 +58,7 @@ out = {"numpy": np.__version__, "numpy_file": np.__file__, "python": sys.version
 for kind in ("context", "free", "options", "modes"):
     m = runtime.Model.load(data_dir + "/" + kind + ".npz")
     w = np.load(data_dir + "/" + kind + "_windows.npz")
-    pred, logits = m.predict(w["obs_xy"], w["obs_mask"], w["ctx"], w["nbr"], w["nbr_mask"])
+    pred, logits = m.predict(w["obs_xy"], w["obs_mask"], w["ctx"], w["nbr"], w["nbr_mask"], w["scene_noise"])
     r = {"windows": int(pred.shape[0]), "padded": int((~w["obs_mask"]).any(1).sum()),
          "pred_diff": float(np.max(np.abs(pred - w["pred"]))), "logits_diff": float(np.max(np.abs(logits - w["logits"])))}
     q = np.load(data_dir + "/" + kind + "_tracks.npz")
@@ -119,7 +119,8 @@ def build(data_dir: Path) -> dict:
         export_model(data_dir / f"{kind}.npz", cfg, state["params"], state["norm"], meta, training_data="smoke")
         pred, logits = trainer.predict(state["params"], state["norm"], arrays)
         np.savez(data_dir / f"{kind}_windows.npz", obs_xy=arrays["obs_xy"], obs_mask=arrays["obs_mask"],
-                 ctx=arrays["ctx"], nbr=arrays["nbr"], nbr_mask=arrays["nbr_mask"], pred=pred, logits=logits)
+                 ctx=arrays["ctx"], nbr=arrays["nbr"], nbr_mask=arrays["nbr_mask"], scene_noise=arrays["scene_noise"],
+                 pred=pred, logits=logits)
         # raw tracks up to t_last of every 3rd window end time of two scenes; expected = JAX on the offline windows
         queries = {}
         n_q = short[kind] = 0
