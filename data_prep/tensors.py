@@ -150,9 +150,9 @@ CHECK_ROWS = 65536  # rows per chunk of check_values (a sharded split is checked
 
 def check_values(arrays, meta: dict, source: str, chunk_rows: int = CHECK_ROWS) -> None:
     """Raise TensorFileError (naming source and the array) unless the values are usable for training and
-    evaluation: obs_xy, ctx, fut_xy and nbr finite everywhere (valid entries are data, padded ones must be 0),
-    label and kind within their classes (meta), and, in a split with windows, at least one known future
-    position (fut_mask). `arrays` is a dict of arrays or any mapping whose arrays take row slices
+    evaluation: obs_xy, ctx, fut_xy, nbr and scene_noise finite everywhere (valid entries are data, padded ones
+    must be 0), label and kind within their classes (meta), and, in a split with windows, at least one known
+    future position (fut_mask). `arrays` is a dict of arrays or any mapping whose arrays take row slices
     (data_prep.shards.ShardedSplit): it is read `chunk_rows` rows at a time."""
     n = int(arrays["label"].shape[0])
     limits = {"label": len(meta["context_classes"]), "kind": len(meta["kinds"])}
