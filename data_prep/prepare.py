@@ -275,8 +275,7 @@ def _cut_windows(xy, oxy, mask, feats, ids, times, cfg, starts, score_diff, n_pe
     p = fut_f[s_idx]
     a = a_idx[:, None]
     nbr, nbr_mask = window_neighbours(oxy, mask, feats, o[:, -1], a_idx, cfg.k_neighbours)
-    present, back = np.unique(o[:, -1], return_inverse=True)  # the scene's jitter, once per present frame
-    scene_noise = features.scene_noise(oxy, mask, present, t_obs)[back.reshape(-1)]
+    scene_noise = features.scene_noise(oxy, mask, o[:, -1], t_obs)  # the scene's jitter at the present frame
     return {
         "obs_xy": np.nan_to_num(oxy[o, a]).astype(np.float32),
         "obs_mask": mask[o, a],

@@ -175,8 +175,7 @@ def _grid_context(tracks, times, ids, obs, fut, agents, rate_hz, cfg, source, pe
         score = np.where(n_people > 0, total / np.maximum(n_people, 1), 0.0)
         label = np.where(n_people > 0, clustering.context_class(score), -1)
     nbr, nbr_mask = window_neighbours(gxy, gmask, feats, g[obs[:, -1]], agents, cfg.k_neighbours)
-    present, back = np.unique(g[obs[:, -1]], return_inverse=True)
-    scene_noise = feat.scene_noise(gxy, gmask, present, obs.shape[1])[back.reshape(-1)]
+    scene_noise = feat.scene_noise(gxy, gmask, g[obs[:, -1]], obs.shape[1])
     obs_xy = gxy[g[obs], agents[:, None]].astype(np.float32)
     return ctx, label.astype(np.int32), score.astype(np.float32), nbr, nbr_mask, scene_noise, obs_xy
 

@@ -138,7 +138,8 @@ def test_prepared_neighbours_equal_the_runtime_from_raw_tracks(smoke_cfg, smoke_
     """The robot computes the neighbours and the scene's jitter itself from raw tracks; they equal the prepared
     arrays."""
     arrays, meta = smoke_splits["train"]
-    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, neighbours=meta["k_neighbours"]))
+    cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, neighbours=meta["k_neighbours"],
+                                                                   scene_noise=True))
     trainer, state = _trained(cfg, arrays, meta, steps=1)
     model = runtime.Model.load(export_model(tmp_path / "m.npz", cfg, state["params"], state["norm"], meta))
     tracks, _ = smoke_tracks

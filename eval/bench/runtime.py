@@ -453,7 +453,7 @@ def bench_people(model: runtime.Model, n_people: int, n_ticks: int, jax_fn, torc
     xy = synthetic_walk(n_people, WARMUP + n_ticks + model.t_obs + 1, model.rate_hz, seed=seed + n_people)
     ticks = tick_inputs(xy, model.rate_hz, model.t_obs + 1, WARMUP + n_ticks)  # WARMUP ticks, then the timed ones
     windows = [model.windows_from_tracks(*tk) for tk in ticks]
-    wins = [(w["obs_xy"], w["obs_mask"], w["ctx"], w["nbr"], w["nbr_mask"], w["scene_noise"]) for w in windows]
+    wins = [(w["obs_xy"], w["obs_mask"], w["ctx"], w["nbr"], w["nbr_mask"], w.get("scene_noise")) for w in windows]
     if not all(w["ids"].size == n_people and w["obs_mask"].all() for w in windows):
         raise RuntimeError(f"{n_people} people: the synthetic windows must be {n_people} full histories")
 

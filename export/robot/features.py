@@ -180,18 +180,16 @@ def window_structure_score(xy, mask, dt, eps, min_samples, vel_weight_s):
 
 def scene_noise(xy, mask, frames, t_obs):
     """(len(frames), 2) float32 scene jitter at the given frames (see the
-    module docstring)."""
-    mask = np.asarray(mask, dtype=bool)
+    module docstring); each distinct frame is computed once."""
     frames = np.asarray(frames, dtype=np.int64).reshape(-1)
-    out = np.zeros((frames.shape[0], 2), np.float32)
+    uniq, back = np.unique(frames, return_inverse=True)
+    out = np.zeros((uniq.shape[0], 2), np.float32)
+    disp, _, mask = _backward_displacements(xy, mask)
     F = mask.shape[0]
-    if F < 3 or frames.shape[0] == 0:
-        return out
-    safe = np.where(mask[..., None], np.asarray(xy, dtype=np.float64), 0.0)
-    ok = mask[2:] & mask[1:-1] & mask[:-2]  # (F - 2, A): g = 2 .. F-1
-    d = safe[2:] - 2.0 * safe[1:-1] + safe[:-2]
-    size = np.sqrt(np.sum(d * d, axis=-1))  # (F - 2, A): row g - 2 is the second difference at frame g
-    for i, f in enumerate(frames.tolist()):
+    ok = mask[2:] & mask[1:-1] & mask[:-2]  # (F - 2, A): row g - 2 is frame g
+    d = disp[2:] - disp[1:-1]  # the second difference at g where ok
+    size = np.sqrt(np.sum(d * d, axis=-1))
+    for i, f in enumerate(uniq.tolist()):
         lo = max(f - int(t_obs) + 2, 2)
         if f >= F or f < lo:
             continue
@@ -199,4 +197,4 @@ def scene_noise(xy, mask, frames, t_obs):
         if v.size:
             out[i, 0] = np.log(max(float(np.median(v)), SCENE_JITTER_FLOOR_M))
             out[i, 1] = np.log1p(v.size)
-    return out
+    return out[back.reshape(-1)]

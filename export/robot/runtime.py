@@ -1432,8 +1432,8 @@ class Model(object):
     def windows_from_tracks(self, t, ids, x, y, min_obs=None):
         """Windows ending at the latest time in the tracks, for every agent present then with >= min_obs steps.
 
-        Returns {"ids" (B,), "obs_xy", "obs_mask", "ctx", "nbr" (B, k, 4), "nbr_mask" (B, k), "scene_noise" (B, 2),
-        "t_last", "origin"}
+        Returns {"ids" (B,), "obs_xy", "obs_mask", "ctx", "nbr" (B, k, 4), "nbr_mask" (B, k), "t_last", "origin"},
+        and "scene_noise" (B, 2) (features.scene_noise) for a model with scene_noise
         with k = the model's neighbours (the arguments of predict()). Uses T_obs + 1 frames of history: the
         extra frame gives the displacement at the first observed step, as in the offline preparation.
         Positions: obs_xy are relative to "origin" (2,) float64 [m] (absolute = obs_xy + origin; predictions of
@@ -1461,7 +1461,9 @@ class Model(object):
                                        from_frame=xy.shape[0] - self.t_obs)  # earlier frames are cut below
         for key in list(cache)[:-2 * (self.t_obs + 1)]:  # keep the most recent frames (list(): thread-safe)
             cache.pop(key, None)
-        scene = features.scene_noise(xy, mask, [xy.shape[0] - 1], self.t_obs)  # (1, 2): everyone in view
+        scene = None
+        if self.model_cfg["scene_noise"]:  # (1, 2): everyone in view (only for a model that reads it: per tick)
+            scene = features.scene_noise(xy, mask, [xy.shape[0] - 1], self.t_obs)
         xy, mask, feats = xy[-self.t_obs:], mask[-self.t_obs:], feats[-self.t_obs:]  # (T, A, ...)
         if xy.shape[0] < self.t_obs:  # shorter history than one window: pad at the front, masked
             pad = self.t_obs - xy.shape[0]
@@ -1472,10 +1474,12 @@ class Model(object):
         obs_xy = np.nan_to_num(np.transpose(xy[:, sel], (1, 0, 2)))
         nbr, nbr_mask = neighbours(np.nan_to_num(xy[-1]), mask[-1], feats[-1, :, 0:2], np.flatnonzero(sel),
                                    self.k_neighbours)
-        return {"ids": uid[sel], "obs_xy": obs_xy, "obs_mask": mask[:, sel].T,
-                "ctx": np.transpose(feats[:, sel], (1, 0, 2)), "nbr": nbr, "nbr_mask": nbr_mask,
-                "scene_noise": np.repeat(scene, int(sel.sum()), axis=0), "t_last": t_last,
-                "origin": np.array(origin, np.float64)}
+        w = {"ids": uid[sel], "obs_xy": obs_xy, "obs_mask": mask[:, sel].T,
+             "ctx": np.transpose(feats[:, sel], (1, 0, 2)), "nbr": nbr, "nbr_mask": nbr_mask, "t_last": t_last,
+             "origin": np.array(origin, np.float64)}
+        if scene is not None:
+            w["scene_noise"] = np.repeat(scene, int(sel.sum()), axis=0)
+        return w
 
     def predict_windows(self, w):
         """predict() on the dict of windows_from_tracks (or of a prepared split)."""
