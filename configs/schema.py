@@ -166,8 +166,9 @@ class NoiseConfig:
     replicas of them; each replica of a scene draws its own level: white sigma ~ U(0, white_sigma_m),
     AR(1) sigma ~ U(0, ar_sigma_m) with correlation time ar_tau_s, missing probability ~ U(0, p_missing),
     and a fraction short_history of its windows cut to 2 .. T_obs-1 observed steps; each of the three
-    noises is off with probability p_off (independently). Futures (targets)
-    are never perturbed. The test split is never augmented.
+    noises is off with probability p_off (independently). With standing > 0 one more replica of each scene
+    has that fraction of its people standing still (their windows only; data_prep.noise.standing_replica).
+    Futures (targets) are never perturbed. The test split is never augmented.
     """
 
     copies: int = 0  # perturbed replicas of train and val added to the clean windows (0: off)
@@ -183,6 +184,12 @@ class NoiseConfig:
     # positions untouched: a tracker's fresh tracks are short and often clean, and short histories seen
     # only with noise teach the network to distrust every short history
     clean_short_history: float = 0.0
+    # fraction of each train/val scene's people who stand still in one more replica (data_prep.noise.standing_replica):
+    # the person's whole track at one of its positions, the others as recorded; only the standing people's windows
+    # are kept, with a noise level and short histories drawn as for a replica. A network that has seen few
+    # standing people (a lab's walkers) or standing people only with long histories otherwise reads a still
+    # person as about to walk
+    standing: float = 0.0
     seed: int = 0  # noise seed (replica r of scene s uses the stream (seed, r, s))
 
 
@@ -440,6 +447,7 @@ def _noise_rules(r: _Rules, n: NoiseConfig) -> None:
     r.in_range("short_history", 0.0, 1.0)
     r.in_range("p_off", 0.0, 1.0)
     r.in_range("clean_short_history", 0.0, 1.0)
+    r.in_range("standing", 0.0, 1.0)
     r.at_least("seed", 0)
 
 

@@ -22,6 +22,10 @@ window only; futures (targets, scores) always come from the clean tracks. Two st
    after a hole on the grid. The present step is always kept (a tracker that reports a track reports a
    position for it).
 
+Beside the perception noise, training can add a standing replica of every scene (standing_replica,
+configs.schema.NoiseConfig.standing): some of its people stand still there, perturbed like a replica. That is not
+a tracker error but a scene the recordings hold too rarely: people who stand or sit in view of the robot.
+
 Randomness: every function takes a numpy Generator; `Perturbation.for_scene(seed, *keys)` derives one
 stream per (seed, replica, scene, ...) so that results do not depend on processing order.
 The tracker-stream version for the online predictor (15 Hz, jitter, dropouts, id switches) is
@@ -178,6 +182,18 @@ def clean_copy(noise_cfg, scene: int):
         return None
     rng = np.random.default_rng([int(noise_cfg.seed), 0, int(scene)])  # replica 0: the clean copy's own stream
     return Perturbation(Level(), rng, noise_cfg.clean_short_history)
+
+
+def standing_replica(noise_cfg, scene: int):
+    """(pick, Perturbation) of the standing replica of scene s (configs.schema.NoiseConfig.standing), None when
+    off: pick, the stream that chooses the standing people (data_prep.prepare.standing_rows), and a perturbation
+    whose level and short histories are drawn as for a perturbed replica, on a stream of its own (replica
+    copies + 1), so that the two do not depend on each other."""
+    if noise_cfg is None or noise_cfg.standing <= 0 or not noise_cfg.copies:
+        return None
+    key = [int(noise_cfg.seed), int(noise_cfg.copies) + 1, int(scene)]
+    rng = np.random.default_rng(key)
+    return np.random.default_rng(key + [1]), Perturbation(sample_level(noise_cfg, rng), rng, noise_cfg.short_history)
 
 
 def describe(level: Level) -> str:

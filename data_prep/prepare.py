@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import copy
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -112,6 +112,20 @@ class SceneRows:
             xy[f, la, 1] = self.y[r0:r1] + noise[r0:r1, 1]
         mask[f, la] = True
         return xy, mask, self.ids[agents], (self.k0 + lo + np.arange(hi - lo)) / self.rate_hz
+
+
+def standing_rows(rows: SceneRows, fraction: float, rng: np.random.Generator):
+    """(rows', ids (S,)): the scene with round(fraction * agents) of its people, chosen by rng, standing still --
+    every row of such a person at one of its own positions (drawn by rng), the same frames present -- and the
+    ids of those people. The others keep their tracks."""
+    n = rows.n_agents
+    pick = np.sort(rng.choice(n, size=int(round(fraction * n)), replace=False)) if n else np.zeros(0, np.int64)
+    x, y = rows.x.copy(), rows.y.copy()
+    for a in pick:
+        r = np.flatnonzero(rows.agent == a)
+        at = r[rng.integers(r.shape[0])]
+        x[r], y[r] = rows.x[at], rows.y[at]
+    return replace(rows, x=x, y=y), rows.ids[pick]
 
 
 def _stray(frame, t, ids, rate_hz):
@@ -533,12 +547,40 @@ def augment_replicas(noise_cfg):
     return replicas
 
 
-def _scene_blocks(tracks, cfg, source, progress, blocks_of, replicas=None, scene_offset: int = 0, only=None):
+def augment_standing(noise_cfg):
+    """standing(split, scene) for _scene_blocks: (fraction, pick stream, Perturbation) of the scene's standing
+    replica (data_prep.noise.standing_replica) in the train and val splits, else None; None when it is off."""
+    if noise_cfg is None or noise_cfg.standing <= 0 or not noise_cfg.copies:
+        return None
+
+    def standing(split, scene):
+        if split not in AUGMENTED_SPLITS:
+            return None
+        return (noise_cfg.standing,) + noise.standing_replica(noise_cfg, scene)
+
+    return standing
+
+
+def _standing_windows(rows: SceneRows, cfg: DataConfig, blocks, split: str, spec) -> dict:
+    """The windows of the standing people of a scene's standing replica (standing_rows) in the blocks of one split."""
+    fraction, pick, perturb = spec
+    still, ids = standing_rows(rows, fraction, pick)
+    parts = [w for sp, w in scene_block_windows(still, cfg, [b for b in blocks if b[0] == split],
+                                                 lambda sp: [perturb])]
+    w = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    keep = np.isin(w["agent_id"], ids)
+    return {k: v[keep] for k, v in w.items()}
+
+
+def _scene_blocks(tracks, cfg, source, progress, blocks_of, replicas=None, scene_offset: int = 0, only=None,
+                  standing=None):
     """Windows of every scene: ({split: [window dicts]}, sorted scene names, {scene: origin});
     blocks_of(name, n_frames) -> [(split, lo, hi)].
 
     replicas(split, scene_offset + scene index) -> [Perturbation or None, ...]: one set of windows per
-    entry (None: clean); default: the clean windows once. only: the splits to build (default all)."""
+    entry (None: clean); default: the clean windows once. only: the splits to build (default all).
+    standing(split, scene_offset + scene index) -> None or (fraction, pick stream, Perturbation)
+    (augment_standing): after them, the windows of the people standing in the scene's standing replica."""
     parts = {s: [] for s in SPLITS}
     origins = {}
     scenes = sorted(tracks["scene"].unique())
@@ -555,7 +597,12 @@ def _scene_blocks(tracks, cfg, source, progress, blocks_of, replicas=None, scene
         def perturbations(split, si=si):
             return [None] if replicas is None else replicas(split, scene_offset + si)
 
-        for split, w in scene_block_windows(rows, cfg, blocks, perturbations):
+        found = scene_block_windows(rows, cfg, blocks, perturbations)
+        for split in dict.fromkeys(b[0] for b in blocks):
+            spec = None if standing is None else standing(split, scene_offset + si)
+            if spec is not None:
+                found.append((split, _standing_windows(rows, cfg, blocks, split, spec)))
+        for split, w in found:
             w["scene"] = np.full(w["label"].shape[0], si, np.int32)
             parts[split].append(w)
     return parts, scenes, origins
@@ -588,7 +635,8 @@ def prepare(tracks: pd.DataFrame, cfg: DataConfig, source: str, kinds: dict | No
     tracks = validate_tracks(tracks, source)
     kinds = kinds or {}
     blocks_of, by_time = split_blocks(tracks, cfg, kinds)
-    parts, scenes, origins = _scene_blocks(tracks, cfg, source, progress, blocks_of, augment_replicas(noise_cfg))
+    parts, scenes, origins = _scene_blocks(tracks, cfg, source, progress, blocks_of, augment_replicas(noise_cfg),
+                                           standing=augment_standing(noise_cfg))
     out = {}
     for split in SPLITS:
         arrays = _concat(parts[split], cfg, source, split)
@@ -625,7 +673,8 @@ def prepare_presplit(tracks_by_split: dict, cfg: DataConfig, source: str, progre
         tracks = validate_tracks(tracks_by_split[split], f"{source} [{split}]")
         parts, scenes, origins = _scene_blocks(tracks, cfg, source, progress,
                                                lambda name, n, split=split: [(split, 0, n)],
-                                               augment_replicas(noise_cfg), scene_offset=1000 * i)
+                                               augment_replicas(noise_cfg), scene_offset=1000 * i,
+                                               standing=augment_standing(noise_cfg))
         arrays = _concat(parts[split], cfg, source, split)
         arrays["kind"] = np.full(arrays["label"].shape[0], -1, np.int32)
         out[split] = (arrays, split_meta(cfg, source, split, scenes, "given", origins))

@@ -513,6 +513,68 @@ def test_clean_short_histories_cut_the_clean_copy_only(smoke_tracks, smoke_cfg, 
         validate_section(NoiseConfig(copies=1, clean_short_history=1.5))
 
 
+def test_standing_replica_adds_still_people_to_train_and_val(smoke_tracks, smoke_cfg, smoke_splits):
+    tracks, kinds = smoke_tracks
+    nz = NoiseConfig(copies=1, white_sigma_m=0.2, p_off=1.0, standing=0.3)  # p_off 1: every replica clean
+    aug = prep.prepare(tracks, smoke_cfg.data, "simulated", kinds, noise_cfg=nz)
+    plain = prep.prepare(tracks, smoke_cfg.data, "simulated", kinds,
+                         noise_cfg=NoiseConfig(copies=1, white_sigma_m=0.2, p_off=1.0))
+    for split in ("train", "val"):
+        got, base = aug[split][0], plain[split][0]
+        n = base["label"].shape[0]
+        extra = got["label"].shape[0] - n
+        assert extra > 0
+        # the windows of the clean copy and the replica come first in every scene, unchanged
+        firsts = np.sort(np.concatenate([np.flatnonzero(got["scene"] == s)[:int(np.sum(base["scene"] == s))]
+                                         for s in np.unique(base["scene"])]))
+        for k in base:
+            np.testing.assert_array_equal(got[k][firsts], base[k])
+        still = np.setdiff1d(np.arange(got["label"].shape[0]), firsts)
+        assert still.size == extra
+        w = {k: v[still] for k, v in got.items()}
+        present = w["obs_xy"][:, -1]
+        # a standing person: every observed and future position is the present one (clean here), the futures masked alike
+        np.testing.assert_array_equal(np.where(w["obs_mask"][..., None], w["obs_xy"], present[:, None]),
+                                      np.broadcast_to(present[:, None], w["obs_xy"].shape))
+        np.testing.assert_array_equal(np.where(w["fut_mask"][..., None], w["fut_xy"], present[:, None]),
+                                      np.broadcast_to(present[:, None], w["fut_xy"].shape))
+        # about 30 % of the people of every scene, each with the windows it has in the recorded scene
+        for s in np.unique(w["scene"]):
+            people = np.unique(base["agent_id"][base["scene"] == s])
+            standing_ids = np.unique(w["agent_id"][w["scene"] == s])
+            assert set(standing_ids) <= set(people) and len(standing_ids) <= round(0.3 * len(people)) + 1
+            for a in standing_ids:
+                assert np.sum((w["scene"] == s) & (w["agent_id"] == a)) == np.sum(
+                    (base["scene"] == s) & (base["agent_id"] == a)) // 2  # base: clean copy + replica
+    for k, v in aug["test"][0].items():  # the test split is never augmented
+        np.testing.assert_array_equal(v, smoke_splits["test"][0][k])
+    again = prep.prepare(tracks, smoke_cfg.data, "simulated", kinds, noise_cfg=nz)
+    for k in aug["train"][0]:
+        np.testing.assert_array_equal(again["train"][0][k], aug["train"][0][k])  # seeded
+    assert noise.standing_replica(NoiseConfig(copies=1), 0) is None and noise.standing_replica(
+        NoiseConfig(copies=0, standing=0.5), 0) is None
+    with pytest.raises(ConfigError, match=r"^config noise.standing must be in \[0.0, 1.0\], got 1.5$"):
+        validate_section(NoiseConfig(copies=1, standing=1.5))
+
+
+def test_standing_rows_freeze_the_chosen_people_only():
+    rows = prep.SceneRows(name="s", frame=np.array([0, 0, 1, 1, 2]), agent=np.array([0, 1, 0, 1, 1]),
+                          x=np.array([0.0, 5.0, 1.0, 6.0, 7.0]), y=np.array([0.0, 1.0, 0.5, 1.0, 1.0]),
+                          ids=np.array([10, 20]), k0=0, n_frames=3, rate_hz=2.5, origin=(0.0, 0.0),
+                          first=np.array([0, 0]), last=np.array([1, 2]))
+    out, ids = prep.standing_rows(rows, 0.5, np.random.default_rng(3))
+    assert ids.shape == (1,)
+    a = int(np.flatnonzero(rows.ids == ids[0])[0])
+    mine, other = rows.agent == a, rows.agent != a
+    assert np.unique(out.x[mine]).size == 1 and np.unique(out.y[mine]).size == 1
+    assert out.x[mine][0] in rows.x[mine] and out.y[mine][0] in rows.y[mine]
+    np.testing.assert_array_equal(out.x[other], rows.x[other])
+    np.testing.assert_array_equal(out.frame, rows.frame)
+    assert rows.x.tolist() == [0.0, 5.0, 1.0, 6.0, 7.0]  # the input is not changed
+    none, no_ids = prep.standing_rows(rows, 0.0, np.random.default_rng(0))
+    assert no_ids.size == 0 and np.array_equal(none.x, rows.x)
+
+
 def test_kalman_model_fits_its_filter_on_the_training_split(smoke_splits):
     arrays, _ = smoke_splits["train"]
     norm = normalize.fit(arrays, True, cv_base="kalman")
