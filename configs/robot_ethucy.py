@@ -32,6 +32,11 @@ mean-Euclidean loss, rotation augmentation, mirror averaging):
                             observed steps
   noise.clean_short_history 35 % of the clean copy's windows cut to 2..7 steps too (short and clean, as a
                             tracker's fresh tracks often are)
+  noise.standing=0.2        one more replica of every train/val scene in which a fifth of its people stand still
+                            (each at one of its own positions, the same frames in view; data_prep.noise.
+                            standing_replica), only their windows kept, noise and short histories drawn as for a
+                            replica: a person with two identical positions, or a lab recording's walkers, otherwise
+                            teach the network that a still person is about to walk
   train.epochs=3            each epoch is 3x the clean data, so 3 epochs take the time of 9 clean ones
 
 Chosen on val (python -m eval.robustness --split val --seeds 1, the ETH/UCY folds' val/ windows, the mean over
@@ -40,14 +45,14 @@ base alone (kalman.py), single-noise replicas (kalman_p_off.py), the learned mix
 the adaptive filter (adaptive.py), plus smoothed inputs (adaptive_smooth.py), plus clean short histories
 (adaptive_smooth_short.py), plus the standing hypotheses (adaptive_still.py), plus the correlated-noise
 hypotheses (adaptive_still_ar.py), plus the second process-noise level (adaptive_still_ar_slow.py), plus the scene
-jitter input (this recipe). The same recipe trains the
+jitter input (adaptive_still_ar_slow_scene.py), plus the standing replica (this recipe). The same recipe trains the
 deployed model on every dataset (configs/robot.py). The val ADE of every step
 and the measured numbers: README "On a robot's own tracks".
 """
 from configs.schema import Config, DataConfig, ModelConfig, NoiseConfig, TrainConfig
 
 NOISE = NoiseConfig(copies=2, white_sigma_m=0.25, ar_sigma_m=0.15, ar_tau_s=1.0, p_missing=0.5, short_history=0.35,
-                    p_off=0.5, clean_short_history=0.35)
+                    p_off=0.5, clean_short_history=0.35, standing=0.2)
 MODEL = ModelConfig(frame="heading", neighbours=8, nbr_interaction=True, nbr_hidden=64, decoder="lstm",
                     mirror_average=True, cv_base="adaptive", smooth_inputs=True, still_filter=True,
                     ar_filter=True, slow_filter=True, scene_noise=True)

@@ -178,7 +178,9 @@ def test_variant_config_is_its_base_plus_the_change():
     hidden = config_lib.load(ROOT / "configs" / "ablation" / "hidden_32.py")
     assert hidden == config_lib.load(ROOT / "configs" / "ethucy.py", [
         "model.lstm_hidden=32", "model.dense_hidden=64,64,32", "model.decoder_hidden=32", "models=context"])
-    robot = config_lib.load(ROOT / "configs" / "robot_ethucy.py")
+    robot_now = config_lib.load(ROOT / "configs" / "robot_ethucy.py")
+    robot = dataclasses.replace(robot_now, noise=dataclasses.replace(robot_now.noise, standing=0.0))
+    assert config_lib.load(ROOT / "configs" / "robot_ablation" / "adaptive_still_ar_slow_scene.py") == robot
     slow = dataclasses.replace(robot, model=dataclasses.replace(robot.model, scene_noise=False))
     assert config_lib.load(ROOT / "configs" / "robot_ablation" / "adaptive_still_ar_slow.py") == slow
     ar = dataclasses.replace(robot, model=dataclasses.replace(robot.model, slow_filter=False, scene_noise=False))

@@ -1,5 +1,6 @@
 """configs/robot_ethucy.py with the adaptive filter as the base only: raw inputs (smooth_inputs=False), no clean
-short histories."""
+short histories.
+All before the standing replica (noise.standing=0)."""
 import dataclasses
 
 from configs.robot_ethucy import get_config as base
@@ -7,6 +8,7 @@ from configs.robot_ethucy import get_config as base
 
 def get_config():
     cfg = base()
+    cfg = dataclasses.replace(cfg, noise=dataclasses.replace(cfg.noise, standing=0.0))  # before the standing replica
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, smooth_inputs=False, still_filter=False,
                                                           ar_filter=False, slow_filter=False, scene_noise=False),
                                noise=dataclasses.replace(cfg.noise, clean_short_history=0.0))

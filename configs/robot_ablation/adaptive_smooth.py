@@ -1,4 +1,5 @@
-"""configs/robot_ethucy.py without clean short histories (noise.clean_short_history=0): adaptive base, smoothed inputs."""
+"""configs/robot_ethucy.py without clean short histories (noise.clean_short_history=0): adaptive base, smoothed inputs.
+All before the standing replica (noise.standing=0)."""
 import dataclasses
 
 from configs.robot_ethucy import get_config as base
@@ -6,5 +7,6 @@ from configs.robot_ethucy import get_config as base
 
 def get_config():
     cfg = base()
+    cfg = dataclasses.replace(cfg, noise=dataclasses.replace(cfg.noise, standing=0.0))  # before the standing replica
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, still_filter=False, ar_filter=False, slow_filter=False, scene_noise=False),
                                noise=dataclasses.replace(cfg.noise, clean_short_history=0.0))

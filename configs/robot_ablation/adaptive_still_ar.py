@@ -1,6 +1,7 @@
 """configs/robot_ethucy.py without the filter bank's second process-noise level and the scene jitter input
 (model.slow_filter=False, scene_noise=False): adaptive base with standing and correlated-noise hypotheses, smoothed
-inputs, clean short histories (the step before them)."""
+inputs, clean short histories (the step before them).
+All before the standing replica (noise.standing=0)."""
 import dataclasses
 
 from configs.robot_ethucy import get_config as base
@@ -8,4 +9,5 @@ from configs.robot_ethucy import get_config as base
 
 def get_config():
     cfg = base()
+    cfg = dataclasses.replace(cfg, noise=dataclasses.replace(cfg.noise, standing=0.0))  # before the standing replica
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, slow_filter=False, scene_noise=False))

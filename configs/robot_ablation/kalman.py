@@ -1,5 +1,6 @@
 """configs/robot_ethucy.py as first built: the Kalman base alone (cv_base="kalman"), raw inputs, every replica
-with all three noises, a quarter of the windows with short histories (its runs: README "On a robot's own tracks")."""
+with all three noises, a quarter of the windows with short histories (its runs: README "On a robot's own tracks").
+All before the standing replica (noise.standing=0)."""
 import dataclasses
 
 from configs.robot_ethucy import get_config as base
@@ -7,6 +8,7 @@ from configs.robot_ethucy import get_config as base
 
 def get_config():
     cfg = base()
+    cfg = dataclasses.replace(cfg, noise=dataclasses.replace(cfg.noise, standing=0.0))  # before the standing replica
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, cv_base="kalman", smooth_inputs=False,
                                                           still_filter=False, ar_filter=False, slow_filter=False, scene_noise=False),
                                noise=dataclasses.replace(cfg.noise, p_off=0.0, short_history=0.25,
