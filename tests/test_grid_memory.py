@@ -1,7 +1,7 @@
 """Issue 15, item 8: the frames x tracks grid of a scene in bounded memory (data_prep/prepare.py).
 
 A scene whose grid exceeds prepare.GRID_CELLS is built in time chunks holding only the tracks alive
-there; the windows are bitwise those of the whole grid (clean and perturbed, by scene and by time,
+there; the windows are bitwise those of the whole grid (clean, perturbed and with the standing replica, by scene and by time,
 serial and sharded). Impossible spans, rates and crowds are refused with one line before anything
 of their size is allocated.
 """
@@ -23,6 +23,7 @@ from export.robot import runtime
 
 NOISE = NoiseConfig(copies=2, white_sigma_m=0.25, ar_sigma_m=0.15, ar_tau_s=1.0, p_missing=0.5, short_history=0.35,
                     clean_short_history=0.35)
+STANDING = dataclasses.replace(NOISE, standing=0.3)  # the replicas and the standing replica (noise.standing)
 MIB = 2**20
 
 
@@ -66,7 +67,7 @@ def _chunked(monkeypatch, cells, fn, *args, **kwargs):
         return fn(*args, **kwargs), sum(calls)
 
 
-@pytest.mark.parametrize("noise_cfg", [None, NOISE], ids=["clean", "perturbed"])
+@pytest.mark.parametrize("noise_cfg", [None, NOISE, STANDING], ids=["clean", "perturbed", "standing"])
 @pytest.mark.parametrize("cells", [30, 200])
 def test_chunks_give_the_windows_of_the_whole_grid(monkeypatch, smoke_cfg, smoke_tracks, noise_cfg, cells):
     """By scene (the smoke data): every window, label and perturbed replica bitwise as from the whole grid."""
@@ -87,9 +88,10 @@ def test_chunks_by_time_with_stride_one_and_a_gap(monkeypatch, smoke_cfg, smoke_
                                                    id=lambda d: d["id"] + 1000)
     one = pd.concat([a, b], ignore_index=True)
     cfg = dataclasses.replace(smoke_cfg.data, stride=1)
-    ref = prep.prepare(one, cfg, "one", noise_cfg=NOISE)
+    ref = prep.prepare(one, cfg, "one", noise_cfg=STANDING)
     assert ref["train"][1]["split_by"] == "time"
-    got, n_chunks = _chunked(monkeypatch, 60, prep.prepare, one, cfg, "one", noise_cfg=NOISE)
+    assert ref["train"][0]["label"].shape[0] > 3 * prep.prepare(one, cfg, "one")["train"][0]["label"].shape[0]  # + standing
+    got, n_chunks = _chunked(monkeypatch, 60, prep.prepare, one, cfg, "one", noise_cfg=STANDING)
     assert n_chunks > 10
     _assert_same(ref, got)
     from data_prep import noise
