@@ -561,15 +561,14 @@ def augment_standing(noise_cfg):
     return standing
 
 
-def _standing_windows(rows: SceneRows, cfg: DataConfig, blocks, split: str, spec) -> dict:
-    """The windows of the standing people of a scene's standing replica (standing_rows) in the blocks of one split."""
-    fraction, pick, perturb = spec
+def _standing_windows(rows: SceneRows, cfg: DataConfig, blocks, specs: dict) -> list:
+    """[(split, windows)] of the standing people of a scene's standing replica (standing_rows, built once) in the
+    blocks of the splits of specs {split: (fraction, pick stream, Perturbation)} (the same fraction and picks in
+    every split: augment_standing)."""
+    fraction, pick, _ = next(iter(specs.values()))
     still, ids = standing_rows(rows, fraction, pick)
-    parts = [w for sp, w in scene_block_windows(still, cfg, [b for b in blocks if b[0] == split],
-                                                 lambda sp: [perturb])]
-    w = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    keep = np.isin(w["agent_id"], ids)
-    return {k: v[keep] for k, v in w.items()}
+    found = scene_block_windows(still, cfg, [b for b in blocks if b[0] in specs], lambda split: [specs[split][2]])
+    return [(split, {k: v[np.isin(w["agent_id"], ids)] for k, v in w.items()}) for split, w in found]
 
 
 def _scene_blocks(tracks, cfg, source, progress, blocks_of, replicas=None, scene_offset: int = 0, only=None,
@@ -598,10 +597,11 @@ def _scene_blocks(tracks, cfg, source, progress, blocks_of, replicas=None, scene
             return [None] if replicas is None else replicas(split, scene_offset + si)
 
         found = scene_block_windows(rows, cfg, blocks, perturbations)
-        for split in dict.fromkeys(b[0] for b in blocks):
-            spec = None if standing is None else standing(split, scene_offset + si)
-            if spec is not None:
-                found.append((split, _standing_windows(rows, cfg, blocks, split, spec)))
+        specs = {} if standing is None else {split: standing(split, scene_offset + si)
+                                             for split in dict.fromkeys(b[0] for b in blocks)}
+        specs = {split: spec for split, spec in specs.items() if spec is not None}
+        if specs:
+            found += _standing_windows(rows, cfg, blocks, specs)
         for split, w in found:
             w["scene"] = np.full(w["label"].shape[0], si, np.int32)
             parts[split].append(w)
