@@ -2,12 +2,11 @@
 All before the standing replica (noise.standing=0)."""
 import dataclasses
 
-from configs.robot_ethucy import get_config as base
+from configs.robot_ablation.adaptive_still_ar_slow_scene import get_config as base  # the recipe before noise.standing
 
 
 def get_config():
     cfg = base()
-    cfg = dataclasses.replace(cfg, noise=dataclasses.replace(cfg.noise, standing=0.0))  # before the standing replica
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, cv_base="kalman", smooth_inputs=False,
                                                           still_filter=False, ar_filter=False, slow_filter=False, scene_noise=False),
                                noise=dataclasses.replace(cfg.noise, clean_short_history=0.0))
