@@ -112,6 +112,12 @@ class ModelConfig:
     # at inference (not in training): the mean of the prediction and the mirrored prediction of the mirrored
     # scene (y -> -y), which makes the predictor exactly reflection-equivariant; twice the network cost
     mirror_average: bool = False
+    # at inference (not in training), with frame "heading": a window whose present heading has no direction (a
+    # person whose last positions are identical: the frame falls back to the world's x axis) gets the mean of the
+    # predictions for its scene turned by 0, 90, 180 and 270 degrees (each turned back), so that its prediction
+    # does not depend on how the world's axes lie; other windows are unchanged (their frame turns with them).
+    # Four times the network cost, for those windows only
+    still_average: bool = False
     ensemble: int = 1  # independently initialised and trained networks whose predictions are averaged
     # several futures (0: one trajectory, today's head): a mixture density head of this many modes, each a
     # probability and, at every future step, a 2-D Gaussian (mean, Cholesky factor in the model's frame); trained
@@ -407,6 +413,8 @@ def _model_rules(r: _Rules, m: ModelConfig) -> None:
     r.in_range("modes", 0, MAX_MODES)
     # the mean of two mixtures (scene and mirror) or of M members is a mixture of 2K or M*K modes: not built yet
     r.need(not m.modes or not m.mirror_average, "mirror_average", "False when model.modes > 0")
+    r.need(not m.still_average or m.frame == "heading", "still_average", "False unless model.frame is 'heading'")
+    r.need(not m.modes or not m.still_average, "still_average", "False when model.modes > 0")
     r.need(not m.modes or m.ensemble == 1, "ensemble", "1 when model.modes > 0")
     r.need(not m.modes or not m.residual_gate, "residual_gate", "False when model.modes > 0")
 

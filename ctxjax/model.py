@@ -21,6 +21,9 @@ Forward pass for a batch of B agent-windows (T = T_obs, P = T_pred, F features, 
              after the dense layers (residual_gate), else 1.
   mirror_average (inference only): the mean of that prediction and the mirrored prediction for the
              mirrored scene (y -> -y; the network runs once on a batch of 2B); logits averaged alike.
+  still_average (inference only, frame "heading"): where the present heading has no direction (the frame falls
+             back to (1, 0)), the mean of the (mirror-averaged) predictions for the scene turned by 0, 90, 180, 270
+             degrees, each turned back (one batch of 4B); logits averaged alike.
   ensemble M > 1: M such networks (weights stacked on a leading axis, each trained on its own loss with
              its own init, dropout and augmentation keys); inference averages their predictions and logits.
 The numpy runtime (export/robot/runtime.py) computes the same function; tests/test_export.py checks it.
@@ -88,21 +91,47 @@ class Predictor(nn.Module):
         if k:
             nbr_mask = nbr_mask[:, :k]
             nbr = jnp.where(nbr_mask[..., None], nbr[:, :k], 0.0)
-        if train or not cfg.mirror_average:  # mirror averaging is for inference only (never with modes: schema)
+        if train or not (cfg.mirror_average or cfg.still_average):  # inference only (never with modes: schema)
             out = self._forward(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train, scene)
-            return out if with_mixture else out[:2]
+            return out[:3] if with_mixture else out[:2]
+        if not cfg.still_average:
+            return self._mirrored(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene)[:2]
+        # still_average: the scene and its three quarter turns in one batch of 4B, each prediction turned back; the
+        # mean of the four replaces the prediction where the present heading has no direction
+        b = obs_xy.shape[0]
+        turns = [(obs_xy, ctx, nbr)] + [geometry.rotate_inputs(obs_xy, ctx, nbr if k else None, q, jnp)
+                                        for q in (1, 2, 3)]
+        pred, logits, still = self._mirrored(
+            norm, jnp.concatenate([t[0] for t in turns]), jnp.concatenate([obs_mask] * 4),
+            jnp.concatenate([t[1] for t in turns]), jnp.concatenate([t[2] for t in turns]) if k else None,
+            jnp.concatenate([nbr_mask] * 4) if k else None,
+            jnp.concatenate([scene] * 4) if cfg.scene_noise else None)  # the scene's jitter is rotation-invariant
+        turned = [geometry.rotate_quarter(pred[q * b:(q + 1) * b], -q, jnp) for q in range(4)]
+        mean = (turned[0] + turned[1] + turned[2] + turned[3]) / 4.0
+        mean_logits = (logits[:b] + logits[b:2 * b] + logits[2 * b:3 * b] + logits[3 * b:]) / 4.0
+        still = still[:b]
+        return (jnp.where(still[:, None, None], mean, pred[:b]), jnp.where(still[:, None], mean_logits, logits[:b]))
+
+    def _mirrored(self, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene):
+        """(pred, logits, heading undefined (B,)) at inference: with mirror_average the mean of the scene's and the
+        mirrored scene's predictions, else the plain pass."""
+        cfg, k = self.cfg, self.cfg.neighbours
+        if not cfg.mirror_average:
+            pred, logits, _, still = self._forward(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, False, scene)
+            return pred, logits, still
         # the scene and its mirror image in one batch of 2B; the mirror's prediction is mirrored back
         b = obs_xy.shape[0]
         m_xy, m_ctx, m_nbr = geometry.mirror_inputs(obs_xy, ctx, nbr if k else None, jnp)
-        pred, logits, _ = self._forward(
+        pred, logits, _, still = self._forward(
             norm, _stack(obs_xy, m_xy), _stack(obs_mask, obs_mask), _stack(ctx, m_ctx),
-            _stack(nbr, m_nbr) if k else None, _stack(nbr_mask, nbr_mask) if k else None, train,
+            _stack(nbr, m_nbr) if k else None, _stack(nbr_mask, nbr_mask) if k else None, False,
             _stack(scene, scene) if cfg.scene_noise else None)  # the scene's jitter is mirror-invariant
-        return 0.5 * (pred[:b] + geometry.mirror_xy(pred[b:], jnp)), 0.5 * (logits[:b] + logits[b:])
+        return (0.5 * (pred[:b] + geometry.mirror_xy(pred[b:], jnp)), 0.5 * (logits[:b] + logits[b:]), still[:b])
 
     @nn.compact
     def _forward(self, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train, scene=None):
-        """(pred, logits, mixture or None) of the network on inputs whose padded entries are zero."""
+        """(pred, logits, mixture or None, heading undefined (B,)) of the network on inputs whose padded entries are
+        zero."""
         cfg = self.cfg
         m = obs_mask[..., None].astype(obs_xy.dtype)  # (B,T,1)
         k = cfg.neighbours
@@ -113,6 +142,7 @@ class Predictor(nn.Module):
                                ar=norm["kf_ar"] if cfg.ar_filter else None)
         track = bank[3:] if cfg.smooth_inputs else None
         rel, lctx, lnbr, cos, sin = geometry.local_inputs(obs_xy, ctx, nbr if k else None, cfg.frame, track, jnp)
+        still = geometry.heading_undefined(geometry.present_heading(ctx, track), jnp)  # still_average's rows
         disp = lctx[..., 0:2] if track is None else geometry.to_local(track[1], cos, sin, jnp)  # filtered velocity (smooth_inputs)
         traj = jnp.concatenate([rel * m, disp * m], axis=-1)  # (B,T,4)
         h = (traj - norm["traj_mean"]) / norm["traj_std"] * m
@@ -171,7 +201,7 @@ class Predictor(nn.Module):
             logits = nn.Dense(N_CONTEXT_CLASSES, name="ctx_head")(z)
         else:
             logits = jnp.zeros((pred.shape[0], N_CONTEXT_CLASSES), pred.dtype)
-        return pred, logits, mix
+        return pred, logits, mix, still
 
 
 def make_model(cfg: ModelConfig, t_pred: int) -> Predictor:

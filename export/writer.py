@@ -47,6 +47,8 @@ def export_model(path: str | Path, cfg, params, norm, meta: dict, training_data:
             model.pop(key, None)
     if not model.get("scene_noise"):  # the header older runtimes (format 6) read, which do not know it
         model.pop("scene_noise", None)
+    if not model.get("still_average"):  # the header older runtimes (format 7) read, which do not know it
+        model.pop("still_average", None)
     header = {
         "magic": runtime.MAGIC,
         "format_version": runtime.format_version_for(model),

@@ -178,6 +178,10 @@ OPTION_CASES = [
     ("ar-int", _model_v("ar_filter", 1, 6), r"header model\.ar_filter must be true or false"),
     ("v5-slow", _model_v("slow_filter", True, 5), r"header model\.slow_filter=True needs format version 6, the file says 5"),
     ("slow-int", _model_v("slow_filter", 1, 6), r"header model\.slow_filter must be true or false"),
+    ("v7-still-average", _model_v("still_average", True, 7),
+     r"header model\.still_average=True needs format version 8, the file says 7"),
+    ("still-average-int", _model_v("still_average", 1, 8), r"header model\.still_average must be true or false"),
+    ("still-average-world", _model_v("still_average", True, 8), r"still_average needs frame 'heading' and modes 0"),
     # options and weights that disagree (a hand-edited header)
     ("gate-without-weights", _model_v("residual_gate", True, 2), r"tensors missing: \['params/gate/bias'"),
     ("layer-norm-without-weights", _model_v("layer_norm", True, 2), r"tensors missing: \['params/layer_norm/bias'"),

@@ -131,6 +131,10 @@ def test_load_validates_after_overrides(tmp_path):
 @pytest.mark.parametrize("items, want", [
     (["model.decoder=rnn"], "config model.decoder must be one of ['dense', 'lstm'], got 'rnn'"),
     (["model.ensemble=0"], "config model.ensemble must be >= 1, got 0"),
+    (["model.still_average=true", "model.frame=world"],
+     "config model.still_average must be False unless model.frame is 'heading', got True"),
+    (["model.still_average=true", "model.frame=heading", "model.modes=3"],
+     "config model.still_average must be False when model.modes > 0, got True"),
     (["train.ema_decay=1"], "config train.ema_decay must be in [0.0, 1.0), got 1.0"),
     (["noise.clean_short_history=2"], "config noise.clean_short_history must be in [0.0, 1.0], got 2.0"),
     (["data.test_windows=standard"], "config data.test_windows must be 'train' unless data.source is 'eth_ucy' "
@@ -179,7 +183,9 @@ def test_variant_config_is_its_base_plus_the_change():
     assert hidden == config_lib.load(ROOT / "configs" / "ethucy.py", [
         "model.lstm_hidden=32", "model.dense_hidden=64,64,32", "model.decoder_hidden=32", "models=context"])
     robot_now = config_lib.load(ROOT / "configs" / "robot_ethucy.py")
-    robot = dataclasses.replace(robot_now, noise=dataclasses.replace(robot_now.noise, standing=0.0))
+    standing = dataclasses.replace(robot_now, model=dataclasses.replace(robot_now.model, still_average=False))
+    assert config_lib.load(ROOT / "configs" / "robot_ablation" / "adaptive_still_ar_slow_scene_standing.py") == standing
+    robot = dataclasses.replace(standing, noise=dataclasses.replace(robot_now.noise, standing=0.0))
     assert config_lib.load(ROOT / "configs" / "robot_ablation" / "adaptive_still_ar_slow_scene.py") == robot
     slow = dataclasses.replace(robot, model=dataclasses.replace(robot.model, scene_noise=False))
     assert config_lib.load(ROOT / "configs" / "robot_ablation" / "adaptive_still_ar_slow.py") == slow

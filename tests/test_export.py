@@ -203,10 +203,11 @@ def test_format_version_is_the_lowest_that_describes_the_file():
     changed = {"frame": "heading", "neighbours": 2, "nbr_hidden": 16, "nbr_interaction": True, "decoder": "lstm",
                "decoder_hidden": 8, "layer_norm": True, "ctx_clip": 3.0, "residual_gate": True, "mirror_average": True,
                "ensemble": 2, "cv_base": "kalman", "smooth_inputs": True, "modes": 3, "still_filter": True,
-               "ar_filter": True, "slow_filter": True, "scene_noise": True}
+               "ar_filter": True, "slow_filter": True, "scene_noise": True, "still_average": True}
     assert set(changed) == set(runtime.MODEL_DEFAULTS), "a new model option needs a version rule"
     for key, value in changed.items():
-        want = (7 if key in runtime.VERSION_7_OPTIONS else 6 if key in runtime.VERSION_6_OPTIONS
+        want = (8 if key in runtime.VERSION_8_OPTIONS else 7 if key in runtime.VERSION_7_OPTIONS
+                else 6 if key in runtime.VERSION_6_OPTIONS
                 else 5 if key in runtime.VERSION_5_OPTIONS
                 else 4 if key in runtime.VERSION_4_OPTIONS
                 else 3 if key in runtime.VERSION_3_OPTIONS else 2)

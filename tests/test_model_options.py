@@ -66,10 +66,15 @@ def _perturbed(cfg, arrays, meta, seed=0):
                                            ("context", dict(cv_base="adaptive", smooth_inputs=True, still_filter=True,
                                                             ar_filter=True, slow_filter=True, scene_noise=True,
                                                             frame="heading", mirror_average=True, neighbours=2)),
-                                           ("free", dict(scene_noise=True))],
+                                           ("free", dict(scene_noise=True)),
+                                           ("context", dict(cv_base="adaptive", smooth_inputs=True, still_filter=True,
+                                                            ar_filter=True, slow_filter=True, scene_noise=True,
+                                                            frame="heading", mirror_average=True, still_average=True,
+                                                            neighbours=2)),
+                                           ("free", dict(frame="heading", still_average=True, neighbours=2))],
                          ids=["context-all", "free-all", "heading", "neighbours", "lstm-decoder", "kalman", "mix",
                               "adaptive", "smooth-heading", "smooth-world", "still", "ar", "slow", "scene",
-                              "scene-plain"])
+                              "scene-plain", "still-average", "still-average-raw"])
 def test_runtime_matches_jax_with_model_options(tmp_path, smoke_cfg, smoke_splits, kind, options):
     arrays, meta = smoke_splits["train"]
     cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(smoke_cfg.model, kind=kind, **options))
@@ -77,7 +82,7 @@ def test_runtime_matches_jax_with_model_options(tmp_path, smoke_cfg, smoke_split
     path = export_model(tmp_path / "m.npz", cfg, state["params"], state["norm"], meta)
     pred_j, logits_j = trainer.predict(state["params"], state["norm"], arrays)
     model = runtime.Model.load(path)
-    want = (7 if options.get("scene_noise") else 6 if options.get("ar_filter") else 5 if options.get("still_filter")
+    want = (8 if options.get("still_average") else 7 if options.get("scene_noise") else 6 if options.get("ar_filter") else 5 if options.get("still_filter")
             else 3 if options.get("cv_base", "last") != "last" else 2)
     assert model.header["format_version"] == want  # older runtimes refuse it
     pred_n, logits_n = model.predict_windows(arrays)
@@ -225,6 +230,68 @@ def test_mirror_average_is_the_mean_of_the_two_passes_and_reflection_equivariant
     batch = batch_slice(arrays, np.arange(16), 16)
     _, m1 = trainer.train_step(jax.tree.map(jnp.copy, state), batch, jax.random.PRNGKey(7))
     _, m2 = mtrainer.train_step(jax.tree.map(jnp.copy, state), batch, jax.random.PRNGKey(7))
+    assert float(m1["loss"]) == float(m2["loss"])
+
+
+def _turned(w, k):
+    """The windows' scene turned by k quarter turns (geometry.rotate_inputs), futures too."""
+    xy, ctx, nbr = geometry.rotate_inputs(w["obs_xy"], w["ctx"], w["nbr"], k)
+    return dict(w, obs_xy=xy, ctx=ctx, nbr=nbr, fut_xy=geometry.rotate_quarter(w["fut_xy"], k))
+
+
+def _with_still_rows(arrays, n_still):
+    """The first 64 windows, the first n_still of them made still: every valid observed position the present one
+    and the context's displacement 0, so that the present heading has no direction."""
+    sub = {k: np.array(v[:64], copy=True) for k, v in arrays.items()}
+    present = sub["obs_xy"][:n_still, -1:, :]
+    sub["obs_xy"][:n_still] = np.where(sub["obs_mask"][:n_still, :, None], present, 0.0)
+    sub["ctx"][:n_still, :, 0:2] = 0.0
+    return sub
+
+
+@pytest.mark.parametrize("smooth", [True, False], ids=["filter-bank", "raw"])
+def test_still_average_is_the_mean_over_quarter_turns_where_the_heading_is_undefined(tmp_path, smoke_cfg,
+                                                                                    smoke_splits, smooth):
+    """With still_average, a still window's prediction is the mean of the plain (mirror-averaged) predictions of
+    the scene turned by 0, 90, 180, 270 degrees, each turned back; moving windows keep the plain prediction; turning
+    the scene by a quarter turn then turns every prediction (the plain model's still windows do not follow); the
+    runtime computes the same; training ignores the option."""
+    arrays, meta = smoke_splits["train"]
+    bank = dict(cv_base="adaptive", smooth_inputs=True, still_filter=True, ar_filter=True, slow_filter=True) if smooth \
+        else {}
+    plain_cfg = dataclasses.replace(smoke_cfg, model=dataclasses.replace(
+        smoke_cfg.model, frame="heading", mirror_average=True, neighbours=2, **bank))
+    cfg = dataclasses.replace(plain_cfg, model=dataclasses.replace(plain_cfg.model, still_average=True))
+    plain, state = _perturbed(plain_cfg, arrays, meta)
+    trainer = Trainer(cfg, meta["t_obs"], meta["t_pred"], len(meta["feature_names"]))
+    params, norm = state["params"], state["norm"]
+    n_still = 10
+    sub = _with_still_rows(arrays, n_still)
+    p0, l0 = plain.predict(params, norm, sub)
+    turns = [plain.predict(params, norm, _turned(sub, q)) for q in range(4)]
+    want = sum(geometry.rotate_quarter(turns[q][0], -q) for q in range(4)) / 4.0
+    want_logits = sum(t[1] for t in turns) / 4.0
+    pred, logits = trainer.predict(params, norm, sub)
+    assert np.max(np.abs(pred[:n_still] - want[:n_still])) < 1e-5
+    assert np.max(np.abs(logits[:n_still] - want_logits[:n_still])) < 1e-5
+    assert np.max(np.abs(pred[:n_still] - p0[:n_still])) > 1e-3  # the plain network's still rows differ
+    assert np.max(np.abs(pred[n_still:] - p0[n_still:])) < 1e-5  # moving rows: the plain prediction
+    assert np.max(np.abs(logits[n_still:] - l0[n_still:])) < 1e-5
+    # a quarter turn of the whole scene turns every prediction: the still rows too, which the plain model's do not
+    pt, _ = trainer.predict(params, norm, _turned(sub, 1))
+    assert np.max(np.abs(pt - geometry.rotate_quarter(pred, 1))) < 1e-5
+    assert np.max(np.abs(turns[1][0][:n_still] - geometry.rotate_quarter(p0[:n_still], 1))) > 1e-3
+    # the runtime: the same function, still and moving rows, padding included
+    model = runtime.Model.load(export_model(tmp_path / "m.npz", cfg, params, norm, meta))
+    assert model.header["format_version"] == 8 and model.header["model"]["still_average"] is True
+    assert (~sub["obs_mask"][n_still:]).any()
+    pred_n, logits_n = model.predict_windows(sub)
+    assert np.max(np.abs(pred_n - pred)) <= TOL and np.max(np.abs(logits_n - logits)) <= TOL
+    # training ignores the option: the same loss as the plain model
+    batch = batch_slice(sub, np.arange(16), 16)
+    start = plain.init_state(normalize.fit_for(arrays, plain_cfg.model, meta["rate_hz"]))
+    _, m1 = plain.train_step(jax.tree.map(jnp.copy, start), batch, jax.random.PRNGKey(3))
+    _, m2 = trainer.train_step(jax.tree.map(jnp.copy, start), batch, jax.random.PRNGKey(3))
     assert float(m1["loss"]) == float(m2["loss"])
 
 

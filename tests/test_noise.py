@@ -717,10 +717,11 @@ def test_robot_ablation_configs_change_what_they_say():
 
     root = ROOT / "configs"
     best = config_lib.to_dict(config_lib.load(root / "robot_ethucy.py"))
-    standing = ("noise", "standing")
+    still_average = ("model", "still_average")
+    standing = {("noise", "standing"), still_average}
     scene = ("model", "scene_noise")
     slow = ("model", "slow_filter")
-    ar = {("model", "ar_filter"), slow, scene, standing}  # the second process-noise level needs the correlated-noise hypotheses
+    ar = {("model", "ar_filter"), slow, scene} | standing  # the second process-noise level needs the correlated-noise hypotheses
     still = {("model", "still_filter")} | ar  # and they need the standing ones
     expected = {"kalman": {("model", "cv_base"), ("model", "smooth_inputs"), ("noise", "p_off"), ("noise", "short_history"),
                            ("noise", "clean_short_history")} | still,
@@ -730,9 +731,10 @@ def test_robot_ablation_configs_change_what_they_say():
                 "adaptive_smooth": {("noise", "clean_short_history")} | still,
                 "adaptive_smooth_short": still,
                 "adaptive_still": ar,
-                "adaptive_still_ar": {slow, scene, standing},
-                "adaptive_still_ar_slow": {scene, standing},
-                "adaptive_still_ar_slow_scene": {standing}}
+                "adaptive_still_ar": {slow, scene} | standing,
+                "adaptive_still_ar_slow": {scene} | standing,
+                "adaptive_still_ar_slow_scene": standing,
+                "adaptive_still_ar_slow_scene_standing": {still_average}}
     assert sorted(p.stem for p in (root / "robot_ablation").glob("*.py")) == sorted(expected)
     for name, fields in expected.items():
         cfg = config_lib.to_dict(config_lib.load(root / "robot_ablation" / f"{name}.py"))

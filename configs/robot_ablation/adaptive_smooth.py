@@ -2,7 +2,7 @@
 All before the standing replica (noise.standing=0)."""
 import dataclasses
 
-from configs.robot_ablation.adaptive_still_ar_slow_scene import get_config as base  # the recipe before noise.standing
+from configs.robot_ablation.adaptive_still_ar_slow_scene import get_config as base  # before standing, still_average
 
 
 def get_config():

@@ -1,9 +1,9 @@
-"""configs/robot_ethucy.py without the standing replica (noise.standing=0): adaptive base with standing,
-correlated-noise and low process-noise hypotheses, the scene jitter input, smoothed inputs, clean short histories
-(the step before it)."""
+"""configs/robot_ethucy.py without the standing replica (noise.standing=0) and without the quarter-turn average of
+still windows: adaptive base with standing, correlated-noise and low process-noise hypotheses, the scene jitter
+input, smoothed inputs, clean short histories (the step before the standing replica)."""
 import dataclasses
 
-from configs.robot_ethucy import get_config as base
+from configs.robot_ablation.adaptive_still_ar_slow_scene_standing import get_config as base
 
 
 def get_config():

@@ -23,13 +23,49 @@ def _set_columns(a, columns, values, xp):
     return a.at[..., columns].set(values)
 
 
+def _norm(disp_Bx2, xp):
+    d = np.asarray(disp_Bx2, np.float64) if xp is np else disp_Bx2
+    return d, xp.sqrt(xp.sum(d * d, axis=-1))
+
+
 def heading_frame(disp_Bx2, xp=np):
     """(cos, sin) (B,) of the present heading: the displacement's direction, (1, 0) where it is ~0."""
-    d = np.asarray(disp_Bx2, np.float64) if xp is np else disp_Bx2
-    n = xp.sqrt(xp.sum(d * d, axis=-1))
+    d, n = _norm(disp_Bx2, xp)
     moving = n > HEADING_MIN_DISP
     safe = xp.where(moving, n, 1.0)
     return xp.where(moving, d[..., 0] / safe, 1.0), xp.where(moving, d[..., 1] / safe, 0.0)
+
+
+def present_heading(ctx, track=None):
+    """The displacement (B, 2) whose direction is the heading frame: the last one of the context features, or
+    with track (smooth_inputs: the filter bank's positions and velocities) the present filtered velocity."""
+    return ctx[:, -1, 0:2] if track is None else track[1][:, -1]
+
+
+def heading_undefined(disp_Bx2, xp=np):
+    """(B,) bool: the present heading has no direction (heading_frame falls back to (1, 0) there)."""
+    return ~(_norm(disp_Bx2, xp)[1] > HEADING_MIN_DISP)
+
+
+def rotate_quarter(v, k, xp=np):
+    """Vectors (..., 2) rotated anticlockwise by k quarter turns: swaps and sign flips, exact in floating point."""
+    k %= 4
+    if k == 0:
+        return v
+    if k == 2:
+        return -v
+    x, y = v[..., 0], v[..., 1]
+    return xp.stack([-y, x], axis=-1) if k == 1 else xp.stack([y, -x], axis=-1)
+
+
+def rotate_inputs(obs_xy, ctx, nbr, k, xp=np):
+    """The inputs of the scene rotated by k quarter turns about the origin (as mirror_inputs): positions, every
+    vector feature, neighbours (B, K, 4: relative position and relative velocity)."""
+    for i, j in VECTOR_COLUMNS:
+        ctx = _set_columns(ctx, [i, j], rotate_quarter(ctx[..., [i, j]], k, xp), xp)
+    if nbr is not None:
+        nbr = xp.concatenate([rotate_quarter(nbr[..., 0:2], k, xp), rotate_quarter(nbr[..., 2:4], k, xp)], axis=-1)
+    return rotate_quarter(obs_xy, k, xp), ctx, nbr
 
 
 def to_local(v, cos, sin, xp=np):
@@ -68,7 +104,7 @@ def local_inputs(obs_xy, ctx, nbr, frame, track=None, xp=np):
     (B, T, 2) of the adaptive filter, which then give rel and the present heading instead of the raw
     positions and the last raw displacement.
     """
-    pos, heading = (obs_xy, ctx[:, -1, 0:2]) if track is None else (track[0], track[1][:, -1])
+    pos, heading = (obs_xy if track is None else track[0]), present_heading(ctx, track)
     rel = pos - pos[:, -1:, :]
     b = obs_xy.shape[0]
     if frame == "world":

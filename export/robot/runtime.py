@@ -17,14 +17,15 @@ header keys: magic ("CTXJAX-MODEL"), format_version (1: the plain network, every
   at its MODEL_DEFAULTS value; 2: any option set; 3: cv_base "kalman" or "mix" (norm/kf_q, norm/kf_r (1,) hold
   the filter's fitted noise parameters) or "adaptive" (norm/kf_q (1,), norm/kf_r (J,) the bank); 4: modes;
   5: still_filter (norm/kf_still_q (1,)); 6: ar_filter (norm/kf_ar (A, 3)) and slow_filter (norm/kf_q (Q,));
-  7: scene_noise (norm/scene_mean, norm/scene_std (2,));
+  7: scene_noise (norm/scene_mean, norm/scene_std (2,)); 8: still_average (no tensors: how the network is run);
   the writer writes the lowest that describes the file, so that an older runtime refuses a file with options it
   does not know instead of silently ignoring them; this runtime refuses a file whose options its version does not allow),
   model_kind ("context" | "free"),
   rate_hz, t_obs, t_pred, feature_names, context_classes, clustering {eps, min_samples, vel_weight_s},
   model (configs.schema.ModelConfig without dropout: lstm_hidden, lstm_layers, ctx_hidden, ctx_clip,
   dense_hidden, residual_cv, frame, neighbours, nbr_hidden, nbr_interaction, decoder, layer_norm, residual_gate, mirror_average,
-  ensemble, cv_base, smooth_inputs, modes, still_filter, ar_filter, slow_filter, scene_noise; a key absent from an older file
+  still_average, ensemble, cv_base, smooth_inputs, modes, still_filter, ar_filter, slow_filter, scene_noise; a key absent
+  from an older file
   takes the value that reproduces the older network), config (the full training
   config), normalisation (the norm/ names), tensors {name: shape}, training_data, git_revision.
 
@@ -42,6 +43,10 @@ decoder "lstm": an LSTM run over the T_pred future steps with the summary as inp
   the dense layers. residual_gate: the offset (metres, model frame) times sigmoid(Dense(1)) of the
   summary after the dense layers. mirror_average: the mean of the prediction and the mirrored
   prediction for the mirrored scene (y -> -y in every input vector), logits averaged alike.
+  still_average (frame "heading"): a window whose present heading has no direction (shorter than
+  geometry.HEADING_MIN_DISP; the frame falls back to (1, 0)) gets the mean of the (mirror-averaged)
+  predictions for its scene turned by 0, 90, 180 and 270 degrees about the origin, each turned back
+  (geometry.rotate_inputs, rotate_quarter); logits averaged alike; every other window is unchanged.
   ensemble M > 1: every params/ tensor has a leading axis of M members; the prediction and logits
   are the members' mean (inside the mirror average). cv_base (base_prediction): the offset starts
   from the last displacement's extrapolation ("last"), from cv_kalman's present state ("kalman"), or
@@ -103,15 +108,17 @@ from numpy.lib import format as npy_format
 
 try:  # the runtime works as `export.robot.runtime` in the project and as a lone `runtime.py` on the robot
     from export.robot import clustering, features, mixture
-    from export.robot.geometry import local_inputs, mirror_inputs, mirror_xy, to_local, to_world
+    from export.robot.geometry import (heading_undefined, local_inputs, mirror_inputs, mirror_xy, present_heading,
+                                       rotate_inputs, rotate_quarter, to_local, to_world)
 except ImportError:  # pragma: no cover - exercised on the robot only
     import clustering  # type: ignore
     import features  # type: ignore
     import mixture  # type: ignore
-    from geometry import local_inputs, mirror_inputs, mirror_xy, to_local, to_world  # type: ignore
+    from geometry import (heading_undefined, local_inputs, mirror_inputs, mirror_xy, present_heading,  # type: ignore
+                          rotate_inputs, rotate_quarter, to_local, to_world)
 
 MAGIC = "CTXJAX-MODEL"
-FORMAT_VERSION = 7  # the newest format this runtime reads (it reads every version from 1)
+FORMAT_VERSION = 8  # the newest format this runtime reads (it reads every version from 1)
 GRID_TOLERANCE = 1e-3  # largest allowed |t * rate - round(t * rate)| [steps]
 
 
@@ -121,7 +128,8 @@ MODEL_DEFAULTS = {"frame": "world", "neighbours": 0, "nbr_hidden": 32, "nbr_inte
                   "residual_gate": False, "mirror_average": False, "ensemble": 1,
                   "cv_base": "last", "smooth_inputs": False, "modes": 0,
                   "still_filter": False, "ar_filter": False,
-                  "slow_filter": False, "scene_noise": False}  # header["model"] keys absent from older files
+                  "slow_filter": False, "scene_noise": False,
+                  "still_average": False}  # header["model"] keys absent from older files
 
 
 VERSION_3_OPTIONS = ("cv_base", "smooth_inputs")  # options that runtimes reading up to version 2 do not know
@@ -129,6 +137,7 @@ VERSION_4_OPTIONS = ("modes",)  # options that runtimes reading up to version 3 
 VERSION_5_OPTIONS = ("still_filter",)  # options that runtimes reading up to version 4 do not know
 VERSION_6_OPTIONS = ("ar_filter", "slow_filter")  # options that runtimes reading up to version 5 do not know
 VERSION_7_OPTIONS = ("scene_noise",)  # options that runtimes reading up to version 6 do not know
+VERSION_8_OPTIONS = ("still_average",)  # options that runtimes reading up to version 7 do not know
 
 
 def format_version_for(model):
@@ -138,7 +147,10 @@ def format_version_for(model):
     else 2; 4 when an option of VERSION_4_OPTIONS is set (modes: a mixture head); 5 with VERSION_5_OPTIONS
     (still_filter: the filter bank's standing hypotheses), 6 with VERSION_6_OPTIONS (ar_filter: its
     correlated-noise hypotheses; slow_filter: its second process-noise level), 7 with VERSION_7_OPTIONS
-    (scene_noise: the scene's jitter as an input)."""
+    (scene_noise: the scene's jitter as an input), 8 with VERSION_8_OPTIONS (still_average: the mean over quarter turns
+    where the heading has no direction)."""
+    if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_8_OPTIONS):
+        return 8
     if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_7_OPTIONS):
         return 7
     if any(model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k] for k in VERSION_6_OPTIONS):
@@ -984,7 +996,7 @@ def check_model_options(model, kind, version, path):
     need = format_version_for(model)
     if need > version:
         newer = {2: VERSION_3_OPTIONS, 3: VERSION_4_OPTIONS, 4: VERSION_5_OPTIONS, 5: VERSION_6_OPTIONS,
-                 6: VERSION_7_OPTIONS}
+                 6: VERSION_7_OPTIONS, 7: VERSION_8_OPTIONS}
         limited = MODEL_DEFAULTS if version == 1 else sum((newer[v] for v in range(version, FORMAT_VERSION)), ())
         key = next(k for k in sorted(limited) if model.get(k, MODEL_DEFAULTS[k]) != MODEL_DEFAULTS[k])
         raise ModelFileError("{}: header model.{}={} needs format version {}, the file says {} (a runtime of "
@@ -1243,6 +1255,8 @@ class Model(object):
                                         or self.model_cfg["residual_gate"]):
             raise ModelFileError("{}: modes > 0 needs mirror_average false, ensemble 1 and residual_gate false".format(
                 source))
+        if self.model_cfg["still_average"] and (self.model_cfg["modes"] or self.model_cfg["frame"] != "heading"):
+            raise ModelFileError("{}: still_average needs frame 'heading' and modes 0".format(source))
         self.k_neighbours = int(self.model_cfg["neighbours"])
         self.members = int(self.model_cfg["ensemble"])
         per_member = ([params] if self.members == 1 else  # an ensemble's tensors are stacked on a leading axis
@@ -1320,11 +1334,38 @@ class Model(object):
                 raise ValueError("{}: scene holds non-finite values".format(self.source))
         else:
             scene = None
+        bank = self._bank(obs_xy, obs_mask)
+        out = self._mirrored(obs_xy, obs_mask, ctx, nbr, nbr_mask, scene, bank)
+        if not self.model_cfg["still_average"]:
+            return out
+        # still_average: where the present heading has no direction, the mean of the predictions for the scene turned
+        # by 0, 90, 180 and 270 degrees, each turned back (only those rows are run again, in one batch of 3S)
+        still = heading_undefined(present_heading(ctx, bank[3:] if self.model_cfg["smooth_inputs"] else None))  # (B,)
+        if not still.any():
+            return out
+        idx = np.nonzero(still)[0]
+        turns = [rotate_inputs(obs_xy[idx], ctx[idx], None if nbr is None else nbr[idx], q) for q in (1, 2, 3)]
+        sub = lambda a: None if a is None else np.concatenate([a[idx]] * 3)  # noqa: E731
+        tp, tl, _ = self._mirrored(np.concatenate([t[0] for t in turns]), sub(obs_mask),
+                                   np.concatenate([t[1] for t in turns]),
+                                   None if nbr is None else np.concatenate([t[2] for t in turns]), sub(nbr_mask),
+                                   sub(scene))  # the scene's jitter is rotation-invariant
+        s = idx.size
+        pred, logits = np.array(out[0]), np.array(out[1])
+        turned = [rotate_quarter(tp[(q - 1) * s:q * s], -q) for q in (1, 2, 3)]
+        pred[idx] = (pred[idx] + turned[0] + turned[1] + turned[2]) / 4.0  # the sum in the order JAX takes
+        logits[idx] = (logits[idx] + tl[:s] + tl[s:2 * s] + tl[2 * s:]) / 4.0
+        return pred, logits, None  # no modes (refused)
+
+    def _mirrored(self, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene, bank=None):
+        """The network's (pred, logits, mixture or None) on checked inputs; with mirror_average the mean of the
+        scene's and the mirrored scene's predictions. bank: _bank() of these inputs when the caller has it."""
         if not self.model_cfg["mirror_average"]:
-            return self._members_mean(obs_xy, obs_mask, ctx, nbr, nbr_mask, scene=scene)
+            return self._members_mean(obs_xy, obs_mask, ctx, nbr, nbr_mask, bank, scene)
         b = obs_xy.shape[0]  # the scene and its mirror image in one batch of 2B; the mirror's prediction mirrored back
         m_xy, m_ctx, m_nbr = mirror_inputs(obs_xy, ctx, nbr)
-        bank = self._bank(obs_xy, obs_mask)
+        if bank is None:
+            bank = self._bank(obs_xy, obs_mask)
         if bank is not None:  # the mirrored scene's filter bank is the mirror image of the scene's: the filters are
             # isotropic and linear, and a sign flip is exact in floating point, so this is bitwise what running the
             # bank on the mirrored inputs gives (tested), at half the cost; the posterior is the same
