@@ -42,6 +42,11 @@ mean-Euclidean loss, rotation augmentation, mirror averaging):
                             predictions for its scene turned by 0, 90, 180, 270 degrees: the heading frame falls
                             back to the world's x axis there, and what the network learnt to add for near-still
                             people then lands along world x; the same weights (inference only)
+  model.ctx_clip=3.0        the standardised context features are clipped to +-3: a crowd unlike the training
+                            scenes puts the cluster features far outside their training range (UNIV's test windows,
+                            for the folds trained without UNIV: n_clusters beyond 3 sigma at 93 % of the steps, up
+                            to 11 sigma; ETH/UCY for a model trained in the THÖR lab: up to 40 sigma), where the
+                            network's response is anyone's guess (the context model only)
   train.epochs=3            each epoch is 3x the clean data, so 3 epochs take the time of 9 clean ones
 
 Chosen on val (python -m eval.robustness --split val --seeds 1, the ETH/UCY folds' val/ windows, the mean over
@@ -51,7 +56,8 @@ the adaptive filter (adaptive.py), plus smoothed inputs (adaptive_smooth.py), pl
 (adaptive_smooth_short.py), plus the standing hypotheses (adaptive_still.py), plus the correlated-noise
 hypotheses (adaptive_still_ar.py), plus the second process-noise level (adaptive_still_ar_slow.py), plus the scene
 jitter input (adaptive_still_ar_slow_scene.py), plus the standing replica (adaptive_still_ar_slow_scene_standing.py),
-plus the quarter-turn average of still windows (this recipe). The same recipe trains the
+plus the quarter-turn average of still windows (adaptive_still_ar_slow_scene_standing_average.py), plus the clip of
+the context features (this recipe). The same recipe trains the
 deployed model on every dataset (configs/robot.py). The val ADE of every step
 and the measured numbers: README "On a robot's own tracks".
 """
@@ -61,7 +67,7 @@ NOISE = NoiseConfig(copies=2, white_sigma_m=0.25, ar_sigma_m=0.15, ar_tau_s=1.0,
                     p_off=0.5, clean_short_history=0.35, standing=0.2)
 MODEL = ModelConfig(frame="heading", neighbours=8, nbr_interaction=True, nbr_hidden=64, decoder="lstm",
                     mirror_average=True, cv_base="adaptive", smooth_inputs=True, still_filter=True,
-                    ar_filter=True, slow_filter=True, scene_noise=True, still_average=True)
+                    ar_filter=True, slow_filter=True, scene_noise=True, still_average=True, ctx_clip=3.0)
 TRAIN = TrainConfig(augment="rotate", loss="ade", epochs=3)
 
 

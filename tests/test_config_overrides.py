@@ -183,7 +183,10 @@ def test_variant_config_is_its_base_plus_the_change():
     assert hidden == config_lib.load(ROOT / "configs" / "ethucy.py", [
         "model.lstm_hidden=32", "model.dense_hidden=64,64,32", "model.decoder_hidden=32", "models=context"])
     robot_now = config_lib.load(ROOT / "configs" / "robot_ethucy.py")
-    standing = dataclasses.replace(robot_now, model=dataclasses.replace(robot_now.model, still_average=False))
+    average = dataclasses.replace(robot_now, model=dataclasses.replace(robot_now.model, ctx_clip=None))
+    assert config_lib.load(ROOT / "configs" / "robot_ablation" / "adaptive_still_ar_slow_scene_standing_average.py") == \
+        average
+    standing = dataclasses.replace(average, model=dataclasses.replace(average.model, still_average=False))
     assert config_lib.load(ROOT / "configs" / "robot_ablation" / "adaptive_still_ar_slow_scene_standing.py") == standing
     robot = dataclasses.replace(standing, noise=dataclasses.replace(robot_now.noise, standing=0.0))
     assert config_lib.load(ROOT / "configs" / "robot_ablation" / "adaptive_still_ar_slow_scene.py") == robot

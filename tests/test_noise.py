@@ -717,8 +717,9 @@ def test_robot_ablation_configs_change_what_they_say():
 
     root = ROOT / "configs"
     best = config_lib.to_dict(config_lib.load(root / "robot_ethucy.py"))
-    still_average = ("model", "still_average")
-    standing = {("noise", "standing"), still_average}
+    clip = ("model", "ctx_clip")
+    still_average = {("model", "still_average"), clip}
+    standing = {("noise", "standing")} | still_average
     scene = ("model", "scene_noise")
     slow = ("model", "slow_filter")
     ar = {("model", "ar_filter"), slow, scene} | standing  # the second process-noise level needs the correlated-noise hypotheses
@@ -734,7 +735,8 @@ def test_robot_ablation_configs_change_what_they_say():
                 "adaptive_still_ar": {slow, scene} | standing,
                 "adaptive_still_ar_slow": {scene} | standing,
                 "adaptive_still_ar_slow_scene": standing,
-                "adaptive_still_ar_slow_scene_standing": {still_average}}
+                "adaptive_still_ar_slow_scene_standing": still_average,
+                "adaptive_still_ar_slow_scene_standing_average": {clip}}
     assert sorted(p.stem for p in (root / "robot_ablation").glob("*.py")) == sorted(expected)
     for name, fields in expected.items():
         cfg = config_lib.to_dict(config_lib.load(root / "robot_ablation" / f"{name}.py"))

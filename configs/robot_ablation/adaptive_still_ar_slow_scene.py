@@ -1,5 +1,5 @@
-"""configs/robot_ethucy.py without the standing replica (noise.standing=0) and without the quarter-turn average of
-still windows: adaptive base with standing, correlated-noise and low process-noise hypotheses, the scene jitter
+"""configs/robot_ethucy.py without the standing replica (noise.standing=0), the quarter-turn average of still
+windows and the clip of the context features: adaptive base with standing, correlated-noise and low process-noise hypotheses, the scene jitter
 input, smoothed inputs, clean short histories (the step before the standing replica)."""
 import dataclasses
 
