@@ -23,7 +23,9 @@ Forward pass for a batch of B agent-windows (T = T_obs, P = T_pred, F features, 
              mirrored scene (y -> -y; the network runs once on a batch of 2B); logits averaged alike.
   still_average (inference only, frame "heading"): where the present heading has no direction (the frame falls
              back to (1, 0)), the mean of the (mirror-averaged) predictions for the scene turned by 0, 90, 180, 270
-             degrees, each turned back (one batch of 4B); logits averaged alike.
+             degrees, each turned back; logits averaged alike. Those rows are few, so the turned passes run on
+             them alone (ctxjax.train.Trainer.predict, as the runtime does), not on every row: with_still returns
+             the rows' mask.
   ensemble M > 1: M such networks (weights stacked on a leading axis, each trained on its own loss with
              its own init, dropout and augmentation keys); inference averages their predictions and logits.
 The numpy runtime (export/robot/runtime.py) computes the same function; tests/test_export.py checks it.
@@ -79,10 +81,11 @@ class Predictor(nn.Module):
     t_pred: int
 
     def __call__(self, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None, train: bool = False,
-                 with_mixture: bool = False, scene=None):
+                 with_mixture: bool = False, scene=None, with_still: bool = False):
         """(pred (B,P,2), logits (B,3)); with_mixture (model.modes > 0): (pred, logits, mixture) with mixture
         {"log_w" (B,K), "means" (B,K,P,2), "abc" (B,K,P,3) the factor L in the model frame, "covs" (B,K,P,2,2),
-        "cos", "sin" (B,) the frame}. scene (B, 2): the windows' scene_noise (model.scene_noise)."""
+        "cos", "sin" (B,) the frame}. scene (B, 2): the windows' scene_noise (model.scene_noise). with_still: one
+        more output, the rows whose present heading has no direction (B,) bool (model.still_average's rows)."""
         cfg = self.cfg
         # zero every padded entry first, so nothing there (even NaN) reaches the network or its gradients
         obs_xy = jnp.where(obs_mask[..., None], obs_xy, 0.0)
@@ -91,34 +94,17 @@ class Predictor(nn.Module):
         if k:
             nbr_mask = nbr_mask[:, :k]
             nbr = jnp.where(nbr_mask[..., None], nbr[:, :k], 0.0)
-        if train or not (cfg.mirror_average or cfg.still_average):  # inference only (never with modes: schema)
-            out = self._forward(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train, scene)
-            return out[:3] if with_mixture else out[:2]
-        if not cfg.still_average:
-            return self._mirrored(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene)[:2]
-        # still_average: the scene and its three quarter turns in one batch of 4B, each prediction turned back; the
-        # mean of the four replaces the prediction where the present heading has no direction
-        b = obs_xy.shape[0]
-        turns = [(obs_xy, ctx, nbr)] + [geometry.rotate_inputs(obs_xy, ctx, nbr if k else None, q, jnp)
-                                        for q in (1, 2, 3)]
-        pred, logits, still = self._mirrored(
-            norm, jnp.concatenate([t[0] for t in turns]), jnp.concatenate([obs_mask] * 4),
-            jnp.concatenate([t[1] for t in turns]), jnp.concatenate([t[2] for t in turns]) if k else None,
-            jnp.concatenate([nbr_mask] * 4) if k else None,
-            jnp.concatenate([scene] * 4) if cfg.scene_noise else None)  # the scene's jitter is rotation-invariant
-        turned = [geometry.rotate_quarter(pred[q * b:(q + 1) * b], -q, jnp) for q in range(4)]
-        mean = (turned[0] + turned[1] + turned[2] + turned[3]) / 4.0
-        mean_logits = (logits[:b] + logits[b:2 * b] + logits[2 * b:3 * b] + logits[3 * b:]) / 4.0
-        still = still[:b]
-        return (jnp.where(still[:, None, None], mean, pred[:b]), jnp.where(still[:, None], mean_logits, logits[:b]))
+        if train or not cfg.mirror_average:  # mirror averaging is for inference only (never with modes: schema)
+            pred, logits, mix, still = self._forward(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train, scene)
+        else:
+            (pred, logits, still), mix = self._mirrored(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene), None
+        out = (pred, logits, mix) if with_mixture else (pred, logits)
+        return out + (still,) if with_still else out
 
     def _mirrored(self, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene):
-        """(pred, logits, heading undefined (B,)) at inference: with mirror_average the mean of the scene's and the
-        mirrored scene's predictions, else the plain pass."""
+        """(pred, logits, heading undefined (B,)) at inference with mirror_average: the mean of the scene's and the
+        mirrored scene's predictions."""
         cfg, k = self.cfg, self.cfg.neighbours
-        if not cfg.mirror_average:
-            pred, logits, _, still = self._forward(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, False, scene)
-            return pred, logits, still
         # the scene and its mirror image in one batch of 2B; the mirror's prediction is mirrored back
         b = obs_xy.shape[0]
         m_xy, m_ctx, m_nbr = geometry.mirror_inputs(obs_xy, ctx, nbr if k else None, jnp)
@@ -232,12 +218,16 @@ def member_keys(key, members: int):
     return jax.random.split(key, members)
 
 
-def predict(model: Predictor, params, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None, scene=None):
-    """Inference: the network's (pred, logits), or the mean of the members' for an ensemble."""
+def predict(model: Predictor, params, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None, scene=None,
+            with_still: bool = False):
+    """Inference: the network's (pred, logits), or the mean of the members' for an ensemble; with_still also the
+    rows whose heading has no direction (B,), where model.still_average's turned passes apply (Trainer.predict)."""
     def one(p):
-        return model.apply({"params": p}, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train=False, scene=scene)
+        return model.apply({"params": p}, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train=False, scene=scene,
+                           with_still=with_still)
 
     if model.cfg.ensemble == 1:
         return one(params)
-    pred, logits = jax.vmap(one)(params)
-    return jnp.mean(pred, axis=0), jnp.mean(logits, axis=0)
+    out = jax.vmap(one)(params)
+    mean = (jnp.mean(out[0], axis=0), jnp.mean(out[1], axis=0))
+    return mean + (out[2][0],) if with_still else mean  # the members share the inputs, so the mask

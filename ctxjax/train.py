@@ -19,6 +19,7 @@ from ctxjax.augment import rotate_reflect, speed_scale
 from configs.schema import Config, TrainConfig, validate
 from ctxjax.model import init_params, make_model, member_keys
 from ctxjax.model import predict as model_predict
+from export.robot import geometry  # model.still_average's quarter turns, one definition
 from data_prep import normalize, shards
 from export.files import atomic_write, output_error
 
@@ -184,7 +185,7 @@ def _compiled(key: tuple):
 def _compiled_predict(model):
     """The jitted predictor of a model (shared by every Trainer of it, whatever its run length)."""
     return jax.jit(lambda params, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None, scene=None: model_predict(
-        model, params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene))
+        model, params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene, with_still=True))
 
 
 @functools.lru_cache(maxsize=32)
@@ -263,19 +264,36 @@ class Trainer:
         return state["ema_params"] if self.cfg.train.ema_decay else state["params"]
 
     def predict(self, params, norm, arrays: dict, batch_size: int = 1024):
-        """(pred (N,P,2), logits (N,3)) as numpy, in fixed-size batches (one compilation)."""
+        """(pred (N,P,2), logits (N,3)) as numpy, in fixed-size batches (one compilation). model.still_average: the
+        windows whose heading has no direction get the mean over quarter turns (geometry.quarter_turns), their turned
+        inputs run in the same batches, so the other windows cost nothing more (as in the robot runtime)."""
+        pred, logits, still = self._predict_plain(params, norm, arrays, batch_size)
+        idx = np.nonzero(still)[0] if self.model.cfg.still_average else np.zeros(0, int)
+        if idx.size:
+            sub = {k: arrays[k][idx] for k in BATCH_KEYS + OPTIONAL_KEYS if k in arrays}
+            xy3, ctx3, nbr3 = geometry.quarter_turns(sub["obs_xy"], sub["ctx"], sub.get("nbr"))
+            turned = {k: np.concatenate([v] * 3) for k, v in sub.items()}  # masks, labels, scene jitter: invariant
+            turned.update(obs_xy=xy3, ctx=ctx3, **({} if nbr3 is None else {"nbr": nbr3}))
+            tp, tl, _ = self._predict_plain(params, norm, turned, batch_size)
+            pred[idx] = geometry.quarter_mean(pred[idx], tp)
+            logits[idx] = geometry.quarter_mean(logits[idx], tl, vector=False)
+        return pred, logits
+
+    def _predict_plain(self, params, norm, arrays: dict, batch_size: int):
+        """(pred, logits, heading undefined (N,)) of the (mirror-averaged) network, without the still average."""
         n = arrays["label"].shape[0]
-        preds, logits = [], []
+        preds, logits, still = [], [], []
         for lo in range(0, n, batch_size):
             b = batch_slice(arrays, np.arange(lo, min(lo + batch_size, n)), batch_size)
-            p, lg = self.predict_fn(params, norm, b["obs_xy"], b["obs_mask"], b["ctx"], b.get("nbr"), b.get("nbr_mask"),
-                                    b.get("scene_noise") if self.model.cfg.scene_noise else None)
+            p, lg, st = self.predict_fn(params, norm, b["obs_xy"], b["obs_mask"], b["ctx"], b.get("nbr"),
+                                        b.get("nbr_mask"), b.get("scene_noise") if self.model.cfg.scene_noise else None)
             k = min(batch_size, n - lo)
             preds.append(np.asarray(p)[:k])
             logits.append(np.asarray(lg)[:k])
+            still.append(np.asarray(st)[:k])
         if not preds:
-            return np.zeros((0, self.t_pred, 2), np.float32), np.zeros((0, 3), np.float32)
-        return np.concatenate(preds), np.concatenate(logits)
+            return np.zeros((0, self.t_pred, 2), np.float32), np.zeros((0, 3), np.float32), np.zeros(0, bool)
+        return np.concatenate(preds), np.concatenate(logits), np.concatenate(still)
 
 
 def ema_weight(decay: float, step):

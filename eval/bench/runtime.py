@@ -242,7 +242,9 @@ def jax_network(model: runtime.Model):
     norm = jax.device_put({k: np.asarray(v, np.float32) for k, v in model.norm.items()})
 
     @jax.jit
-    def apply(params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene):
+    def apply(params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene):  # the network's pass: the still average
+        # (model.still_average, Trainer.predict) adds turned passes for still windows only, and the walkers timed
+        # here are never still
         return model_predict(flax_model, params, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene)
 
     def fn(obs_xy, obs_mask, ctx, nbr, nbr_mask, scene=None):

@@ -68,6 +68,24 @@ def rotate_inputs(obs_xy, ctx, nbr, k, xp=np):
     return rotate_quarter(obs_xy, k, xp), ctx, nbr
 
 
+def quarter_turns(obs_xy, ctx, nbr, xp=np):
+    """model.still_average's extra inputs: the scene turned by 1, 2 and 3 quarter turns (rotate_inputs), stacked
+    turn-major (3S rows for S windows); nbr may be None."""
+    turns = [rotate_inputs(obs_xy, ctx, nbr, q, xp) for q in (1, 2, 3)]
+    return tuple(None if t[0] is None else xp.concatenate(t) for t in zip(*turns))
+
+
+def quarter_mean(out, turned, vector=True, xp=np):
+    """The mean of the outputs `out` (S, ...) of S windows and of `turned` (3S, ...), the outputs for their
+    quarter_turns() inputs, each turned back first (vector: outputs (..., 2) in the world frame; else scalars,
+    e.g. logits); summed in the order of the turns."""
+    s = out.shape[0]
+    back = [turned[(q - 1) * s:q * s] for q in (1, 2, 3)]
+    if vector:
+        back = [rotate_quarter(v, -q, xp) for q, v in zip((1, 2, 3), back)]
+    return (out + back[0] + back[1] + back[2]) / 4.0
+
+
 def to_local(v, cos, sin, xp=np):
     """World vectors (B, ..., 2) into the heading frame of each row (cos, sin (B,))."""
     shape = (-1,) + (1,) * (v.ndim - 2)

@@ -46,7 +46,7 @@ decoder "lstm": an LSTM run over the T_pred future steps with the summary as inp
   still_average (frame "heading"): a window whose present heading has no direction (shorter than
   geometry.HEADING_MIN_DISP; the frame falls back to (1, 0)) gets the mean of the (mirror-averaged)
   predictions for its scene turned by 0, 90, 180 and 270 degrees about the origin, each turned back
-  (geometry.rotate_inputs, rotate_quarter); logits averaged alike; every other window is unchanged.
+  (geometry.quarter_turns, quarter_mean); logits averaged alike; every other window is unchanged.
   ensemble M > 1: every params/ tensor has a leading axis of M members; the prediction and logits
   are the members' mean (inside the mirror average). cv_base (base_prediction): the offset starts
   from the last displacement's extrapolation ("last"), from cv_kalman's present state ("kalman"), or
@@ -109,13 +109,13 @@ from numpy.lib import format as npy_format
 try:  # the runtime works as `export.robot.runtime` in the project and as a lone `runtime.py` on the robot
     from export.robot import clustering, features, mixture
     from export.robot.geometry import (heading_undefined, local_inputs, mirror_inputs, mirror_xy, present_heading,
-                                       rotate_inputs, rotate_quarter, to_local, to_world)
+                                       quarter_mean, quarter_turns, to_local, to_world)
 except ImportError:  # pragma: no cover - exercised on the robot only
     import clustering  # type: ignore
     import features  # type: ignore
     import mixture  # type: ignore
     from geometry import (heading_undefined, local_inputs, mirror_inputs, mirror_xy, present_heading,  # type: ignore
-                          rotate_inputs, rotate_quarter, to_local, to_world)
+                          quarter_mean, quarter_turns, to_local, to_world)
 
 MAGIC = "CTXJAX-MODEL"
 FORMAT_VERSION = 8  # the newest format this runtime reads (it reads every version from 1)
@@ -1344,17 +1344,13 @@ class Model(object):
         if not still.any():
             return out
         idx = np.nonzero(still)[0]
-        turns = [rotate_inputs(obs_xy[idx], ctx[idx], None if nbr is None else nbr[idx], q) for q in (1, 2, 3)]
-        sub = lambda a: None if a is None else np.concatenate([a[idx]] * 3)  # noqa: E731
-        tp, tl, _ = self._mirrored(np.concatenate([t[0] for t in turns]), sub(obs_mask),
-                                   np.concatenate([t[1] for t in turns]),
-                                   None if nbr is None else np.concatenate([t[2] for t in turns]), sub(nbr_mask),
-                                   sub(scene))  # the scene's jitter is rotation-invariant
-        s = idx.size
+        xy3, ctx3, nbr3 = quarter_turns(obs_xy[idx], ctx[idx], None if nbr is None else nbr[idx])
+        rep = lambda a: None if a is None else np.concatenate([a[idx]] * 3)  # noqa: E731
+        tp, tl, _ = self._mirrored(xy3, rep(obs_mask), ctx3, nbr3, rep(nbr_mask),
+                                   rep(scene))  # the scene's jitter is rotation-invariant
         pred, logits = np.array(out[0]), np.array(out[1])
-        turned = [rotate_quarter(tp[(q - 1) * s:q * s], -q) for q in (1, 2, 3)]
-        pred[idx] = (pred[idx] + turned[0] + turned[1] + turned[2]) / 4.0  # the sum in the order JAX takes
-        logits[idx] = (logits[idx] + tl[:s] + tl[s:2 * s] + tl[2 * s:]) / 4.0
+        pred[idx] = quarter_mean(pred[idx], tp)
+        logits[idx] = quarter_mean(logits[idx], tl, vector=False)
         return pred, logits, None  # no modes (refused)
 
     def _mirrored(self, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene, bank=None):
