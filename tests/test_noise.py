@@ -760,6 +760,36 @@ def test_kalman_fast_path_is_bitwise_the_general_one():
                                       np.asarray(runtime.cv_kalman(xy, w["obs_mask"], *scalar, fast=False)))
 
 
+def test_ar_bank_fast_path_is_bitwise_the_general_one():
+    # the robot's tick (every step valid) updates only the states per window, with the covariances and gains of each
+    # hypothesis computed once (runtime._ar_gains, cached): bitwise the per-row recursion of the general path
+    rs = np.asarray(runtime.KF_BANK_R, np.float32)
+    ar = runtime.ar_hypotheses(2.5)
+    for n, t, q in ((1, 8, [1e-3, 1e-4]), (40, 8, [1e-3, 1e-4]), (13, 3, [2e-3]), (5, 2, [1e-3, 1e-4])):
+        w = _noisy_walkers(n, sigma=0.1, seed=n + t)
+        xy = w["obs_xy"][:, -t:].astype(np.float32) * np.float32(3.0)
+        mask = np.ones((n, t), bool)
+        q32 = np.asarray(q, np.float32)
+        for sequence in (False, True):
+            kw = dict(sequence=sequence, still_q=np.float32(1e-3), ar=ar)
+            fast = runtime.kalman_bank(xy, mask, q32, rs, **kw)
+            again = runtime.kalman_bank(xy, mask, q32, rs, **kw)  # from the cache
+            general = runtime.kalman_bank(xy, mask, q32, rs, fast=False, **kw)
+            assert len(fast) == len(general) == (5 if sequence else 3)
+            for a, b, c in zip(fast, again, general):
+                assert a.dtype == np.float32 and a.shape == c.shape
+                np.testing.assert_array_equal(a, c)
+                np.testing.assert_array_equal(b, c)
+    # another set of hypotheses is another cache entry, not the first one's gains
+    xy = _noisy_walkers(6, sigma=0.2, seed=3)["obs_xy"].astype(np.float32)
+    mask = np.ones((6, 8), bool)
+    for r in (rs, rs * np.float32(2.0)):
+        kw = dict(still_q=np.float32(1e-3), ar=ar)
+        for a, b in zip(runtime.kalman_bank(xy, mask, np.float32(1e-3), r, **kw),
+                        runtime.kalman_bank(xy, mask, np.float32(1e-3), r, fast=False, **kw)):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_still_fast_path_is_bitwise_the_general_one():
     w = _noisy_walkers(200, sigma=0.1, seed=9)
     r = np.repeat(np.asarray(runtime.KF_BANK_R[:4]), 50)

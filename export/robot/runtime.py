@@ -619,7 +619,7 @@ def _ar_kalman_full(obs_xy, qs, s2, phi, r2, drive, mv, sequence):
     return _kalman_outputs(pos, vel, ll, seq_pos, seq_vel, True, sequence, np)
 
 
-def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False, still_q=None, ar=None):
+def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False, still_q=None, ar=None, fast=True):
     """An adaptive constant-velocity Kalman filter: cv_kalman run once per measurement-noise hypothesis
     r_j of rs (J,) with the same q, each window's states mixed by the posterior of the hypotheses under
     their innovations' likelihood (equal priors; multiple-model adaptive estimation). A clean track
@@ -642,13 +642,14 @@ def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False, still_q=None, ar
     around a standing person looks like slow walking to the white-noise filters; these explain it as drift.
     The standing ones weigh 0 with fewer than three valid steps, as above. With ar, q may hold several
     process-noise levels (Q,) (model.slow_filter): every moving hypothesis runs at each, and the posterior is
-    (B, (Q + 1)(J + A)) (_ar_bank's order)."""
+    (B, (Q + 1)(J + A)) (_ar_bank's order). fast=False (with ar): ar_kalman's general path even where every step
+    is valid (for the tests)."""
     rs = xp.asarray(rs, obs_xy.dtype).reshape(-1)
     j, b = rs.shape[0], obs_xy.shape[0]
     origin = obs_xy[:, -1:, :]  # the present position (always valid): the filter runs on small relative
     obs_xy = obs_xy - origin  # coordinates, so float32 keeps mm precision however large the map frame is
     if ar is not None:  # every hypothesis in one ar_kalman run (the white ones are its s = 0 case)
-        return _ar_bank(obs_xy, obs_mask, origin, q, rs, still_q, ar, xp, sequence)
+        return _ar_bank(obs_xy, obs_mask, origin, q, rs, still_q, ar, xp, sequence, fast)
     tiled_xy = xp.concatenate([obs_xy] * j, axis=0)  # (J*B, T, 2), hypothesis-major
     tiled_mask = xp.concatenate([obs_mask] * j, axis=0)
     tiled_r = xp.repeat(rs, b)
@@ -677,10 +678,11 @@ def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False, still_q=None, ar
     return pos, vel, xp.transpose(w), seq_pos + origin, seq_vel
 
 
-def _ar_bank(obs_xy, obs_mask, origin, q, rs, still_q, ar, xp, sequence):
+def _ar_bank(obs_xy, obs_mask, origin, q, rs, still_q, ar, xp, sequence, fast=True):
     """kalman_bank with correlated-noise hypotheses: the white and the correlated ones as rows of one ar_kalman
     run, hypothesis-major: moving white (J per q of q (Q,), q-major), standing white (J), moving correlated (A per
-    q), standing correlated (A); H = (Q + 1) (J + A)."""
+    q), standing correlated (A); H = (Q + 1) (J + A). fast: with numpy and every step valid, _ar_bank_full (bitwise
+    ar_kalman's result, tested)."""
     dt = obs_xy.dtype
     j, b, t = rs.shape[0], obs_xy.shape[0], obs_xy.shape[1]
     ar = xp.asarray(ar, dt).reshape(-1, 3)
@@ -694,8 +696,11 @@ def _ar_bank(obs_xy, obs_mask, origin, q, rs, still_q, ar, xp, sequence):
     moving = np.concatenate([np.ones(j * n_q, bool), np.zeros(j, bool), np.ones(n_ar * n_q, bool), np.zeros(n_ar, bool)])
     enough = xp.sum(xp.where(obs_mask, 1.0, 0.0), axis=1) >= 3.0  # (B,): an innovation to weigh standing by
     qs = xp.concatenate([xp.repeat(qv, j), sq + xp.zeros((j,), dt), xp.repeat(qv, n_ar), sq + xp.zeros((n_ar,), dt)])
-    run = ar_kalman(xp.concatenate([obs_xy] * h, axis=0), xp.concatenate([obs_mask] * h, axis=0), xp.repeat(qs, b),
-                    xp.repeat(rows, b, axis=0), np.repeat(moving, b), xp, sequence)
+    if fast and xp is np and t >= 2 and bool(np.all(obs_mask)):  # the robot's usual tick: (H, B, ...) outputs
+        run = _ar_bank_full(obs_xy, qs, rows, moving, sequence)
+    else:
+        run = ar_kalman(xp.concatenate([obs_xy] * h, axis=0), xp.concatenate([obs_mask] * h, axis=0), xp.repeat(qs, b),
+                        xp.repeat(rows, b, axis=0), np.repeat(moving, b), xp, sequence, fast)
     ll = xp.where(xp.asarray(moving)[:, None] | enough[None, :], run[2].reshape(h, b), -1e30)
     w = xp.exp(ll - xp.max(ll, axis=0, keepdims=True))
     w = w / xp.sum(w, axis=0, keepdims=True)  # (H, B)
@@ -705,6 +710,82 @@ def _ar_bank(obs_xy, obs_mask, origin, q, rs, still_q, ar, xp, sequence):
         return pos, vel, xp.transpose(w)
     return (pos, vel, xp.transpose(w), xp.sum(w[..., None, None] * run[3].reshape(h, b, t, 2), axis=0) + origin,
             xp.sum(w[..., None, None] * run[4].reshape(h, b, t, 2), axis=0))
+
+
+_AR_GAINS = {}  # _ar_gains' results by their arguments' bytes (a model has one bank, and a few window lengths)
+
+
+def _ar_gains(qs, rows, moving, t_obs):
+    """The covariance recursion of _ar_kalman_full for H hypotheses (qs (H,), rows (H, 3) = (s, phi, r0), moving (H,)
+    bool) over t_obs fully observed steps: (phi (H, 1, 1), moving (H, 1, 1), per step 1..t_obs-1 (k0, k1, k2
+    (H, 1, 1), s (H, 1), 2 log s (H, 1))). With every step valid the covariances and gains do not depend on the
+    measurements, only on the hypothesis, so they are computed once per hypothesis (and cached) instead of once
+    per window and tick: the same arithmetic on the same values as _ar_kalman_full's rows of that hypothesis."""
+    key = (qs.dtype.str, qs.tobytes(), rows.tobytes(), np.asarray(moving, bool).tobytes(), int(t_obs))
+    hit = _AR_GAINS.get(key)
+    if hit is not None:
+        return hit
+    h = qs.shape[0]
+    zero = np.zeros((h,), qs.dtype)
+    q = qs + zero
+    mv = np.asarray(moving, bool)
+    s2, phi, r2 = rows[:, 0] ** 2, rows[:, 1], rows[:, 2] ** 2
+    qpp, qpv, qvv = np.where(mv, 0.25 * q, q), np.where(mv, 0.5 * q, 0.0), np.where(mv, q, 0.0)
+    drive = (1.0 - phi * phi) * s2
+    a, bb, c, d, e, f = s2 + r2, zero, -s2, zero, zero, s2
+    phi2 = phi * phi
+    steps = []
+    for t in range(1, int(t_obs)):
+        pa, pb, pc, pd, pe = a + 2.0 * bb + d + qpp, bb + d + qpv, phi * (c + e), d + qvv, phi * e
+        pf = phi2 * f + drive
+        h0, h1, h2 = pa + pc, pb + pe, pc + pf
+        s_ = pa + 2.0 * pc + pf + r2
+        k0, k1, k2 = h0 / s_, h1 / s_, h2 / s_
+        a, bb, c = pa - k0 * h0, pb - k0 * h1, pc - k0 * h2
+        d, e, f = pd - k1 * h1, pe - k1 * h2, pf - k2 * h2
+        if t == 1:  # the moving rows' two-point start (g = 1) instead of the update
+            ag = 1.0 - phi
+            a, bb, c = np.where(mv, s2 + r2, a), np.where(mv, (ag * s2 + r2) / 1.0, bb), np.where(mv, -s2, c)
+            d = np.where(mv, 2.0 * (ag * s2 + r2) / (1.0 * 1.0), d)
+            e, f = np.where(mv, -ag * s2 / 1.0, e), np.where(mv, s2, f)
+        steps.append((k0[:, None, None], k1[:, None, None], k2[:, None, None], s_[:, None],
+                      (2.0 * np.log(s_))[:, None]))
+    out = (phi[:, None, None], mv[:, None, None], steps)
+    if len(_AR_GAINS) >= 64:  # bounded: a key per set of hypotheses and window length
+        _AR_GAINS.clear()
+    _AR_GAINS[key] = out
+    return out
+
+
+def _ar_bank_full(obs_xy, qs, rows, moving, sequence):
+    """ar_kalman of every hypothesis (qs (H,), rows (H, 3), moving (H,)) on every window (obs_xy (B, T, 2), every
+    step valid), as _ar_bank's tiled run computes it but shaped (H, B, ...): (position (H, B, 2), velocity,
+    log-likelihood (H, B)) [+ (positions, velocities) (H, B, T, 2)]. Per tick only the states are updated (the
+    covariances and gains come from _ar_gains): the robot's tick runs about a fifth of _ar_kalman_full's array
+    operations, with the same arithmetic on the same values (bitwise equal, tested)."""
+    phi, mv, steps = _ar_gains(qs, rows, moving, obs_xy.shape[1])
+    h, b = qs.shape[0], obs_xy.shape[0]
+    pos = np.broadcast_to(obs_xy[:, 0, :], (h, b, 2))
+    vel = drift = 0.0 * pos
+    ll = np.zeros((h, b), obs_xy.dtype)
+    seq_pos, seq_vel = [pos], [vel]
+    for t, (k0, k1, k2, s_, log_s2) in enumerate(steps, start=1):
+        z = obs_xy[:, t, :]
+        pp, pn = pos + vel, phi * drift
+        innov = z - pp - pn
+        if t >= 2:
+            ll = ll + -0.5 * (np.sum(innov * innov, axis=-1) / s_ + log_s2)
+        pos, vel, drift = pp + k0 * innov, vel + k1 * innov, pn + k2 * innov
+        if t == 1:  # the moving rows' two-point start
+            pos = np.where(mv, z, pos)
+            vel = np.where(mv, (z - obs_xy[:, 0, :]) / 1.0, vel)
+            drift = np.where(mv, 0.0 * z, drift)
+        seq_pos.append(pos)
+        seq_vel.append(vel)
+    out = (pos, vel, ll)
+    if sequence:
+        out = out + (np.stack(seq_pos, axis=2), np.stack(seq_vel, axis=2))
+    return out
 
 
 CV_BASES = ("last", "kalman", "mix", "adaptive")
