@@ -147,6 +147,10 @@ class TrainConfig:
     loss_horizon: str = "full"  # "full": every future step; "final": the last step only
     loss_final_weight: float = 0.0  # "full" only: add this times the last step's error to the loss (0: off)
     ce_weight: float = 0.1  # weight of the context cross-entropy against the trajectory RMSE [1/m]
+    # True: the context head learns from a stop-gradient of the summary: its cross-entropy trains the head alone, the
+    # trajectory loss alone the rest of the network (the label then cannot pull the trajectory; same outputs at
+    # inference, same file)
+    ce_detach: bool = False
     # model.modes > 0: the winning mode's (closest mean) Gaussian negative log-likelihood [nats per step] enters the
     # loss with this weight, beside its trajectory error and the cross-entropy of the mode probabilities on the winner
     nll_weight: float = 0.1

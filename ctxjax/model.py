@@ -81,11 +81,13 @@ class Predictor(nn.Module):
     t_pred: int
 
     def __call__(self, norm, obs_xy, obs_mask, ctx, nbr=None, nbr_mask=None, train: bool = False,
-                 with_mixture: bool = False, scene=None, with_still: bool = False):
+                 with_mixture: bool = False, scene=None, with_still: bool = False, detach_ctx_head: bool = False):
         """(pred (B,P,2), logits (B,3)); with_mixture (model.modes > 0): (pred, logits, mixture) with mixture
         {"log_w" (B,K), "means" (B,K,P,2), "abc" (B,K,P,3) the factor L in the model frame, "covs" (B,K,P,2,2),
         "cos", "sin" (B,) the frame}. scene (B, 2): the windows' scene_noise (model.scene_noise). with_still: one
-        more output, the rows whose present heading has no direction (B,) bool (model.still_average's rows)."""
+        more output, the rows whose present heading has no direction (B,) bool (model.still_average's rows).
+        detach_ctx_head (train.ce_detach): the context head reads the summary through a stop-gradient, so its
+        cross-entropy trains the head alone and the trajectory loss alone shapes the rest (the same outputs)."""
         cfg = self.cfg
         # zero every padded entry first, so nothing there (even NaN) reaches the network or its gradients
         obs_xy = jnp.where(obs_mask[..., None], obs_xy, 0.0)
@@ -95,7 +97,8 @@ class Predictor(nn.Module):
             nbr_mask = nbr_mask[:, :k]
             nbr = jnp.where(nbr_mask[..., None], nbr[:, :k], 0.0)
         if train or not cfg.mirror_average:  # mirror averaging is for inference only (never with modes: schema)
-            pred, logits, mix, still = self._forward(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train, scene)
+            pred, logits, mix, still = self._forward(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train, scene,
+                                                     detach_ctx_head)
         else:
             (pred, logits, still), mix = self._mirrored(norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, scene), None
         out = (pred, logits, mix) if with_mixture else (pred, logits)
@@ -115,7 +118,7 @@ class Predictor(nn.Module):
         return (0.5 * (pred[:b] + geometry.mirror_xy(pred[b:], jnp)), 0.5 * (logits[:b] + logits[b:]), still[:b])
 
     @nn.compact
-    def _forward(self, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train, scene=None):
+    def _forward(self, norm, obs_xy, obs_mask, ctx, nbr, nbr_mask, train, scene=None, detach_ctx_head=False):
         """(pred, logits, mixture or None, heading undefined (B,)) of the network on inputs whose padded entries are
         zero."""
         cfg = self.cfg
@@ -184,7 +187,7 @@ class Predictor(nn.Module):
                 resid = resid * nn.sigmoid(nn.Dense(1, name="gate")(z))[:, :, None]
             pred = base + geometry.to_world(resid, cos, sin, jnp)  # (B,P,2) metres
         if cfg.kind == "context":
-            logits = nn.Dense(N_CONTEXT_CLASSES, name="ctx_head")(z)
+            logits = nn.Dense(N_CONTEXT_CLASSES, name="ctx_head")(jax.lax.stop_gradient(z) if detach_ctx_head else z)
         else:
             logits = jnp.zeros((pred.shape[0], N_CONTEXT_CLASSES), pred.dtype)
         return pred, logits, mix, still

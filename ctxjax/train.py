@@ -127,6 +127,7 @@ def _compiled(key: tuple):
     model = make_model(model_cfg, t_pred)
     use_ctx = model_cfg.kind == "context"
     ce_weight = train_cfg.ce_weight
+    ce_detach = train_cfg.ce_detach
     # the Trainer validated the config (configs.schema.validate: the choices and ranges of these fields)
     loss_space = train_cfg.loss_space
     loss_kind, loss_horizon = train_cfg.loss, train_cfg.loss_horizon
@@ -147,6 +148,7 @@ def _compiled(key: tuple):
         out = model.apply(
             {"params": params}, norm, batch["obs_xy"], batch["obs_mask"], batch["ctx"], batch.get("nbr"),
             batch.get("nbr_mask"), train=True, rngs={"dropout": key}, with_mixture=True, scene=batch.get("scene_noise"),
+            detach_ctx_head=ce_detach,
         )
         scale = norm["tgt_std"] if loss_space == "standardised" else None
         trajectory = dict(step_scale=scale, kind=loss_kind, horizon=loss_horizon, final_weight=final_weight)

@@ -83,6 +83,39 @@ def test_final_step_weight_is_checked(smoke_cfg, train_kw):
         Trainer(cfg, 8, 12, 10)
 
 
+def test_detached_context_head_leaves_the_trunk_to_the_trajectory_loss(smoke_cfg, smoke_splits):
+    # train.ce_detach: the cross-entropy's gradient reaches the context head only; the rest of the network gets the
+    # trajectory loss's gradient whatever ce_weight is, and the outputs are those of the attached head
+    arrays, _ = smoke_splits["train"]
+    cfg = dataclasses.replace(smoke_cfg.model, kind="context")
+    model = make_model(cfg, arrays["fut_xy"].shape[1])
+    norm = jax.tree.map(jnp.asarray, normalize.fit(arrays, cfg.residual_cv))
+    params = init_params(model, jax.random.PRNGKey(0), norm, arrays["obs_xy"].shape[1], arrays["ctx"].shape[2])
+    b = _batch(arrays, 64)
+    assert (b["label"] >= 0).any()
+
+    def grads(ce_weight, detach):
+        def f(p):
+            pred, logits = model.apply({"params": p}, norm, b["obs_xy"], b["obs_mask"], b["ctx"],
+                                       detach_ctx_head=detach)
+            return loss_lib.total_loss(pred, logits, b, ce_weight, True)[0]
+        return jax.grad(f)(params)
+
+    plain = model.apply({"params": params}, norm, b["obs_xy"], b["obs_mask"], b["ctx"])
+    detached = model.apply({"params": params}, norm, b["obs_xy"], b["obs_mask"], b["ctx"], detach_ctx_head=True)
+    jax.tree.map(np.testing.assert_array_equal, plain, detached)
+    g_none, g_det, g_att = grads(0.0, True), grads(1.0, True), grads(1.0, False)
+    trunk = [k for k in params if k != "ctx_head"]
+    assert trunk and "ctx_head" in params
+    for k in trunk:  # detached: the cross-entropy adds nothing outside the head
+        jax.tree.map(lambda a, c: np.testing.assert_allclose(a, c, rtol=0, atol=1e-7), g_none[k], g_det[k])
+    assert float(jnp.abs(g_det["ctx_head"]["kernel"]).sum()) > 0  # the head still learns the label
+    assert float(jnp.abs(g_none["ctx_head"]["kernel"]).sum()) == 0
+    differs = [k for k in trunk if not all(np.allclose(a, c, atol=1e-7) for a, c in zip(
+        jax.tree.leaves(g_att[k]), jax.tree.leaves(g_none[k])))]
+    assert differs  # attached, the cross-entropy does pull the trunk (so the check above can fail)
+
+
 def test_one_train_step_lowers_loss_on_its_batch(smoke_cfg, smoke_splits):
     arrays, _ = smoke_splits["train"]
     cfg = dataclasses.replace(smoke_cfg, train=dataclasses.replace(smoke_cfg.train, lr=3e-3))
