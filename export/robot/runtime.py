@@ -521,20 +521,19 @@ def ar_kalman(obs_xy, obs_mask, q, ar, moving, xp=np, sequence=False, fast=True)
     drifts. With s = 0 it is cv_kalman (moving) or still_kalman (standing) (tested), so one call can run every
     hypothesis of the bank (kalman_bank with ar). Tested against batch least squares with q = 0. The
     covariance is shared by x and y. Same arithmetic for numpy and jax.numpy (xp); fast: with numpy and every
-    step valid, the same arithmetic without the per-row branches (_ar_kalman_full; bitwise equal, tested).
+    step valid, the same arithmetic without the per-row branches (_ar_covariances, _ar_states; bitwise equal,
+    tested).
     Written here for the reason cv_kalman is: batched, masked and identical in JAX and bare numpy."""
     dt = obs_xy.dtype
     b = obs_xy.shape[0]
     zero = xp.zeros((b,), dt)
     mv = xp.asarray(moving, bool) | xp.zeros((b,), bool)
-    q = xp.asarray(q, dt).reshape(-1) + zero
-    ar = xp.asarray(ar, dt)
-    s2, phi, r2 = ar[:, 0] ** 2, ar[:, 1], ar[:, 2] ** 2
-    # the process noise of (p, v) per row: cv_kalman's q [[1/4, 1/2], [1/2, 1]], or still_kalman's q on p alone
-    qpp, qpv, qvv = xp.where(mv, 0.25 * q, q), xp.where(mv, 0.5 * q, 0.0), xp.where(mv, q, 0.0)
-    drive = (1.0 - phi * phi) * s2  # the AR(1) innovation variance
+    noise = _ar_noise(xp.asarray(q, dt).reshape(-1) + zero, xp.asarray(ar, dt), mv, xp)
+    (qpp, qpv, qvv), s2, phi, r2, drive = noise
     if fast and xp is np and obs_xy.shape[1] >= 2 and bool(np.all(obs_mask)):
-        return _ar_kalman_full(obs_xy, (qpp, qpv, qvv), s2, phi, r2, drive, mv, sequence)
+        cov = _ar_covariances(noise, mv, obs_xy.shape[1])
+        return _ar_states(obs_xy, phi[:, None], mv[:, None], [(k0[:, None], k1[:, None], k2[:, None], s_, log_s2)
+                                                              for k0, k1, k2, s_, log_s2 in cov], sequence)
     pos = obs_xy[:, 0, :] * 0.0
     vel, drift, first_z = pos, pos, pos
     first_t, count, ll = zero, zero, zero
@@ -578,45 +577,68 @@ def ar_kalman(obs_xy, obs_mask, q, ar, moving, xp=np, sequence=False, fast=True)
     return _kalman_outputs(pos, vel, ll, seq_pos, seq_vel, True, sequence, xp)
 
 
-def _ar_kalman_full(obs_xy, qs, s2, phi, r2, drive, mv, sequence):
-    """ar_kalman's arithmetic when every step of every window is valid: the first step initialises, the second is
-    the moving filters' two-point start (g = 1) and the standing ones' first update, every later one predicts and
-    updates."""
-    qpp, qpv, qvv = qs
-    b = obs_xy.shape[0]
-    zero = np.zeros((b,), obs_xy.dtype)
-    pos = obs_xy[:, 0, :]
-    vel = drift = 0.0 * pos
+def _ar_noise(q, ar, mv, xp=np):
+    """ar_kalman's noise terms per row (q (N,), ar (N, 3) = (s, phi, r0), mv (N,) bool): ((qpp, qpv, qvv), s^2, phi,
+    r0^2, drive); the process noise of (p, v) is cv_kalman's q [[1/4, 1/2], [1/2, 1]] for a moving row, still_kalman's
+    q on p alone for a standing one; drive is the AR(1) innovation variance."""
+    s2, phi, r2 = ar[:, 0] ** 2, ar[:, 1], ar[:, 2] ** 2
+    qpp, qpv, qvv = xp.where(mv, 0.25 * q, q), xp.where(mv, 0.5 * q, 0.0), xp.where(mv, q, 0.0)
+    return (qpp, qpv, qvv), s2, phi, r2, (1.0 - phi * phi) * s2
+
+
+def _ar_covariances(noise, mv, t_obs):
+    """ar_kalman's covariance recursion when every step of every row is valid (_ar_noise's terms, mv (N,)): the first
+    step initialises, the second is the moving rows' two-point start (g = 1) and the standing ones' first update,
+    every later one predicts and updates. Per step 1..t_obs-1: (k0, k1, k2, s, 2 log s), each (N,). They do not
+    depend on the measurements, only on the rows' noise (so the bank computes them once per hypothesis)."""
+    (qpp, qpv, qvv), s2, phi, r2, drive = noise
+    zero = np.zeros(s2.shape, s2.dtype)
     a, bb, c, d, e, f = s2 + r2, zero, -s2, zero, zero, s2
-    ll = zero
     phi2 = phi * phi
-    seq_pos, seq_vel = [pos], [vel]
-    for t in range(1, obs_xy.shape[1]):
-        z = obs_xy[:, t, :]
-        pp, pn = pos + vel, phi[:, None] * drift
+    steps = []
+    for t in range(1, int(t_obs)):
         pa, pb, pc, pd, pe = a + 2.0 * bb + d + qpp, bb + d + qpv, phi * (c + e), d + qvv, phi * e
         pf = phi2 * f + drive
         h0, h1, h2 = pa + pc, pb + pe, pc + pf
         s_ = pa + 2.0 * pc + pf + r2
-        innov = z - pp - pn
-        if t >= 2:
-            ll = ll + -0.5 * (np.sum(innov * innov, axis=-1) / s_ + 2.0 * np.log(s_))
         k0, k1, k2 = h0 / s_, h1 / s_, h2 / s_
-        pos, vel, drift = pp + k0[:, None] * innov, vel + k1[:, None] * innov, pn + k2[:, None] * innov
         a, bb, c = pa - k0 * h0, pb - k0 * h1, pc - k0 * h2
         d, e, f = pd - k1 * h1, pe - k1 * h2, pf - k2 * h2
         if t == 1:  # the moving rows' two-point start (g = 1) instead of the update
             ag = 1.0 - phi
-            m2 = mv[:, None]
-            pos = np.where(m2, z, pos)
-            vel = np.where(m2, (z - obs_xy[:, 0, :]) / 1.0, vel)
-            drift = np.where(m2, 0.0 * z, drift)
             a, bb, c = np.where(mv, s2 + r2, a), np.where(mv, (ag * s2 + r2) / 1.0, bb), np.where(mv, -s2, c)
             d = np.where(mv, 2.0 * (ag * s2 + r2) / (1.0 * 1.0), d)
             e, f = np.where(mv, -ag * s2 / 1.0, e), np.where(mv, s2, f)
+        steps.append((k0, k1, k2, s_, 2.0 * np.log(s_)))
+    return steps
+
+
+def _ar_states(obs_xy, phi, mv, steps, sequence):
+    """ar_kalman's state recursion with every step valid, on the gains of _ar_covariances shaped to broadcast against
+    the states: per row (phi, mv, k* (N, 1); states (N, 2)) or per hypothesis and window (phi, mv, k* (H, 1, 1),
+    s (H, 1); states (H, B, 2), obs_xy (B, T, 2) shared by the hypotheses). Returns (position, velocity,
+    log-likelihood) [+ (positions, velocities) with a T axis before the last]."""
+    pos = np.broadcast_to(obs_xy[:, 0, :], np.broadcast(phi, obs_xy[:, 0, :]).shape)
+    vel = drift = 0.0 * pos
+    ll = np.zeros(pos.shape[:-1], obs_xy.dtype)
+    seq_pos, seq_vel = [pos], [vel]
+    for t, (k0, k1, k2, s_, log_s2) in enumerate(steps, start=1):
+        z = obs_xy[:, t, :]
+        pp, pn = pos + vel, phi * drift
+        innov = z - pp - pn
+        if t >= 2:
+            ll = ll + -0.5 * (np.sum(innov * innov, axis=-1) / s_ + log_s2)
+        pos, vel, drift = pp + k0 * innov, vel + k1 * innov, pn + k2 * innov
+        if t == 1:  # the moving rows' two-point start
+            pos = np.where(mv, z, pos)
+            vel = np.where(mv, (z - obs_xy[:, 0, :]) / 1.0, vel)
+            drift = np.where(mv, 0.0 * z, drift)
         seq_pos.append(pos)
         seq_vel.append(vel)
-    return _kalman_outputs(pos, vel, ll, seq_pos, seq_vel, True, sequence, np)
+    out = (pos, vel, ll)
+    if sequence:
+        out = out + (np.stack(seq_pos, axis=-2), np.stack(seq_vel, axis=-2))
+    return out
 
 
 def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False, still_q=None, ar=None, fast=True):
@@ -716,41 +738,19 @@ _AR_GAINS = {}  # _ar_gains' results by their arguments' bytes (a model has one 
 
 
 def _ar_gains(qs, rows, moving, t_obs):
-    """The covariance recursion of _ar_kalman_full for H hypotheses (qs (H,), rows (H, 3) = (s, phi, r0), moving (H,)
-    bool) over t_obs fully observed steps: (phi (H, 1, 1), moving (H, 1, 1), per step 1..t_obs-1 (k0, k1, k2
-    (H, 1, 1), s (H, 1), 2 log s (H, 1))). With every step valid the covariances and gains do not depend on the
-    measurements, only on the hypothesis, so they are computed once per hypothesis (and cached) instead of once
-    per window and tick: the same arithmetic on the same values as _ar_kalman_full's rows of that hypothesis."""
+    """_ar_covariances for H hypotheses (qs (H,), rows (H, 3) = (s, phi, r0), moving (H,) bool), shaped for
+    _ar_states on (H, B, 2) states: (phi (H, 1, 1), moving (H, 1, 1), per step (k0, k1, k2 (H, 1, 1), s (H, 1),
+    2 log s (H, 1))). Cached: a model's bank is the same every tick, and with every step valid the gains do not
+    depend on the measurements, so they are computed once per hypothesis instead of once per window and tick."""
     key = (qs.dtype.str, qs.tobytes(), rows.tobytes(), np.asarray(moving, bool).tobytes(), int(t_obs))
     hit = _AR_GAINS.get(key)
     if hit is not None:
         return hit
-    h = qs.shape[0]
-    zero = np.zeros((h,), qs.dtype)
-    q = qs + zero
     mv = np.asarray(moving, bool)
-    s2, phi, r2 = rows[:, 0] ** 2, rows[:, 1], rows[:, 2] ** 2
-    qpp, qpv, qvv = np.where(mv, 0.25 * q, q), np.where(mv, 0.5 * q, 0.0), np.where(mv, q, 0.0)
-    drive = (1.0 - phi * phi) * s2
-    a, bb, c, d, e, f = s2 + r2, zero, -s2, zero, zero, s2
-    phi2 = phi * phi
-    steps = []
-    for t in range(1, int(t_obs)):
-        pa, pb, pc, pd, pe = a + 2.0 * bb + d + qpp, bb + d + qpv, phi * (c + e), d + qvv, phi * e
-        pf = phi2 * f + drive
-        h0, h1, h2 = pa + pc, pb + pe, pc + pf
-        s_ = pa + 2.0 * pc + pf + r2
-        k0, k1, k2 = h0 / s_, h1 / s_, h2 / s_
-        a, bb, c = pa - k0 * h0, pb - k0 * h1, pc - k0 * h2
-        d, e, f = pd - k1 * h1, pe - k1 * h2, pf - k2 * h2
-        if t == 1:  # the moving rows' two-point start (g = 1) instead of the update
-            ag = 1.0 - phi
-            a, bb, c = np.where(mv, s2 + r2, a), np.where(mv, (ag * s2 + r2) / 1.0, bb), np.where(mv, -s2, c)
-            d = np.where(mv, 2.0 * (ag * s2 + r2) / (1.0 * 1.0), d)
-            e, f = np.where(mv, -ag * s2 / 1.0, e), np.where(mv, s2, f)
-        steps.append((k0[:, None, None], k1[:, None, None], k2[:, None, None], s_[:, None],
-                      (2.0 * np.log(s_))[:, None]))
-    out = (phi[:, None, None], mv[:, None, None], steps)
+    noise = _ar_noise(qs + np.zeros(qs.shape, qs.dtype), rows, mv)
+    steps = [(k0[:, None, None], k1[:, None, None], k2[:, None, None], s_[:, None], log_s2[:, None])
+             for k0, k1, k2, s_, log_s2 in _ar_covariances(noise, mv, t_obs)]
+    out = (noise[2][:, None, None], mv[:, None, None], steps)
     if len(_AR_GAINS) >= 64:  # bounded: a key per set of hypotheses and window length
         _AR_GAINS.clear()
     _AR_GAINS[key] = out
@@ -761,31 +761,10 @@ def _ar_bank_full(obs_xy, qs, rows, moving, sequence):
     """ar_kalman of every hypothesis (qs (H,), rows (H, 3), moving (H,)) on every window (obs_xy (B, T, 2), every
     step valid), as _ar_bank's tiled run computes it but shaped (H, B, ...): (position (H, B, 2), velocity,
     log-likelihood (H, B)) [+ (positions, velocities) (H, B, T, 2)]. Per tick only the states are updated (the
-    covariances and gains come from _ar_gains): the robot's tick runs about a fifth of _ar_kalman_full's array
-    operations, with the same arithmetic on the same values (bitwise equal, tested)."""
+    gains come from _ar_gains): the same arithmetic on the same values as ar_kalman's fast path (bitwise equal,
+    tested), with about a fifth of its array operations."""
     phi, mv, steps = _ar_gains(qs, rows, moving, obs_xy.shape[1])
-    h, b = qs.shape[0], obs_xy.shape[0]
-    pos = np.broadcast_to(obs_xy[:, 0, :], (h, b, 2))
-    vel = drift = 0.0 * pos
-    ll = np.zeros((h, b), obs_xy.dtype)
-    seq_pos, seq_vel = [pos], [vel]
-    for t, (k0, k1, k2, s_, log_s2) in enumerate(steps, start=1):
-        z = obs_xy[:, t, :]
-        pp, pn = pos + vel, phi * drift
-        innov = z - pp - pn
-        if t >= 2:
-            ll = ll + -0.5 * (np.sum(innov * innov, axis=-1) / s_ + log_s2)
-        pos, vel, drift = pp + k0 * innov, vel + k1 * innov, pn + k2 * innov
-        if t == 1:  # the moving rows' two-point start
-            pos = np.where(mv, z, pos)
-            vel = np.where(mv, (z - obs_xy[:, 0, :]) / 1.0, vel)
-            drift = np.where(mv, 0.0 * z, drift)
-        seq_pos.append(pos)
-        seq_vel.append(vel)
-    out = (pos, vel, ll)
-    if sequence:
-        out = out + (np.stack(seq_pos, axis=2), np.stack(seq_vel, axis=2))
-    return out
+    return _ar_states(obs_xy, phi, mv, steps, sequence)
 
 
 CV_BASES = ("last", "kalman", "mix", "adaptive")
