@@ -21,7 +21,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from export.robot.features import FEATURE_NAMES
+from export.robot.features import FEATURE_NAMES, SCENE_JITTER_FLOOR_M
 from export.robot.geometry import VECTOR_COLUMNS  # context feature columns that are 2-D vectors (the robot's definition)
 
 # context feature columns that are lengths per step and scale with the window
@@ -54,8 +54,9 @@ def rotate_reflect(batch: dict, key, reflect: bool = True) -> dict:
 
 def speed_scale(batch: dict, key, max_scale: float) -> dict:
     """batch with every window scaled about its present position by s = exp(U(-log f, log f)), f = max_scale:
-    observed and future positions, the neighbours' relative positions and velocities and the length features (see
-    the module docstring). Padded entries stay zero (obs_mask, fut_mask)."""
+    observed and future positions, the neighbours' relative positions and velocities, the length features (see
+    the module docstring) and the scene's jitter (scene_noise, when present: its jitter is a length). Padded entries
+    stay zero (obs_mask, fut_mask)."""
     b = batch["obs_xy"].shape[0]
     log_f = jnp.log(max_scale)
     s = jnp.exp(jax.random.uniform(key, (b,), minval=-log_f, maxval=log_f))
@@ -73,4 +74,9 @@ def speed_scale(batch: dict, key, max_scale: float) -> dict:
     if "nbr" in batch:  # (B, K, 4): relative position and velocity, both lengths (absent slots are 0 and stay 0)
         nbr = jnp.asarray(batch["nbr"])
         out["nbr"] = nbr * s[:, None, None].astype(nbr.dtype)
+    if "scene_noise" in batch:  # (B, 2): log median jitter [m] scales with the scene, log1p(count) does not
+        sn = jnp.asarray(batch["scene_noise"])
+        floor = jnp.log(jnp.asarray(SCENE_JITTER_FLOOR_M, sn.dtype))
+        jit = jnp.maximum(sn[:, 0] + jnp.log(s).astype(sn.dtype), floor)  # a scene at the floor stays there or grows
+        out["scene_noise"] = sn.at[:, 0].set(jnp.where(sn[:, 1] > 0, jit, sn[:, 0]))  # no samples: left as it is
     return out

@@ -69,7 +69,9 @@ def test_speed_scale_equals_the_features_of_the_scaled_scene():
         "fut_mask": fut_mask,
         "ctx": feats[:4].transpose(1, 0, 2),
         "nbr": np.arange(5 * 3 * 4, dtype=np.float32).reshape(5, 3, 4),
+        "scene_noise": features.scene_noise(xy, mask, np.full(5, 3), 4),  # the scene's jitter at the present frame
     }
+    assert np.all(batch["scene_noise"][:, 1] > 0)
     out = jax.tree.map(np.asarray, speed_scale(batch, jax.random.PRNGKey(4), 2.0))
     present = batch["obs_xy"][:, -1]
     # the factor of each window, from one valid offset; all within [1/2, 2] and not all 1
@@ -83,4 +85,5 @@ def test_speed_scale_equals_the_features_of_the_scaled_scene():
         np.testing.assert_allclose(out["obs_xy"][a][obs_mask[a]], scaled[:4][obs_mask[a], a], atol=1e-4)
         np.testing.assert_allclose(out["fut_xy"][a][fut_mask[a]], scaled[4:][fut_mask[a], a], atol=1e-4)
         np.testing.assert_allclose(out["nbr"][a], s[a] * batch["nbr"][a], rtol=1e-5)
+        np.testing.assert_allclose(out["scene_noise"][a], features.scene_noise(scaled, mask, [3], 4)[0], atol=1e-5)
     assert np.all(out["obs_xy"][4, :2] == 0) and np.all(out["ctx"][4, :2] == 0) and np.all(out["fut_xy"][1, 1] == 0)
