@@ -47,6 +47,12 @@ mean-Euclidean loss, rotation augmentation, mirror averaging):
                             for the folds trained without UNIV: n_clusters beyond 3 sigma at 93 % of the steps, up
                             to 11 sigma; ETH/UCY for a model trained in the THÖR lab: up to 40 sigma), where the
                             network's response is anyone's guess (the context model only)
+  train.speed_scale=2.0     every training window is scaled about its present position by a log-uniform factor in
+                            [1/2, 2] (ctxjax/augment.speed_scale: positions, neighbours, the length features and the
+                            scene's jitter), the same walk at another speed, so the network takes no speed prior from
+                            its training sites: without it a model trained in the THÖR lab slows ETH/UCY's 1.2-1.6 m/s
+                            walkers by 0.8-1.0 m over the 4.8 s clean and by 1.8-1.9 m under 0.10 m jitter (HOTEL,
+                            ZARA1), far worse than its own filter front end
   train.epochs=3            each epoch is 3x the clean data, so 3 epochs take the time of 9 clean ones
 
 Chosen on val (python -m eval.robustness --split val --seeds 1, the ETH/UCY folds' val/ windows, the mean over
@@ -57,7 +63,8 @@ the adaptive filter (adaptive.py), plus smoothed inputs (adaptive_smooth.py), pl
 hypotheses (adaptive_still_ar.py), plus the second process-noise level (adaptive_still_ar_slow.py), plus the scene
 jitter input (adaptive_still_ar_slow_scene.py), plus the standing replica (adaptive_still_ar_slow_scene_standing.py),
 plus the quarter-turn average of still windows (adaptive_still_ar_slow_scene_standing_average.py), plus the clip of
-the context features (this recipe). The same recipe trains the
+the context features (adaptive_still_ar_slow_scene_standing_average_clip.py), plus the speed scale (this recipe:
+level on val, chosen for the cross-dataset check). The same recipe trains the
 deployed model on every dataset (configs/robot.py). The val ADE of every step
 and the measured numbers: README "On a robot's own tracks".
 """
@@ -68,7 +75,7 @@ NOISE = NoiseConfig(copies=2, white_sigma_m=0.25, ar_sigma_m=0.15, ar_tau_s=1.0,
 MODEL = ModelConfig(frame="heading", neighbours=8, nbr_interaction=True, nbr_hidden=64, decoder="lstm",
                     mirror_average=True, cv_base="adaptive", smooth_inputs=True, still_filter=True,
                     ar_filter=True, slow_filter=True, scene_noise=True, still_average=True, ctx_clip=3.0)
-TRAIN = TrainConfig(augment="rotate", loss="ade", epochs=3)
+TRAIN = TrainConfig(augment="rotate", loss="ade", epochs=3, speed_scale=2.0)
 
 
 def get_config() -> Config:
