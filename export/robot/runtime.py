@@ -407,10 +407,11 @@ def _cv_kalman_full(obs_xy, q, r2, loglik, sequence):
 
 
 def _kalman_outputs(pos, vel, ll, seq_pos, seq_vel, loglik, sequence, xp):
-    """cv_kalman's return value: (pos, vel) [+ (ll,)] [+ (positions, velocities) (B, T, 2)]."""
+    """cv_kalman's return value: (pos, vel) [+ (ll,)] [+ (positions, velocities) (..., T, 2): the steps' (..., 2)
+    states stacked before their last axis, (B, T, 2) per row, (H, B, T, 2) for the bank's hypotheses]."""
     out = (pos, vel) + ((ll,) if loglik else ())
     if sequence:
-        out = out + (xp.stack(seq_pos, axis=1), xp.stack(seq_vel, axis=1))
+        out = out + (xp.stack(seq_pos, axis=-2), xp.stack(seq_vel, axis=-2))
     return out
 
 
@@ -635,10 +636,7 @@ def _ar_states(obs_xy, phi, mv, steps, sequence):
             drift = np.where(mv, 0.0 * z, drift)
         seq_pos.append(pos)
         seq_vel.append(vel)
-    out = (pos, vel, ll)
-    if sequence:
-        out = out + (np.stack(seq_pos, axis=-2), np.stack(seq_vel, axis=-2))
-    return out
+    return _kalman_outputs(pos, vel, ll, seq_pos, seq_vel, True, sequence, np)
 
 
 def kalman_bank(obs_xy, obs_mask, q, rs, xp=np, sequence=False, still_q=None, ar=None, fast=True):
