@@ -615,3 +615,14 @@ def test_scene_noise_hand_computed():
     noisy = rng.normal(0.0, 0.1, (400, 50, 2))
     est = np.exp(scene_noise(noisy, np.ones((400, 50), bool), [399], t_obs=399)[0, 0])
     assert abs(est / 0.1 - np.sqrt(12 * np.log(2))) < 0.05
+
+
+def test_scene_noise_median_is_numpys():
+    """features._median (scene_noise's) is np.median bitwise: odd and even sizes, ties, one value."""
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 3, 4, 7, 8, 120, 121):
+        v = rng.lognormal(-3.0, 1.5, n)
+        assert ft._median(v) == float(np.median(v))
+        w = np.round(v, 2)  # ties
+        assert ft._median(w) == float(np.median(w))
+    assert ft._median(np.array([0.1, 0.3])) == 0.2

@@ -163,6 +163,14 @@ def test_tracks_rows_are_checked(adaptive_model):
                 fn(a["t"], a["ids"], a["x"], a["y"])
         with pytest.raises(ValueError, match=pattern):
             runtime.grid_from_tracks(a["t"], a["ids"], a["x"], a["y"], m.rate_hz)
+    # two rows of one id on one grid step (a tracker that published twice within one step): refused; two ids on
+    # one step are two people
+    two = np.concatenate([t, t[4:5]]), np.concatenate([ids, [1]])
+    with pytest.raises(ValueError, match=r"^tracks: two rows of one id fall on the same 2.5 Hz step$"):
+        runtime.grid_from_tracks(two[0], two[1], np.append(x, 1.0), np.append(y, 0.0), m.rate_hz)
+    xy, mask, uid, _ = runtime.grid_from_tracks(two[0], np.append(ids, 2), np.append(x, 1.0), np.append(y, 0.0),
+                                                m.rate_hz)
+    assert list(uid) == [1, 2] and mask.sum() == 11 and mask[4, 1] and xy[4, 1, 0] == 1.0
     assert m.predict_tracks(t[:0], ids[:0], x[:0], y[:0]) == {}
     with pytest.raises(ValueError, match=r"^tracks: no rows"):
         m.windows_from_tracks(t[:0], ids[:0], x[:0], y[:0])

@@ -186,17 +186,18 @@ def _batch_dbscan(sq, eps, min_samples):
     core = neigh.sum(axis=2) >= min_samples               # (B, n)
     link = neigh & core[:, :, None] & core[:, None, :]   # core-core within eps
     index = np.arange(n)
+    rows = np.arange(B)[:, None]  # gathers by fancy indexing (np.take_along_axis costs more at these sizes)
     root = np.where(core, index[None, :], n)              # n: no core
     while True:
         new = np.where(link, root[:, None, :], n).min(axis=2)
-        new = np.where(new < n, np.take_along_axis(new, np.minimum(new, n - 1), axis=1), n)
+        new = np.where(new < n, new[rows, np.minimum(new, n - 1)], n)
         if np.array_equal(new, root):
             break
         root = new
     reach = np.where(neigh & core[:, None, :], root[:, None, :], n).min(axis=2)
     is_root = core & (root == index[None, :])
     number = np.cumsum(is_root, axis=1) - 1               # cluster number of a root index
-    labels = np.where(reach < n, np.take_along_axis(number, np.minimum(reach, n - 1), axis=1), -1)
+    labels = np.where(reach < n, number[rows, np.minimum(reach, n - 1)], -1)
     return labels.astype(np.int64), is_root.sum(axis=1).astype(np.int64)
 
 
@@ -221,10 +222,13 @@ def _batch_indices(P, sq, labels, n_clusters):
     labels (B, n) with clusters 0 .. n_clusters-1 and -1 = noise.
 
     The degenerate rule and the guards of the module docstring apply per
-    frame.  Every sum runs over a frame's own n points or, as a Python
-    loop, over the cluster numbers in order (padded clusters add exact
-    zeros), so a frame's values do not depend on the other frames of the
-    batch."""
+    frame.  Every sum runs over a frame's own n points, or over the cluster
+    numbers in order, one addition after another (np.cumsum; padded
+    clusters add exact zeros), so a frame's values do not depend on the
+    other frames of the batch.  All clusters are handled at once as (B, K,
+    ...) arrays (for a robot's single frame the per-cluster Python loops
+    this replaced cost more than the arithmetic); each sum over points is
+    along a contiguous last axis, the same elements in the same order."""
     B, n, d = P.shape
     K = int(n_clusters.max()) if B else 0
     indices = np.zeros((B, 4), np.float64)
@@ -236,15 +240,19 @@ def _batch_indices(P, sq, labels, n_clusters):
     if not ok.any():
         return indices, samples
     D = np.sqrt(sq)
-    W = [(labels == c).astype(np.float64) for c in range(K)]    # K x (B, n) membership
-    cnt = np.stack([w.sum(axis=1) for w in W], axis=1)         # (B, K)
+    Wk = (labels[:, None, :] == np.arange(K)[None, :, None]).astype(np.float64)   # (B, K, n) membership
+    cnt = Wk.sum(axis=2)                                                         # (B, K)
     safe_cnt = np.maximum(cnt, 1.0)
     lab = np.maximum(labels, 0)
 
     # silhouette: a = mean distance within the own cluster, b = lowest mean distance to another
-    sums = np.stack([(D * w[:, None, :]).sum(axis=2) for w in W], axis=2)   # (B, n, K)
-    own_sum = np.take_along_axis(sums, lab[:, :, None], axis=2)[:, :, 0]
-    own_cnt = np.take_along_axis(cnt, lab, axis=1) - 1.0
+    sums = np.empty((B, n, K), np.float64)
+    step = max(1, _CHUNK_PAIRS // max(1, B * n * n))  # clusters per product (bounds the (B, n, k, n) temporary)
+    for lo in range(0, K, step):
+        sums[:, :, lo:lo + step] = (D[:, :, None, :] * Wk[:, None, lo:lo + step, :]).sum(axis=3)
+    rows = np.arange(B)[:, None]  # gathers by fancy indexing: np.take_along_axis's index building costs more here
+    own_sum = sums[rows, np.arange(n)[None, :], lab]
+    own_cnt = cnt[rows, lab] - 1.0
     other = (cnt[:, None, :] > 0) & (np.arange(K)[None, None, :] != lab[:, :, None])
     b = np.where(other, sums / safe_cnt[:, None, :], np.inf).min(axis=2)
     a = np.where(own_cnt > 0, own_sum / np.maximum(own_cnt, 1.0), 0.0)
@@ -255,9 +263,12 @@ def _batch_indices(P, sq, labels, n_clusters):
 
     # Davies-Bouldin: S = mean distance to the own centroid, centroid distances
     Pt = np.ascontiguousarray(np.transpose(P, (0, 2, 1)))             # (B, d, n)
-    cent = np.stack([(Pt * w[:, None, :]).sum(axis=2) for w in W], axis=1) / safe_cnt[:, :, None]  # (B, K, d)
-    to_cent = [_sq_to(P, cent[:, c]) for c in range(K)]             # K x (B, n) squared
-    S = np.stack([(np.sqrt(q) * w).sum(axis=1) for q, w in zip(to_cent, W)], axis=1) / safe_cnt
+    cent = (Pt[:, None, :, :] * Wk[:, :, None, :]).sum(axis=3) / safe_cnt[:, :, None]  # (B, K, d)
+    to_cent = np.zeros((B, K, n), np.float64)                         # squared, summed over d in order
+    for j in range(d):
+        diff = P[:, None, :, j] - cent[:, :, None, j]
+        to_cent += diff * diff
+    S = (np.sqrt(to_cent) * Wk).sum(axis=2) / safe_cnt               # (B, K)
     cd = np.sqrt(_pair_sq_dists(cent))                                # (B, K, K)
     real = np.arange(K)[None, :] < n_clusters[:, None]               # (B, K)
     pair = real[:, :, None] & real[:, None, :]
@@ -265,18 +276,15 @@ def _batch_indices(P, sq, labels, n_clusters):
     c_small = np.all(~pair | (np.abs(cd) <= _ISCLOSE_ATOL), axis=(1, 2))
     ratio = (S[:, :, None] + S[:, None, :]) / np.where(cd == 0, np.inf, cd)
     worst = np.where(pair, ratio, 0.0).max(axis=2)                    # (B, K)
-    total = np.zeros(B, np.float64)
-    for c in range(K):
-        total += worst[:, c]
+    total = np.cumsum(worst, axis=1)[:, -1]  # in cluster order, one addition after another (K >= 2 here)
     indices[:, 1] = np.where(s_small | c_small, 0.0, total / np.maximum(k, 1.0))
 
     # Calinski-Harabasz: between / within dispersion
     mean = (Pt * valid[:, None, :]).sum(axis=2) / np.maximum(m, 1.0)[:, None]   # (B, d)
-    extra = np.zeros(B, np.float64)
-    intra = np.zeros(B, np.float64)
-    for c in range(K):
-        extra += cnt[:, c] * _sq_to(cent[:, c][:, None, :], mean)[:, 0]
-        intra += (to_cent[c] * W[c]).sum(axis=1)
+    between = cnt * _sq_to(cent, mean)                                # (B, K)
+    within_k = (to_cent * Wk).sum(axis=2)                             # (B, K)
+    extra = np.cumsum(between, axis=1)[:, -1]
+    intra = np.cumsum(within_k, axis=1)[:, -1]
     zero_w = intra == 0.0
     within = np.where(ok & ~zero_w, intra * (k - 1.0), 1.0)
     indices[:, 2] = np.where(zero_w, 1.0, extra * (m - k) / within)

@@ -178,6 +178,15 @@ def window_structure_score(xy, mask, dt, eps, min_samples, vel_weight_s):
     return float(np.sum(sums) / total)
 
 
+def _median(v):
+    """float(np.median(v)) of a non-empty 1-D float64 array, bitwise (the middle value, or the two middle values'
+    sum halved, as np.median's mean of them), without np.median's general-case overhead (most of scene_noise's time
+    on a robot's tick)."""
+    s = np.sort(v)
+    m = s.shape[0] // 2
+    return float(s[m]) if s.shape[0] % 2 else float((s[m - 1] + s[m]) / 2.0)
+
+
 def scene_noise(xy, mask, frames, t_obs):
     """(len(frames), 2) float32 scene jitter at the given frames (see the
     module docstring); each distinct frame is computed once."""
@@ -195,6 +204,6 @@ def scene_noise(xy, mask, frames, t_obs):
             continue
         v = size[lo - 2:f - 1][ok[lo - 2:f - 1]]  # frames lo .. f, every agent present at g, g-1, g-2
         if v.size:
-            out[i, 0] = np.log(max(float(np.median(v)), SCENE_JITTER_FLOOR_M))
+            out[i, 0] = np.log(max(_median(v), SCENE_JITTER_FLOOR_M))
             out[i, 1] = np.log1p(v.size)
     return out[back.reshape(-1)]

@@ -398,12 +398,19 @@ def _cv_kalman_full(obs_xy, q, r2, loglik, sequence):
             k0, k1 = a00 / s, a01 / s
             innov = z - pp
             if loglik:
-                ll = ll + -0.5 * (np.sum(innov * innov, axis=-1) / s + 2.0 * np.log(s))
+                ll = ll + -0.5 * (_sq_norm(innov) / s + 2.0 * np.log(s))
             pos, vel = pp + k0[:, None] * innov, vel + k1[:, None] * innov
             p00, p01, p11 = a00 - k0 * a00, a01 - k0 * a01, a11 - k1 * a01
         seq_pos.append(pos)
         seq_vel.append(vel)
     return _kalman_outputs(pos, vel, ll, seq_pos, seq_vel, loglik, sequence, np)
+
+
+def _sq_norm(v):
+    """Squared length of 2-vectors along the last axis, bitwise np.sum(v * v, axis=-1) (a sum of two terms is one
+    addition however numpy reduces), a third of its time on the bank's (H, B, 2) arrays: numpy's reduction over
+    an axis of length 2 costs more than the arithmetic."""
+    return v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1]
 
 
 def _kalman_outputs(pos, vel, ll, seq_pos, seq_vel, loglik, sequence, xp):
@@ -426,7 +433,7 @@ def _still_kalman_full(obs_xy, q, r2, sequence):
         k = a / s
         innov = obs_xy[:, t, :] - pos
         if t >= 2:
-            ll = ll + -0.5 * (np.sum(innov * innov, axis=-1) / s + 2.0 * np.log(s))
+            ll = ll + -0.5 * (_sq_norm(innov) / s + 2.0 * np.log(s))
         pos = pos + k[:, None] * innov
         p = a - k * a
         seq_pos.append(pos)
@@ -628,7 +635,7 @@ def _ar_states(obs_xy, phi, mv, steps, sequence):
         pp, pn = pos + vel, phi * drift
         innov = z - pp - pn
         if t >= 2:
-            ll = ll + -0.5 * (np.sum(innov * innov, axis=-1) / s_ + log_s2)
+            ll = ll + -0.5 * (_sq_norm(innov) / s_ + log_s2)
         pos, vel, drift = pp + k0 * innov, vel + k1 * innov, pn + k2 * innov
         if t == 1:  # the moving rows' two-point start
             pos = np.where(mv, z, pos)
@@ -879,13 +886,13 @@ def grid_from_tracks(t, ids, x, y, rate_hz, source="tracks"):
     agent = agent.reshape(-1)
     k0 = k.min() if k.size else 0
     n_frames = int(k.max() - k0 + 1) if k.size else 0
-    if np.unique((k - k0) * max(len(uid), 1) + agent).size != k.size:
+    mask = np.zeros((n_frames, len(uid)), dtype=bool)
+    mask[k - k0, agent] = True
+    if np.count_nonzero(mask) != k.size:  # fewer cells than rows: two rows on one cell
         raise ValueError("{}: two rows of one id fall on the same {} Hz step".format(source, rate_hz))
     xy = np.full((n_frames, len(uid), 2), np.nan)
-    mask = np.zeros((n_frames, len(uid)), dtype=bool)
     xy[k - k0, agent, 0] = np.asarray(x, np.float64)
     xy[k - k0, agent, 1] = np.asarray(y, np.float64)
-    mask[k - k0, agent] = True
     return xy, mask, uid, (k0 + np.arange(n_frames)) / rate_hz
 
 
