@@ -136,25 +136,22 @@ def _as_points(X):
     return X
 
 
+def _sq_dists(a, b):
+    """Squared euclidean distances between the points a (..., d) and b
+    (..., d), broadcast against each other, summed over d in order (as
+    np.sum does for d < 8, so the same bits as the direct per-frame
+    formula)."""
+    sq = np.zeros(np.broadcast(a[..., 0], b[..., 0]).shape, np.float64)  # numpy >= 1.17 (no broadcast_shapes)
+    for j in range(a.shape[-1]):
+        diff = a[..., j] - b[..., j]
+        sq += diff * diff
+    return sq
+
+
 def _pair_sq_dists(P):
-    """(B, n, m) squared euclidean distances between the points of
-    P (B, n, d) and of Q = P, summed over d in order (as np.sum does for
-    d < 8, so the same bits as the direct per-frame formula)."""
-    sq = np.zeros(P.shape[:2] + (P.shape[1],), np.float64)
-    for j in range(P.shape[2]):
-        diff = P[:, :, None, j] - P[:, None, :, j]
-        sq += diff * diff
-    return sq
-
-
-def _sq_to(P, c):
-    """(B, n) squared distances of the points P (B, n, d) to one point per
-    frame c (B, d), summed over d in order."""
-    sq = np.zeros(P.shape[:2], np.float64)
-    for j in range(P.shape[2]):
-        diff = P[:, :, j] - c[:, None, j]
-        sq += diff * diff
-    return sq
+    """(B, n, n) squared euclidean distances between the points of each
+    frame of P (B, n, d)."""
+    return _sq_dists(P[:, :, None, :], P[:, None, :, :])
 
 
 # ---------------------------------------------------------------- DBSCAN
@@ -229,7 +226,7 @@ def _batch_indices(P, sq, labels, n_clusters):
     ...) arrays (for a robot's single frame the per-cluster Python loops
     this replaced cost more than the arithmetic); each sum over points is
     along a contiguous last axis, the same elements in the same order."""
-    B, n, d = P.shape
+    B, n = P.shape[:2]
     K = int(n_clusters.max()) if B else 0
     indices = np.zeros((B, 4), np.float64)
     samples = np.zeros((B, n), np.float64)
@@ -264,10 +261,7 @@ def _batch_indices(P, sq, labels, n_clusters):
     # Davies-Bouldin: S = mean distance to the own centroid, centroid distances
     Pt = np.ascontiguousarray(np.transpose(P, (0, 2, 1)))             # (B, d, n)
     cent = (Pt[:, None, :, :] * Wk[:, :, None, :]).sum(axis=3) / safe_cnt[:, :, None]  # (B, K, d)
-    to_cent = np.zeros((B, K, n), np.float64)                         # squared, summed over d in order
-    for j in range(d):
-        diff = P[:, None, :, j] - cent[:, :, None, j]
-        to_cent += diff * diff
+    to_cent = _sq_dists(P[:, None, :, :], cent[:, :, None, :])       # (B, K, n) squared
     S = (np.sqrt(to_cent) * Wk).sum(axis=2) / safe_cnt               # (B, K)
     cd = np.sqrt(_pair_sq_dists(cent))                                # (B, K, K)
     real = np.arange(K)[None, :] < n_clusters[:, None]               # (B, K)
@@ -281,7 +275,7 @@ def _batch_indices(P, sq, labels, n_clusters):
 
     # Calinski-Harabasz: between / within dispersion
     mean = (Pt * valid[:, None, :]).sum(axis=2) / np.maximum(m, 1.0)[:, None]   # (B, d)
-    between = cnt * _sq_to(cent, mean)                                # (B, K)
+    between = cnt * _sq_dists(cent, mean[:, None, :])                 # (B, K)
     within_k = (to_cent * Wk).sum(axis=2)                             # (B, K)
     extra = np.cumsum(between, axis=1)[:, -1]
     intra = np.cumsum(within_k, axis=1)[:, -1]
