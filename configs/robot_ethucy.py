@@ -54,6 +54,9 @@ mean-Euclidean loss, rotation augmentation, mirror averaging):
                             walkers by 0.8-1.0 m over the 4.8 s clean and by 1.8-1.9 m under 0.10 m jitter (HOTEL,
                             ZARA1), far worse than its own filter front end
   train.epochs=3            each epoch is 3x the clean data, so 3 epochs take the time of 9 clean ones
+  model.lstm_layers=2       two stacked LSTM layers instead of configs/ethucy.py's three: level or better on every val
+                            (the ETH/UCY folds', the deployed model's own, the THÖR + THÖR-MAGNI model's) for a sixth
+                            fewer instructions per robot tick
 
 Chosen on val (python -m eval.robustness --split val --seeds 1, the ETH/UCY folds' val/ windows, the mean over
 the 9 levels of the context-based ADE) step by step, each step a config of configs/robot_ablation/: the Kalman
@@ -63,8 +66,9 @@ the adaptive filter (adaptive.py), plus smoothed inputs (adaptive_smooth.py), pl
 hypotheses (adaptive_still_ar.py), plus the second process-noise level (adaptive_still_ar_slow.py), plus the scene
 jitter input (adaptive_still_ar_slow_scene.py), plus the standing replica (adaptive_still_ar_slow_scene_standing.py),
 plus the quarter-turn average of still windows (adaptive_still_ar_slow_scene_standing_average.py), plus the clip of
-the context features (adaptive_still_ar_slow_scene_standing_average_clip.py), plus the speed scale (this recipe:
-level on val, chosen for the cross-dataset check). The same recipe trains the
+the context features (adaptive_still_ar_slow_scene_standing_average_clip.py), plus the speed scale (adaptive_still_ar_slow_scene_standing_average_clip_speed.py:
+level on val, chosen for the cross-dataset check), minus one LSTM layer (this recipe: level or better on val, for a
+robot's CPU). The same recipe trains the
 deployed model on every dataset (configs/robot.py). The val ADE of every step
 and the measured numbers: README "On a robot's own tracks".
 """
@@ -74,7 +78,8 @@ NOISE = NoiseConfig(copies=2, white_sigma_m=0.25, ar_sigma_m=0.15, ar_tau_s=1.0,
                     p_off=0.5, clean_short_history=0.35, standing=0.2)
 MODEL = ModelConfig(frame="heading", neighbours=8, nbr_interaction=True, nbr_hidden=64, decoder="lstm",
                     mirror_average=True, cv_base="adaptive", smooth_inputs=True, still_filter=True,
-                    ar_filter=True, slow_filter=True, scene_noise=True, still_average=True, ctx_clip=3.0)
+                    ar_filter=True, slow_filter=True, scene_noise=True, still_average=True, ctx_clip=3.0,
+                    lstm_layers=2)
 TRAIN = TrainConfig(augment="rotate", loss="ade", epochs=3, speed_scale=2.0)
 
 

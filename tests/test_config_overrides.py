@@ -183,8 +183,11 @@ def test_variant_config_is_its_base_plus_the_change():
     assert hidden == config_lib.load(ROOT / "configs" / "ethucy.py", [
         "model.lstm_hidden=32", "model.dense_hidden=64,64,32", "model.decoder_hidden=32", "models=context"])
     robot_now = config_lib.load(ROOT / "configs" / "robot_ethucy.py")
-    clip = dataclasses.replace(robot_now, train=dataclasses.replace(robot_now.train, speed_scale=1.0))
-    assert robot_now.train.speed_scale == 2.0
+    speed = dataclasses.replace(robot_now, model=dataclasses.replace(robot_now.model, lstm_layers=3))
+    assert robot_now.model.lstm_layers == 2 and robot_now.train.speed_scale == 2.0
+    assert config_lib.load(ROOT / "configs" / "robot_ablation" /
+                           "adaptive_still_ar_slow_scene_standing_average_clip_speed.py") == speed
+    clip = dataclasses.replace(speed, train=dataclasses.replace(robot_now.train, speed_scale=1.0))
     assert config_lib.load(ROOT / "configs" / "robot_ablation" / "adaptive_still_ar_slow_scene_standing_average_clip.py") \
         == clip
     average = dataclasses.replace(clip, model=dataclasses.replace(clip.model, ctx_clip=None))

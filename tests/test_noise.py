@@ -717,8 +717,9 @@ def test_robot_ablation_configs_change_what_they_say():
 
     root = ROOT / "configs"
     best = config_lib.to_dict(config_lib.load(root / "robot_ethucy.py"))
-    speed = ("train", "speed_scale")
-    clip = {("model", "ctx_clip"), speed}
+    layers = ("model", "lstm_layers")
+    speed = {("train", "speed_scale"), layers}
+    clip = {("model", "ctx_clip")} | speed
     still_average = {("model", "still_average")} | clip
     standing = {("noise", "standing")} | still_average
     scene = ("model", "scene_noise")
@@ -738,7 +739,8 @@ def test_robot_ablation_configs_change_what_they_say():
                 "adaptive_still_ar_slow_scene": standing,
                 "adaptive_still_ar_slow_scene_standing": still_average,
                 "adaptive_still_ar_slow_scene_standing_average": clip,
-                "adaptive_still_ar_slow_scene_standing_average_clip": {speed}}
+                "adaptive_still_ar_slow_scene_standing_average_clip": speed,
+                "adaptive_still_ar_slow_scene_standing_average_clip_speed": {layers}}
     assert sorted(p.stem for p in (root / "robot_ablation").glob("*.py")) == sorted(expected)
     for name, fields in expected.items():
         cfg = config_lib.to_dict(config_lib.load(root / "robot_ablation" / f"{name}.py"))
