@@ -15,6 +15,13 @@ horizon steps: ADE/FDE of the most likely mode, best-of-K ADE/FDE (minADE/minFDE
 inside the predicted 50 / 90 / 95 % regions, and the mean area of the 90 % region [m^2]. The csv has the
 coverage per horizon step too.
 
+--recalibrate adds, per method, its regions recalibrated (eval/recalibration.py): "recalibrated on val" takes the
+levels at which the method's regions held 50 / 90 / 95 % of the scene's val windows (at most VAL_WINDOWS of
+them, a seeded draw), per horizon step; "recalibrated online" starts from those and pools, window by window in
+the order of their clock, the outcomes of the scene's earlier windows that are already known when it is
+predicted (what a robot comparing its predictions with its tracks can do). The trajectories and the density
+stay the method's; only the level whose region is reported changes (NLL "–").
+
 Writes OUT/calibration.{md,csv} and OUT/reliability.png (observed against nominal coverage, one line per
 scene, all horizons pooled; the diagonal is perfect calibration), and with --model OUT/modes.png: per scene
 the EXAMPLES windows of the first model's context-based network (else its context-free one) where its two most
@@ -84,10 +91,34 @@ def pick_examples(wt, mu, n: int = EXAMPLES) -> np.ndarray:
     return best[np.isfinite(gap[best])]
 
 
-def evaluate_scene(scene, models: dict | None = None, examples: list | None = None) -> list:
+ON_VAL, ONLINE = "recalibrated on val", "recalibrated online"  # eval/recalibration.py's two estimates
+VAL_WINDOWS = 4000  # val windows per scene whose ranks make the recalibration prior (a seeded draw; fewer: all)
+
+
+def _val_windows(val_scene, n: int = VAL_WINDOWS, seed: int = 0) -> dict:
+    """The clean val windows of a scene, at most n of them (a seeded draw, in their order)."""
+    w = val_scene.test_fn(lambda i: None)
+    total = w["fut_xy"].shape[0]
+    if total <= n:
+        return w
+    keep = np.sort(np.random.default_rng(seed).choice(total, n, replace=False))
+    return {k: v[keep] for k, v in w.items()}
+
+
+def clock(w: dict, rate_hz: float, t_pred: int) -> np.ndarray:
+    """(N,) [s] the windows' prediction times on one clock: each recording's t_last, the recordings of a scene
+    one after the other (all of a recording's outcomes known before the next one starts)."""
+    t = np.asarray(w["t_last"], np.float64)
+    span = float(t.max() - t.min()) + (t_pred + 1) / rate_hz + 1.0
+    return np.asarray(w["scene"], np.float64) * span + (t - t.min())
+
+
+def evaluate_scene(scene, models: dict | None = None, examples: list | None = None, val_scene=None) -> list:
     """Rows of one scene (eval.robustness.Scene): every method, for all windows and per context class; models
     {label: path} as eval.robustness's (a file per kind, or a benchmark work dir), each kind with modes > 0.
-    examples, a list: the scene's modes.png windows are appended to it (dicts of one window each)."""
+    examples, a list: the scene's modes.png windows are appended to it (dicts of one window each). val_scene (the
+    same scene's val windows): every method also as "<method>, recalibrated on val" and ", recalibrated online"
+    (eval/recalibration.py; the regions at the recalibrated levels, NLL not defined)."""
     from eval.names import KIND_NAMES
     from eval.robustness import model_files
     from eval.rollout import predict_mixture
@@ -98,12 +129,20 @@ def evaluate_scene(scene, models: dict | None = None, examples: list | None = No
     tr = scene.train
     cov_local = unc.fit_cv_gaussian(tr["obs_xy"], tr["obs_mask"], tr["fut_xy"], tr["fut_mask"])
     methods = {CV_GAUSSIAN: unc.cv_gaussian(w["obs_xy"], w["obs_mask"], cov_local)}
+    if val_scene is not None:
+        from eval import recalibration as recal
+
+        wv = _val_windows(val_scene)
+        val_methods = {CV_GAUSSIAN: lambda: unc.cv_gaussian(wv["obs_xy"], wv["obs_mask"], cov_local)}
+        t_clock = clock(w, scene.rate_hz, w["fut_xy"].shape[1])
     for label, path in (models or {}).items():
         for kind, f in model_files(path, scene).items():
             model = runtime.Model.load(f)
             if not model.model_cfg["modes"]:
                 raise ValueError(f"{f}: one trajectory (modes 0); calibration needs a mixture head (model.modes > 0)")
             methods[f"{label}: {KIND_NAMES[kind]}"] = predict_mixture(model, w)
+            if val_scene is not None:
+                val_methods[f"{label}: {KIND_NAMES[kind]}"] = lambda model=model: predict_mixture(model, wv)
     shown = [n for n in methods if n.endswith(KIND_NAMES["context"])] + [n for n in methods if n != CV_GAUSSIAN]
     if examples is not None and shown:
         wt, mu, cv = methods[shown[0]]
@@ -113,16 +152,28 @@ def evaluate_scene(scene, models: dict | None = None, examples: list | None = No
                              "weights": wt[i], "means": mu[i], "covs": cv[i]})
     rows = []
     for name, (wt, mu, cv) in methods.items():
-        per_agent = unc.coverage_per_agent(wt, mu, cv, w["fut_xy"], levels=WANTED)  # once; each group sums its part
+        # once; each group sums its part
+        per_agent = unc.coverage_per_agent(wt, mu, cv, w["fut_xy"], levels=WANTED, ranks=val_scene is not None)
+        variants = [(name, per_agent)]
+        if val_scene is not None:
+            vw, vm, vc = val_methods[name]()
+            prior = recal.prior_points(unc.coverage_per_agent(vw, vm, vc, wv["fut_xy"], levels=WANTED,
+                                                              ranks=True)["rank"], wv["fut_mask"])
+            n = w["fut_xy"].shape[0]
+            variants += [(f"{name}, {ON_VAL}", recal.recalibrated(per_agent, recal.levels_on_val(prior, WANTED, n))),
+                         (f"{name}, {ONLINE}", recal.recalibrated(per_agent, recal.levels_online(
+                             per_agent["rank"], w["fut_mask"], t_clock, scene.rate_hz, WANTED, prior)))]
         groups = [("all", np.ones(w["label"].shape[0], bool))]
         groups += [(c, w["label"] == k) for k, c in enumerate(CONTEXT_CLASSES)]
-        for group, sel in groups:
+        for (method, regions), (group, sel) in ((v, g) for v in variants for g in groups):
             if not sel.any():
                 continue
             part = {k: w[k][sel] for k in ("fut_xy", "fut_mask")}
             r = score(wt[sel], mu[sel], cv[sel], part,
-                      per_agent={"inside": per_agent["inside"][sel], "area": per_agent["area"][sel], "levels": WANTED})
-            row = {"dataset": scene.dataset, "scene": scene.name, "method": name, "context": group,
+                      per_agent={"inside": regions["inside"][sel], "area": regions["area"][sel], "levels": WANTED})
+            if method != name:
+                r["NLL"] = float("nan")  # recalibrated regions are not one density's
+            row = {"dataset": scene.dataset, "scene": scene.name, "method": method, "context": group,
                    "windows": int(sel.sum())}
             row.update({k: v for k, v in r.items() if k not in ("per_step", "diagram")})
             for a, per in r["per_step"].items():
@@ -140,7 +191,8 @@ def markdown(df: pd.DataFrame, seconds: float, split: str = "test", label_rule: 
              f"{label_rule!r} label rule). {seconds:.0f} s.", "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for _, r in df.iterrows():
-        cells = [str(r[c]) if c in ("dataset", "scene", "method", "context", "windows") else f"{r[c]:.3f}" for c in cols]
+        cells = [str(r[c]) if c in ("dataset", "scene", "method", "context", "windows")
+                 else "–" if np.isnan(r[c]) else f"{r[c]:.3f}" for c in cols]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -152,15 +204,20 @@ def plot(df: pd.DataFrame, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     nominal = np.array(unc.DIAGRAM_LEVELS)
-    fig, ax = plt.subplots(figsize=(5.5, 5.5))
-    ax.plot([0, 1], [0, 1], "k--", lw=1, label="calibrated")
-    for _, r in df[df["context"] == "all"].iterrows():
-        ax.plot(nominal, [r[f"diagram@{a:g}"] for a in nominal], marker="o", label=f"{r['scene']}: {r['method']}")
-    ax.set_xlabel("nominal coverage of the predicted region")
-    ax.set_ylabel("observed fraction of true positions inside")
-    ax.set_title("Reliability (clean test windows, all horizons)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=6)
+    rows = df[df["context"] == "all"]
+    variant = rows["method"].map(lambda m: next((v for v in (ON_VAL, ONLINE) if m.endswith(", " + v)), "as predicted"))
+    panels = [v for v in ("as predicted", ON_VAL, ONLINE) if (variant == v).any()]
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 5.5), squeeze=False)
+    for ax, v in zip(axes[0], panels):
+        ax.plot([0, 1], [0, 1], "k--", lw=1, label="calibrated")
+        for _, r in rows[variant == v].iterrows():
+            ax.plot(nominal, [r[f"diagram@{a:g}"] for a in nominal], marker="o",
+                    label=f"{r['scene']}: {r['method'].removesuffix(', ' + v)}")
+        ax.set_xlabel("nominal coverage of the predicted region")
+        ax.set_ylabel("observed fraction of true positions inside")
+        ax.set_title(f"Reliability, {v} (clean windows, all horizons)", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -233,6 +290,9 @@ def main(argv=None) -> int:
                              "models' own, for a per-class comparison)")
     parser.add_argument("--scenes", default="", help="comma-separated scenes to score (e.g. eth,hotel; default all); "
                                                      "a benchmark work dir then needs only those folds")
+    parser.add_argument("--recalibrate", action="store_true",
+                        help="also score every method's regions recalibrated on the scene's val windows and online, "
+                             "from the outcomes already known (eval/recalibration.py); test split only")
     parser.add_argument("--out", default="runs/calibration", help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
@@ -259,10 +319,17 @@ def main(argv=None) -> int:
     t0 = time.time()
     rows, examples = [], []
     try:
+        if args.recalibrate and args.split != "test":
+            raise ValueError("--recalibrate scores the test windows (the val windows are its prior); drop --split val")
         scenes = select_scenes([s for d in datasets for s in load_scenes(d, root, args.split, args.label_rule)],
                                args.scenes)
+        val = {}
+        if args.recalibrate:
+            val = {(s.dataset, s.name): s for s in select_scenes(
+                [s for d in datasets for s in load_scenes(d, root, "val", args.label_rule)], args.scenes)}
         for scene in tqdm(scenes, desc="calibration", unit="scene", disable=args.no_progress):
-            rows += evaluate_scene(scene, {n: p for d, n, p in specs if d == scene.dataset}, examples)
+            rows += evaluate_scene(scene, {n: p for d, n, p in specs if d == scene.dataset}, examples,
+                                   val.get((scene.dataset, scene.name)))
     except (TrackFileError, TensorFileError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

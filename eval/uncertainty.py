@@ -114,9 +114,10 @@ def nll(weights, means, covs, fut, mask) -> tuple:
     return float(-np.sum(np.where(m, lp, 0.0))), int(m.sum())
 
 
-def _thresholds(w, mu, c, levels, samples: int, rng) -> tuple:
+def _thresholds(w, mu, c, levels, samples: int, rng, with_draws: bool = False) -> tuple:
     """Per agent-step (N, P) and level: the log-density threshold c_alpha of the alpha region, and the region's
-    area, from `samples` draws of each mixture (Monte Carlo; see the module docstring)."""
+    area, from `samples` draws of each mixture (Monte Carlo; see the module docstring); with_draws: the threshold
+    comes as (threshold, the draws' log-densities (N, P, S))."""
     n, p, k = w.shape
     cdf = np.cumsum(w, axis=-1)
     u = rng.random((n, p, samples))
@@ -130,7 +131,18 @@ def _thresholds(w, mu, c, levels, samples: int, rng) -> tuple:
     thr = np.quantile(lp, [1.0 - a for a in levels], axis=-1).transpose(1, 2, 0)  # (N, P, L)
     inside = lp[..., None] >= thr[:, :, None, :]  # (N, P, S, L)
     area = np.mean(np.where(inside, np.exp(-lp)[..., None], 0.0), axis=2)  # (N, P, L)
-    return thr, area
+    return ((thr, lp) if with_draws else thr), area
+
+
+def _area_grid(lp_draws, levels) -> np.ndarray:
+    """(..., L) the areas _thresholds gives at these levels, from one sort of the draws' log-densities (..., S)
+    instead of a pass per level: the alpha region holds the m = S - ceil((S - 1)(1 - alpha)) densest draws (the
+    draws at or above numpy's linearly interpolated (1 - alpha) quantile), its area the sum of their 1 / p over S."""
+    s = lp_draws.shape[-1]
+    desc = -np.sort(-lp_draws, axis=-1)
+    cum = np.cumsum(np.exp(-desc), axis=-1) / s
+    m = s - np.ceil((s - 1) * (1.0 - np.asarray(levels, np.float64)) - 1e-9).astype(int)  # (L,) 1..S
+    return cum[..., np.clip(m, 1, s) - 1] * (m >= 1)
 
 
 def coverage(weights, means, covs, fut, mask, levels=LEVELS, samples: int = 512, seed: int = 0,
@@ -144,27 +156,51 @@ CHUNK_ELEMENTS = 1 << 20  # agent-step-draw-component entries per Monte Carlo ch
 # in the allocator's reach (chunks of 256 agents at K = 20 made 250 MB temporaries and ran 4x slower, page faults)
 
 
+# the levels at which coverage_per_agent(ranks=True) keeps each region's area, for the areas of recalibrated levels
+# (eval/recalibration.py; linear in between): every 0.01, finer towards 1 where an over-confident model's
+# recalibrated 90 and 95 % levels fall
+AREA_GRID = tuple(np.round(np.concatenate([np.arange(1, 99) / 100.0, [0.99, 0.995, 0.999]]), 4).tolist())
+
+
 def coverage_per_agent(weights, means, covs, fut, levels=LEVELS, samples: int = 512, seed: int = 0,
-                       chunk: int | None = None) -> dict:
+                       chunk: int | None = None, ranks: bool = False) -> dict:
     """{"inside": (N, P, L) bool, "area": (N, P, L) [m^2], "levels"}: whether each true position lies in each alpha
     region and the region's area, every agent-step (masked steps too; summed() leaves them out), so that groups of
-    agents are summed without computing the regions again."""
+    agents are summed without computing the regions again.
+
+    ranks: also "rank" (N, P), the smallest level whose region holds the true position (the predicted probability of
+    the region {x: p(x) >= p(true position)}; uniform on [0, 1] when the predictions are calibrated; for a mixture
+    the fraction of the draws at least as dense, so that rank <= alpha is "inside" up to the draws' resolution), and
+    "area_grid" (N, P, len(AREA_GRID)) float32, the region's area at each level of AREA_GRID. The draws are the
+    same with and without it."""
     levels = tuple(float(a) for a in levels)
     n, k, p = np.asarray(means).shape[:3]
     if k == 1:
         m2, det = mahalanobis2(fut, np.asarray(means)[:, 0], np.asarray(covs)[:, 0])
         r2 = chi2_radius2(np.array(levels))
-        return {"inside": m2[..., None] <= r2, "area": np.pi * r2 * np.sqrt(det)[..., None], "levels": levels}
+        out = {"inside": m2[..., None] <= r2, "area": np.pi * r2 * np.sqrt(det)[..., None], "levels": levels}
+        if ranks:  # P(d^2 <= m^2) of the chi-square of 2 degrees of freedom
+            out["rank"] = -np.expm1(-0.5 * m2)
+            out["area_grid"] = (np.pi * chi2_radius2(np.array(AREA_GRID)) * np.sqrt(det)[..., None]).astype(np.float32)
+        return out
     rng = np.random.default_rng(seed)
     chunk = chunk or max(1, CHUNK_ELEMENTS // (p * samples * k))  # agents a chunk (the draws depend on it: seeded)
     inside, area = np.zeros((n, p, len(levels)), bool), np.zeros((n, p, len(levels)))
+    rank, grid = (np.zeros((n, p)), np.zeros((n, p, len(AREA_GRID)), np.float32)) if ranks else (None, None)
     for lo in range(0, n, chunk):
         sl = slice(lo, min(lo + chunk, n))
         w, mu, c = _steps(np.asarray(weights)[sl], np.asarray(means)[sl], np.asarray(covs)[sl])
-        thr, area[sl] = _thresholds(w, mu, c, levels, samples, rng)
+        thr, area[sl] = _thresholds(w, mu, c, levels, samples, rng, with_draws=ranks)
         lp = mixture_logpdf(np.asarray(fut, np.float64)[sl], w, mu, c)  # (n, P)
+        if ranks:
+            thr, draws = thr
+            rank[sl] = np.mean(draws >= lp[..., None], axis=-1)
+            grid[sl] = _area_grid(draws, AREA_GRID)
         inside[sl] = lp[..., None] >= thr
-    return {"inside": inside, "area": area, "levels": levels}
+    out = {"inside": inside, "area": area, "levels": levels}
+    if ranks:
+        out.update(rank=rank, area_grid=grid)
+    return out
 
 
 def summed(per_agent: dict, mask, select=None) -> dict:

@@ -1,0 +1,156 @@
+"""eval/recalibration.py: weighted quantiles and online levels by hand, causality, coverage restored on
+miscalibrated ranks; eval/uncertainty.py's ranks and area grid; python -m eval.calibration --recalibrate."""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from eval import calibration
+from eval import recalibration as recal
+from eval import uncertainty as unc
+
+
+def test_weighted_quantiles_by_hand():
+    v, ones = np.array([0.3, 0.1, 0.4, 0.2]), np.ones(4)
+    np.testing.assert_array_equal(recal._quantiles(v, ones, [0.25, 0.5, 0.51, 1.0]), [0.1, 0.2, 0.3, 0.4])
+    np.testing.assert_array_equal(recal._quantiles(np.array([0.9, 0.1]), np.array([1.0, 3.0]), [0.75, 0.76]),
+                                  [0.1, 0.9])
+
+
+def test_online_levels_by_hand():
+    ranks = np.array([[0.2], [0.8], [0.5]])
+    mask = np.ones((3, 1), bool)
+    got = recal.levels_online(ranks, mask, np.array([0.0, 1.0, 2.0]), 1.0, [0.5, 0.9])
+    # window 0 knows nothing (nominal); window 1 knows window 0's outcome (known at 1 s); window 2 both earlier ones
+    np.testing.assert_array_equal(got[:, 0], [[0.5, 0.9], [0.2, 0.2], [0.2, 0.8]])
+    prior = np.full((recal.PRIOR_POINTS, 1), 0.6)  # worth 2 windows
+    got = recal.levels_online(ranks, mask, np.array([0.0, 1.0, 2.0]), 1.0, [0.5, 0.9], prior, prior_windows=2.0)
+    np.testing.assert_array_equal(got[:, 0], [[0.6, 0.6], [0.6, 0.6], [0.6, 0.8]])
+    mask[0, 0] = False  # a masked step is never an outcome
+    got = recal.levels_online(ranks, mask, np.array([0.0, 1.0, 2.0]), 1.0, [0.5, 0.9])
+    np.testing.assert_array_equal(got[:, 0], [[0.5, 0.9], [0.5, 0.9], [0.8, 0.8]])
+    np.testing.assert_array_equal(recal.levels_on_val(prior, [0.5, 0.9], 3), np.full((3, 1, 2), 0.6))
+
+
+def test_online_levels_use_only_outcomes_known_before_the_window():
+    rng = np.random.default_rng(0)
+    n, p, rate = 200, 3, 2.5
+    ranks, mask = rng.random((n, p)), rng.random((n, p)) > 0.1
+    clock = np.sort(rng.integers(0, 60, n)) / rate
+    base = recal.levels_online(ranks, mask, clock, rate, [0.5, 0.9])
+    j, t = 50, 1
+    mask[j, t] = True
+    changed = ranks.copy()
+    changed[j, t] = 0.0 if ranks[j, t] > 0.5 else 1.0
+    a = recal.levels_online(ranks, mask, clock, rate, [0.5, 0.9])
+    b = recal.levels_online(changed, mask, clock, rate, [0.5, 0.9])
+    known_from = clock[j] + (t + 1) / rate
+    before = clock < known_from
+    np.testing.assert_array_equal(a[before], b[before])
+    assert not np.array_equal(a[~before, t], b[~before, t])  # later windows do see it (the test can fail)
+    np.testing.assert_array_equal(a[:, [0, 2]], b[:, [0, 2]])  # and only at its own step
+    assert base.shape == (n, p, 2)
+
+
+def test_recalibration_restores_the_coverage_of_an_over_confident_model():
+    """Ranks of an over-confident model (mass towards 1: true positions fall outside its regions too often), the
+    same distribution on val and test: both estimates bring the coverage to the nominal levels."""
+    rng = np.random.default_rng(1)
+    levels = np.array([0.5, 0.9, 0.95])
+    test, val = rng.random((3000, 2)) ** 0.4, rng.random((2000, 2)) ** 0.4
+    mask = np.ones_like(test, bool)
+    raw = (test[..., None] <= levels).mean(axis=(0, 1))
+    assert raw[0] < 0.2 and raw[1] < 0.8  # as predicted: far from nominal
+    prior = recal.prior_points(val, np.ones_like(val, bool))
+    on_val = (test[..., None] <= recal.levels_on_val(prior, levels, 3000)).mean(axis=(0, 1))
+    np.testing.assert_allclose(on_val, levels, atol=0.02)
+    clock = np.repeat(np.arange(300.0), 10)  # 10 windows a second, outcomes known 1 and 2 s later
+    online = recal.levels_online(test, mask, clock, 1.0, levels)  # no prior: it learns the scene from nothing
+    late = clock >= 30
+    np.testing.assert_allclose((test[late][..., None] <= online[late]).mean(axis=(0, 1)), levels, atol=0.02)
+
+
+def test_areas_between_the_grid_levels_are_linear():
+    grid = (0.5, 0.9)
+    area = np.array([[[2.0, 10.0]]])
+    got = recal.areas_at(area, grid, np.array([[[0.25, 0.5, 0.7, 0.9, 0.97]]]))
+    np.testing.assert_allclose(got, [[[1.0, 2.0, 6.0, 10.0, 10.0]]])
+
+
+def _spd(rng, shape):
+    a = rng.normal(size=shape + (2, 2))
+    return a @ np.swapaxes(a, -1, -2) + 0.1 * np.eye(2)
+
+
+def test_ranks_agree_with_the_regions():
+    rng = np.random.default_rng(2)
+    levels = (0.5, 0.9, 0.95)
+    mean, cov, fut = rng.normal(size=(40, 1, 3, 2)), _spd(rng, (40, 1, 3)), rng.normal(size=(40, 3, 2))
+    one = unc.coverage_per_agent(np.ones((40, 1)), mean, cov, fut, levels=levels, ranks=True)
+    np.testing.assert_array_equal(one["rank"][..., None] <= np.array(levels), one["inside"])
+    m2, _ = unc.mahalanobis2(fut, mean[:, 0], cov[:, 0])
+    np.testing.assert_allclose(one["rank"], 1.0 - np.exp(-m2 / 2.0))  # the chi-square cdf of 2 dof
+    i = [unc.AREA_GRID.index(a) for a in levels]
+    np.testing.assert_allclose(one["area_grid"][..., i], one["area"], rtol=1e-6)
+    w = rng.dirichlet(np.ones(3), size=40)
+    means, covs = rng.normal(size=(40, 3, 3, 2)), _spd(rng, (40, 3, 3))
+    plain = unc.coverage_per_agent(w, means, covs, fut, levels=levels)
+    mix = unc.coverage_per_agent(w, means, covs, fut, levels=levels, ranks=True)
+    np.testing.assert_array_equal(mix["inside"], plain["inside"])  # the same draws
+    np.testing.assert_allclose(mix["area"], plain["area"])
+    np.testing.assert_allclose(mix["area_grid"][..., i], mix["area"], rtol=1e-5)
+    assert ((mix["rank"][..., None] <= np.array(levels)) == mix["inside"]).mean() > 0.99  # up to the draws
+    assert np.all(np.diff(mix["area_grid"], axis=-1) >= 0)
+
+
+def _windows(n, seed, noise):
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(n, 1, 2)) * 0.5
+    obs = np.cumsum(np.repeat(v, 4, axis=1), axis=1) + rng.normal(size=(n, 4, 2)) * 0.02
+    fut = obs[:, -1:] + np.arange(1, 4)[None, :, None] * v + rng.normal(size=(n, 3, 2)) * noise
+    return {"obs_xy": obs.astype(np.float32), "obs_mask": np.ones((n, 4), bool), "fut_xy": fut.astype(np.float32),
+            "fut_mask": np.ones((n, 3), bool), "label": rng.integers(0, 2, n), "t_last": np.arange(n) * 0.4,
+            "scene": np.zeros(n, int)}
+
+
+class _Scene:
+    dataset, name, rate_hz = "ethucy", "eth", 2.5
+
+    def __init__(self, windows):
+        self.train, self.windows = _windows(400, 0, 0.1), windows
+
+    def test_fn(self, perturbation_of):
+        assert perturbation_of(0) is None
+        return self.windows
+
+
+def test_command_recalibrates_a_baseline_fitted_on_calmer_windows(tmp_path, monkeypatch, capsys):
+    """The Gaussian is fitted on train (future noise 0.1 m); test and val have 0.3 m: as predicted it is
+    over-confident, recalibrated on val and online it covers the nominal fractions with larger regions."""
+    test, val = _Scene(_windows(600, 1, 0.3)), _Scene(_windows(500, 2, 0.3))
+    monkeypatch.setattr("eval.robustness.load_scenes",
+                        lambda d, root, split="test", rule="thesis": [val if split == "val" else test])
+    out = tmp_path / "cal"
+    assert calibration.main(["--data", str(tmp_path), "--recalibrate", "--out", str(out), "--no-progress"]) == 0
+    df = pd.read_csv(out / "calibration.csv")
+    rows = df[df["context"] == "all"].set_index("method")
+    raw = rows.loc[calibration.CV_GAUSSIAN]
+    assert raw["cover@0.9"] < 0.75
+    for v in (calibration.ON_VAL, calibration.ONLINE):
+        r = rows.loc[f"{calibration.CV_GAUSSIAN}, {v}"]
+        assert 0.86 < r["cover@0.9"] < 0.94 and 0.44 < r["cover@0.5"] < 0.56, v
+        assert r["area@0.9"] > 1.5 * raw["area@0.9"] and r["ADE"] == raw["ADE"] and np.isnan(r["NLL"])
+    assert f"| {calibration.CV_GAUSSIAN}, {calibration.ONLINE} | all | 600 |" in (out / "calibration.md").read_text()
+    capsys.readouterr()
+    assert calibration.main(["--data", str(tmp_path), "--recalibrate", "--split", "val", "--out",
+                             str(tmp_path / "v"), "--no-progress"]) == 2
+    assert capsys.readouterr().err.strip().startswith("error: --recalibrate scores the test windows")
+    assert not (tmp_path / "v").exists()
+
+
+def test_clock_puts_recordings_one_after_the_other():
+    w = {"t_last": np.array([5.0, 9.0, 4.0, 6.0]), "scene": np.array([0, 0, 1, 1])}
+    c = calibration.clock(w, 2.5, 12)
+    np.testing.assert_allclose(c[:2], [1.0, 5.0])
+    assert c[2] > c[1] + 12 / 2.5 and c[3] - c[2] == pytest.approx(2.0)
