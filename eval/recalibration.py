@@ -22,26 +22,19 @@ Two estimates of F, per horizon step:
               clock, scenes one after the other.
 
 Written here with numpy: the recalibration is a weighted quantile per step and time; no library has the
-delayed-outcome online variant.
+delayed-outcome online variant. The robot runs the same estimate on its own tracks (export/robot/recalibrate.py).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from eval.uncertainty import AREA_GRID
+# one definition with the robot's online recalibration (export/robot/recalibrate.py); PRIOR_WINDOWS, the val prior's
+# weight in the online estimate in windows of the scene per step, was fixed before any test number was seen: after
+# 100 known outcomes of a step, the scene's own ranks weigh as much as val
+from export.robot.recalibrate import PRIOR_WINDOWS, SNAP_S, weighted_quantiles
 
-PRIOR_WINDOWS = 100.0  # the val prior's weight in the online estimate, in windows of the scene (per step); fixed
-# before any test number was seen: after 100 known outcomes of a step, the scene's own ranks weigh as much as val
 PRIOR_POINTS = 256  # the prior's rank distribution kept as this many quantiles
-
-
-def _quantiles(values, weights, levels) -> np.ndarray:
-    """The weighted quantiles: the smallest value whose cumulative weight reaches each level's share of the total
-    (a step function; the value itself where it is met exactly). values (n,), weights (n,), levels (L,)."""
-    order = np.argsort(values, kind="stable")
-    v, cum = values[order], np.cumsum(weights[order])
-    idx = np.searchsorted(cum, np.asarray(levels) * cum[-1] - 1e-12 * cum[-1], side="left")
-    return v[np.minimum(idx, len(v) - 1)]
 
 
 def prior_points(ranks, mask) -> np.ndarray:
@@ -62,7 +55,7 @@ def levels_on_val(prior, levels, n: int) -> np.ndarray:
     out = np.empty((prior.shape[1], len(lv)))
     for t in range(prior.shape[1]):
         ok = np.isfinite(prior[:, t])
-        out[t] = _quantiles(prior[ok, t], np.ones(ok.sum()), lv) if ok.any() else lv
+        out[t] = weighted_quantiles(prior[ok, t], np.ones(ok.sum()), lv) if ok.any() else lv
     return np.broadcast_to(out, (n,) + out.shape).copy()
 
 
@@ -70,7 +63,7 @@ def levels_online(ranks, mask, clock, rate_hz: float, levels, prior=None,
                   prior_windows: float = PRIOR_WINDOWS) -> np.ndarray:
     """(N, P, L): each window's recalibrated levels from the prior (prior_points, worth prior_windows windows; None:
     none) and the ranks known at its clock: step t (0-based) of window j is known from clock_j + (t + 1) / rate_hz
-    on (clock [s], (N,); windows with the same clock are predicted together and see the same outcomes). Where
+    on (to SNAP_S: float rounding; clock [s], (N,); windows with the same clock are predicted together and see the same outcomes). Where
     nothing is known yet, the prior's levels; with no prior either, the nominal ones."""
     r, m = np.asarray(ranks, np.float64), np.asarray(mask, bool)
     clock, lv = np.asarray(clock, np.float64), np.asarray(levels, np.float64)
@@ -85,14 +78,14 @@ def levels_online(ranks, mask, clock, rate_hz: float, levels, prior=None,
         at = clock[known] + (t + 1) / rate_hz
         order = np.argsort(at, kind="stable")
         at, vals = at[order], r[known[order], t]
-        counts = np.searchsorted(at, times, side="right")  # outcomes known at each distinct clock
+        counts = np.searchsorted(at, times + SNAP_S, side="right")  # outcomes known at each distinct clock
         per_time, last = np.empty((len(times), len(lv))), None
         for i, c in enumerate(counts):
             if c != last:
                 if c == 0 and len(pv) == 0:
                     q = lv
                 else:
-                    q = _quantiles(np.concatenate([pv, vals[:c]]), np.concatenate([pw, np.ones(c)]), lv)
+                    q = weighted_quantiles(np.concatenate([pv, vals[:c]]), np.concatenate([pw, np.ones(c)]), lv)
                 last = c
             per_time[i] = q
         out[:, t] = per_time[inverse]

@@ -13,8 +13,8 @@ from eval import uncertainty as unc
 
 def test_weighted_quantiles_by_hand():
     v, ones = np.array([0.3, 0.1, 0.4, 0.2]), np.ones(4)
-    np.testing.assert_array_equal(recal._quantiles(v, ones, [0.25, 0.5, 0.51, 1.0]), [0.1, 0.2, 0.3, 0.4])
-    np.testing.assert_array_equal(recal._quantiles(np.array([0.9, 0.1]), np.array([1.0, 3.0]), [0.75, 0.76]),
+    np.testing.assert_array_equal(recal.weighted_quantiles(v, ones, [0.25, 0.5, 0.51, 1.0]), [0.1, 0.2, 0.3, 0.4])
+    np.testing.assert_array_equal(recal.weighted_quantiles(np.array([0.9, 0.1]), np.array([1.0, 3.0]), [0.75, 0.76]),
                                   [0.1, 0.9])
 
 
@@ -154,3 +154,86 @@ def test_clock_puts_recordings_one_after_the_other():
     c = calibration.clock(w, 2.5, 12)
     np.testing.assert_allclose(c[:2], [1.0, 5.0])
     assert c[2] > c[1] + 12 / 2.5 and c[3] - c[2] == pytest.approx(2.0)
+
+
+# ------------------------------------------------------------------- the robot's online recalibration
+
+from export.robot import recalibrate as robot  # noqa: E402
+from export.robot.online import TrackPrediction  # noqa: E402
+
+
+def _one_gaussian_prediction(tid, t, means, covs):
+    """A TrackPrediction of a one-mode mixture: means (P, 2), covs (P, 2, 2)."""
+    return TrackPrediction(tid, np.asarray(t, float), means, "model", None, covs, means[None], np.ones(1), covs[None])
+
+
+def test_robot_levels_equal_the_evaluation_on_the_same_stream():
+    """Windows replayed as tracks in clock order (each window its own track, its samples at the grid times):
+    the robot's levels after each update equal eval.recalibration.levels_online, prior included."""
+    rng = np.random.default_rng(3)
+    rate, p, per_clock, clocks = 2.5, 4, 3, 30
+    n = per_clock * clocks
+    clock = np.repeat(np.arange(clocks) / rate, per_clock)
+    last = rng.normal(size=(n, 2))
+    mean = last[:, None] + rng.normal(size=(n, p, 2))
+    cov = np.broadcast_to(np.eye(2) * 0.5, (n, p, 2, 2)).copy()
+    fut = mean + rng.normal(size=(n, p, 2)) * 1.3  # over-confident: wider than predicted
+    ranks = unc.coverage_per_agent(np.ones((n, 1)), mean[:, None], cov[:, None], fut, ranks=True)["rank"]
+    val = unc.coverage_per_agent(np.ones((n, 1)), mean[:, None], cov[:, None],
+                                 mean + rng.normal(size=(n, p, 2)), ranks=True)["rank"]
+    prior = recal.prior_points(val, np.ones((n, p), bool))
+    levels = (0.5, 0.9, 0.95)
+    want = recal.levels_online(ranks, np.ones((n, p), bool), clock, rate, levels, prior)
+    cal = robot.OnlineRecalibrator(p, rate, levels, prior=prior)
+    got = np.empty_like(want)
+    for k in range(clocks + p):
+        now = k / rate
+        rows = []
+        for i in range(n):
+            step = k - int(round(clock[i] * rate))  # 0: the window's last observed frame, j + 1: its step j
+            if 0 <= step <= p:
+                xy = last[i] if step == 0 else fut[i, step - 1]
+                rows.append((i, xy[0], xy[1]))
+        cal.observe(now, rows)
+        at = np.flatnonzero(np.isclose(clock, now))
+        for i in at:
+            got[i] = cal.levels()
+        cal.record({i: _one_gaussian_prediction(i, clock[i] + np.arange(1, p + 1) / rate, mean[i], cov[i]) for i in at})
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert cal.outcomes().tolist() == [n] * p and not cal._pending  # every outcome found, nothing left pending
+    assert (got[-1] > np.array(levels)).all()  # it did learn the over-confidence (the test can fail)
+
+
+def test_robot_outcomes_between_samples_and_across_gaps_by_hand():
+    cal = robot.OnlineRecalibrator(2, 2.5, (0.5, 0.9), max_gap_s=0.5)
+    zero, eye = np.zeros((2, 2)), np.broadcast_to(np.eye(2), (2, 2, 2))
+    cal.observe(0.0, [("a", 0.0, 0.0)])
+    cal.record({"a": _one_gaussian_prediction("a", [0.4, 0.8], zero, eye),
+                "cv": TrackPrediction("cv", np.array([0.4, 0.8]), zero, "constant_velocity", None)})
+    cal.record({"a": _one_gaussian_prediction("a", [0.5, 0.9], zero, eye)})  # less than a step later: not kept
+    assert len(cal._pending["a"]) == 1 and "cv" not in cal._pending
+    assert cal.observe(0.3, [("a", 0.0, 0.0)]) == 0
+    assert cal.observe(0.5, [("a", 2.0, 0.0)]) == 1  # step 0 at 0.4 s: halfway, x = 1
+    assert list(cal._history[0]) == [pytest.approx(1.0 - np.exp(-0.5))]
+    assert cal.observe(1.1, [("a", 0.0, 0.0)]) == 0  # step 1 at 0.8 s lies in a 0.6 s gap: no outcome
+    assert cal.outcomes().tolist() == [1, 0] and not cal._pending
+    np.testing.assert_allclose(cal.levels(), [[1.0 - np.exp(-0.5)] * 2, [0.5, 0.9]])
+    np.testing.assert_allclose(cal.radius2(0.9), [1.0, -2.0 * np.log(0.1)])
+    with pytest.raises(ValueError, match="not one of the levels"):
+        cal.radius2(0.8)
+    cal.observe(5.0, [("b", 0.0, 0.0)])
+    assert "a" not in cal._last  # unseen for more than stale_after_s: forgotten
+
+
+def test_robot_mixture_rank_matches_the_evaluation():
+    rng = np.random.default_rng(4)
+    n, k = 300, 3
+    w = rng.dirichlet(np.ones(k), size=n)
+    means, covs, x = rng.normal(size=(n, k, 2)), _spd(rng, (n, k)), rng.normal(size=(n, 2))
+    got = robot.mixture_rank(x, w, means, covs, np.random.default_rng(0), draws=2000)
+    want = unc.coverage_per_agent(w, means[:, :, None], covs[:, :, None], x[:, None], samples=2000,
+                                  ranks=True)["rank"][:, 0]
+    assert np.abs(got - want).mean() < 0.01 and np.abs(got - want).max() < 0.06  # two independent draws
+    one = robot.mixture_rank(x, np.ones((n, 1)), means[:, :1], covs[:, :1], None)
+    m2, _ = unc.mahalanobis2(x, means[:, 0], covs[:, 0])
+    np.testing.assert_allclose(one, 1.0 - np.exp(-m2 / 2.0))

@@ -1,0 +1,207 @@
+"""Online recalibration of a mixture model's prediction regions on the robot: eval/recalibration.py's "online"
+estimate, from the robot's own tracks, numpy only.
+
+    cal = recalibrate.OnlineRecalibrator(t_pred=12, rate_hz=2.5)
+    # every tracker message, beside online.Predictor:
+    predictor.update(stamp, tracks); cal.observe(stamp, tracks)
+    preds = predictor.predict(); cal.record(preds)
+    cal.levels()        # (t_pred, L): per step, the level whose region holds each nominal fraction of true positions
+    cal.radius2(0.9)    # (t_pred,): squared Mahalanobis radius of the recalibrated 90 % ellipse of one Gaussian
+
+What it does
+    record() keeps each track's model predictions with a mixture (TrackPrediction.mode_weights not None), one per
+    grid step 1 / rate_hz (a prediction whose first future stamp is less than a step after the last kept one of
+    its track is skipped: at a 15 Hz tracker the predictions of one step are nearly the same). observe() takes
+    the tracker's rows (id, x, y[, ...]) as online.Predictor.update does; when a track's samples bracket a kept
+    prediction's step time (the two samples at most max_gap_s apart), the position there (linear between them)
+    is that step's outcome, and its rank -- the predicted probability of the smallest region {x: p(x) >=
+    p(outcome)} of the step's mixture, from `draws` seeded draws (exact, 1 - exp(-m^2 / 2), for one mode) --
+    joins the step's history (the latest `history` ranks). A step whose time passed while its track was not
+    seen, or seen only across a longer gap, gets no outcome.
+    levels() are per step the weighted quantiles (weighted_quantiles) of the prior's points (prior_windows windows'
+    worth; none: nothing) and the history at the nominal levels: the level at which the model's own regions held
+    each nominal fraction of this robot's outcomes so far (nominal while nothing is known). The trajectories,
+    weights and covariances the planner gets are unchanged; what changes is which of the model's regions is
+    drawn or handed on at a nominal level. radius2(level) is the squared Mahalanobis radius of that level's
+    ellipse of one Gaussian -- exact for one mode, for the most likely mode of a mixture an approximation
+    (its ellipse at the mixture's recalibrated level).
+    Tracks unseen for stale_after_s are forgotten, and at most max_tracks tracks are kept (the oldest dropped).
+
+Parity with the evaluation: fed the windows of eval.calibration in the order of their clock (predictions
+recorded at their clock, outcomes observed at the step times), levels() equals
+eval.recalibration.levels_online with the same prior and prior_windows (tests/test_recalibration.py).
+"""
+from __future__ import division
+
+import collections
+import math
+
+import numpy as np
+
+PRIOR_WINDOWS = 100.0  # the prior's weight in windows per step (eval/recalibration.py's default)
+DRAWS = 256  # draws per outcome for a mixture's rank (the rank's resolution 1 / DRAWS)
+HISTORY = 5000  # the latest ranks kept per step
+LEVELS = (0.5, 0.9, 0.95)
+SNAP_S = 1e-6  # [s] a step time this close after a sample counts as reached (online.SNAP_S: float rounding of stamps)
+
+
+def weighted_quantiles(values, weights, levels):
+    """The smallest value whose cumulative weight reaches each level's share of the total weight (a step function;
+    the value itself where a level is met exactly). values (n,), weights (n,), levels (L,); n >= 1."""
+    values, weights = np.asarray(values, np.float64), np.asarray(weights, np.float64)
+    order = np.argsort(values, kind="stable")
+    v, cum = values[order], np.cumsum(weights[order])
+    idx = np.searchsorted(cum, np.asarray(levels, np.float64) * cum[-1] - 1e-12 * cum[-1], side="left")
+    return v[np.minimum(idx, len(v) - 1)]
+
+
+def gaussian_rank(x, mean, cov):
+    """(n,) the probability of the smallest ellipse of N(mean, cov) holding x: 1 - exp(-m^2 / 2), m the
+    Mahalanobis distance (the chi-square cdf of 2 degrees of freedom). x, mean (n, 2), cov (n, 2, 2)."""
+    d = np.asarray(x, np.float64) - np.asarray(mean, np.float64)
+    c = np.asarray(cov, np.float64)
+    a, b, e = c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]
+    m2 = (e * d[:, 0] ** 2 - 2.0 * b * d[:, 0] * d[:, 1] + a * d[:, 1] ** 2) / (a * e - b * b)
+    return -np.expm1(-0.5 * m2)
+
+
+def _mixture_logpdf(x, log_w, means, inv, logdet):
+    """log p(x) (n, S) of points x (n, S, 2) under n mixtures: log_w (n, K), means (n, K, 2), inv (n, K, 2, 2)."""
+    d = x[:, :, None, :] - means[:, None]  # (n, S, K, 2)
+    q = np.einsum("nskj,nkij,nski->nsk", d, inv, d)
+    z = log_w[:, None] - 0.5 * (q + logdet[:, None]) - math.log(2.0 * math.pi)
+    top = np.max(z, axis=-1, keepdims=True)
+    return top[..., 0] + np.log(np.sum(np.exp(z - top), axis=-1))
+
+
+def mixture_rank(x, weights, means, covs, rng, draws=DRAWS):
+    """(n,) the fraction of `draws` draws of each mixture whose density is at least that of x: the probability of
+    the smallest highest-density region holding x (eval/uncertainty.py's rank). x (n, 2), weights (n, K),
+    means (n, K, 2), covs (n, K, 2, 2); K = 1 is exact (gaussian_rank)."""
+    weights = np.asarray(weights, np.float64)
+    if weights.shape[1] == 1:
+        return gaussian_rank(x, np.asarray(means)[:, 0], np.asarray(covs)[:, 0])
+    means, covs = np.asarray(means, np.float64), np.asarray(covs, np.float64)
+    n, k = weights.shape
+    comp = np.minimum((rng.random((n, draws, 1)) > np.cumsum(weights, axis=-1)[:, None]).sum(-1), k - 1)
+    chol = np.linalg.cholesky(covs)  # (n, K, 2, 2)
+    rows = np.arange(n)[:, None]
+    pts = means[rows, comp] + np.einsum("nsij,nsj->nsi", chol[rows, comp], rng.standard_normal((n, draws, 2)))
+    with np.errstate(divide="ignore"):
+        log_w = np.log(weights)
+    inv, logdet = np.linalg.inv(covs), np.log(np.linalg.det(covs))
+    lp = _mixture_logpdf(pts, log_w, means, inv, logdet)
+    lx = _mixture_logpdf(np.asarray(x, np.float64)[:, None], log_w, means, inv, logdet)  # (n, 1)
+    return np.mean(lp >= lx, axis=-1)
+
+
+class OnlineRecalibrator(object):
+    """Module docstring."""
+
+    def __init__(self, t_pred, rate_hz, levels=LEVELS, prior=None, prior_windows=PRIOR_WINDOWS, draws=DRAWS,
+                 history=HISTORY, max_gap_s=1.0, stale_after_s=3.0, max_tracks=200, seed=0):
+        self.t_pred, self.rate_hz = int(t_pred), float(rate_hz)
+        self.nominal = np.asarray(levels, np.float64)
+        if self.t_pred < 1 or not self.rate_hz > 0 or not np.all((self.nominal > 0) & (self.nominal < 1)):
+            raise ValueError("OnlineRecalibrator: t_pred >= 1, rate_hz > 0 and levels in (0, 1) needed")
+        self.prior = None if prior is None else np.asarray(prior, np.float64)
+        if self.prior is not None and (self.prior.ndim != 2 or self.prior.shape[1] != self.t_pred):
+            raise ValueError("OnlineRecalibrator: prior must be (points, t_pred), got %s" % (self.prior.shape,))
+        self.prior_windows, self.draws = float(prior_windows), int(draws)
+        self.max_gap_s, self.stale_after_s, self.max_tracks = float(max_gap_s), float(stale_after_s), int(max_tracks)
+        self._rng = np.random.default_rng(seed)
+        self._history = [collections.deque(maxlen=int(history)) for _ in range(self.t_pred)]
+        self._pending = {}  # track id -> list of [t (P,), weights (K,), means (K, P, 2), covs (K, P, 2, 2), next step]
+        self._last = collections.OrderedDict()  # track id -> (stamp, x, y) of its latest sample, oldest first
+        self._latest = None
+
+    def outcomes(self):
+        """(t_pred,) the number of outcomes in each step's history."""
+        return np.array([len(h) for h in self._history])
+
+    def record(self, predictions):
+        """Keep the model predictions with a mixture of {track_id: TrackPrediction} (one per track and grid step)."""
+        for tid, p in predictions.items():
+            if getattr(p, "mode_weights", None) is None:
+                continue  # constant-velocity fallback or a single-trajectory model: no region to recalibrate
+            kept = self._pending.setdefault(tid, [])
+            t = np.asarray(p.t, np.float64)
+            if kept and t[0] < kept[-1][0][0] + (1.0 - 1e-6) / self.rate_hz:
+                continue
+            kept.append([t, np.asarray(p.mode_weights, np.float64), np.asarray(p.modes, np.float64),
+                         np.asarray(p.mode_covs, np.float64), 0])
+
+    def observe(self, stamp, tracks):
+        """Resolve the kept predictions' steps that this update's samples bracket (module docstring); tracks rows
+        (id, x, y[, ...]) as online.Predictor.update. Returns the number of new outcomes."""
+        stamp = float(stamp)
+        items = []  # (step, x, weights, means, covs) of the outcomes found
+        for row in tracks:
+            tid, x, y = row[0], float(row[1]), float(row[2])
+            if not (math.isfinite(x) and math.isfinite(y)):
+                continue
+            prev = self._last.pop(tid, None)
+            self._last[tid] = (stamp, x, y)
+            for pred in self._pending.get(tid, ()):
+                t, w, mu, cv, j = pred
+                while j < self.t_pred and t[j] <= stamp + SNAP_S:
+                    if prev is not None and prev[0] < t[j] - SNAP_S and stamp - prev[0] <= self.max_gap_s:
+                        f = min((t[j] - prev[0]) / (stamp - prev[0]), 1.0)
+                        items.append((j, (prev[1] + f * (x - prev[1]), prev[2] + f * (y - prev[2])), w, mu[:, j],
+                                      cv[:, j]))
+                    elif prev is not None and abs(prev[0] - t[j]) <= SNAP_S:
+                        items.append((j, prev[1:], w, mu[:, j], cv[:, j]))
+                    j += 1
+                pred[4] = j
+            if tid in self._pending:
+                left = [p for p in self._pending[tid] if p[4] < self.t_pred]
+                if left:
+                    self._pending[tid] = left
+                else:
+                    del self._pending[tid]
+        self._latest = stamp if self._latest is None else max(self._latest, stamp)
+        self._forget()
+        if not items:
+            return 0
+        by_k = collections.defaultdict(list)  # one batch per number of modes
+        for it in items:
+            by_k[len(it[2])].append(it)
+        for group in by_k.values():
+            ranks = mixture_rank(np.array([it[1] for it in group]), np.array([it[2] for it in group]),
+                                 np.array([it[3] for it in group]), np.array([it[4] for it in group]), self._rng,
+                                 self.draws)
+            for it, r in zip(group, ranks):
+                self._history[it[0]].append(float(r))
+        return len(items)
+
+    def _forget(self):
+        while self._last:
+            tid, (s, _, _) = next(iter(self._last.items()))
+            if self._latest - s <= self.stale_after_s and len(self._last) <= self.max_tracks:
+                break
+            del self._last[tid]
+            self._pending.pop(tid, None)
+        for tid in [t for t in self._pending if t not in self._last]:
+            del self._pending[tid]
+
+    def levels(self):
+        """(t_pred, L) the recalibrated level of each nominal level at each step (module docstring)."""
+        out = np.empty((self.t_pred, len(self.nominal)))
+        for j in range(self.t_pred):
+            pv = np.zeros(0) if self.prior is None else self.prior[:, j][np.isfinite(self.prior[:, j])]
+            hv = np.fromiter(self._history[j], np.float64, len(self._history[j]))
+            if not len(pv) and not len(hv):
+                out[j] = self.nominal
+                continue
+            w = np.concatenate([np.full(len(pv), self.prior_windows / max(len(pv), 1)), np.ones(len(hv))])
+            out[j] = weighted_quantiles(np.concatenate([pv, hv]), w, self.nominal)
+        return out
+
+    def radius2(self, level):
+        """(t_pred,) the squared Mahalanobis radius -2 ln(1 - a) of each step's recalibrated level a of `level`
+        (one of the nominal levels)."""
+        i = int(np.argmin(np.abs(self.nominal - float(level))))
+        if abs(self.nominal[i] - float(level)) > 1e-9:
+            raise ValueError("radius2: %r is not one of the levels %s" % (level, self.nominal.tolist()))
+        a = np.minimum(self.levels()[:, i], 1.0 - 1e-9)
+        return -2.0 * np.log1p(-a)
