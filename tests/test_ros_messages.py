@@ -544,7 +544,9 @@ def test_robot_files_import_what_the_robot_has():
     assert _import_roots(ROOT / "export" / "robot" / "ros_messages.py") <= {"__future__", "collections", "gc", "math", "time", "numpy"}
     assert _import_roots(ROOT / "export" / "robot" / "ros1_wire.py") <= {"__future__", "math", "struct", "numpy", "export",
                                                                          "ros_messages"}
-    allowed = {"__future__", "os", "sys", "time", "rospy", "rospkg", "online", "ros_messages", "ros1_wire", "ctxjax_ros",
+    assert _import_roots(ROOT / "export" / "robot" / "recalibrate.py") <= {"__future__", "collections", "math", "numpy"}
+    allowed = {"__future__", "os", "sys", "time", "rospy", "rospkg", "online", "ros_messages", "ros1_wire", "recalibrate",
+               "ctxjax_ros",
                "cohan_msgs", "geometry_msgs", "spencer_tracking_msgs", "visualization_msgs"}
     assert _import_roots(NODE) <= allowed, _import_roots(NODE) - allowed
 
@@ -794,6 +796,41 @@ def test_node_publishes_the_modes(monkeypatch):
     assert [m.id for m in markers.markers] == [0, 4, -1, -2]  # the line, the last step's ellipse, the other mode
     for msg in (trajs, paths, markers):
         msg.serialize(io.BytesIO())
+
+
+def test_node_recalibrates_the_ellipses_from_the_outcomes(monkeypatch):
+    """~recalibrate: after the tracks reach a kept prediction's last step, that step's ellipse is drawn at the
+    recalibrated radius (one outcome: its own rank); the published covariances are unchanged; off: nominal."""
+    from export.robot import recalibrate
+
+    def ticks(params):
+        node, rospy, classes = node_with_fakes(monkeypatch, dict({"~model": "m.npz", "~report_every_s": 1e9}, **params),
+                                               cohan_agents=False)
+        online = fake_online(FakeMixturePredictor())
+        online.Predictor.load("m.npz").model.t_pred = 2  # FakeMixturePredictor's two steps
+        pn = node.PredictorNode(online, rm, ros1_wire, recalibrate)
+        for sec, nsec, x in ((100, 0, 1.0), (100, 400000000, 1.3), (100, 800000000, 1.5)):
+            pn.on_tracks(genpy_tracks(classes, sec, nsec, [(4, False, x, 2.0, 0.5)]))
+        return pn, [m for _, m in rospy.published]
+
+    plain, published = ticks({})
+    assert plain.recalibrator is None
+    pn, recal_published = ticks({"~recalibrate": True})
+    # the first tick's prediction: modes at 100.4 s and 100.8 s (weights 0.6 / 0.4); the track at 1.3 and 1.5
+    assert pn.recalibrator.outcomes().tolist() == [2, 1]
+    step = 1  # the last step: the one with an ellipse marker (two steps)
+    r = math.sqrt(pn.recalibrator.radius2(rm.ELLIPSE_LEVEL)[step])
+    assert abs(r - rm.ELLIPSE_RADIUS) > 0.1
+    mine, nominal = recal_published[-1], published[-1]
+    ellipse = [m for m in mine.markers if m.id == -1][0]
+    traj = recal_published[-3].pred_trajs[0]
+    mean = np.array([traj.trajectory.poses[step].position.x, traj.trajectory.poses[step].position.y])
+    cov = np.array(traj.covariance).reshape(-1, 2, 2)[step]
+    want = rm.ellipse_points(mean, cov, r)
+    np.testing.assert_allclose([[p.x, p.y] for p in ellipse.points], want, atol=1e-9)
+    base = [m for m in nominal.markers if m.id == -1][0]
+    np.testing.assert_allclose([[p.x, p.y] for p in base.points], rm.ellipse_points(mean, cov), atol=1e-9)
+    assert list(recal_published[-3].pred_trajs[0].covariance) == list(published[-3].pred_trajs[0].covariance)
 
 
 def test_settle_heap_takes_what_is_alive_out_of_full_collections():

@@ -115,6 +115,12 @@ class OnlineRecalibrator(object):
         self._last = collections.OrderedDict()  # track id -> (stamp, x, y) of its latest sample, oldest first
         self._latest = None
 
+    def reset(self):
+        """Forget the kept predictions and samples (the stream jumped back); the outcomes learnt so far stay."""
+        self._pending.clear()
+        self._last.clear()
+        self._latest = None
+
     def outcomes(self):
         """(t_pred,) the number of outcomes in each step's history."""
         return np.array([len(h) for h in self._history])

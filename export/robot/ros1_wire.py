@@ -107,12 +107,13 @@ def agent_path_array(preds, frame_id, stamp):
 _LINE_TAIL = _U32.pack(0) + _string("") + _string("") + b"\x00"  # colors [], text, mesh_resource, mesh materials
 
 
-def marker_array(preds, frame_id, stamp):
-    """visualization_msgs/MarkerArray of ros_messages.predictions_to_marker_array, as bytes (ROS 1's Marker)."""
+def marker_array(preds, frame_id, stamp, radius=None):
+    """visualization_msgs/MarkerArray of ros_messages.predictions_to_marker_array, as bytes (ROS 1's Marker);
+    radius as there."""
     sec, nsec = rm.stamp_to_sec_nanosec(stamp)
     head = _header(sec, nsec, _string(str(frame_id)))
     ns = _string(rm.NS)
-    lines = rm.marker_lines(preds)
+    lines = rm.marker_lines(preds, radius)
     out = [_U32.pack(1 + len(lines)),  # DELETEALL: every other field at its default
            head, ns, _MARKER_INTS.pack(0, 0, rm.DELETEALL), _ZERO_POSE, _SCALE.pack(0.0, 0.0, 0.0),
            _COLOUR.pack(0.0, 0.0, 0.0, 0.0), _LIFETIME_LOCKED.pack(0, 0, 0), _U32.pack(0), _LINE_TAIL]

@@ -404,9 +404,11 @@ def ellipse_steps(n_steps):
     return np.arange(n_steps - 1, -1, -ELLIPSE_EVERY)[::-1]
 
 
-def marker_lines(preds):
+def marker_lines(preds, radius=None):
     """The LINE_STRIPs of predictions_to_marker_array after its DELETEALL, in order: [(marker id, width [m], colour
-    {"r", "g", "b", "a"}, points (n, 2) [m])] (one list for the dicts here and the ROS 1 wire writer, ros1_wire.py)."""
+    {"r", "g", "b", "a"}, points (n, 2) [m])] (one list for the dicts here and the ROS 1 wire writer, ros1_wire.py).
+    radius: the ellipses' Mahalanobis radius, one number or one per predicted step (recalibrate.OnlineRecalibrator's
+    sqrt(radius2(ELLIPSE_LEVEL))); None: ELLIPSE_RADIUS."""
     lines = []
     extra = []  # ellipses and other modes, after every track's line: ids -1, -2, ... in this order
     for tid, p in _items(preds):
@@ -418,7 +420,10 @@ def marker_lines(preds):
             covs = np.asarray(covs, np.float64).reshape(-1, 2, 2)
             faint = dict(colour, a=colour["a"] * ELLIPSE_ALPHA)
             steps = ellipse_steps(covs.shape[0])
-            for pts in ellipse_points(xy[steps], covs[steps]):  # (len(steps), S + 1, 2)
+            r = ELLIPSE_RADIUS
+            if radius is not None:
+                r = np.broadcast_to(np.asarray(radius, np.float64), (covs.shape[0],))[steps]
+            for pts in ellipse_points(xy[steps], covs[steps], r):  # (len(steps), S + 1, 2)
                 extra.append((ELLIPSE_WIDTH_M, faint, pts))
         mix = mixture_of(p)
         if mix is not None:
@@ -430,12 +435,13 @@ def marker_lines(preds):
     return lines + [(-1 - i, width, colour, xy) for i, (width, colour, xy) in enumerate(extra)]
 
 
-def predictions_to_marker_array(preds, frame_id, stamp):
+def predictions_to_marker_array(preds, frame_id, stamp, radius=None):
     """Predictions -> visualization_msgs/MarkerArray dict: DELETEALL, then a LINE_STRIP per track; for a mixture
-    model's prediction also its ellipses and other modes (layout: module docstring; the lines: marker_lines)."""
+    model's prediction also its ellipses and other modes (layout: module docstring; the lines and radius:
+    marker_lines)."""
     sec, nsec = stamp_to_sec_nanosec(stamp)
     markers = [{"header": _header(frame_id, sec, nsec), "ns": NS, "id": 0, "action": DELETEALL}]
-    for mid, width, colour, xy in marker_lines(preds):
+    for mid, width, colour, xy in marker_lines(preds, radius):
         markers.append(_line(_header(frame_id, sec, nsec), mid, width, colour, xy))
     return {"markers": markers}
 
@@ -555,7 +561,7 @@ predictor ignored: nothing to publish), latency_s (update + predict + conversion
 
 
 def process_tracked_persons(predictor, msg, jump_back_s=1.0, skip_occluded=False, clock=time.perf_counter,
-                            writers=None):
+                            writers=None, recalibrator=None):
     """One tick: TrackedPersons -> predictor.update + predict -> the three output dicts.
 
     A stamp more than jump_back_s older than the predictor's latest (a bag replayed again, a
@@ -563,6 +569,9 @@ def process_tracked_persons(predictor, msg, jump_back_s=1.0, skip_occluded=False
     the predictor, and the tick has no outputs. The outputs carry the input's header stamp and frame.
     writers: {name in OUTPUTS: fn(predictions, frame_id, stamp)} instead of CONVERTERS, e.g. ros1_wire.WRITERS
     (the outputs then are the ROS 1 bytes of the same messages).
+    recalibrator: a recalibrate.OnlineRecalibrator (a mixture model's): it observes the rows and records the
+    predictions, and the ellipse markers are drawn at its recalibrated ELLIPSE_LEVEL (the trajectories and
+    covariances handed on are unchanged); reset with the predictor.
     """
     t0 = clock()
     header = field(msg, "header")
@@ -573,12 +582,19 @@ def process_tracked_persons(predictor, msg, jump_back_s=1.0, skip_occluded=False
     reset = latest is not None and stamp < latest - jump_back_s
     if reset:
         predictor.reset()
+        if recalibrator is not None:
+            recalibrator.reset()
     n_ignored = predictor.n_ignored
     predictor.update(stamp, rows)
     ignored = predictor.n_ignored != n_ignored
     preds = {} if ignored else predictor.predict()
     writers = CONVERTERS if writers is None else writers
-    outputs = {} if ignored else {name: writers[name](preds, frame_id, stamp_obj) for name in OUTPUTS}
+    extra = {name: {} for name in OUTPUTS}
+    if recalibrator is not None and not ignored:
+        recalibrator.observe(stamp, rows)
+        recalibrator.record(preds)
+        extra["markers"] = {"radius": np.sqrt(recalibrator.radius2(ELLIPSE_LEVEL))}
+    outputs = {} if ignored else {name: writers[name](preds, frame_id, stamp_obj, **extra[name]) for name in OUTPUTS}
     return Tick(stamp, frame_id, len(rows), preds, outputs, reset, ignored, clock() - t0)
 
 

@@ -19,6 +19,7 @@
   <arg name="jump_back_s" default="1.0" doc="reset when a stamp is this much older than the latest (bag loop) [s]"/>
   <arg name="skip_occluded" default="false" doc="ignore tracks the tracker flags is_occluded"/>
   <arg name="report_every_s" default="10.0" doc="period of the latency summary in the log [s]"/>
+  <arg name="recalibrate" default="false" doc="mixture models: draw the ellipses at the level learnt online to hold 90 %"/>
   <!-- the SPENCER -> CoHAN bridge: off unless nothing else publishes CoHAN's /tracked_agents -->
   <arg name="publish_tracked_agents" default="false" doc="publish the SPENCER tracks as cohan_msgs/TrackedAgents"/>
   <arg name="tracked_agents_topic" default="/tracked_agents" doc="cohan_msgs/TrackedAgents (publish_tracked_agents)"/>
@@ -35,6 +36,7 @@
     <param name="skip_occluded" type="bool" value="$(arg skip_occluded)"/>
     <param name="report_every_s" type="double" value="$(arg report_every_s)"/>
     <param name="publish_tracked_agents" type="bool" value="$(arg publish_tracked_agents)"/>
+    <param name="recalibrate" type="bool" value="$(arg recalibrate)"/>
     <remap from="tracked_persons" to="$(arg input_topic)"/>
     <remap from="predicted_trajectories" to="$(arg trajectories_topic)"/>
     <remap from="external_agent_paths" to="$(arg agent_paths_topic)"/>

@@ -28,7 +28,9 @@ Private parameters: ~model (exported .npz, required), ~max_gap_s (1.0), ~stale_a
 ~max_tracks (200), ~history_margin_s (1.0), ~jump_back_s (1.0: a stamp that much older than the
 latest resets the predictor, e.g. a bag loop), ~skip_occluded (false), ~report_every_s (10.0:
 period of the latency line in the log; every tick's latency is logged at debug level),
-~publish_tracked_agents (false: the SPENCER -> CoHAN bridge above).
+~publish_tracked_agents (false: the SPENCER -> CoHAN bridge above), ~recalibrate (false: with a mixture model,
+draw the ellipse markers at the level whose regions held 90 % of this robot's own outcomes so far, learnt online
+from the tracks, export/robot/recalibrate.py; the trajectories and covariances published are unchanged).
 
 Needs the files of the project's export/robot/ folder (online.py, ros_messages.py and what they import) importable: the launch file puts the
 package's src/ folder (where README.md says to copy them) on PYTHONPATH; run by rosrun, the node
@@ -57,9 +59,10 @@ OUTPUT_TOPICS = {"predicted_trajectories": "predicted_trajectories", "agent_path
 
 
 def import_runtime():
-    """(online, ros_messages, ros1_wire) from PYTHONPATH, else from the package's src/ folder."""
+    """(online, ros_messages, ros1_wire, recalibrate) from PYTHONPATH, else from the package's src/ folder."""
     try:
         import online
+        import recalibrate
         import ros1_wire
         import ros_messages
     except ImportError:
@@ -71,16 +74,17 @@ def import_runtime():
         sys.path.insert(0, src)
         try:
             import online
+            import recalibrate
             import ros1_wire
             import ros_messages
         except ImportError as e:
             raise ImportError("{} (copy the files of export/robot/ into {}; "
                               "see the package README.md)".format(e, src)) from None
-    return online, ros_messages, ros1_wire
+    return online, ros_messages, ros1_wire, recalibrate
 
 
 class PredictorNode(object):
-    def __init__(self, online, ros_messages, ros1_wire):
+    def __init__(self, online, ros_messages, ros1_wire, recalibrate=None):
         self.rm = ros_messages
         self.wire = ros1_wire  # the three outputs written as ROS 1 bytes, published as they are (ros1_wire.wire)
         model = rospy.get_param("~model")
@@ -101,6 +105,10 @@ class PredictorNode(object):
         m = self.predictor.model
         rospy.loginfo("ctxjax: %s model %s, %g Hz, %d observed + %d predicted steps", m.kind, model, m.rate_hz,
                       m.t_obs, m.t_pred)
+        self.recalibrator = None
+        if bool(rospy.get_param("~recalibrate", False)):
+            self.recalibrator = recalibrate.OnlineRecalibrator(m.t_pred, m.rate_hz)
+            rospy.loginfo("ctxjax: ellipse markers recalibrated online from the tracks")
         self.pubs = {name: rospy.Publisher(OUTPUT_TOPICS[name], OUTPUT_CLASSES[name], queue_size=1)
                      for name in ros_messages.OUTPUTS}
         self.latencies = []
@@ -116,7 +124,7 @@ class PredictorNode(object):
 
     def on_tracks(self, msg):
         tick = self.rm.process_tracked_persons(self.predictor, msg, self.jump_back_s, self.skip_occluded,
-                                               writers=self.wire.WRITERS)
+                                               writers=self.wire.WRITERS, recalibrator=self.recalibrator)
         if tick.reset:
             rospy.logwarn("ctxjax: stamp %.3f jumped back by more than %g s: predictor reset", tick.stamp,
                           self.jump_back_s)
