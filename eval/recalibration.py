@@ -63,8 +63,8 @@ def levels_online(ranks, mask, clock, rate_hz: float, levels, prior=None,
                   prior_windows: float = PRIOR_WINDOWS) -> np.ndarray:
     """(N, P, L): each window's recalibrated levels from the prior (prior_points, worth prior_windows windows; None:
     none) and the ranks known at its clock: step t (0-based) of window j is known from clock_j + (t + 1) / rate_hz
-    on (to SNAP_S: float rounding; clock [s], (N,); windows with the same clock are predicted together and see the same outcomes). Where
-    nothing is known yet, the prior's levels; with no prior either, the nominal ones."""
+    on (to SNAP_S, float rounding; clock [s], (N,); windows with the same clock are predicted together and see the
+    same outcomes). Where nothing is known yet, the prior's levels; with no prior either, the nominal ones."""
     r, m = np.asarray(ranks, np.float64), np.asarray(mask, bool)
     clock, lv = np.asarray(clock, np.float64), np.asarray(levels, np.float64)
     n, p = r.shape

@@ -184,7 +184,7 @@ def test_robot_levels_equal_the_evaluation_on_the_same_stream():
     prior = recal.prior_points(val, np.ones((n, p), bool))
     levels = (0.5, 0.9, 0.95)
     want = recal.levels_online(ranks, np.ones((n, p), bool), clock, rate, levels, prior)
-    cal = robot.OnlineRecalibrator(p, rate, levels, prior=prior)
+    cal = robot.OnlineRecalibrator(p, rate, levels, prior=prior, record_every=1)  # every window kept
     got = np.empty_like(want)
     for k in range(clocks + p):
         now = k / rate
@@ -205,7 +205,7 @@ def test_robot_levels_equal_the_evaluation_on_the_same_stream():
 
 
 def test_robot_outcomes_between_samples_and_across_gaps_by_hand():
-    cal = robot.OnlineRecalibrator(2, 2.5, (0.5, 0.9), max_gap_s=0.5)
+    cal = robot.OnlineRecalibrator(2, 2.5, (0.5, 0.9), max_gap_s=0.5, record_every=1)
     zero, eye = np.zeros((2, 2)), np.broadcast_to(np.eye(2), (2, 2, 2))
     cal.observe(0.0, [("a", 0.0, 0.0)])
     cal.record({"a": _one_gaussian_prediction("a", [0.4, 0.8], zero, eye),
@@ -214,7 +214,7 @@ def test_robot_outcomes_between_samples_and_across_gaps_by_hand():
     assert len(cal._pending["a"]) == 1 and "cv" not in cal._pending
     assert cal.observe(0.3, [("a", 0.0, 0.0)]) == 0
     assert cal.observe(0.5, [("a", 2.0, 0.0)]) == 1  # step 0 at 0.4 s: halfway, x = 1
-    assert list(cal._history[0]) == [pytest.approx(1.0 - np.exp(-0.5))]
+    assert cal._ranks[0, :1].tolist() == [pytest.approx(1.0 - np.exp(-0.5))]
     assert cal.observe(1.1, [("a", 0.0, 0.0)]) == 0  # step 1 at 0.8 s lies in a 0.6 s gap: no outcome
     assert cal.outcomes().tolist() == [1, 0] and not cal._pending
     np.testing.assert_allclose(cal.levels(), [[1.0 - np.exp(-0.5)] * 2, [0.5, 0.9]])

@@ -817,7 +817,7 @@ def test_node_recalibrates_the_ellipses_from_the_outcomes(monkeypatch):
     assert plain.recalibrator is None
     pn, recal_published = ticks({"~recalibrate": True})
     # the first tick's prediction: modes at 100.4 s and 100.8 s (weights 0.6 / 0.4); the track at 1.3 and 1.5
-    assert pn.recalibrator.outcomes().tolist() == [2, 1]
+    assert pn.recalibrator.outcomes().tolist() == [1, 1]  # the second tick's prediction is not kept (record_every)
     step = 1  # the last step: the one with an ellipse marker (two steps)
     r = math.sqrt(pn.recalibrator.radius2(rm.ELLIPSE_LEVEL)[step])
     assert abs(r - rm.ELLIPSE_RADIUS) > 0.1

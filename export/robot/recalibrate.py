@@ -10,11 +10,12 @@ estimate, from the robot's own tracks, numpy only.
 
 What it does
     record() keeps each track's model predictions with a mixture (TrackPrediction.mode_weights not None), one per
-    grid step 1 / rate_hz (a prediction whose first future stamp is less than a step after the last kept one of
-    its track is skipped: at a 15 Hz tracker the predictions of one step are nearly the same). observe() takes
+    record_every grid steps of 1 / rate_hz (a prediction whose first future stamp is less than that after the last
+    kept one of its track is skipped: at a 15 Hz tracker successive predictions are nearly the same). observe() takes
     the tracker's rows (id, x, y[, ...]) as online.Predictor.update does; when a track's samples bracket a kept
     prediction's step time (the two samples at most max_gap_s apart), the position there (linear between them)
-    is that step's outcome, and its rank -- the predicted probability of the smallest region {x: p(x) >=
+    is that step's outcome (ranked within the next few updates when many come at once: observe), and its rank --
+    the predicted probability of the smallest region {x: p(x) >=
     p(outcome)} of the step's mixture, from `draws` seeded draws (exact, 1 - exp(-m^2 / 2), for one mode) --
     joins the step's history (the latest `history` ranks). A step whose time passed while its track was not
     seen, or seen only across a longer gap, gets no outcome.
@@ -39,8 +40,11 @@ import math
 import numpy as np
 
 PRIOR_WINDOWS = 100.0  # the prior's weight in windows per step (eval/recalibration.py's default)
-DRAWS = 256  # draws per outcome for a mixture's rank (the rank's resolution 1 / DRAWS)
-HISTORY = 5000  # the latest ranks kept per step
+DRAWS = 128  # draws per outcome for a mixture's rank (the rank's resolution 1 / DRAWS)
+RECORD_EVERY = 3  # a track's prediction is kept every this many grid steps (1.2 s at 2.5 Hz): a 20-person scene
+# still gives each step ~17 outcomes a second, at a third of the ranking's cost
+PER_CALL = 64  # outcomes ranked per observe() at most, while the backlog is short (observe)
+HISTORY = 2000  # the latest ranks kept per step (the 95 % level's quantile then rests on 100 of them)
 LEVELS = (0.5, 0.9, 0.95)
 SNAP_S = 1e-6  # [s] a step time this close after a sample counts as reached (online.SNAP_S: float rounding of stamps)
 
@@ -65,11 +69,14 @@ def gaussian_rank(x, mean, cov):
     return -np.expm1(-0.5 * m2)
 
 
-def _mixture_logpdf(x, log_w, means, inv, logdet):
-    """log p(x) (n, S) of points x (n, S, 2) under n mixtures: log_w (n, K), means (n, K, 2), inv (n, K, 2, 2)."""
-    d = x[:, :, None, :] - means[:, None]  # (n, S, K, 2)
-    q = np.einsum("nskj,nkij,nski->nsk", d, inv, d)
-    z = log_w[:, None] - 0.5 * (q + logdet[:, None]) - math.log(2.0 * math.pi)
+def _mixture_logpdf(x, log_w, means, ia, ib, ie, logdet):
+    """log p(x) (n, S) of points x (n, S, 2) under n mixtures: log_w (n, K), means (n, K, 2), the inverse
+    covariances' entries ia, ib, ie (n, K) and log det (n, K) (the quadratic form written out: an einsum over 2x2
+    blocks is ~10x slower at these sizes)."""
+    dx = x[:, :, None, 0] - means[:, None, :, 0]  # (n, S, K)
+    dy = x[:, :, None, 1] - means[:, None, :, 1]
+    z = (log_w - 0.5 * logdet - math.log(2.0 * math.pi))[:, None] - 0.5 * (
+        ia[:, None] * dx * dx + 2.0 * ib[:, None] * dx * dy + ie[:, None] * dy * dy)
     top = np.max(z, axis=-1, keepdims=True)
     return top[..., 0] + np.log(np.sum(np.exp(z - top), axis=-1))
 
@@ -84,14 +91,21 @@ def mixture_rank(x, weights, means, covs, rng, draws=DRAWS):
     means, covs = np.asarray(means, np.float64), np.asarray(covs, np.float64)
     n, k = weights.shape
     comp = np.minimum((rng.random((n, draws, 1)) > np.cumsum(weights, axis=-1)[:, None]).sum(-1), k - 1)
-    chol = np.linalg.cholesky(covs)  # (n, K, 2, 2)
+    a, b, e = covs[..., 0, 0], covs[..., 0, 1], covs[..., 1, 1]
+    det = a * e - b * b
+    l00 = np.sqrt(a)  # the Cholesky factor [[l00, 0], [l10, l11]] of each covariance, written out
+    l10 = b / l00
+    l11 = np.sqrt(np.maximum(e - l10 * l10, 0.0))
     rows = np.arange(n)[:, None]
-    pts = means[rows, comp] + np.einsum("nsij,nsj->nsi", chol[rows, comp], rng.standard_normal((n, draws, 2)))
+    z = rng.standard_normal((n, draws, 2))
+    pts = means[rows, comp] + np.stack([l00[rows, comp] * z[..., 0],
+                                        l10[rows, comp] * z[..., 0] + l11[rows, comp] * z[..., 1]], axis=-1)
     with np.errstate(divide="ignore"):
         log_w = np.log(weights)
-    inv, logdet = np.linalg.inv(covs), np.log(np.linalg.det(covs))
-    lp = _mixture_logpdf(pts, log_w, means, inv, logdet)
-    lx = _mixture_logpdf(np.asarray(x, np.float64)[:, None], log_w, means, inv, logdet)  # (n, 1)
+    inv = (e / det, -b / det, a / det)
+    logdet = np.log(det)
+    lp = _mixture_logpdf(pts, log_w, means, *inv, logdet)
+    lx = _mixture_logpdf(np.asarray(x, np.float64)[:, None], log_w, means, *inv, logdet)  # (n, 1)
     return np.mean(lp >= lx, axis=-1)
 
 
@@ -99,7 +113,8 @@ class OnlineRecalibrator(object):
     """Module docstring."""
 
     def __init__(self, t_pred, rate_hz, levels=LEVELS, prior=None, prior_windows=PRIOR_WINDOWS, draws=DRAWS,
-                 history=HISTORY, max_gap_s=1.0, stale_after_s=3.0, max_tracks=200, seed=0):
+                 history=HISTORY, max_gap_s=1.0, stale_after_s=3.0, max_tracks=200, seed=0, per_call=PER_CALL,
+                 record_every=RECORD_EVERY):
         self.t_pred, self.rate_hz = int(t_pred), float(rate_hz)
         self.nominal = np.asarray(levels, np.float64)
         if self.t_pred < 1 or not self.rate_hz > 0 or not np.all((self.nominal > 0) & (self.nominal < 1)):
@@ -110,36 +125,46 @@ class OnlineRecalibrator(object):
         self.prior_windows, self.draws = float(prior_windows), int(draws)
         self.max_gap_s, self.stale_after_s, self.max_tracks = float(max_gap_s), float(stale_after_s), int(max_tracks)
         self._rng = np.random.default_rng(seed)
-        self._history = [collections.deque(maxlen=int(history)) for _ in range(self.t_pred)]
+        self.per_call = max(1, int(per_call))
+        self._backlog = collections.deque()  # outcomes found, their ranks not computed yet (observe)
+        self.record_every = max(1, int(record_every))
+        self._ranks = np.zeros((self.t_pred, max(1, int(history))))  # per step a ring of the latest ranks
+        self._count = np.zeros(self.t_pred, np.int64)  # ranks ever added per step
+        self._recorded = {}  # track id -> first future stamp of its last kept prediction
         self._pending = {}  # track id -> list of [t (P,), weights (K,), means (K, P, 2), covs (K, P, 2, 2), next step]
         self._last = collections.OrderedDict()  # track id -> (stamp, x, y) of its latest sample, oldest first
         self._latest = None
+        self._levels, self._levels_at, self._fresh = None, None, False  # levels() cached, the stamp, new ranks since
 
     def reset(self):
         """Forget the kept predictions and samples (the stream jumped back); the outcomes learnt so far stay."""
         self._pending.clear()
         self._last.clear()
+        self._backlog.clear()
+        self._recorded.clear()
         self._latest = None
 
     def outcomes(self):
         """(t_pred,) the number of outcomes in each step's history."""
-        return np.array([len(h) for h in self._history])
+        return np.minimum(self._count, self._ranks.shape[1])
 
     def record(self, predictions):
         """Keep the model predictions with a mixture of {track_id: TrackPrediction} (one per track and grid step)."""
         for tid, p in predictions.items():
             if getattr(p, "mode_weights", None) is None:
                 continue  # constant-velocity fallback or a single-trajectory model: no region to recalibrate
-            kept = self._pending.setdefault(tid, [])
             t = np.asarray(p.t, np.float64)
-            if kept and t[0] < kept[-1][0][0] + (1.0 - 1e-6) / self.rate_hz:
+            last = self._recorded.get(tid)
+            if last is not None and t[0] < last + (self.record_every - 1e-6) / self.rate_hz:
                 continue
-            kept.append([t, np.asarray(p.mode_weights, np.float64), np.asarray(p.modes, np.float64),
+            self._recorded[tid] = t[0]
+            self._pending.setdefault(tid, []).append([t, np.asarray(p.mode_weights, np.float64), np.asarray(p.modes, np.float64),
                          np.asarray(p.mode_covs, np.float64), 0])
 
     def observe(self, stamp, tracks):
         """Resolve the kept predictions' steps that this update's samples bracket (module docstring); tracks rows
-        (id, x, y[, ...]) as online.Predictor.update. Returns the number of new outcomes."""
+        (id, x, y[, ...]) as online.Predictor.update. Returns the number of outcomes ranked (those found now and
+        earlier ones waiting: at most max(per_call, a quarter of those waiting) per call)."""
         stamp = float(stamp)
         items = []  # (step, x, weights, means, covs) of the outcomes found
         for row in tracks:
@@ -167,8 +192,14 @@ class OnlineRecalibrator(object):
                     del self._pending[tid]
         self._latest = stamp if self._latest is None else max(self._latest, stamp)
         self._forget()
-        if not items:
+        self._backlog.extend(items)
+        # a burst (every track's kept predictions reach their step times in the same update, once per grid step
+        # at a fast tracker) is spread over the next updates: at most per_call outcomes, or a quarter of the
+        # backlog when more are waiting (a backlog then stays below 4 updates' worth)
+        n = min(len(self._backlog), max(self.per_call, -(-len(self._backlog) // 4)))
+        if not n:
             return 0
+        items = [self._backlog.popleft() for _ in range(n)]
         by_k = collections.defaultdict(list)  # one batch per number of modes
         for it in items:
             by_k[len(it[2])].append(it)
@@ -177,7 +208,10 @@ class OnlineRecalibrator(object):
                                  np.array([it[3] for it in group]), np.array([it[4] for it in group]), self._rng,
                                  self.draws)
             for it, r in zip(group, ranks):
-                self._history[it[0]].append(float(r))
+                j = it[0]
+                self._ranks[j, self._count[j] % self._ranks.shape[1]] = r
+                self._count[j] += 1
+        self._fresh = True
         return len(items)
 
     def _forget(self):
@@ -189,19 +223,27 @@ class OnlineRecalibrator(object):
             self._pending.pop(tid, None)
         for tid in [t for t in self._pending if t not in self._last]:
             del self._pending[tid]
+        for tid in [t for t in self._recorded if t not in self._last]:
+            del self._recorded[tid]
 
     def levels(self):
-        """(t_pred, L) the recalibrated level of each nominal level at each step (module docstring)."""
+        """(t_pred, L) the recalibrated level of each nominal level at each step (module docstring); computed again
+        only after new outcomes, at most once per grid step 1 / rate_hz of stamps."""
+        due = self._levels_at is None or self._latest is None or (
+            self._latest >= self._levels_at + 1.0 / self.rate_hz - SNAP_S)
+        if self._levels is not None and not (self._fresh and due):
+            return self._levels.copy()
         out = np.empty((self.t_pred, len(self.nominal)))
         for j in range(self.t_pred):
             pv = np.zeros(0) if self.prior is None else self.prior[:, j][np.isfinite(self.prior[:, j])]
-            hv = np.fromiter(self._history[j], np.float64, len(self._history[j]))
+            hv = self._ranks[j, :min(self._count[j], self._ranks.shape[1])]
             if not len(pv) and not len(hv):
                 out[j] = self.nominal
                 continue
             w = np.concatenate([np.full(len(pv), self.prior_windows / max(len(pv), 1)), np.ones(len(hv))])
             out[j] = weighted_quantiles(np.concatenate([pv, hv]), w, self.nominal)
-        return out
+        self._levels, self._levels_at, self._fresh = out, self._latest, False
+        return out.copy()
 
     def radius2(self, level):
         """(t_pred,) the squared Mahalanobis radius -2 ln(1 - a) of each step's recalibrated level a of `level`
