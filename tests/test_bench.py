@@ -155,3 +155,20 @@ def test_cli_times_the_model_of_a_config(tmp_path, capsys):
     assert "missing.py" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         bench.main(["--set", "model.modes=2"])
+
+
+def test_recalibration_bench_times_every_part_and_ranks_the_outcomes(capsys):
+    from eval.bench import recalibrate as bench
+
+    r = bench.run(people=3, modes=2, hz=5.0, seconds=12.0, warmup=6.0)
+    assert set(r["parts"]) == {"observe", "record", "radius", "whole"} and len(r["parts"]["whole"]) == 30
+    np.testing.assert_allclose(r["parts"]["whole"], np.sum([r["parts"][k] for k in ("observe", "record", "radius")], 0))
+    # 3 people, a prediction kept every 1.2 s (at 0, 1.2, ..., 10.8 s), updates until 11.8 s: step j of a kept
+    # prediction is an outcome when its time s + 0.4 (j + 1) is reached, and every one is ranked
+    kept = np.arange(10) * 1.2
+    want = [3 * int(np.sum(kept + 0.4 * (j + 1) <= 11.8 + 1e-9)) for j in range(12)]
+    assert r["outcomes"].tolist() == want and want[0] == 30 and want[-1] == 18
+    assert bench.main(["--people", "2", "--modes", "2", "--seconds", "4", "--warmup", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "| observe |" in out and "| whole |" in out
+    assert bench.main(["--seconds", "1", "--warmup", "2"]) == 2

@@ -43,7 +43,7 @@ PRIOR_WINDOWS = 100.0  # the prior's weight in windows per step (eval/recalibrat
 DRAWS = 128  # draws per outcome for a mixture's rank (the rank's resolution 1 / DRAWS)
 RECORD_EVERY = 3  # a track's prediction is kept every this many grid steps (1.2 s at 2.5 Hz): a 20-person scene
 # still gives each step ~17 outcomes a second, at a third of the ranking's cost
-PER_CALL = 64  # outcomes ranked per observe() at most, while the backlog is short (observe)
+PER_CALL = 16  # outcomes ranked per observe() at most, while the backlog is short (observe)
 HISTORY = 2000  # the latest ranks kept per step (the 95 % level's quantile then rests on 100 of them)
 LEVELS = (0.5, 0.9, 0.95)
 SNAP_S = 1e-6  # [s] a step time this close after a sample counts as reached (online.SNAP_S: float rounding of stamps)
