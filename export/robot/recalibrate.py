@@ -15,9 +15,9 @@ What it does
     the tracker's rows (id, x, y[, ...]) as online.Predictor.update does; when a track's samples bracket a kept
     prediction's step time (the two samples at most max_gap_s apart), the position there (linear between them)
     is that step's outcome (ranked within the next few updates when many come at once: observe), and its rank --
-    the predicted probability of the smallest region {x: p(x) >=
-    p(outcome)} of the step's mixture, from `draws` seeded draws (exact, 1 - exp(-m^2 / 2), for one mode) --
-    joins the step's history (the latest `history` ranks). A step whose time passed while its track was not
+    the predicted probability of the smallest region {x: p(x) >= p(outcome)} of the step's mixture, from `draws`
+    seeded draws (exact, 1 - exp(-m^2 / 2), for one mode) -- joins the step's history (the latest `history`
+    ranks). A step whose time passed while its track was not
     seen, or seen only across a longer gap, gets no outcome.
     levels() are per step the weighted quantiles (weighted_quantiles) of the prior's points (prior_windows windows'
     worth; none: nothing) and the history at the nominal levels: the level at which the model's own regions held
@@ -29,8 +29,8 @@ What it does
     Tracks unseen for stale_after_s are forgotten, and at most max_tracks tracks are kept (the oldest dropped).
 
 Parity with the evaluation: fed the windows of eval.calibration in the order of their clock (predictions
-recorded at their clock, outcomes observed at the step times), levels() equals
-eval.recalibration.levels_online with the same prior and prior_windows (tests/test_recalibration.py).
+recorded at their clock, outcomes observed at the step times) with record_every=1 (every window kept), levels()
+equals eval.recalibration.levels_online with the same prior and prior_windows (tests/test_recalibration.py).
 """
 from __future__ import division
 
