@@ -237,3 +237,15 @@ def test_robot_mixture_rank_matches_the_evaluation():
     one = robot.mixture_rank(x, np.ones((n, 1)), means[:, :1], covs[:, :1], None)
     m2, _ = unc.mahalanobis2(x, means[:, 0], covs[:, 0])
     np.testing.assert_allclose(one, 1.0 - np.exp(-m2 / 2.0))
+
+
+def test_robot_recalibrator_refuses_bad_settings_in_one_line():
+    with pytest.raises(ValueError, match="t_pred >= 1, rate_hz > 0 and levels in"):
+        robot.OnlineRecalibrator(0, 2.5)
+    with pytest.raises(ValueError, match="levels in"):
+        robot.OnlineRecalibrator(12, 2.5, levels=(0.5, 1.0))
+    with pytest.raises(ValueError, match=r"prior must be \(points, t_pred\), got \(256, 3\)"):
+        robot.OnlineRecalibrator(12, 2.5, prior=np.zeros((256, 3)))
+    cal = robot.OnlineRecalibrator(2, 2.5, (0.5, 0.9))
+    assert cal.observe(0.0, [("a", float("nan"), 0.0), ("b", 1.0, 1.0)]) == 0  # a non-finite row is skipped
+    assert "a" not in cal._last and "b" in cal._last
