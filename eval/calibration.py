@@ -48,18 +48,21 @@ DATASETS = ("ethucy", "magni", "thor")
 WANTED = tuple(sorted(set(unc.LEVELS) | set(unc.DIAGRAM_LEVELS)))  # the levels whose regions are computed
 
 
-def score(weights, means, covs, w: dict, levels=unc.LEVELS, per_agent=None) -> dict:
+def score(weights, means, covs, w: dict, levels=unc.LEVELS, per_agent=None, density: bool = True) -> dict:
     """The calibration metrics of one prediction on windows w: {"ADE", "FDE", "minADE", "minFDE", "NLL", "cover@a"
     per level, "area@0.9", "per_step": {a: (P,) coverage}, "levels": diagram coverage}, every value already
-    divided. per_agent: unc.coverage_per_agent of these windows at WANTED (computed here when None)."""
+    divided. per_agent: unc.coverage_per_agent of these windows at WANTED (computed here when None). density
+    False: regions that are not the density's own (recalibrated), NLL NaN and not computed."""
     from eval import metrics
 
     fut, mask = w["fut_xy"], w["fut_mask"]
     ml = unc.most_likely(weights, means)
     best = {f"min{k}": v for k, v in unc.best_of_k(means, fut, mask).items()}
     out = metrics.finalize({"ADE": metrics.ade(ml, fut, mask), "FDE": metrics.fde(ml, fut, mask), **best})
-    s, c = unc.nll(weights, means, covs, fut, mask)
-    out["NLL"] = s / c if c else float("nan")
+    out["NLL"] = float("nan")
+    if density:
+        s, c = unc.nll(weights, means, covs, fut, mask)
+        out["NLL"] = s / c if c else float("nan")
     wanted = WANTED  # levels must be among them
     if per_agent is None:
         per_agent = unc.coverage_per_agent(weights, means, covs, fut, levels=wanted)
@@ -169,10 +172,8 @@ def evaluate_scene(scene, models: dict | None = None, examples: list | None = No
             if not sel.any():
                 continue
             part = {k: w[k][sel] for k in ("fut_xy", "fut_mask")}
-            r = score(wt[sel], mu[sel], cv[sel], part,
+            r = score(wt[sel], mu[sel], cv[sel], part, density=method == name,  # recalibrated: not one density's
                       per_agent={"inside": regions["inside"][sel], "area": regions["area"][sel], "levels": WANTED})
-            if method != name:
-                r["NLL"] = float("nan")  # recalibrated regions are not one density's
             row = {"dataset": scene.dataset, "scene": scene.name, "method": method, "context": group,
                    "windows": int(sel.sum())}
             row.update({k: v for k, v in r.items() if k not in ("per_step", "diagram")})
