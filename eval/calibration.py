@@ -22,7 +22,8 @@ the order of their clock, the outcomes of the scene's earlier windows that are a
 predicted (what a robot comparing its predictions with its tracks can do). The trajectories and the density
 stay the method's; only the level whose region is reported changes (NLL "–").
 
-Writes OUT/calibration.{md,csv} and OUT/reliability.png (observed against nominal coverage, one line per
+Writes OUT/calibration.{md,csv} (with --recalibrate also OUT/ranks.npz: every method's test and val ranks, masks
+and clocks per scene, what `python -m eval.recal_select` chooses the online estimate on) and OUT/reliability.png (observed against nominal coverage, one line per
 scene, all horizons pooled; the diagonal is perfect calibration), and with --model OUT/modes.png: per scene
 the EXAMPLES windows of the first model's context-based network (else its context-free one) where its two most
 likely modes end furthest apart (each with probability >= 0.15), every mode drawn with its probability and
@@ -116,12 +117,23 @@ def clock(w: dict, rate_hz: float, t_pred: int) -> np.ndarray:
     return np.asarray(w["scene"], np.float64) * span + (t - t.min())
 
 
-def evaluate_scene(scene, models: dict | None = None, examples: list | None = None, val_scene=None) -> list:
+RANK_FIELDS = ("test_rank", "test_mask", "test_clock", "val_rank", "val_mask", "val_clock", "val_recording")
+
+
+def ranks_key(scene, method: str, field: str) -> str:
+    """The ranks.npz key of one scene's method's field (RANK_FIELDS): "dataset/scene|method|field"."""
+    return f"{scene.dataset}/{scene.name}|{method}|{field}"
+
+
+def evaluate_scene(scene, models: dict | None = None, examples: list | None = None, val_scene=None,
+                   ranks: dict | None = None) -> list:
     """Rows of one scene (eval.robustness.Scene): every method, for all windows and per context class; models
     {label: path} as eval.robustness's (a file per kind, or a benchmark work dir), each kind with modes > 0.
     examples, a list: the scene's modes.png windows are appended to it (dicts of one window each). val_scene (the
     same scene's val windows): every method also as "<method>, recalibrated on val" and ", recalibrated online"
-    (eval/recalibration.py; the regions at the recalibrated levels, NLL not defined)."""
+    (eval/recalibration.py; the regions at the recalibrated levels, NLL not defined). ranks, a dict (with
+    val_scene): every method's test and val ranks are added to it (ranks_key; what eval.recal_select chooses the
+    online estimate on)."""
     from eval.names import KIND_NAMES
     from eval.robustness import model_files
     from eval.rollout import predict_mixture
@@ -160,8 +172,14 @@ def evaluate_scene(scene, models: dict | None = None, examples: list | None = No
         variants = [(name, per_agent)]
         if val_scene is not None:
             vw, vm, vc = val_methods[name]()
-            prior = recal.prior_points(unc.coverage_per_agent(vw, vm, vc, wv["fut_xy"], levels=WANTED,
-                                                              ranks=True)["rank"], wv["fut_mask"])
+            val_rank = unc.coverage_per_agent(vw, vm, vc, wv["fut_xy"], levels=WANTED, ranks=True)["rank"]
+            prior = recal.prior_points(val_rank, wv["fut_mask"])
+            if ranks is not None:
+                ranks.update({ranks_key(scene, name, k): v for k, v in (
+                    ("test_rank", per_agent["rank"]), ("test_mask", w["fut_mask"]), ("test_clock", t_clock),
+                    ("val_rank", val_rank), ("val_mask", wv["fut_mask"]),
+                    ("val_clock", clock(wv, scene.rate_hz, wv["fut_xy"].shape[1])),
+                    ("val_recording", wv["scene"]))})
             n = w["fut_xy"].shape[0]
             variants += [(f"{name}, {ON_VAL}", recal.recalibrated(per_agent, recal.levels_on_val(prior, WANTED, n))),
                          (f"{name}, {ONLINE}", recal.recalibrated(per_agent, recal.levels_online(
@@ -324,13 +342,13 @@ def main(argv=None) -> int:
             raise ValueError("--recalibrate scores the test windows (the val windows are its prior); drop --split val")
         scenes = select_scenes([s for d in datasets for s in load_scenes(d, root, args.split, args.label_rule)],
                                args.scenes)
-        val = {}
+        val, ranks = {}, {}
         if args.recalibrate:
             val = {(s.dataset, s.name): s for s in select_scenes(
                 [s for d in datasets for s in load_scenes(d, root, "val", args.label_rule)], args.scenes)}
         for scene in tqdm(scenes, desc="calibration", unit="scene", disable=args.no_progress):
             rows += evaluate_scene(scene, {n: p for d, n, p in specs if d == scene.dataset}, examples,
-                                   val.get((scene.dataset, scene.name)))
+                                   val.get((scene.dataset, scene.name)), ranks)
     except (TrackFileError, TensorFileError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -339,6 +357,8 @@ def main(argv=None) -> int:
     figures = {"reliability.png": lambda path: plot(df, path)}
     if examples:
         figures["modes.png"] = lambda path: modes_plot(examples, path)
+    if ranks:
+        figures["ranks.npz"] = lambda path: np.savez_compressed(path, **ranks)
     return publish(Path(args.out), df, md, "calibration", figures)
 
 

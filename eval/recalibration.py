@@ -14,12 +14,14 @@ Two estimates of F, per horizon step:
 
   on val      the ranks of the validation windows (the model's training scenes): fixed before the test windows
               are seen, the offline recalibration.
-  online      the same prior, worth PRIOR_WINDOWS windows, pooled with the ranks of this scene's earlier
-              windows whose outcome is already known when the window is predicted: step t of a window predicted
-              at time s is known from s + t / rate on (a robot sees where the person went). Nothing of a
+  online      the same prior, worth PRIOR_WINDOWS windows, pooled with the latest HISTORY ranks of this scene's
+              earlier windows whose outcome is already known when the window is predicted (step t of a window
+              predicted at time s is known from s + t / rate on: a robot sees where the person went), and the
+              quantile asked of them moved by adaptive conformal inference (GAMMA; levels_online). Nothing of a
               window's own future or of any later outcome is used, so it is what a robot that keeps its
               predictions and compares them with its tracks can do; windows are scored in the order of their
-              clock, scenes one after the other.
+              clock, scenes one after the other. The three settings were chosen on val streams (eval/recal_select.py:
+              each val recording a new scene); before, they were 100 windows, every rank, no ACI.
 
 Written here with numpy: the recalibration is a weighted quantile per step and time; no library has the
 delayed-outcome online variant. The robot runs the same estimate on its own tracks (export/robot/recalibrate.py).
@@ -29,10 +31,9 @@ from __future__ import annotations
 import numpy as np
 
 from eval.uncertainty import AREA_GRID
-# one definition with the robot's online recalibration (export/robot/recalibrate.py); PRIOR_WINDOWS, the val prior's
-# weight in the online estimate in windows of the scene per step, was fixed before any test number was seen: after
-# 100 known outcomes of a step, the scene's own ranks weigh as much as val
-from export.robot.recalibrate import PRIOR_WINDOWS, SNAP_S, weighted_quantiles
+# one definition with the robot's online recalibration (export/robot/recalibrate.py): the online estimate's settings
+# PRIOR_WINDOWS (the val prior's weight in windows of the scene per step), HISTORY and GAMMA (chosen on val streams)
+from export.robot.recalibrate import GAMMA, HISTORY, PRIOR_WINDOWS, SNAP_S, weighted_quantiles
 
 PRIOR_POINTS = 256  # the prior's rank distribution kept as this many quantiles
 
@@ -59,17 +60,25 @@ def levels_on_val(prior, levels, n: int) -> np.ndarray:
     return np.broadcast_to(out, (n,) + out.shape).copy()
 
 
-def levels_online(ranks, mask, clock, rate_hz: float, levels, prior=None,
-                  prior_windows: float = PRIOR_WINDOWS) -> np.ndarray:
+def levels_online(ranks, mask, clock, rate_hz: float, levels, prior=None, prior_windows: float = PRIOR_WINDOWS,
+                  history: int | None = HISTORY, gamma: float = GAMMA) -> np.ndarray:
     """(N, P, L): each window's recalibrated levels from the prior (prior_points, worth prior_windows windows; None:
     none) and the ranks known at its clock: step t (0-based) of window j is known from clock_j + (t + 1) / rate_hz
     on (to SNAP_S, float rounding; clock [s], (N,); windows with the same clock are predicted together and see the
-    same outcomes). Where nothing is known yet, the prior's levels; with no prior either, the nominal ones."""
+    same outcomes). Where nothing is known yet, the prior's levels; with no prior either, the nominal ones.
+
+    history: only the latest `history` known ranks of a step count (in the order they became known; None: all; the
+    default HISTORY is the robot's ring). gamma > 0: adaptive conformal inference (Gibbs and Candes,
+    2021) on top: the quantile asked of the pooled ranks at nominal level a is a_q, starting at a, and every outcome
+    that becomes known moves it by gamma * (a - covered), covered = its rank <= the level its window was given (so
+    the long-run share covered goes to a even where the ranks drift; clipped to [0, 1])."""
     r, m = np.asarray(ranks, np.float64), np.asarray(mask, bool)
     clock, lv = np.asarray(clock, np.float64), np.asarray(levels, np.float64)
     n, p = r.shape
     out = np.empty((n, p, len(lv)))
     times, inverse = np.unique(clock, return_inverse=True)
+    by_time = np.argsort(inverse, kind="stable")  # the windows of each distinct clock: by_time[bounds[i]:bounds[i + 1]]
+    bounds = np.searchsorted(inverse[by_time], np.arange(len(times) + 1))
     for t in range(p):
         pv = prior[:, t] if prior is not None else np.zeros(0)
         pv = pv[np.isfinite(pv)]
@@ -77,18 +86,22 @@ def levels_online(ranks, mask, clock, rate_hz: float, levels, prior=None,
         known = np.flatnonzero(m[:, t])
         at = clock[known] + (t + 1) / rate_hz
         order = np.argsort(at, kind="stable")
-        at, vals = at[order], r[known[order], t]
+        at, vals, wins = at[order], r[known[order], t], known[order]
         counts = np.searchsorted(at, times + SNAP_S, side="right")  # outcomes known at each distinct clock
-        per_time, last = np.empty((len(times), len(lv))), None
+        q, last, level = lv.copy(), None, None
         for i, c in enumerate(counts):
             if c != last:
+                if gamma > 0 and last is not None:  # the outcomes that became known since the last clock
+                    covered = vals[last:c, None] <= out[wins[last:c], t]
+                    q = np.clip(q + gamma * (lv * (c - last) - covered.sum(axis=0)), 0.0, 1.0)
+                lo = 0 if history is None else max(c - int(history), 0)
                 if c == 0 and len(pv) == 0:
-                    q = lv
+                    level = q.copy()
                 else:
-                    q = weighted_quantiles(np.concatenate([pv, vals[:c]]), np.concatenate([pw, np.ones(c)]), lv)
+                    level = weighted_quantiles(np.concatenate([pv, vals[lo:c]]),
+                                               np.concatenate([pw, np.ones(c - lo)]), q)
                 last = c
-            per_time[i] = q
-        out[:, t] = per_time[inverse]
+            out[by_time[bounds[i]:bounds[i + 1]], t] = level
     return out
 
 

@@ -18,19 +18,53 @@ def test_weighted_quantiles_by_hand():
                                   [0.1, 0.9])
 
 
+POOLED = {"history": None, "gamma": 0.0}  # every known rank, no ACI: the estimate before ACI
+
+
 def test_online_levels_by_hand():
     ranks = np.array([[0.2], [0.8], [0.5]])
     mask = np.ones((3, 1), bool)
-    got = recal.levels_online(ranks, mask, np.array([0.0, 1.0, 2.0]), 1.0, [0.5, 0.9])
+    got = recal.levels_online(ranks, mask, np.array([0.0, 1.0, 2.0]), 1.0, [0.5, 0.9], **POOLED)
     # window 0 knows nothing (nominal); window 1 knows window 0's outcome (known at 1 s); window 2 both earlier ones
     np.testing.assert_array_equal(got[:, 0], [[0.5, 0.9], [0.2, 0.2], [0.2, 0.8]])
     prior = np.full((recal.PRIOR_POINTS, 1), 0.6)  # worth 2 windows
-    got = recal.levels_online(ranks, mask, np.array([0.0, 1.0, 2.0]), 1.0, [0.5, 0.9], prior, prior_windows=2.0)
+    got = recal.levels_online(ranks, mask, np.array([0.0, 1.0, 2.0]), 1.0, [0.5, 0.9], prior, prior_windows=2.0, **POOLED)
     np.testing.assert_array_equal(got[:, 0], [[0.6, 0.6], [0.6, 0.6], [0.6, 0.8]])
     mask[0, 0] = False  # a masked step is never an outcome
-    got = recal.levels_online(ranks, mask, np.array([0.0, 1.0, 2.0]), 1.0, [0.5, 0.9])
+    got = recal.levels_online(ranks, mask, np.array([0.0, 1.0, 2.0]), 1.0, [0.5, 0.9], **POOLED)
     np.testing.assert_array_equal(got[:, 0], [[0.5, 0.9], [0.5, 0.9], [0.8, 0.8]])
     np.testing.assert_array_equal(recal.levels_on_val(prior, [0.5, 0.9], 3), np.full((3, 1, 2), 0.6))
+
+
+def test_online_history_and_aci_by_hand():
+    ranks = np.array([[0.2], [0.8], [0.5], [0.9]])
+    mask, clock = np.ones((4, 1), bool), np.array([0.0, 1.0, 2.0, 3.0])
+    # history 1: only the latest known rank counts
+    got = recal.levels_online(ranks, mask, clock, 1.0, [0.5], history=1, gamma=0.0)
+    np.testing.assert_array_equal(got[:, 0, 0], [0.5, 0.2, 0.8, 0.5])
+    # ACI, gamma 0.25, no prior: window 0 at the nominal 0.5 (its rank 0.2 covered: q 0.5 - 0.25 * 0.5 = 0.375),
+    # window 1 asks quantile 0.375 of {0.2} = 0.2 (rank 0.8 missed: q 0.375 + 0.125 = 0.5), window 2 quantile 0.5
+    # of {0.2, 0.8} = 0.2 (rank 0.5 missed: q 0.625), window 3 quantile 0.625 of {0.2, 0.5, 0.8} = 0.5
+    got = recal.levels_online(ranks, mask, clock, 1.0, [0.5], history=None, gamma=0.25)
+    np.testing.assert_array_equal(got[:, 0, 0], [0.5, 0.2, 0.2, 0.5])
+    # outcomes that become known together move q by their sum (window 2 sees windows 0 and 1 at once)
+    got = recal.levels_online(ranks[:3], mask[:3], np.array([0.0, 0.0, 1.0]), 1.0, [0.5], history=None, gamma=0.25)
+    np.testing.assert_array_equal(got[:, 0, 0], [0.5, 0.5, 0.2])  # q = 0.5 + 0.25 * (1.0 - 1) = 0.5: median 0.2
+
+
+def test_aci_follows_drifting_ranks_that_pooling_lags():
+    """Ranks that drift from over- to under-confident through a scene: all pooled ranks lag the drift, ACI keeps the
+    share covered at the nominal level over the second half (the test can fail: pooling misses it)."""
+    rng = np.random.default_rng(3)
+    n = 6000
+    drift = np.linspace(0.3, 3.0, n)[:, None]
+    ranks = rng.random((n, 1)) ** drift  # exponent < 1: mass towards 1 (over-confident); > 1: towards 0
+    mask, clock = np.ones((n, 1), bool), np.repeat(np.arange(n / 10), 10)
+    late = clock >= clock.max() / 2
+    share = lambda lv: float((ranks[late, 0] <= lv[late, 0, 0]).mean())  # noqa: E731
+    pooled = share(recal.levels_online(ranks, mask, clock, 1.0, [0.5], **POOLED))
+    aci = share(recal.levels_online(ranks, mask, clock, 1.0, [0.5], history=None, gamma=0.01))
+    assert abs(pooled - 0.5) > 0.08 and abs(aci - 0.5) < 0.02, (pooled, aci)
 
 
 def test_online_levels_use_only_outcomes_known_before_the_window():
@@ -167,9 +201,12 @@ def _one_gaussian_prediction(tid, t, means, covs):
     return TrackPrediction(tid, np.asarray(t, float), means, "model", None, covs, means[None], np.ones(1), covs[None])
 
 
-def test_robot_levels_equal_the_evaluation_on_the_same_stream():
+@pytest.mark.parametrize("settings", [{}, {"prior_windows": 2.0, "history": 20, "gamma": 0.05},
+                                      {"history": 10 ** 6, "gamma": 0.0}], ids=["shipped", "short ring, fast ACI", "pooled"])
+def test_robot_levels_equal_the_evaluation_on_the_same_stream(settings):
     """Windows replayed as tracks in clock order (each window its own track, its samples at the grid times):
-    the robot's levels after each update equal eval.recalibration.levels_online, prior included."""
+    the robot's levels after each update equal eval.recalibration.levels_online, prior included, with the shipped
+    settings, a ring shorter than the stream and a fast ACI step, and every rank pooled without ACI."""
     rng = np.random.default_rng(3)
     rate, p, per_clock, clocks = 2.5, 4, 3, 30
     n = per_clock * clocks
@@ -183,8 +220,8 @@ def test_robot_levels_equal_the_evaluation_on_the_same_stream():
                                  mean + rng.normal(size=(n, p, 2)), ranks=True)["rank"]
     prior = recal.prior_points(val, np.ones((n, p), bool))
     levels = (0.5, 0.9, 0.95)
-    want = recal.levels_online(ranks, np.ones((n, p), bool), clock, rate, levels, prior)
-    cal = robot.OnlineRecalibrator(p, rate, levels, prior=prior, record_every=1)  # every window kept
+    want = recal.levels_online(ranks, np.ones((n, p), bool), clock, rate, levels, prior, **settings)
+    cal = robot.OnlineRecalibrator(p, rate, levels, prior=prior, record_every=1, **settings)  # every window kept
     got = np.empty_like(want)
     for k in range(clocks + p):
         now = k / rate
@@ -200,7 +237,8 @@ def test_robot_levels_equal_the_evaluation_on_the_same_stream():
             got[i] = cal.levels()
         cal.record({i: _one_gaussian_prediction(i, clock[i] + np.arange(1, p + 1) / rate, mean[i], cov[i]) for i in at})
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
-    assert cal.outcomes().tolist() == [n] * p and not cal._pending  # every outcome found, nothing left pending
+    ring = min(n, settings.get("history", robot.HISTORY))
+    assert cal.outcomes().tolist() == [ring] * p and not cal._pending  # every outcome found, nothing left pending
     assert (got[-1] > np.array(levels)).all()  # it did learn the over-confidence (the test can fail)
 
 
@@ -246,6 +284,56 @@ def test_robot_recalibrator_refuses_bad_settings_in_one_line():
         robot.OnlineRecalibrator(12, 2.5, levels=(0.5, 1.0))
     with pytest.raises(ValueError, match=r"prior must be \(points, t_pred\), got \(256, 3\)"):
         robot.OnlineRecalibrator(12, 2.5, prior=np.zeros((256, 3)))
+    for bad in (-0.01, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="gamma must be a finite number >= 0"):
+            robot.OnlineRecalibrator(12, 2.5, gamma=bad)
     cal = robot.OnlineRecalibrator(2, 2.5, (0.5, 0.9))
     assert cal.observe(0.0, [("a", float("nan"), 0.0), ("b", 1.0, 1.0)]) == 0  # a non-finite row is skipped
     assert "a" not in cal._last and "b" in cal._last
+
+
+def _drifting_ranks(rng, n, lo, hi):
+    """(n, 2) ranks whose distribution drifts from exponent lo to hi through the stream (< 1: over-confident)."""
+    return rng.random((n, 2)) ** np.linspace(lo, hi, n)[:, None]
+
+
+def test_recal_select_chooses_aci_on_drifting_val_streams(tmp_path, monkeypatch):
+    """Val recordings that each drift: the tool's val streams (prior from the other recordings) choose an ACI step
+    over pooling, score every candidate, keep test out of the choice, and write the table and figure."""
+    from eval import recal_select as sel
+
+    monkeypatch.setattr(sel, "PRIOR_GRID", (100.0,))
+    monkeypatch.setattr(sel, "HISTORY_GRID", (None,))
+    monkeypatch.setattr(sel, "GAMMA_GRID", (0.0, 0.01))
+    rng = np.random.default_rng(5)
+    arrays = {}
+    for scene in ("ethucy/a", "ethucy/b"):
+        val = np.concatenate([_drifting_ranks(rng, 600, 0.3, 3.0) for _ in range(3)])
+        rec = np.repeat(np.arange(3), 600)
+        clk = np.tile(np.repeat(np.arange(60.0), 10), 3) / 2.5 + rec * 1000.0
+        test = _drifting_ranks(rng, 800, 3.0, 0.3)
+        fields = {"test_rank": test, "test_mask": np.ones_like(test, bool),
+                  "test_clock": np.repeat(np.arange(80.0), 10) / 2.5, "val_rank": val,
+                  "val_mask": np.ones_like(val, bool), "val_clock": clk, "val_recording": rec}
+        arrays.update({f"{scene}|m|{k}": v for k, v in fields.items()})
+    np.savez(tmp_path / "ranks.npz", **arrays)
+    streams = sel.val_streams(sel.load(tmp_path / "ranks.npz")[("ethucy/a", "m")])
+    assert [s[0] for s in streams] == [0, 1, 2] and all(len(s[1]) == 600 for s in streams)
+    assert sel.main(["--ranks", str(tmp_path / "ranks.npz"), "--out", str(tmp_path / "out"), "--no-progress"]) == 0
+    df = pd.read_csv(tmp_path / "out" / "recal_select.csv")
+    val = df[df["split"] == "val"].set_index("gamma")
+    assert val.loc[0.01, "val score"] < val.loc[0.0, "val score"] - 0.02  # drift: ACI is nearer nominal
+    md = (tmp_path / "out" / "recal_select.md").read_text()
+    assert "| **100** | all | 0.01 |" in md and (tmp_path / "out" / "recal_select.png").stat().st_size > 1000
+    test = df[df["split"] == "test"]
+    # the shipped settings (not on this grid) and the ones before beside the choice, each scene once
+    assert set(test["candidate"]) == {"chosen on val", "shipped", "before"} and len(test) == 6  # before = best w/o ACI
+
+
+def test_recal_select_names_the_file_it_cannot_use(tmp_path, capsys):
+    from eval import recal_select as sel
+
+    np.savez(tmp_path / "r.npz", **{"ethucy/a|m|test_rank": np.zeros((2, 2))})
+    assert sel.main(["--ranks", str(tmp_path / "r.npz"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "r.npz" in err and "val_rank" in err and not (tmp_path / "o").exists()

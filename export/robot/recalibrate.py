@@ -20,8 +20,11 @@ What it does
     ranks). A step whose time passed while its track was not
     seen, or seen only across a longer gap, gets no outcome.
     levels() are per step the weighted quantiles (weighted_quantiles) of the prior's points (prior_windows windows'
-    worth; none: nothing) and the history at the nominal levels: the level at which the model's own regions held
-    each nominal fraction of this robot's outcomes so far (nominal while nothing is known). The trajectories,
+    worth; none: nothing) and the history: the level at which the model's own regions held each nominal fraction of
+    this robot's latest outcomes (nominal while nothing is known). With gamma > 0 (adaptive conformal inference,
+    Gibbs and Candes 2021) the quantile asked is not the nominal level a itself but a_q, which every ranked outcome
+    moves by gamma * (a - covered), covered: its rank <= the level its prediction was kept with (clipped to [0, 1]);
+    so the share covered follows a where the ranks drift faster than the history forgets. The trajectories,
     weights and covariances the planner gets are unchanged; what changes is which of the model's regions is
     drawn or handed on at a nominal level. radius2(level) is the squared Mahalanobis radius of that level's
     ellipse of one Gaussian -- exact for one mode, for the most likely mode of a mixture an approximation
@@ -39,12 +42,15 @@ import math
 
 import numpy as np
 
-PRIOR_WINDOWS = 100.0  # the prior's weight in windows per step (eval/recalibration.py's default)
+# the online estimate's three settings, chosen on val streams by `python -m eval.recal_select` (README "Recalibrated
+# regions": each val recording of a fold played as a new scene, its prior from the fold's other val recordings)
+PRIOR_WINDOWS = 25.0  # the prior's weight in windows per step
+HISTORY = 500  # the latest ranks kept per step
+GAMMA = 0.01  # the ACI step: each outcome moves the quantile asked by GAMMA * (nominal - covered)
 DRAWS = 128  # draws per outcome for a mixture's rank (the rank's resolution 1 / DRAWS)
 RECORD_EVERY = 3  # a track's prediction is kept every this many grid steps (1.2 s at 2.5 Hz): a 20-person scene
 # still gives each step ~17 outcomes a second, at a third of the ranking's cost
 PER_CALL = 16  # outcomes ranked per observe() at most, while the backlog is short (observe)
-HISTORY = 2000  # the latest ranks kept per step (the 95 % level's quantile then rests on 100 of them)
 LEVELS = (0.5, 0.9, 0.95)
 SNAP_S = 1e-6  # [s] a step time this close after a sample counts as reached (online.SNAP_S: float rounding of stamps)
 
@@ -114,7 +120,7 @@ class OnlineRecalibrator(object):
 
     def __init__(self, t_pred, rate_hz, levels=LEVELS, prior=None, prior_windows=PRIOR_WINDOWS, draws=DRAWS,
                  history=HISTORY, max_gap_s=1.0, stale_after_s=3.0, max_tracks=200, seed=0, per_call=PER_CALL,
-                 record_every=RECORD_EVERY):
+                 record_every=RECORD_EVERY, gamma=GAMMA):
         self.t_pred, self.rate_hz = int(t_pred), float(rate_hz)
         self.nominal = np.asarray(levels, np.float64)
         if self.t_pred < 1 or not self.rate_hz > 0 or not np.all((self.nominal > 0) & (self.nominal < 1)):
@@ -122,7 +128,10 @@ class OnlineRecalibrator(object):
         self.prior = None if prior is None else np.asarray(prior, np.float64)
         if self.prior is not None and (self.prior.ndim != 2 or self.prior.shape[1] != self.t_pred):
             raise ValueError("OnlineRecalibrator: prior must be (points, t_pred), got %s" % (self.prior.shape,))
-        self.prior_windows, self.draws = float(prior_windows), int(draws)
+        self.prior_windows, self.draws, self.gamma = float(prior_windows), int(draws), float(gamma)
+        if not (self.gamma >= 0 and math.isfinite(self.gamma)):
+            raise ValueError("OnlineRecalibrator: gamma must be a finite number >= 0, got %r" % (gamma,))
+        self._asked = np.tile(self.nominal, (self.t_pred, 1))  # per step the quantile asked at each level (ACI)
         self.max_gap_s, self.stale_after_s, self.max_tracks = float(max_gap_s), float(stale_after_s), int(max_tracks)
         self._rng = np.random.default_rng(seed)
         self.per_call = max(1, int(per_call))
@@ -131,7 +140,8 @@ class OnlineRecalibrator(object):
         self._ranks = np.zeros((self.t_pred, max(1, int(history))))  # per step a ring of the latest ranks
         self._count = np.zeros(self.t_pred, np.int64)  # ranks ever added per step
         self._recorded = {}  # track id -> first future stamp of its last kept prediction
-        self._pending = {}  # track id -> list of [t (P,), weights (K,), means (K, P, 2), covs (K, P, 2, 2), next step]
+        self._pending = {}  # track id -> list of [t (P,), weights (K,), means (K, P, 2), covs (K, P, 2, 2), next step,
+        # the levels (P, L) it was kept with]
         self._last = collections.OrderedDict()  # track id -> (stamp, x, y) of its latest sample, oldest first
         self._latest = None
         self._levels, self._levels_at, self._fresh = None, None, False  # levels() cached, the stamp, new ranks since
@@ -159,14 +169,14 @@ class OnlineRecalibrator(object):
                 continue
             self._recorded[tid] = t[0]
             self._pending.setdefault(tid, []).append([t, np.asarray(p.mode_weights, np.float64), np.asarray(p.modes, np.float64),
-                         np.asarray(p.mode_covs, np.float64), 0])
+                         np.asarray(p.mode_covs, np.float64), 0, self.levels() if self.gamma > 0 else None])
 
     def observe(self, stamp, tracks):
         """Resolve the kept predictions' steps that this update's samples bracket (module docstring); tracks rows
         (id, x, y[, ...]) as online.Predictor.update. Returns the number of outcomes ranked (those found now and
         earlier ones waiting: at most max(per_call, a quarter of those waiting) per call)."""
         stamp = float(stamp)
-        items = []  # (step, x, weights, means, covs) of the outcomes found
+        items = []  # (step, x, weights, means, covs, the step's levels when kept) of the outcomes found
         for row in tracks:
             tid, x, y = row[0], float(row[1]), float(row[2])
             if not (math.isfinite(x) and math.isfinite(y)):
@@ -174,14 +184,15 @@ class OnlineRecalibrator(object):
             prev = self._last.pop(tid, None)
             self._last[tid] = (stamp, x, y)
             for pred in self._pending.get(tid, ()):
-                t, w, mu, cv, j = pred
+                t, w, mu, cv, j, kept = pred
                 while j < self.t_pred and t[j] <= stamp + SNAP_S:
+                    lv = None if kept is None else kept[j]
                     if prev is not None and prev[0] < t[j] - SNAP_S and stamp - prev[0] <= self.max_gap_s:
                         f = min((t[j] - prev[0]) / (stamp - prev[0]), 1.0)
                         items.append((j, (prev[1] + f * (x - prev[1]), prev[2] + f * (y - prev[2])), w, mu[:, j],
-                                      cv[:, j]))
+                                      cv[:, j], lv))
                     elif prev is not None and abs(prev[0] - t[j]) <= SNAP_S:
-                        items.append((j, prev[1:], w, mu[:, j], cv[:, j]))
+                        items.append((j, prev[1:], w, mu[:, j], cv[:, j], lv))
                     j += 1
                 pred[4] = j
             if tid in self._pending:
@@ -201,6 +212,7 @@ class OnlineRecalibrator(object):
             return 0
         items = [self._backlog.popleft() for _ in range(n)]
         by_k = collections.defaultdict(list)  # one batch per number of modes
+        moved = np.zeros_like(self._asked)
         for it in items:
             by_k[len(it[2])].append(it)
         for group in by_k.values():
@@ -211,6 +223,9 @@ class OnlineRecalibrator(object):
                 j = it[0]
                 self._ranks[j, self._count[j] % self._ranks.shape[1]] = r
                 self._count[j] += 1
+                if it[5] is not None:  # ACI: the outcomes of one call move the quantile together, then it is clipped
+                    moved[j] += self.gamma * (self.nominal - (r <= it[5]))
+        self._asked = np.clip(self._asked + moved, 0.0, 1.0)
         self._fresh = True
         return len(items)
 
@@ -238,10 +253,10 @@ class OnlineRecalibrator(object):
             pv = np.zeros(0) if self.prior is None else self.prior[:, j][np.isfinite(self.prior[:, j])]
             hv = self._ranks[j, :min(self._count[j], self._ranks.shape[1])]
             if not len(pv) and not len(hv):
-                out[j] = self.nominal
+                out[j] = self._asked[j]
                 continue
             w = np.concatenate([np.full(len(pv), self.prior_windows / max(len(pv), 1)), np.ones(len(hv))])
-            out[j] = weighted_quantiles(np.concatenate([pv, hv]), w, self.nominal)
+            out[j] = weighted_quantiles(np.concatenate([pv, hv]), w, self._asked[j])
         self._levels, self._levels_at, self._fresh = out, self._latest, False
         return out.copy()
 
