@@ -6,7 +6,9 @@ random weights and means around the truth, spreads growing with the horizon), as
 give. Each update runs what export/robot/recalibrate.OnlineRecalibrator adds to a tick in the ROS node (observe
 the rows, record the predictions, the radius of the recalibrated 90 % ellipses) and is timed per part, after a
 warm-up of --warmup seconds (the rank history filling). Prints a markdown table of median / p95 / max [ms] per
-part and for the sum, beside the outcomes ranked. The network's own tick: python -m eval.bench.runtime.
+part and for the sum, beside the outcomes ranked, for the shipped settings (recalibrate.PRIOR_WINDOWS, HISTORY,
+GAMMA) and, on the same stream in the same run, for those before (BEFORE: 100 windows, a ring of 2000 ranks, no
+ACI). The network's own tick: python -m eval.bench.runtime.
 """
 from __future__ import annotations
 
@@ -17,13 +19,18 @@ import time
 import numpy as np
 
 
-def run(people: int, modes: int, hz: float, seconds: float, warmup: float, seed: int = 0) -> dict:
+BEFORE = {"prior_windows": 100.0, "history": 2000, "gamma": 0.0}  # the online estimate's settings before ACI
+
+
+def run(people: int, modes: int, hz: float, seconds: float, warmup: float, seed: int = 0, **settings) -> dict:
+    """{"parts": {part: [ms per timed update]}, "outcomes": (12,)}; settings: OnlineRecalibrator's prior_windows,
+    history, gamma (default the shipped ones)."""
     from export.robot.online import TrackPrediction
     from export.robot.recalibrate import OnlineRecalibrator
 
     rng = np.random.default_rng(seed)
     t_pred, rate = 12, 2.5
-    cal = OnlineRecalibrator(t_pred, rate)
+    cal = OnlineRecalibrator(t_pred, rate, **settings)
     pos, vel = rng.normal(size=(people, 2)) * 5.0, rng.normal(size=(people, 2))
     spread = np.eye(2) * 0.1 * (1 + np.arange(t_pred))[:, None, None]
     parts = {"observe": [], "record": [], "radius": []}
@@ -63,14 +70,22 @@ def main(argv=None) -> int:
     if args.people < 1 or args.modes < 1 or not args.hz > 0 or not args.seconds > args.warmup >= 0:
         print("error: --people, --modes >= 1, --hz > 0 and --seconds > --warmup >= 0 needed", file=sys.stderr)
         return 2
-    r = run(args.people, args.modes, args.hz, args.seconds, args.warmup)
+    from export.robot import recalibrate
+
+    shipped = {"prior_windows": recalibrate.PRIOR_WINDOWS, "history": recalibrate.HISTORY, "gamma": recalibrate.GAMMA}
+    runs = {name: run(args.people, args.modes, args.hz, args.seconds, args.warmup, **kw)
+            for name, kw in (("shipped", shipped), ("before", BEFORE))}
     print(f"online recalibration, {args.people} people, K = {args.modes}, {args.hz:g} Hz tracker, "
-          f"{len(r['parts']['whole'])} updates timed; outcomes per step held: {r['outcomes'].min()}-{r['outcomes'].max()}")
+          f"{len(runs['shipped']['parts']['whole'])} updates timed, the same stream for both settings")
     print()
-    print("| part | median [ms] | p95 [ms] | max [ms] |")
-    print("|---|---|---|---|")
-    for name, v in r["parts"].items():
-        print(f"| {name} | {np.median(v):.3f} | {np.percentile(v, 95):.3f} | {np.max(v):.3f} |")
+    print("| settings (prior windows, history, gamma) | part | median [ms] | p95 [ms] | max [ms] | outcomes per step held |")
+    print("|---|---|---|---|---|---|")
+    for name, r in runs.items():
+        kw = shipped if name == "shipped" else BEFORE
+        label = f"{name} ({kw['prior_windows']:g}, {kw['history']}, {kw['gamma']:g})"
+        held = f"{r['outcomes'].min()}-{r['outcomes'].max()}"
+        for part, v in r["parts"].items():
+            print(f"| {label} | {part} | {np.median(v):.3f} | {np.percentile(v, 95):.3f} | {np.max(v):.3f} | {held} |")
     return 0
 
 
