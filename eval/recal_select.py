@@ -183,9 +183,12 @@ def plot(df, path) -> None:
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     gammas = sorted(mean["gamma"].unique())
     x = np.arange(len(gammas))
+    priors = sorted(mean["prior windows"].unique())
+    styles = dict(zip(list(dict.fromkeys(mean["history"])), ("-", "--", ":", "-.")))
     for (w, h), g in mean.groupby(["prior windows", "history"], sort=False):
         g = g.set_index("gamma").loc[gammas]
-        ax.plot(x, g["val score"], marker="o", label=f"prior {w:g} windows, history {h}")
+        ax.plot(x, g["val score"], marker="o", ms=4, color=f"C{priors.index(w)}", ls=styles.get(h, "-"),
+                label=f"prior {w:g} windows, history {h}")  # colour: prior weight, line style: history
     ax.set_xticks(x, [f"{v:g}" for v in gammas])
     ax.set_xlabel("ACI step gamma (0: off)")
     ax.set_ylabel("val streams: mean |coverage - nominal| (50 %, 90 %)")

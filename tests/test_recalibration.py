@@ -176,6 +176,14 @@ def test_command_recalibrates_a_baseline_fitted_on_calmer_windows(tmp_path, monk
         assert 0.86 < r["cover@0.9"] < 0.94 and 0.44 < r["cover@0.5"] < 0.56, v
         assert r["area@0.9"] > 1.5 * raw["area@0.9"] and r["ADE"] == raw["ADE"] and np.isnan(r["NLL"])
     assert f"| {calibration.CV_GAUSSIAN}, {calibration.ONLINE} | all | 600 |" in (out / "calibration.md").read_text()
+    # ranks.npz: what eval.recal_select chooses on; its ranks are the ones the rows were scored with
+    with np.load(out / "ranks.npz") as z:
+        key = lambda f: f"{test.dataset}/{test.name}|{calibration.CV_GAUSSIAN}|{f}"  # noqa: E731
+        assert sorted(z.files) == sorted(key(f) for f in calibration.RANK_FIELDS)
+        assert z[key("test_rank")].shape == (600, 3) and z[key("val_rank")].shape == (500, 3)
+        covered = (z[key("test_rank")] <= 0.9)[z[key("test_mask")]].mean()
+        assert covered == pytest.approx(raw["cover@0.9"], abs=1e-12)
+        assert (z[key("val_recording")] == 0).all() and np.all(np.diff(z[key("test_clock")]) >= 0)
     capsys.readouterr()
     assert calibration.main(["--data", str(tmp_path), "--recalibrate", "--split", "val", "--out",
                              str(tmp_path / "v"), "--no-progress"]) == 2
