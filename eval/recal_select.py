@@ -36,8 +36,8 @@ from eval import recalibration as recal
 
 TARGETS = {0.5: 0.05, 0.9: 0.03}  # nominal level: half-width of the band (45-55 %, 87-93 %)
 PRIOR_GRID = (10.0, 25.0, 100.0, 400.0)
-HISTORY_GRID = (None, 500, 2000)
-GAMMA_GRID = (0.0, 0.001, 0.003, 0.01, 0.02, 0.03)
+HISTORY_GRID = (None, 500)
+GAMMA_GRID = (0.0, 0.003, 0.01, 0.03, 0.1, 0.3)  # per clock (levels_online)
 MIN_WINDOWS = 50
 SHIPPED = (recal.PRIOR_WINDOWS, recal.HISTORY, recal.GAMMA)  # eval.calibration's "recalibrated online", the robot's
 BEFORE = (100.0, None, 0.0)  # the online estimate before this choice (every known rank, no ACI)

@@ -69,9 +69,12 @@ def levels_online(ranks, mask, clock, rate_hz: float, levels, prior=None, prior_
 
     history: only the latest `history` known ranks of a step count (in the order they became known; None: all; the
     default HISTORY is the robot's ring). gamma > 0: adaptive conformal inference (Gibbs and Candes,
-    2021) on top: the quantile asked of the pooled ranks at nominal level a is a_q, starting at a, and every outcome
-    that becomes known moves it by gamma * (a - covered), covered = its rank <= the level its window was given (so
-    the long-run share covered goes to a even where the ranks drift; clipped to [0, 1])."""
+    2021) on top: the quantile asked of the pooled ranks at nominal level a is a_q, starting at a, and at each clock
+    the outcomes that became known since the last one move it by gamma * (a - their share covered), covered = a rank
+    <= the level its window was given (so the share covered goes to a even where the ranks drift; clipped to [0, 1]).
+    One step per clock and not per outcome: a crowd's outcomes come in bursts of correlated people (UNIV: 26
+    windows a clock), and a step per outcome swung UNIV's 90 % level between 0.89 and 1.0 (a quarter of its windows
+    at >= 0.99, regions of nearly everything)."""
     r, m = np.asarray(ranks, np.float64), np.asarray(mask, bool)
     clock, lv = np.asarray(clock, np.float64), np.asarray(levels, np.float64)
     n, p = r.shape
@@ -93,7 +96,7 @@ def levels_online(ranks, mask, clock, rate_hz: float, levels, prior=None, prior_
             if c != last:
                 if gamma > 0 and last is not None:  # the outcomes that became known since the last clock
                     covered = vals[last:c, None] <= out[wins[last:c], t]
-                    q = np.clip(q + gamma * (lv * (c - last) - covered.sum(axis=0)), 0.0, 1.0)
+                    q = np.clip(q + gamma * (lv - covered.mean(axis=0)), 0.0, 1.0)
                 lo = 0 if history is None else max(c - int(history), 0)
                 if c == 0 and len(pv) == 0:
                     level = q.copy()

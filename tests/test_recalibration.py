@@ -47,9 +47,17 @@ def test_online_history_and_aci_by_hand():
     # of {0.2, 0.8} = 0.2 (rank 0.5 missed: q 0.625), window 3 quantile 0.625 of {0.2, 0.5, 0.8} = 0.5
     got = recal.levels_online(ranks, mask, clock, 1.0, [0.5], history=None, gamma=0.25)
     np.testing.assert_array_equal(got[:, 0, 0], [0.5, 0.2, 0.2, 0.5])
-    # outcomes that become known together move q by their sum (window 2 sees windows 0 and 1 at once)
+    # outcomes that become known together make one step by their share covered (window 2 sees windows 0 and 1 at
+    # once: q = 0.5 + 0.25 * (0.5 - 1/2) = 0.5, the median of {0.2, 0.8} is 0.2), not one step each
     got = recal.levels_online(ranks[:3], mask[:3], np.array([0.0, 0.0, 1.0]), 1.0, [0.5], history=None, gamma=0.25)
-    np.testing.assert_array_equal(got[:, 0, 0], [0.5, 0.5, 0.2])  # q = 0.5 + 0.25 * (1.0 - 1) = 0.5: median 0.2
+    np.testing.assert_array_equal(got[:, 0, 0], [0.5, 0.5, 0.2])
+    both_missed = np.array([[0.8], [0.9], [0.5]])  # q = 0.5 + 0.25 * (0.5 - 0) = 0.625: of {0.8, 0.9} 0.9
+    got = recal.levels_online(both_missed, mask[:3], np.array([0.0, 0.0, 1.0]), 1.0, [0.5], history=None, gamma=0.25)
+    np.testing.assert_array_equal(got[:, 0, 0], [0.5, 0.5, 0.9])  # a step per outcome (q 0.75) would give 0.9 too
+    got = recal.levels_online(both_missed, mask[:3], np.array([0.0, 0.0, 1.0]), 1.0, [0.5, 0.9], history=None,
+                              gamma=0.25, prior=np.full((recal.PRIOR_POINTS, 1), 0.85), prior_windows=2.0)
+    # pool {0.85 x2 windows, 0.8, 0.9}: q 0.625 -> 0.85; at 0.9, q = 0.9 + 0.25 * 0.9 = 1.125 -> 1: 0.9
+    np.testing.assert_array_equal(got[2, 0], [0.85, 0.9])
 
 
 def test_aci_follows_drifting_ranks_that_pooling_lags():
@@ -63,7 +71,7 @@ def test_aci_follows_drifting_ranks_that_pooling_lags():
     late = clock >= clock.max() / 2
     share = lambda lv: float((ranks[late, 0] <= lv[late, 0, 0]).mean())  # noqa: E731
     pooled = share(recal.levels_online(ranks, mask, clock, 1.0, [0.5], **POOLED))
-    aci = share(recal.levels_online(ranks, mask, clock, 1.0, [0.5], history=None, gamma=0.01))
+    aci = share(recal.levels_online(ranks, mask, clock, 1.0, [0.5], history=None, gamma=0.1))
     assert abs(pooled - 0.5) > 0.08 and abs(aci - 0.5) < 0.02, (pooled, aci)
 
 
@@ -312,7 +320,7 @@ def test_recal_select_chooses_aci_on_drifting_val_streams(tmp_path, monkeypatch)
 
     monkeypatch.setattr(sel, "PRIOR_GRID", (100.0,))
     monkeypatch.setattr(sel, "HISTORY_GRID", (None,))
-    monkeypatch.setattr(sel, "GAMMA_GRID", (0.0, 0.01))
+    monkeypatch.setattr(sel, "GAMMA_GRID", (0.0, 0.1))  # a step per clock of 10 windows
     rng = np.random.default_rng(5)
     arrays = {}
     for scene in ("ethucy/a", "ethucy/b"):
@@ -330,9 +338,9 @@ def test_recal_select_chooses_aci_on_drifting_val_streams(tmp_path, monkeypatch)
     assert sel.main(["--ranks", str(tmp_path / "ranks.npz"), "--out", str(tmp_path / "out"), "--no-progress"]) == 0
     df = pd.read_csv(tmp_path / "out" / "recal_select.csv")
     val = df[df["split"] == "val"].set_index("gamma")
-    assert val.loc[0.01, "val score"] < val.loc[0.0, "val score"] - 0.02  # drift: ACI is nearer nominal
+    assert val.loc[0.1, "val score"] < val.loc[0.0, "val score"] - 0.02  # drift: ACI is nearer nominal
     md = (tmp_path / "out" / "recal_select.md").read_text()
-    assert "| **100** | all | 0.01 |" in md and (tmp_path / "out" / "recal_select.png").stat().st_size > 1000
+    assert "| **100** | all | 0.1 |" in md and (tmp_path / "out" / "recal_select.png").stat().st_size > 1000
     test = df[df["split"] == "test"]
     # the shipped settings (not on this grid) and the ones before beside the choice, each scene once
     assert set(test["candidate"]) == {"chosen on val", "shipped", "before"} and len(test) == 6  # before = best w/o ACI

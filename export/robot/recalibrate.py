@@ -22,9 +22,10 @@ What it does
     levels() are per step the weighted quantiles (weighted_quantiles) of the prior's points (prior_windows windows'
     worth; none: nothing) and the history: the level at which the model's own regions held each nominal fraction of
     this robot's latest outcomes (nominal while nothing is known). With gamma > 0 (adaptive conformal inference,
-    Gibbs and Candes 2021) the quantile asked is not the nominal level a itself but a_q, which every ranked outcome
-    moves by gamma * (a - covered), covered: its rank <= the level its prediction was kept with (clipped to [0, 1]);
-    so the share covered follows a where the ranks drift faster than the history forgets. The trajectories,
+    Gibbs and Candes 2021) the quantile asked is not the nominal level a itself but a_q, which each computation of
+    the levels (at most once per grid step) moves by gamma * (a - the share covered of the outcomes ranked since the
+    last one), covered: a rank <= the level its prediction was kept with (clipped to [0, 1]); so the share covered
+    follows a where the ranks drift faster than the history forgets, at a speed that does not grow with the crowd. The trajectories,
     weights and covariances the planner gets are unchanged; what changes is which of the model's regions is
     drawn or handed on at a nominal level. radius2(level) is the squared Mahalanobis radius of that level's
     ellipse of one Gaussian -- exact for one mode, for the most likely mode of a mixture an approximation
@@ -44,9 +45,9 @@ import numpy as np
 
 # the online estimate's three settings, chosen on val streams by `python -m eval.recal_select` (README "Recalibrated
 # regions": each val recording of a fold played as a new scene, its prior from the fold's other val recordings)
-PRIOR_WINDOWS = 25.0  # the prior's weight in windows per step
+PRIOR_WINDOWS = 10.0  # the prior's weight in windows per step
 HISTORY = 500  # the latest ranks kept per step
-GAMMA = 0.01  # the ACI step: each outcome moves the quantile asked by GAMMA * (nominal - covered)
+GAMMA = 0.03  # the ACI step per grid step: the quantile asked moves by GAMMA * (nominal - share covered)
 DRAWS = 128  # draws per outcome for a mixture's rank (the rank's resolution 1 / DRAWS)
 RECORD_EVERY = 3  # a track's prediction is kept every this many grid steps (1.2 s at 2.5 Hz): a 20-person scene
 # still gives each step ~17 outcomes a second, at a third of the ranking's cost
@@ -132,6 +133,8 @@ class OnlineRecalibrator(object):
         if not (self.gamma >= 0 and math.isfinite(self.gamma)):
             raise ValueError("OnlineRecalibrator: gamma must be a finite number >= 0, got %r" % (gamma,))
         self._asked = np.tile(self.nominal, (self.t_pred, 1))  # per step the quantile asked at each level (ACI)
+        self._covered = np.zeros_like(self._asked)  # per step and level: outcomes covered since the levels were computed
+        self._since = np.zeros(self.t_pred)  # per step: outcomes ranked since then
         self.max_gap_s, self.stale_after_s, self.max_tracks = float(max_gap_s), float(stale_after_s), int(max_tracks)
         self._rng = np.random.default_rng(seed)
         self.per_call = max(1, int(per_call))
@@ -212,7 +215,6 @@ class OnlineRecalibrator(object):
             return 0
         items = [self._backlog.popleft() for _ in range(n)]
         by_k = collections.defaultdict(list)  # one batch per number of modes
-        moved = np.zeros_like(self._asked)
         for it in items:
             by_k[len(it[2])].append(it)
         for group in by_k.values():
@@ -223,9 +225,9 @@ class OnlineRecalibrator(object):
                 j = it[0]
                 self._ranks[j, self._count[j] % self._ranks.shape[1]] = r
                 self._count[j] += 1
-                if it[5] is not None:  # ACI: the outcomes of one call move the quantile together, then it is clipped
-                    moved[j] += self.gamma * (self.nominal - (r <= it[5]))
-        self._asked = np.clip(self._asked + moved, 0.0, 1.0)
+                if it[5] is not None:  # ACI: counted here, applied when the levels are next computed
+                    self._covered[j] += r <= it[5]
+                    self._since[j] += 1
         self._fresh = True
         return len(items)
 
@@ -249,6 +251,11 @@ class OnlineRecalibrator(object):
         if self._levels is not None and not (self._fresh and due):
             return self._levels.copy()
         out = np.empty((self.t_pred, len(self.nominal)))
+        seen = self._since > 0
+        if self.gamma > 0 and seen.any():  # one ACI step for the outcomes ranked since the levels were last computed
+            share = self._covered[seen] / self._since[seen][:, None]
+            self._asked[seen] = np.clip(self._asked[seen] + self.gamma * (self.nominal - share), 0.0, 1.0)
+            self._covered[:], self._since[:] = 0.0, 0.0
         for j in range(self.t_pred):
             pv = np.zeros(0) if self.prior is None else self.prior[:, j][np.isfinite(self.prior[:, j])]
             hv = self._ranks[j, :min(self._count[j], self._ranks.shape[1])]
