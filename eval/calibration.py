@@ -23,8 +23,8 @@ predicted (what a robot comparing its predictions with its tracks can do). The t
 stay the method's; only the level whose region is reported changes (NLL "–").
 
 Writes OUT/calibration.{md,csv} (with --recalibrate also OUT/ranks.npz: every method's test and val ranks, masks
-and clocks per scene, what `python -m eval.recal_select` chooses the online estimate on) and OUT/reliability.png (observed against nominal coverage, one line per
-scene, all horizons pooled; the diagonal is perfect calibration), and with --model OUT/modes.png: per scene
+and clocks per scene, what `python -m eval.recal_select` chooses the online estimate on) and OUT/reliability.png
+(observed against nominal coverage, one line per scene, all horizons pooled; the diagonal is perfect calibration), and with --model OUT/modes.png: per scene
 the EXAMPLES windows of the first model's context-based network (else its context-free one) where its two most
 likely modes end furthest apart (each with probability >= 0.15), every mode drawn with its probability and
 the 90 % ellipses of the most likely mode -- all or nothing.

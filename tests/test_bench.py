@@ -172,7 +172,8 @@ def test_recalibration_bench_times_every_part_and_ranks_the_outcomes(capsys):
     out = capsys.readouterr().out
     from export.robot.recalibrate import GAMMA, HISTORY, PRIOR_WINDOWS
 
-    assert f"| shipped ({PRIOR_WINDOWS:g}, {HISTORY}, {GAMMA:g}) | observe |" in out and "| before (100, 2000, 0) | whole |" in out
+    assert f"| shipped ({PRIOR_WINDOWS:g}, {HISTORY}, {GAMMA:g}) | observe |" in out
+    assert "| before (100, 2000, 0) | whole |" in out
     assert bench.main(["--seconds", "1", "--warmup", "2"]) == 2
     # a ring shorter than the stream holds its length
     assert bench.run(people=3, modes=2, hz=5.0, seconds=12.0, warmup=6.0, history=5)["outcomes"].tolist() == [5] * 12

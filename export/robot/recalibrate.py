@@ -25,8 +25,8 @@ What it does
     Gibbs and Candes 2021) the quantile asked is not the nominal level a itself but a_q, which each computation of
     the levels (at most once per grid step) moves by gamma * (a - the share covered of the outcomes ranked since the
     last one), covered: a rank <= the level its prediction was kept with (clipped to [0, 1]); so the share covered
-    follows a where the ranks drift faster than the history forgets, at a speed that does not grow with the crowd. The trajectories,
-    weights and covariances the planner gets are unchanged; what changes is which of the model's regions is
+    follows a where the ranks drift faster than the history forgets, at a speed that does not grow with the crowd.
+    The trajectories, weights and covariances the planner gets are unchanged; what changes is which of the model's regions is
     drawn or handed on at a nominal level. radius2(level) is the squared Mahalanobis radius of that level's
     ellipse of one Gaussian -- exact for one mode, for the most likely mode of a mixture an approximation
     (its ellipse at the mixture's recalibrated level).
