@@ -33,7 +33,7 @@ import numpy as np
 from eval.uncertainty import AREA_GRID
 # one definition with the robot's online recalibration (export/robot/recalibrate.py): the online estimate's settings
 # PRIOR_WINDOWS (the val prior's weight in windows of the scene per step), HISTORY and GAMMA (chosen on val streams)
-from export.robot.recalibrate import GAMMA, HISTORY, PRIOR_WINDOWS, SNAP_S, weighted_quantiles
+from export.robot.recalibrate import GAMMA, HISTORY, PRIOR_WINDOWS, SNAP_S, nested, weighted_quantiles
 
 PRIOR_POINTS = 256  # the prior's rank distribution kept as this many quantiles
 
@@ -72,7 +72,8 @@ def levels_online(ranks, mask, clock, rate_hz: float, levels, prior=None, prior_
     2021) on top: the quantile asked of the pooled ranks at nominal level a is a_q, starting at a, and at each clock
     the outcomes that became known since the last one move it by gamma * (a - their share covered), covered = a rank
     <= the level its window was given (so the share covered goes to a even where the ranks drift; clipped to [0, 1]).
-    One step per clock and not per outcome: a crowd's outcomes come in bursts of correlated people (UNIV: 26
+    The levels are kept nested (recalibrate.nested: a higher nominal level never gets a smaller level). One step per
+    clock and not per outcome: a crowd's outcomes come in bursts of correlated people (UNIV: 26
     windows a clock), and a step per outcome swung UNIV's 90 % level between 0.89 and 1.0 (a quarter of its windows
     at >= 0.99, regions of nearly everything)."""
     r, m = np.asarray(ranks, np.float64), np.asarray(mask, bool)
@@ -103,6 +104,7 @@ def levels_online(ranks, mask, clock, rate_hz: float, levels, prior=None, prior_
                 else:
                     level = weighted_quantiles(np.concatenate([pv, vals[lo:c]]),
                                                np.concatenate([pw, np.ones(c - lo)]), q)
+                level = nested(level, lv)  # ACI can move a lower level's quantile past a higher one's
                 last = c
             out[by_time[bounds[i]:bounds[i + 1]], t] = level
     return out

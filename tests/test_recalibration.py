@@ -60,6 +60,25 @@ def test_online_history_and_aci_by_hand():
     np.testing.assert_array_equal(got[2, 0], [0.85, 0.9])
 
 
+def test_levels_stay_nested_when_aci_moves_them_apart():
+    """Ranks that the 0.9 level misses and the 0.95 level covers: ACI raises 0.9's quantile and lowers 0.95's until
+    they cross; the levels handed on stay nested (by hand: nested() raises the higher level to the lower one)."""
+    np.testing.assert_array_equal(robot.nested(np.array([[0.3, 0.8, 0.7], [0.2, 0.5, 0.9]]), [0.5, 0.9, 0.95]),
+                                  [[0.3, 0.8, 0.8], [0.2, 0.5, 0.9]])
+    np.testing.assert_array_equal(robot.nested(np.array([0.8, 0.3, 0.7]), [0.9, 0.5, 0.95]), [0.8, 0.3, 0.8])
+    rng = np.random.default_rng(4)
+    n = 400
+    ranks, mask = rng.uniform(0.9, 0.95, (n, 1)), np.ones((n, 1), bool)
+    clock = np.arange(n, dtype=float)
+    raw = {}
+    for key, fn in (("nested", robot.nested), ("raw", lambda lv, nominal: np.array(lv))):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(recal, "nested", fn)
+            raw[key] = recal.levels_online(ranks, mask, clock, 1.0, [0.9, 0.95], history=None, gamma=0.5)
+    assert (raw["raw"][:, 0, 0] > raw["raw"][:, 0, 1]).any()  # without it they cross (the test can fail)
+    assert (raw["nested"][:, 0, 0] <= raw["nested"][:, 0, 1]).all()
+
+
 def test_aci_follows_drifting_ranks_that_pooling_lags():
     """Ranks that drift from over- to under-confident through a scene: all pooled ranks lag the drift, ACI keeps the
     share covered at the nominal level over the second half (the test can fail: pooling misses it)."""

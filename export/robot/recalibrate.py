@@ -66,6 +66,16 @@ def weighted_quantiles(values, weights, levels):
     return v[np.minimum(idx, len(v) - 1)]
 
 
+def nested(levels, nominal):
+    """levels (..., L) raised where needed so that a higher nominal level never gets a smaller one than a lower
+    nominal level (the regions stay nested: the pooled quantiles are, but ACI moves each level's quantile on its
+    own and the 90 % one can pass the 95 % one)."""
+    order = np.argsort(np.asarray(nominal), kind="stable")
+    out = np.array(levels, np.float64, copy=True)
+    out[..., order] = np.maximum.accumulate(out[..., order], axis=-1)
+    return out
+
+
 def gaussian_rank(x, mean, cov):
     """(n,) the probability of the smallest ellipse of N(mean, cov) holding x: 1 - exp(-m^2 / 2), m the
     Mahalanobis distance (the chi-square cdf of 2 degrees of freedom). x, mean (n, 2), cov (n, 2, 2)."""
@@ -264,6 +274,7 @@ class OnlineRecalibrator(object):
                 continue
             w = np.concatenate([np.full(len(pv), self.prior_windows / max(len(pv), 1)), np.ones(len(hv))])
             out[j] = weighted_quantiles(np.concatenate([pv, hv]), w, self._asked[j])
+        out = nested(out, self.nominal)
         self._levels, self._levels_at, self._fresh = out, self._latest, False
         return out.copy()
 
