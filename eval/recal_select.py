@@ -1,5 +1,6 @@
-"""Choose the online recalibration on val streams: which prior weight, history and adaptive step keep the regions'
-coverage nearest the nominal levels on a scene the model has not seen.
+"""Choose the online recalibration's settings (prior weight, history, ACI step) on val streams.
+
+Which settings keep the regions' coverage nearest the nominal levels on a scene the model has not seen.
 
     python -m eval.calibration --model ethucy:K20=runs/ethucy_k20 --label-rule robust --recalibrate --out runs/cal
     python -m eval.recal_select --ranks runs/cal/ranks.npz --out runs/recal_select
@@ -10,10 +11,11 @@ own: its prior is made of the fold's other val recordings' ranks (eval/recalibra
 are recalibrated online in the order of their clock (eval/recalibration.levels_online, every candidate). A
 candidate's val score is the mean over those streams of |coverage - a| at a = 0.5 and 0.9 (the issue's 45-55 % and
 87-93 % targets), all horizon steps pooled; its band share the fraction of streams inside both bands. Streams of
-fewer than MIN_WINDOWS windows are left out (their coverage is noise).
+fewer than 50 windows are left out (their coverage is noise).
 
-Candidates (the grid below): prior weight in windows (PRIOR_GRID), history in ranks per step (HISTORY_GRID; None:
-all), ACI step (GAMMA_GRID; 0: off). The chosen one is the lowest val score over all methods in the file; the test
+Candidates: prior weight 10 / 25 / 100 / 400 windows x history 500 ranks per step / all x ACI step per clock 0 (off)
+/ 0.003 / 0.01 / 0.03 / 0.1 / 0.3 (eval/recalibration.levels_online; about 10 min for two ranks.npz of K = 20 on 2
+cores). The chosen one is the lowest val score over all methods in the file; the test
 scenes' coverage is shown beside it for the chosen one, the shipped one (eval/recalibration.py's defaults, the
 robot's), the one before (100 windows, every rank, no ACI) and the best of each family, never used to choose.
 
