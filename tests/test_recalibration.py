@@ -372,3 +372,15 @@ def test_recal_select_names_the_file_it_cannot_use(tmp_path, capsys):
     assert sel.main(["--ranks", str(tmp_path / "r.npz"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "r.npz" in err and "val_rank" in err and not (tmp_path / "o").exists()
+
+
+def test_recal_select_help_names_its_grid():
+    """--help (the module docstring) states the grid it searches: it must change with the grid."""
+    from eval import recal_select as sel
+
+    doc = " ".join(sel.__doc__.split())
+    grid = lambda values: " / ".join(f"{v:g}" for v in values)  # noqa: E731
+    assert f"prior weight {grid(sel.PRIOR_GRID)} windows" in doc
+    assert f"ACI step per clock 0 (off) / {grid(sel.GAMMA_GRID[1:])}" in doc and sel.GAMMA_GRID[0] == 0
+    assert f"history {sel.HISTORY_GRID[1]} ranks per step / all" in doc and sel.HISTORY_GRID[0] is None
+    assert f"fewer than {sel.MIN_WINDOWS} windows" in doc
