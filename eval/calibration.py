@@ -17,17 +17,18 @@ coverage per horizon step too.
 
 --recalibrate adds, per method, its regions recalibrated (eval/recalibration.py): "recalibrated on val" takes the
 levels at which the method's regions held 50 / 90 / 95 % of the scene's val windows (at most VAL_WINDOWS of
-them, a seeded draw), per horizon step; "recalibrated online" starts from those and pools, window by window in
-the order of their clock, the outcomes of the scene's earlier windows that are already known when it is
-predicted (what a robot comparing its predictions with its tracks can do). The trajectories and the density
+them, a seeded draw), per horizon step; "recalibrated online" starts from those and takes in, window by window
+in the order of their clock, the outcomes of the scene's earlier windows that are already known when it is
+predicted (the latest ones, with adaptive conformal inference: eval/recalibration.levels_online; what a robot
+comparing its predictions with its tracks can do). The trajectories and the density
 stay the method's; only the level whose region is reported changes (NLL "–").
 
 Writes OUT/calibration.{md,csv} (with --recalibrate also OUT/ranks.npz: every method's test and val ranks, masks
 and clocks per scene, what `python -m eval.recal_select` chooses the online estimate on) and OUT/reliability.png
-(observed against nominal coverage, one line per scene, all horizons pooled; the diagonal is perfect calibration), and with --model OUT/modes.png: per scene
-the EXAMPLES windows of the first model's context-based network (else its context-free one) where its two most
-likely modes end furthest apart (each with probability >= 0.15), every mode drawn with its probability and
-the 90 % ellipses of the most likely mode -- all or nothing.
+(observed against nominal coverage, one line per scene, all horizons pooled; the diagonal is perfect
+calibration), and with --model OUT/modes.png: per scene the EXAMPLES windows of the first model's context-based
+network (else its context-free one) where its two most likely modes end furthest apart (each with probability
+>= 0.15), every mode drawn with its probability and the 90 % ellipses of the most likely mode -- all or nothing.
 """
 from __future__ import annotations
 
@@ -150,6 +151,7 @@ def evaluate_scene(scene, models: dict | None = None, examples: list | None = No
         wv = _val_windows(val_scene)
         val_methods = {CV_GAUSSIAN: lambda: unc.cv_gaussian(wv["obs_xy"], wv["obs_mask"], cov_local)}
         t_clock = clock(w, scene.rate_hz, w["fut_xy"].shape[1])
+        v_clock = clock(wv, scene.rate_hz, wv["fut_xy"].shape[1])
     for label, path in (models or {}).items():
         for kind, f in model_files(path, scene).items():
             model = runtime.Model.load(f)
@@ -177,8 +179,7 @@ def evaluate_scene(scene, models: dict | None = None, examples: list | None = No
             if ranks is not None:
                 ranks.update({ranks_key(scene, name, k): v for k, v in (
                     ("test_rank", per_agent["rank"]), ("test_mask", w["fut_mask"]), ("test_clock", t_clock),
-                    ("val_rank", val_rank), ("val_mask", wv["fut_mask"]),
-                    ("val_clock", clock(wv, scene.rate_hz, wv["fut_xy"].shape[1])),
+                    ("val_rank", val_rank), ("val_mask", wv["fut_mask"]), ("val_clock", v_clock),
                     ("val_recording", wv["scene"]))})
             n = w["fut_xy"].shape[0]
             variants += [(f"{name}, {ON_VAL}", recal.recalibrated(per_agent, recal.levels_on_val(prior, WANTED, n))),

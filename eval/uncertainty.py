@@ -27,6 +27,9 @@ from __future__ import annotations
 
 import numpy as np
 
+# the mixture's density: one definition with the robot's numpy-only recalibration, which ranks its own outcomes
+from export.robot.recalibrate import mixture_logpdf, mixture_terms  # noqa: F401
+
 LEVELS = (0.5, 0.9, 0.95)  # the coverage levels the tables report
 DIAGRAM_LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95)  # the reliability diagram's nominal levels
 
@@ -49,33 +52,6 @@ def gaussian_logpdf(x, mean, cov) -> np.ndarray:
     """log N(x; mean, cov) of 2-D points, broadcast over the leading axes; cov (..., 2, 2) positive definite."""
     m2, det = mahalanobis2(x, mean, cov)
     return -0.5 * m2 - 0.5 * np.log(det) - np.log(2.0 * np.pi)
-
-
-def mixture_terms(weights, means, covs) -> tuple:
-    """What the mixture's density needs, computed once per component: (means (..., K, 2), the inverse covariance's
-    entries ia, ib, ie (..., K), log w_k - log(2 pi sqrt(det cov_k)) (..., K))."""
-    c = np.asarray(covs, np.float64)
-    a, b, e = c[..., 0, 0], c[..., 0, 1], c[..., 1, 1]
-    det = a * e - b * b
-    with np.errstate(divide="ignore"):  # a zero weight is log 0 = -inf, which logsumexp handles
-        const = np.log(np.asarray(weights, np.float64)) - 0.5 * np.log(det) - np.log(2.0 * np.pi)
-    return np.asarray(means, np.float64), e / det, -b / det, a / det, const
-
-
-def mixture_logpdf(x, weights, means, covs, terms=None) -> np.ndarray:
-    """log sum_k w_k N(x; mean_k, cov_k): x (..., 2), weights (..., K), means (..., K, 2), covs (..., K, 2, 2);
-    terms: mixture_terms of them, broadcastable against x's leading axes (then weights, means, covs are unused)."""
-    mu, ia, ib, ie, const = mixture_terms(weights, means, covs) if terms is None else terms
-    x = np.asarray(x, np.float64)
-    dx = x[..., None, 0] - mu[..., 0]  # (..., K)
-    dy = x[..., None, 1] - mu[..., 1]
-    q = ia * dx * dx
-    q += 2.0 * ib * dx * dy
-    q += ie * dy * dy
-    z = const - 0.5 * q
-    top = np.max(z, axis=-1, keepdims=True)
-    z -= top
-    return top[..., 0] + np.log(np.sum(np.exp(z), axis=-1))
 
 
 def _steps(weights, means, covs):

@@ -86,16 +86,33 @@ def gaussian_rank(x, mean, cov):
     return -np.expm1(-0.5 * m2)
 
 
-def _mixture_logpdf(x, log_w, means, ia, ib, ie, logdet):
-    """log p(x) (n, S) of points x (n, S, 2) under n mixtures: log_w (n, K), means (n, K, 2), the inverse
-    covariances' entries ia, ib, ie (n, K) and log det (n, K) (the quadratic form written out: an einsum over 2x2
-    blocks is ~10x slower at these sizes)."""
-    dx = x[:, :, None, 0] - means[:, None, :, 0]  # (n, S, K)
-    dy = x[:, :, None, 1] - means[:, None, :, 1]
-    z = (log_w - 0.5 * logdet - math.log(2.0 * math.pi))[:, None] - 0.5 * (
-        ia[:, None] * dx * dx + 2.0 * ib[:, None] * dx * dy + ie[:, None] * dy * dy)
+def mixture_terms(weights, means, covs):
+    """What the mixture's density needs, computed once per component: (means (..., K, 2), the inverse covariance's
+    entries ia, ib, ie (..., K), log w_k - log(2 pi sqrt(det cov_k)) (..., K)). One definition with the evaluation
+    (eval/uncertainty.py imports it)."""
+    c = np.asarray(covs, np.float64)
+    a, b, e = c[..., 0, 0], c[..., 0, 1], c[..., 1, 1]
+    det = a * e - b * b
+    with np.errstate(divide="ignore"):  # a zero weight is log 0 = -inf, which logsumexp handles
+        const = np.log(np.asarray(weights, np.float64)) - 0.5 * np.log(det) - np.log(2.0 * np.pi)
+    return np.asarray(means, np.float64), e / det, -b / det, a / det, const
+
+
+def mixture_logpdf(x, weights, means, covs, terms=None):
+    """log sum_k w_k N(x; mean_k, cov_k): x (..., 2), weights (..., K), means (..., K, 2), covs (..., K, 2, 2);
+    terms: mixture_terms of them, broadcastable against x's leading axes (then weights, means, covs are unused).
+    The quadratic form is written out: an einsum over 2x2 blocks is ~10x slower at these sizes."""
+    mu, ia, ib, ie, const = mixture_terms(weights, means, covs) if terms is None else terms
+    x = np.asarray(x, np.float64)
+    dx = x[..., None, 0] - mu[..., 0]  # (..., K)
+    dy = x[..., None, 1] - mu[..., 1]
+    q = ia * dx * dx
+    q += 2.0 * ib * dx * dy
+    q += ie * dy * dy
+    z = const - 0.5 * q
     top = np.max(z, axis=-1, keepdims=True)
-    return top[..., 0] + np.log(np.sum(np.exp(z - top), axis=-1))
+    z -= top
+    return top[..., 0] + np.log(np.sum(np.exp(z), axis=-1))
 
 
 def mixture_rank(x, weights, means, covs, rng, draws=DRAWS):
@@ -109,7 +126,6 @@ def mixture_rank(x, weights, means, covs, rng, draws=DRAWS):
     n, k = weights.shape
     comp = np.minimum((rng.random((n, draws, 1)) > np.cumsum(weights, axis=-1)[:, None]).sum(-1), k - 1)
     a, b, e = covs[..., 0, 0], covs[..., 0, 1], covs[..., 1, 1]
-    det = a * e - b * b
     l00 = np.sqrt(a)  # the Cholesky factor [[l00, 0], [l10, l11]] of each covariance, written out
     l10 = b / l00
     l11 = np.sqrt(np.maximum(e - l10 * l10, 0.0))
@@ -117,12 +133,9 @@ def mixture_rank(x, weights, means, covs, rng, draws=DRAWS):
     z = rng.standard_normal((n, draws, 2))
     pts = means[rows, comp] + np.stack([l00[rows, comp] * z[..., 0],
                                         l10[rows, comp] * z[..., 0] + l11[rows, comp] * z[..., 1]], axis=-1)
-    with np.errstate(divide="ignore"):
-        log_w = np.log(weights)
-    inv = (e / det, -b / det, a / det)
-    logdet = np.log(det)
-    lp = _mixture_logpdf(pts, log_w, means, *inv, logdet)
-    lx = _mixture_logpdf(np.asarray(x, np.float64)[:, None], log_w, means, *inv, logdet)  # (n, 1)
+    terms = tuple(t[:, None] for t in mixture_terms(weights, means, covs))  # broadcast over the draws
+    lp = mixture_logpdf(pts, None, None, None, terms)  # (n, draws)
+    lx = mixture_logpdf(np.asarray(x, np.float64)[:, None], None, None, None, terms)  # (n, 1)
     return np.mean(lp >= lx, axis=-1)
 
 

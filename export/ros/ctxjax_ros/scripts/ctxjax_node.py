@@ -29,7 +29,7 @@ Private parameters: ~model (exported .npz, required), ~max_gap_s (1.0), ~stale_a
 latest resets the predictor, e.g. a bag loop), ~skip_occluded (false), ~report_every_s (10.0:
 period of the latency line in the log; every tick's latency is logged at debug level),
 ~publish_tracked_agents (false: the SPENCER -> CoHAN bridge above), ~recalibrate (false: with a mixture model,
-draw the ellipse markers at the level whose regions held 90 % of this robot's own outcomes so far, learnt online
+draw the ellipse markers at the level whose regions held 90 % of this robot's latest outcomes, learnt online
 from the tracks, export/robot/recalibrate.py; the trajectories and covariances published are unchanged).
 
 Needs the files of the project's export/robot/ folder (online.py, ros_messages.py and what they import) importable: the launch file puts the
