@@ -11,7 +11,13 @@ Gaussian negative log-likelihood, plus the cross-entropy of the mode probabiliti
 (not 6: on the val windows of eth, hotel and zara1 the most likely mode went 0.471/1.050 -> 0.463/1.034, best of
 20 level), and the context label of data.label_rule "robust" (data_prep/label_rule.py: stable under tracker
 jitter and spread over the classes on real scenes; the thesis rule calls 96 % of ETH/UCY windows "mixed"). Mirror
-averaging is off (the mean of two mixtures is a mixture of 2K modes; not built yet). The benchmark's table is
+averaging is off (the mean of two mixtures is a mixture of 2K modes; not built yet). The LSTM decoder is 128
+units wide (model.decoder_hidden; the schema's 64 elsewhere): it writes 5 numbers per mode and step, 100 at
+K = 20. At 128 units the val windows of the 5 folds (eval.calibration --split val) were better in both
+trainings (seeds 0 and 1) of both models: most likely mode 0.4671/1.0348 -> 0.4639/1.0280, best of 20
+0.1873/0.3314 -> 0.1855/0.3278 (the mean of the 4 seed-model pairs; every pair better, one level on best-of-20
+FDE), NLL better in 2 of the 4; about 0.4 / 0.8 ms more per tick at 20 people (K = 6 / 20). A 128-unit
+encoder beside it was not better on val and worse on test (README "Predicted uncertainty", "A wider decoder"). The benchmark's table is
 the most likely mode's; eval.calibration scores the mixture (best-of-K, NLL, coverage, area). Results: README
 "Predicted uncertainty (calibration)".
 """
@@ -22,6 +28,6 @@ from configs.ethucy import get_config as base
 
 def get_config():
     cfg = base()
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, modes=20, mirror_average=False),
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, modes=20, mirror_average=False, decoder_hidden=128),
                                train=dataclasses.replace(cfg.train, epochs=12),
                                data=dataclasses.replace(cfg.data, label_rule="robust"))
