@@ -135,11 +135,11 @@ def main(argv=None) -> int:
         if c not in shown.values():
             shown[name] = c
     test_rows = []
+    priors = {k: recal.prior_points(d["val_rank"], d["val_mask"]) for k, d in data.items()}  # a test scene's prior
     for name, c in tqdm(list(shown.items()), desc="test scenes", unit="candidate", disable=args.no_progress):
         cand = (c[0], None if c[1] == "all" else int(c[1]), c[2])
         for (method, scene), d in data.items():
-            prior = recal.prior_points(d["val_rank"], d["val_mask"])
-            cov = stream_coverage(d["test_rank"], d["test_mask"], d["test_clock"], prior, cand)
+            cov = stream_coverage(d["test_rank"], d["test_mask"], d["test_clock"], priors[(method, scene)], cand)
             test_rows.append({"candidate": name, "prior windows": c[0], "history": c[1], "gamma": c[2],
                               "method": method, "scene": scene, "cover@0.5": float(cov[0]), "cover@0.9": float(cov[1]),
                               "in band": in_band(cov)})

@@ -73,15 +73,15 @@ def main(argv=None) -> int:
     from export.robot import recalibrate
 
     shipped = {"prior_windows": recalibrate.PRIOR_WINDOWS, "history": recalibrate.HISTORY, "gamma": recalibrate.GAMMA}
-    runs = {name: run(args.people, args.modes, args.hz, args.seconds, args.warmup, **kw)
-            for name, kw in (("shipped", shipped), ("before", BEFORE))}
+    settings = {"shipped": shipped, "before": BEFORE}
+    runs = {name: run(args.people, args.modes, args.hz, args.seconds, args.warmup, **kw) for name, kw in settings.items()}
     print(f"online recalibration, {args.people} people, K = {args.modes}, {args.hz:g} Hz tracker, "
           f"{len(runs['shipped']['parts']['whole'])} updates timed, the same stream for both settings")
     print()
     print("| settings (prior windows, history, gamma) | part | median [ms] | p95 [ms] | max [ms] | outcomes per step held |")
     print("|---|---|---|---|---|---|")
     for name, r in runs.items():
-        kw = shipped if name == "shipped" else BEFORE
+        kw = settings[name]
         label = f"{name} ({kw['prior_windows']:g}, {kw['history']}, {kw['gamma']:g})"
         held = f"{r['outcomes'].min()}-{r['outcomes'].max()}"
         for part, v in r["parts"].items():

@@ -186,6 +186,7 @@ class OnlineRecalibrator(object):
 
     def record(self, predictions):
         """Keep the model predictions with a mixture of {track_id: TrackPrediction} (one per track and grid step)."""
+        kept = None  # the levels the kept predictions are given (ACI): the same for all of this call, computed once
         for tid, p in predictions.items():
             if getattr(p, "mode_weights", None) is None:
                 continue  # constant-velocity fallback or a single-trajectory model: no region to recalibrate
@@ -194,8 +195,10 @@ class OnlineRecalibrator(object):
             if last is not None and t[0] < last + (self.record_every - 1e-6) / self.rate_hz:
                 continue
             self._recorded[tid] = t[0]
+            if kept is None and self.gamma > 0:
+                kept = self.levels()
             self._pending.setdefault(tid, []).append([t, np.asarray(p.mode_weights, np.float64), np.asarray(p.modes, np.float64),
-                         np.asarray(p.mode_covs, np.float64), 0, self.levels() if self.gamma > 0 else None])
+                         np.asarray(p.mode_covs, np.float64), 0, kept])
 
     def observe(self, stamp, tracks):
         """Resolve the kept predictions' steps that this update's samples bracket (module docstring); tracks rows
