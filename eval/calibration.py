@@ -223,21 +223,35 @@ def plot(df: pd.DataFrame, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from matplotlib.lines import Line2D
+
     nominal = np.array(unc.DIAGRAM_LEVELS)
     rows = df[df["context"] == "all"]
     variant = rows["method"].map(lambda m: next((v for v in (ON_VAL, ONLINE) if m.endswith(", " + v)), "as predicted"))
+    base = [m.removesuffix(", " + v) for m, v in zip(rows["method"], variant)]
     panels = [v for v in ("as predicted", ON_VAL, ONLINE) if (variant == v).any()]
+    # a colour per scene and a line style per method (one colour cycle for every line repeats after 10 lines)
+    scenes = list(dict.fromkeys(f"{d}/{s}" for d, s in zip(rows["dataset"], rows["scene"])))
+    methods = list(dict.fromkeys(base))
+    colour = {s: plt.get_cmap("tab10")(i % 10) for i, s in enumerate(scenes)}
+    style = {m: (("-", "o"), ("--", "s"), (":", "^"), ("-.", "D"))[i % 4] for i, m in enumerate(methods)}
     fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 5.5), squeeze=False)
     for ax, v in zip(axes[0], panels):
-        ax.plot([0, 1], [0, 1], "k--", lw=1, label="calibrated")
-        for _, r in rows[variant == v].iterrows():
-            ax.plot(nominal, [r[f"diagram@{a:g}"] for a in nominal], marker="o",
-                    label=f"{r['scene']}: {r['method'].removesuffix(', ' + v)}")
+        ax.plot([0, 1], [0, 1], color="0.3", lw=1, ls=(0, (1, 3)))
+        for (_, r), m in zip(rows.iterrows(), base):
+            if variant[r.name] != v:
+                continue
+            ls, mk = style[m]
+            ax.plot(nominal, [r[f"diagram@{a:g}"] for a in nominal], ls=ls, marker=mk, ms=3.5, lw=1.2,
+                    color=colour[f"{r['dataset']}/{r['scene']}"])
         ax.set_xlabel("nominal coverage of the predicted region")
         ax.set_ylabel("observed fraction of true positions inside")
         ax.set_title(f"Reliability, {v} (clean windows, all horizons)", fontsize=9)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=6)
+    handles = [Line2D([], [], color=colour[s], lw=2, label=s) for s in scenes]
+    handles += [Line2D([], [], color="0.4", ls=style[m][0], marker=style[m][1], ms=3.5, label=m) for m in methods]
+    handles.append(Line2D([], [], color="0.3", lw=1, ls=(0, (1, 3)), label="calibrated (diagonal)"))
+    axes[0][0].legend(handles=handles, fontsize=6, loc="upper left")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
