@@ -18,8 +18,8 @@ trainings (seeds 0 and 1) of both models: most likely mode 0.4671/1.0348 -> 0.46
 0.1873/0.3314 -> 0.1855/0.3278 (the mean of the 4 seed-model pairs; every pair better, one level on best-of-20
 FDE), NLL better in 2 of the 4; per tick at 20 people up to 0.8 ms more, within the host's noise (K = 6 and 20
 under their 5 and 10 ms). A 128-unit encoder beside it was not better on val and worse on test (README "Predicted
-uncertainty", "A wider decoder"). The benchmark's table is the most likely mode's; eval.calibration scores the mixture (best-of-K, NLL, coverage, area). Results: README
-"Predicted uncertainty (calibration)".
+uncertainty", "A wider decoder"). The benchmark's table is the most likely mode's; eval.calibration scores the
+mixture (best-of-K, NLL, coverage, area). Results: README "Predicted uncertainty (calibration)".
 """
 import dataclasses
 

@@ -222,7 +222,6 @@ def plot(df: pd.DataFrame, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
     from matplotlib.lines import Line2D
 
     nominal = np.array(unc.DIAGRAM_LEVELS)
@@ -238,8 +237,8 @@ def plot(df: pd.DataFrame, path: Path) -> None:
     fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 5.5), squeeze=False)
     for ax, v in zip(axes[0], panels):
         ax.plot([0, 1], [0, 1], color="0.3", lw=1, ls=(0, (1, 3)))
-        for (_, r), m in zip(rows.iterrows(), base):
-            if variant[r.name] != v:
+        for (_, r), m, rv in zip(rows.iterrows(), base, variant):
+            if rv != v:
                 continue
             ls, mk = style[m]
             ax.plot(nominal, [r[f"diagram@{a:g}"] for a in nominal], ls=ls, marker=mk, ms=3.5, lw=1.2,
